@@ -1,0 +1,235 @@
+"""Whole-body controller: LQR base control inside projected inverse dynamics (Sec. III, Fig. 2).
+
+Each cycle, at the measured state and the scheduled stance set:
+
+1. Projected dynamics terms (P, M_c, ...) of Eqs. (11)-(14).
+2. Desired generalized acceleration qdd_d: the base feed-forward acceleration from the planner;
+   swing legs from the Cartesian impedance law a = a_d + K_p (p_d - p) + K_d (v_d - v) in the
+   constraint-free space (ref. [20]), mapped through the leg Jacobian; stance legs from
+   J_c qdd + Jdot_c qd = 0.
+3. tau_d, the projected inverse dynamics of qdd_d (least-norm tau with P S tau = P (M qdd_d + h)).
+4. Base feedback:
+   * ``lqr`` (the paper): linearise Eq. (15) by central differences (Eqs. (17)-(21)), re-solve
+     the infinite-horizon LQR with Q, R (Eq. (22)) and add K (X_d - X) (Eq. (23));
+   * ``impedance`` (the paper's baseline, ref. [20]): diagonal Cartesian impedance on the base,
+     a_base += K_p e + K_d e_dot, inside the same projected inverse dynamics.
+5. The constraint-space QP (friction cones, unilateral contact, torque limits) on the sum.
+
+Torques and the gain K are returned in the canonical joint order of ``anymal_lqr.model``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anymal_lqr.base_linearization import STATE_DIM, BaseDynamics, base_state_from_pinocchio, wrap_angle
+from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.lqr import LqrError, solve_lqr
+from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel
+from anymal_lqr.planner import LocomotionReference
+from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
+
+FloatArray = NDArray[np.float64]
+
+
+class BaseControllerKind(str, enum.Enum):
+    LQR = "lqr"
+    IMPEDANCE = "impedance"
+
+    @classmethod
+    def parse(cls, value: str | BaseControllerKind) -> BaseControllerKind:
+        try:
+            return cls(value)
+        except ValueError:
+            raise ConfigError(f"controller={value!r} is not known; choose 'lqr' or 'impedance'") from None
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(f"{name}={value} must be finite and > 0")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Controller parameters (defaults: the paper's Sec. IV.C values where it gives them).
+
+    Attributes:
+        kind: ``lqr`` or ``impedance`` base control.
+        q_pose: Q diagonal for base position and Euler angles (1500).
+        q_velocity: Q diagonal for base velocities (1).
+        r_stance: R diagonal for base and stance-leg torques (0.03).
+        r_swing_factor: R of swing-leg torques is this times r_stance (10).
+        fd_step: central-difference step of the linearisation (1e-5).
+        swing_kp: swing-foot Cartesian stiffness, as an acceleration gain [1/s^2].
+        swing_kd: swing-foot Cartesian damping [1/s].
+        base_kp_linear / base_kd_linear: baseline impedance gains on base position [1/s^2], [1/s].
+        base_kp_angular / base_kd_angular: baseline impedance gains on base orientation.
+        qp: constraint-space QP settings.
+    """
+
+    kind: BaseControllerKind = BaseControllerKind.LQR
+    q_pose: float = 1500.0
+    q_velocity: float = 1.0
+    r_stance: float = 0.03
+    r_swing_factor: float = 10.0
+    fd_step: float = 1e-5
+    swing_kp: float = 900.0
+    swing_kd: float = 60.0
+    base_kp_linear: float = 400.0
+    base_kd_linear: float = 40.0
+    base_kp_angular: float = 400.0
+    base_kd_angular: float = 40.0
+    qp: ConstraintQpConfig = field(default_factory=ConstraintQpConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", BaseControllerKind.parse(self.kind))
+        for name in (
+            "q_pose", "q_velocity", "r_stance", "r_swing_factor", "fd_step", "swing_kp", "swing_kd",
+            "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular",
+        ):
+            _positive(name, getattr(self, name))
+        if self.fd_step > 1e-2:
+            raise ConfigError(f"fd_step={self.fd_step} is too large for a derivative (use ~1e-5)")
+
+    @property
+    def state_weight(self) -> FloatArray:
+        return np.diag(np.r_[np.full(6, self.q_pose), np.full(6, self.q_velocity)])
+
+
+@dataclass(frozen=True)
+class ControllerOutput:
+    """Attributes:
+    joint_torque: (12,) command in canonical joint order [N m].
+    motion_torque: (12,) tau_m before the constraint QP (canonical order).
+    gain: K (18 x 12); rows are base (6) then the joints in canonical order; zeros for ``impedance``.
+    base_state: measured X; base_state_desired: X_d.
+    qp: constraint QP result (forces in stance-leg order).
+    lqr_ok: False when the Riccati solve failed this cycle and the previous K was reused.
+    lqr_time_us / linearization_time_us: wall time of those stages.
+    """
+
+    joint_torque: FloatArray
+    motion_torque: FloatArray
+    gain: FloatArray
+    base_state: FloatArray
+    base_state_desired: FloatArray
+    qp: ConstraintQpResult
+    lqr_ok: bool
+    linearization_time_us: float
+    lqr_time_us: float
+
+
+class WholeBodyController:
+    """LQR (or impedance) base control + swing impedance + constraint QP, one call per cycle."""
+
+    def __init__(self, config: ControllerConfig, robot: RobotModel) -> None:
+        self.config = config
+        self.robot = robot
+        self.dynamics = ProjectedDynamics(robot)
+        self.base_dynamics = BaseDynamics(self.dynamics, config.fd_step)
+        self.qp = ConstraintQp(config.qp)
+        self._gain_pin = np.zeros((NV, STATE_DIM))
+        # Row permutation: canonical-order gain rows from Pinocchio-order rows.
+        self._canonical_rows = np.r_[np.arange(6), 6 + robot.pin_joint_index]
+        self.lqr_failures = 0
+
+    def torque_weight(self, stance: NDArray[np.bool_]) -> FloatArray:
+        """R of Eq. (22): r_stance on base and stance legs, r_swing_factor times more on swing legs."""
+        diag = np.full(NV, self.config.r_stance)
+        for leg in LEGS:
+            if not stance[int(leg)]:
+                diag[self.robot.pin_leg_v_index[leg]] *= self.config.r_swing_factor
+        return np.diag(diag)
+
+    def desired_acceleration(
+        self, terms: ContactTerms, v: FloatArray, reference: LocomotionReference, base_acc_world: FloatArray,
+        rotation: FloatArray,
+    ) -> FloatArray:
+        """qdd_d (Pinocchio coordinates) from the base acceleration, swing impedance and contacts."""
+        cfg = self.config
+        qdd = np.zeros(NV)
+        # World linear acceleration of the base -> Pinocchio's body-frame vdot.
+        qdd[0:3] = rotation.T @ base_acc_world[0:3] - np.cross(v[3:6], v[0:3])
+        qdd[3:6] = base_acc_world[3:6]
+        stance = reference.phase.stance
+        for leg in LEGS:
+            idx = self.robot.pin_leg_v_index[leg]
+            jac = terms.foot_jacobians[leg]
+            if stance[int(leg)]:
+                foot_acc = np.zeros(3)
+            else:
+                ref = reference.swing_references[leg]
+                foot_vel = jac @ v
+                foot_acc = (
+                    ref.acceleration
+                    + cfg.swing_kp * (ref.position - terms.foot_positions[leg])
+                    + cfg.swing_kd * (ref.velocity - foot_vel)
+                )
+            rhs = foot_acc - terms.foot_drifts[leg] - jac[:, 0:6] @ qdd[0:6]
+            qdd[idx] = np.linalg.solve(jac[:, idx], rhs)
+        return qdd
+
+    def step(
+        self, q: FloatArray, v: FloatArray, reference: LocomotionReference, terms: ContactTerms | None = None
+    ) -> ControllerOutput:
+        """Compute the joint torques for one cycle from Pinocchio (q, v) and the planner's reference."""
+        cfg = self.config
+        stance = reference.phase.stance
+        if terms is None:
+            terms = self.dynamics.compute(q, v, stance)
+        x = base_state_from_pinocchio(q, v)
+        x_d = reference.base_state_desired
+        error = x_d - x
+        error[3:6] = wrap_angle(error[3:6])
+        rotation = _rotation(q)
+
+        base_acc = reference.base_acceleration_desired.copy()
+        lin_us = lqr_us = 0.0
+        lqr_ok = True
+        if cfg.kind is BaseControllerKind.IMPEDANCE:
+            base_acc[0:3] += cfg.base_kp_linear * error[0:3] + cfg.base_kd_linear * error[6:9]
+            base_acc[3:6] += cfg.base_kp_angular * error[3:6] + cfg.base_kd_angular * error[9:12]
+        qdd_d = self.desired_acceleration(terms, v, reference, base_acc, rotation)
+        tau_d = ProjectedDynamics.inverse_dynamics(terms, qdd_d)
+        tau_m = tau_d.copy()
+        if cfg.kind is BaseControllerKind.LQR:
+            t0 = time.perf_counter()
+            tau_gravity = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))
+            lin = self.base_dynamics.linearize(q, v, stance, tau_gravity, terms)
+            t1 = time.perf_counter()
+            try:
+                self._gain_pin = solve_lqr(lin.a_matrix, lin.b_matrix, cfg.state_weight, self.torque_weight(stance)).gain
+            except LqrError:
+                lqr_ok = False
+                self.lqr_failures += 1
+            t2 = time.perf_counter()
+            lin_us, lqr_us = (t1 - t0) * 1e6, (t2 - t1) * 1e6
+            tau_m = tau_m + self._gain_pin @ error
+        motion_pin = tau_m[6:]
+        qp_result = self.qp.solve(terms, motion_pin)
+        gain = self._gain_pin[self._canonical_rows] if cfg.kind is BaseControllerKind.LQR else np.zeros((NV, STATE_DIM))
+        return ControllerOutput(
+            joint_torque=self.robot.joints_from_pinocchio(qp_result.joint_torque),
+            motion_torque=self.robot.joints_from_pinocchio(motion_pin) if np.all(np.isfinite(motion_pin))
+            else np.zeros(NUM_JOINTS),
+            gain=gain,
+            base_state=x,
+            base_state_desired=x_d,
+            qp=qp_result,
+            lqr_ok=lqr_ok,
+            linearization_time_us=lin_us,
+            lqr_time_us=lqr_us,
+        )
+
+
+def _rotation(q: FloatArray) -> FloatArray:
+    import pinocchio as pin
+
+    return pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()

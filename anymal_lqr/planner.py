@@ -1,0 +1,239 @@
+"""Motion generation (Sec. II): gait, foothold MPC, footholds (Eq. (10)), swing and CoM references.
+
+Every control cycle the planner
+
+1. reads the gait phase (swing legs, s, t0);
+2. re-solves the foothold MPC (Eqs. (5)-(9)) in the robot's heading frame, from the current CoM
+   state and the current ZMP p0 (the middle of the stance feet);
+3. maps p1* to footholds with Eq. (10), rotating the foot pair by the steering command;
+4. advances the cubic swing splines towards the footholds;
+5. gives the desired base state for the controller: the CoM one control period ahead by Eq. (2)
+   (translation of the base taken equal to that of the CoM, as the paper does), a constant height
+   above the mean stance-foot height, level roll and pitch, and the commanded yaw rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from anymal_lqr.base_linearization import STATE_DIM, wrap_angle
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
+from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
+from anymal_lqr.lipm import lipm_omega, lipm_propagate
+from anymal_lqr.model import LEGS, Leg, RobotModel
+from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FootholdConfig:
+    """Eq. (10) foot-pair geometry.
+
+    Attributes:
+        radius_m: r, distance from the ZMP to each foot of the next support pair [m].
+        angle_rad: theta_0, angle of the front foot w.r.t. the heading [rad] (0.56 trot, 0 pace).
+    """
+
+    radius_m: float = 0.41
+    angle_rad: float = 0.56
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.radius_m) and 0.1 <= self.radius_m <= 0.8):
+            raise ConfigError(f"radius_m={self.radius_m} must be in [0.1, 0.8] m")
+        if not (math.isfinite(self.angle_rad) and 0.0 <= self.angle_rad < math.pi / 2):
+            raise ConfigError(f"angle_rad={self.angle_rad} must be in [0, pi/2) rad")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Attributes:
+    gait: gait timing.
+    mpc: foothold MPC (its swing_duration_s must equal the gait's).
+    footholds: Eq. (10) parameters.
+    swing: swing-spline parameters.
+    base_height_m: desired base height above the mean stance FOOT-frame height [m].
+    control_period_s: the 2.5 ms cycle; also t in Eq. (2) for the CoM reference.
+    max_yaw_error_rad: the integrated desired yaw is kept within this of the measured yaw.
+    """
+
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    mpc: FootstepMpcConfig = field(default_factory=FootstepMpcConfig)
+    footholds: FootholdConfig = field(default_factory=FootholdConfig)
+    swing: SwingConfig = field(default_factory=SwingConfig)
+    base_height_m: float = 0.44
+    control_period_s: float = 0.0025
+    max_yaw_error_rad: float = 0.3
+
+    def __post_init__(self) -> None:
+        if abs(self.mpc.swing_duration_s - self.gait.swing_duration_s) > 1e-12:
+            raise ConfigError(
+                f"mpc.swing_duration_s={self.mpc.swing_duration_s} differs from "
+                f"gait.swing_duration_s={self.gait.swing_duration_s}"
+            )
+        if not (math.isfinite(self.base_height_m) and 0.25 <= self.base_height_m <= 0.6):
+            raise ConfigError(f"base_height_m={self.base_height_m} must be in [0.25, 0.6] m")
+        if not (math.isfinite(self.control_period_s) and 1e-4 <= self.control_period_s <= 0.02):
+            raise ConfigError(f"control_period_s={self.control_period_s} must be in [1e-4, 0.02] s")
+
+
+@dataclass(frozen=True)
+class VelocityCommand:
+    """Desired base velocity in the heading (yaw-only) frame: vx, vy [m/s], yaw rate [rad/s]."""
+
+    vx: float = 0.0
+    vy: float = 0.0
+    yaw_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("vx", "vy", "yaw_rate"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ConfigError(f"command.{name}={value} is not finite")
+
+
+@dataclass(frozen=True)
+class LocomotionReference:
+    """What the planner gives the controller for one cycle.
+
+    Attributes:
+        phase: the gait phase.
+        base_state_desired: X_d of Eq. (23), same layout as Eq. (16).
+        base_acceleration_desired: feed-forward [world linear (3), body angular (3)] acceleration.
+        swing_references: desired world position/velocity/acceleration of each swing foot.
+        footholds_world: (4, 3) planned footholds of the swing legs; stance legs hold their position.
+        zmp_plan_world: (N, 2) optimal ZMPs p1..pN in the world frame (empty while standing).
+        current_zmp_world: p0, the middle of the stance feet.
+        mpc: the MPC solution of this cycle (None while standing).
+    """
+
+    phase: GaitPhase
+    base_state_desired: FloatArray
+    base_acceleration_desired: FloatArray
+    swing_references: dict[Leg, FootReference]
+    footholds_world: FloatArray
+    zmp_plan_world: FloatArray
+    current_zmp_world: FloatArray
+    mpc: FootstepMpcSolution | None
+
+
+def eq10_foothold_offsets(radius_m: float, angle_rad: float, delta_theta_rad: float) -> FloatArray:
+    """Eq. (10): offsets (4, 2) of LF, RF, LH, RH from the ZMP, in the heading frame."""
+    a_plus = angle_rad + delta_theta_rad
+    a_minus = angle_rad - delta_theta_rad
+    offsets = np.empty((4, 2))
+    offsets[Leg.LF] = (math.cos(a_plus), math.sin(a_plus))
+    offsets[Leg.RH] = (-math.cos(a_plus), -math.sin(a_plus))
+    offsets[Leg.RF] = (math.cos(a_minus), -math.sin(a_minus))
+    offsets[Leg.LH] = (-math.cos(a_minus), math.sin(a_minus))
+    return radius_m * offsets
+
+
+def yaw_rotation(yaw: float) -> FloatArray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class LocomotionPlanner:
+    """Gait + MPC + references, re-planned every control cycle."""
+
+    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+        self.config = config
+        self.robot = robot
+        self.gait = GaitScheduler(config.gait)
+        self.mpc = FootstepMpc(config.mpc)
+        self.omega = lipm_omega(config.mpc.com_height_m, config.mpc.gravity_mps2)
+        self._data = robot.create_data()
+        self._swing: dict[Leg, SwingTrajectory] = {}
+        self._footholds = np.zeros((4, 3))
+        self._yaw_desired: float | None = None
+
+    def reset(self) -> None:
+        self._swing.clear()
+        self._yaw_desired = None
+
+    def update(
+        self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
+    ) -> LocomotionReference:
+        """Plan one cycle from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
+        cfg = self.config
+        dt = cfg.control_period_s
+        phase = self.gait.phase(time_s)
+        pin.centerOfMass(self.robot.model, self._data, q, v)
+        com = self._data.com[0].copy()
+        vcom = self._data.vcom[0].copy()
+        rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        rpy = pin.rpy.matrixToRpy(rotation)
+        yaw = float(rpy[2])
+        base_pos = q[0:3]
+        base_vel_world = rotation @ v[0:3]
+        heading = yaw_rotation(yaw)
+
+        stance_feet = foot_positions[phase.stance]
+        zmp_now = stance_feet[:, :2].mean(axis=0)
+        ground_z = float(stance_feet[:, 2].mean())
+        self._forget_landed_legs(phase)
+
+        if self._yaw_desired is None:
+            self._yaw_desired = yaw
+        self._yaw_desired = yaw + float(
+            np.clip(wrap_angle(self._yaw_desired + command.yaw_rate * dt - yaw), -cfg.max_yaw_error_rad,
+                    cfg.max_yaw_error_rad)
+        )
+
+        x_d = np.zeros(STATE_DIM)
+        acc_d = np.zeros(6)
+        mpc_solution = None
+        zmp_plan = np.zeros((0, 2))
+        footholds = foot_positions.copy()
+        swing_refs: dict[Leg, FootReference] = {}
+        if phase.swing_legs:
+            desired_vel_heading = np.array([command.vx, command.vy])
+            mpc_solution = self.mpc.solve(
+                np.zeros(2),
+                heading.T @ vcom[:2],
+                heading.T @ (zmp_now - com[:2]),
+                phase.remaining_swing_s,
+                desired_vel_heading,
+                phase.support_sign,
+            )
+            zmp_plan = com[:2] + mpc_solution.zmp_plan_xy @ heading.T
+            p1_heading = mpc_solution.next_zmp_xy
+            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * cfg.gait.swing_duration_s)
+            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, cfg.footholds.angle_rad, delta_theta)
+            for leg in phase.swing_legs:
+                target = np.empty(3)
+                target[:2] = com[:2] + heading @ (p1_heading + offsets[leg])
+                target[2] = ground_z
+                footholds[leg] = target
+                if leg not in self._swing:
+                    self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], cfg.gait.swing_duration_s)
+                swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, target, dt)
+            # Eq. (2) with t = one control period, from the current CoM state and ZMP p0.
+            com_next = np.empty(2)
+            vcom_next = np.empty(2)
+            for k in range(2):
+                com_next[k], vcom_next[k] = lipm_propagate(np.array([com[k], vcom[k]]), zmp_now[k], dt, self.omega)
+            x_d[0:2] = base_pos[:2] + (com_next - com[:2])
+            x_d[6:8] = base_vel_world[:2] + (vcom_next - vcom[:2])
+            acc_d[0:2] = self.omega**2 * (com[:2] - zmp_now)
+        else:
+            # Standing: hold the CoM over the middle of the support polygon.
+            x_d[0:2] = base_pos[:2] + (zmp_now - com[:2])
+        self._footholds = footholds
+        x_d[2] = ground_z + cfg.base_height_m
+        x_d[3:5] = 0.0
+        x_d[5] = self._yaw_desired
+        x_d[11] = command.yaw_rate
+        return LocomotionReference(phase, x_d, acc_d, swing_refs, footholds, zmp_plan, zmp_now, mpc_solution)
+
+    def _forget_landed_legs(self, phase: GaitPhase) -> None:
+        for leg in LEGS:
+            if phase.stance[int(leg)]:
+                self._swing.pop(leg, None)

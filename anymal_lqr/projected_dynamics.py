@@ -1,0 +1,116 @@
+"""Projected dynamics of the legged robot under stance contacts (Sec. III, Eqs. (11)-(15)).
+
+All quantities are in Pinocchio's generalized coordinates (free-flyer velocity in the body frame,
+joints in Pinocchio order); ``base_state`` converts to and from the paper's 12-dim base state
+(16), whose velocity part is (linear velocity in the world frame, angular velocity in the body
+frame).
+
+* P = I - J_c^+ J_c projects onto the constraint-free space (Eq. (11)).
+* M_c = P M + I - P is the constraint inertia matrix.
+* Forward dynamics, Eq. (14):  qdd = M_c^-1 (-P h + Pdot qd) + M_c^-1 P S tau.
+  On the constraint manifold (J_c qd = 0), Pdot qd = -J_c^+ Jdot_c qd, which is what we use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from anymal_lqr.model import NV, RobotModel
+
+FloatArray = NDArray[np.float64]
+
+SELECTION = np.diag(np.r_[np.zeros(6), np.ones(NV - 6)])
+"""S of Eq. (13): the base is unactuated."""
+
+
+@dataclass
+class ContactTerms:
+    """Dynamics terms at one (q, v) for a set of stance feet (all in Pinocchio coordinates).
+
+    Attributes:
+        mass_matrix: M (18x18).
+        nonlinear: h, Coriolis, centrifugal and gravity (18,).
+        contact_jacobian: J_c (3k x 18), foot point Jacobians in world-aligned axes.
+        contact_drift: Jdot_c qd (3k,), classical foot accelerations at zero qdd.
+        projector: P = I - J_c^+ J_c (18x18).
+        constraint_inertia: M_c = P M + I - P (18x18).
+        projector_dot_v: Pdot qd = -J_c^+ Jdot_c qd (18,).
+        foot_jacobians: (4, 3, 18) world-aligned point Jacobian of every foot (stance or not).
+        foot_drifts: (4, 3) Jdot qd of every foot.
+        foot_positions: (4, 3) world positions of the FOOT frames.
+    """
+
+    mass_matrix: FloatArray
+    nonlinear: FloatArray
+    contact_jacobian: FloatArray
+    contact_drift: FloatArray
+    projector: FloatArray
+    constraint_inertia: FloatArray
+    projector_dot_v: FloatArray
+    foot_jacobians: FloatArray
+    foot_drifts: FloatArray
+    foot_positions: FloatArray
+
+
+class ProjectedDynamics:
+    """Computes ``ContactTerms`` with a preallocated Pinocchio workspace (model/data split)."""
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.create_data()
+        self._zero_acc = np.zeros(NV)
+        self._identity = np.eye(NV)
+
+    def compute(self, q: FloatArray, v: FloatArray, stance: NDArray[np.bool_]) -> ContactTerms:
+        """Evaluate M, h, J_c, P, M_c and Pdot qd at (q, v) with the feet in ``stance`` fixed."""
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v, self._zero_acc)
+        pin.computeJointJacobians(model, data)
+        pin.updateFramePlacements(model, data)
+        mass = pin.crba(model, data, q).copy()
+        nonlinear = pin.nonLinearEffects(model, data, q, v).copy()
+        world = pin.LOCAL_WORLD_ALIGNED
+        foot_jac = np.empty((4, 3, NV))
+        foot_drift = np.empty((4, 3))
+        foot_pos = np.empty((4, 3))
+        for i, fid in enumerate(self.robot.foot_frame_ids):
+            foot_jac[i] = pin.getFrameJacobian(model, data, fid, world)[:3]
+            foot_drift[i] = pin.getFrameClassicalAcceleration(model, data, fid, world).linear
+            foot_pos[i] = data.oMf[fid].translation
+        jc = foot_jac[stance].reshape(-1, NV)
+        drift = foot_drift[stance].reshape(-1)
+        if jc.shape[0] == 0:
+            projector = self._identity.copy()
+            pdot_v = np.zeros(NV)
+        else:
+            jc_pinv = np.linalg.solve(jc @ jc.T, jc).T  # J^T (J J^T)^-1, J_c has full row rank
+            projector = self._identity - jc_pinv @ jc
+            pdot_v = -jc_pinv @ drift
+        constraint_inertia = projector @ mass + self._identity - projector
+        return ContactTerms(
+            mass, nonlinear, jc, drift, projector, constraint_inertia, pdot_v, foot_jac, foot_drift, foot_pos
+        )
+
+    @staticmethod
+    def forward_dynamics(terms: ContactTerms, tau: FloatArray) -> FloatArray:
+        """Eq. (14): qdd = M_c^-1 (P S tau - P h + Pdot qd), tau of size 18 (first 6 ignored by S)."""
+        p = terms.projector
+        rhs = p @ (SELECTION @ tau - terms.nonlinear) + terms.projector_dot_v
+        return np.linalg.solve(terms.constraint_inertia, rhs)
+
+    @staticmethod
+    def input_matrix(terms: ContactTerms) -> FloatArray:
+        """M_c^-1 P S (18x18), the map from torques to qdd in Eq. (14)."""
+        return np.linalg.solve(terms.constraint_inertia, terms.projector @ SELECTION)
+
+    @staticmethod
+    def inverse_dynamics(terms: ContactTerms, qdd_desired: FloatArray) -> FloatArray:
+        """Projected inverse dynamics: the least-norm tau with P S tau = P (M qdd + h) (from Eq. (11))."""
+        p = terms.projector
+        ps = p @ SELECTION
+        return np.linalg.lstsq(ps, p @ (terms.mass_matrix @ qdd_desired + terms.nonlinear), rcond=1e-9)[0]

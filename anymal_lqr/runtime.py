@@ -1,0 +1,20 @@
+"""Process-level settings for real-time use of the core."""
+
+from __future__ import annotations
+
+_limited = False
+
+
+def limit_blas_threads() -> None:
+    """Run BLAS single-threaded.
+
+    Every matrix in the control cycle is at most 36 x 18; OpenBLAS's thread start-up then costs
+    more than the work (measured: the 12-state Riccati solve takes ~6 ms with 2 threads and ~1 ms
+    with one). Called once by the closed loop and by every node.
+    """
+    global _limited
+    if not _limited:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+        _limited = True

@@ -1,0 +1,328 @@
+"""The in-process closed loop: MuJoCo emulator -> planner -> controller -> emulator, at 400 Hz.
+
+This is the reference behaviour the ROS graph must reproduce in lockstep mode. One call of
+``LocomotionLoop.step`` is one 2.5 ms control cycle: read the state, plan (gait, MPC, references),
+control (LQR in projected inverse dynamics + constraint QP), and advance the physics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from anymal_lqr.controller import ControllerConfig, ControllerOutput, WholeBodyController
+from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.model import FOOT_SPHERE_RADIUS_M, NUM_JOINTS, RobotModel, RobotState
+from anymal_lqr.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
+from anymal_lqr.runtime import limit_blas_threads
+
+FloatArray = NDArray[np.float64]
+
+FALL_HEIGHT_M = 0.25
+FALL_TILT_RAD = 1.0
+
+
+@dataclass(frozen=True)
+class Push:
+    """An external force on the base: from ``start_s`` for ``duration_s``, world frame [N]."""
+
+    start_s: float
+    force_world_n: tuple[float, float, float]
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        values = (self.start_s, *self.force_world_n, self.duration_s)
+        if not all(math.isfinite(v) for v in values):
+            raise ConfigError(f"push={self} has a non-finite value")
+        if self.start_s < 0 or self.duration_s <= 0:
+            raise ConfigError(f"push start_s={self.start_s} must be >= 0 and duration_s={self.duration_s} > 0")
+
+    @classmethod
+    def parse(cls, text: str) -> Push:
+        """Parse ``T,FX,FY,FZ,DUR`` (seconds, newtons, seconds)."""
+        parts = text.split(",")
+        if len(parts) != 5:
+            raise ConfigError(f"--push {text!r} must be T,FX,FY,FZ,DUR (5 comma-separated numbers)")
+        try:
+            t, fx, fy, fz, dur = (float(p) for p in parts)
+        except ValueError:
+            raise ConfigError(f"--push {text!r} must be T,FX,FY,FZ,DUR (5 comma-separated numbers)") from None
+        return cls(t, (fx, fy, fz), dur)
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """Documented command limits: commands are clamped to these and ramped at the given rates."""
+
+    max_vx_mps: float = 1.2
+    max_vy_mps: float = 0.5
+    max_yaw_rate_radps: float = 1.0
+    linear_ramp_mps2: float = 0.5
+    yaw_ramp_radps2: float = 1.0
+
+    def clamp(self, command: VelocityCommand) -> VelocityCommand:
+        return VelocityCommand(
+            float(np.clip(command.vx, -self.max_vx_mps, self.max_vx_mps)),
+            float(np.clip(command.vy, -self.max_vy_mps, self.max_vy_mps)),
+            float(np.clip(command.yaw_rate, -self.max_yaw_rate_radps, self.max_yaw_rate_radps)),
+        )
+
+    def ramp(self, current: VelocityCommand, target: VelocityCommand, dt: float) -> VelocityCommand:
+        def toward(a: float, b: float, rate: float) -> float:
+            return a + float(np.clip(b - a, -rate * dt, rate * dt))
+
+        return VelocityCommand(
+            toward(current.vx, target.vx, self.linear_ramp_mps2),
+            toward(current.vy, target.vy, self.linear_ramp_mps2),
+            toward(current.yaw_rate, target.yaw_rate, self.yaw_ramp_radps2),
+        )
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Attributes:
+    duration_s: simulated time [s].
+    command: target velocity command (clamped to ``limits`` and ramped).
+    pushes: external pushes on the base.
+    seed: seeds the initial joint-angle perturbation (std ``initial_joint_noise_rad``).
+    """
+
+    duration_s: float = 10.0
+    command: VelocityCommand = field(default_factory=VelocityCommand)
+    pushes: tuple[Push, ...] = ()
+    seed: int = 0
+    initial_joint_noise_rad: float = 0.005
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
+    limits: CommandLimits = field(default_factory=CommandLimits)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
+            raise ConfigError(f"duration_s={self.duration_s} must be in (0, 3600] s")
+        if abs(self.planner.control_period_s - self.emulator.control_period_s) > 1e-12:
+            raise ConfigError(
+                f"planner.control_period_s={self.planner.control_period_s} differs from "
+                f"emulator.control_period_s={self.emulator.control_period_s}"
+            )
+        if not (math.isfinite(self.initial_joint_noise_rad) and 0.0 <= self.initial_joint_noise_rad <= 0.1):
+            raise ConfigError(f"initial_joint_noise_rad={self.initial_joint_noise_rad} must be in [0, 0.1]")
+
+
+@dataclass(frozen=True)
+class Percentiles:
+    median: float
+    p99: float
+
+    @classmethod
+    def of(cls, values: list[float]) -> Percentiles:
+        if not values:
+            return cls(math.nan, math.nan)
+        arr = np.asarray(values)
+        return cls(float(np.median(arr)), float(np.percentile(arr, 99)))
+
+
+@dataclass(frozen=True)
+class SimulationReport:
+    """The JSON report of a run (see the README for each field)."""
+
+    fell: bool
+    sim_time_s: float
+    mean_vx: float
+    mean_vy: float
+    mean_yaw_rate: float
+    min_base_height_m: float
+    max_abs_torque_nm: float
+    max_friction_ratio: float
+    max_stance_slip_m: float
+    control_cycle_ms: Percentiles
+    mpc_solve_us: Percentiles
+    qp_failures: int
+    lqr_failures: int
+    cycles: int
+    gait: str
+    controller: str
+    command: dict[str, float]
+    friction: float
+    seed: int
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+@dataclass
+class CycleRecord:
+    """What one cycle produced, for callers that log or inspect (e.g. the ROS nodes, plots)."""
+
+    time_s: float
+    state: RobotState
+    command: VelocityCommand
+    reference: LocomotionReference
+    output: ControllerOutput
+    cycle_time_s: float
+
+
+class SlipMeter:
+    """Physical slip of stance feet, measured in MuJoCo.
+
+    For each foot in scheduled stance and in contact, integrates the tangential velocity of the
+    shank's material point at the bottom of the foot sphere (rolling does not count as slip);
+    the travel is reset at each lift-off. ``max_slip_m`` is the largest travel seen.
+    """
+
+    def __init__(self, emulator: MujocoEmulator) -> None:
+        self.emulator = emulator
+        self._travel = np.zeros((4, 2))
+        self._jacp = np.zeros((3, emulator.model.nv))
+        self.max_slip_m = 0.0
+
+    def update(self, stance: NDArray[np.bool_], dt: float) -> None:
+        m, d = self.emulator.model, self.emulator.data
+        contacts = self.emulator.foot_contacts()
+        for leg, geom in enumerate(self.emulator.foot_geom_ids):
+            if not (stance[leg] and contacts.in_contact[leg]):
+                self._travel[leg] = 0.0
+                continue
+            point = d.geom_xpos[geom] - np.array([0.0, 0.0, FOOT_SPHERE_RADIUS_M])
+            mujoco.mj_jac(m, d, self._jacp, None, point, int(m.geom_bodyid[geom]))
+            velocity = self._jacp @ d.qvel
+            self._travel[leg] += velocity[:2] * dt
+            self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(self._travel[leg])))
+
+
+class LocomotionLoop:
+    """Emulator + planner + controller, stepped one control cycle at a time."""
+
+    def __init__(self, config: SimulationConfig, robot: RobotModel | None = None) -> None:
+        limit_blas_threads()
+        self.config = config
+        self.robot = robot if robot is not None else RobotModel()
+        self.emulator = MujocoEmulator(config.emulator, self.robot)
+        self.planner = LocomotionPlanner(config.planner, self.robot)
+        self.controller = WholeBodyController(config.controller, self.robot)
+        self.dt = config.emulator.control_period_s
+        self.target_command = config.limits.clamp(config.command)
+        self.command = VelocityCommand()
+        initial = self.robot.standing_state()
+        rng = np.random.default_rng(config.seed)
+        initial.joint_position = initial.joint_position + rng.normal(0.0, config.initial_joint_noise_rad, NUM_JOINTS)
+        self.state = self.emulator.reset(initial)
+        for push in config.pushes:
+            self.emulator.schedule_push(push.start_s, np.array(push.force_world_n), push.duration_s)
+        self.slip = SlipMeter(self.emulator)
+
+    def set_command(self, command: VelocityCommand) -> None:
+        self.target_command = self.config.limits.clamp(command)
+
+    def control(self, time_s: float, state: RobotState) -> tuple[LocomotionReference, ControllerOutput]:
+        """Planner + controller for one cycle (the work of the ROS planner and controller nodes)."""
+        q, v = self.robot.to_pinocchio(state)
+        phase = self.planner.gait.phase(time_s)
+        terms = self.controller.dynamics.compute(q, v, phase.stance)
+        reference = self.planner.update(time_s, q, v, terms.foot_positions, self.command)
+        output = self.controller.step(q, v, reference, terms)
+        return reference, output
+
+    def step(self) -> CycleRecord:
+        time_s = self.emulator.time_s
+        self.command = self.config.limits.ramp(self.command, self.target_command, self.dt)
+        start = time.perf_counter()
+        reference, output = self.control(time_s, self.state)
+        cycle = time.perf_counter() - start
+        record = CycleRecord(time_s, self.state, self.command, reference, output, cycle)
+        self.state = self.emulator.step(output.joint_torque)
+        self.slip.update(reference.phase.stance, self.dt)
+        return record
+
+
+def has_fallen(state: RobotState) -> bool:
+    rpy = pin.rpy.matrixToRpy(state.base_rotation)
+    return bool(
+        state.base_position_world[2] < FALL_HEIGHT_M or abs(rpy[0]) > FALL_TILT_RAD or abs(rpy[1]) > FALL_TILT_RAD
+    )
+
+
+def run_simulation(
+    config: SimulationConfig,
+    robot: RobotModel | None = None,
+    on_cycle: Callable[[CycleRecord], None] | None = None,
+    progress: bool = False,
+) -> SimulationReport:
+    """Run the closed loop for ``config.duration_s`` (or until the robot falls) and report."""
+    loop = LocomotionLoop(config, robot)
+    cycles = int(round(config.duration_s / loop.dt))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cycles, unit="cycle", desc=f"{config.planner.gait.gait.value} sim", leave=False)
+    half = cycles // 2
+    velocities: list[FloatArray] = []
+    heights: list[float] = []
+    cycle_times: list[float] = []
+    mpc_times: list[float] = []
+    max_torque = 0.0
+    max_ratio = 0.0
+    qp_failures = 0
+    fell = False
+    n = 0
+    try:
+        for n in range(1, cycles + 1):
+            record = loop.step()
+            out = record.output
+            cycle_times.append(record.cycle_time_s * 1e3)
+            if record.reference.mpc is not None:
+                mpc_times.append(record.reference.mpc.solve_time_us)
+            max_torque = max(max_torque, float(np.max(np.abs(out.joint_torque))))
+            max_ratio = max(max_ratio, out.qp.max_friction_ratio)
+            qp_failures += int(not out.qp.ok)
+            state = loop.state
+            heights.append(float(state.base_position_world[2]))
+            if n > half:
+                rotation = state.base_rotation
+                yaw = math.atan2(rotation[1, 0], rotation[0, 0])
+                c, s = math.cos(yaw), math.sin(yaw)
+                vw = state.base_linear_velocity_world
+                yaw_rate = float((rotation @ state.base_angular_velocity_body)[2])
+                velocities.append(np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate]))
+            if on_cycle is not None:
+                on_cycle(record)
+            if bar is not None:
+                bar.update(1)
+            if has_fallen(state):
+                fell = True
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    mean = np.mean(velocities, axis=0) if velocities else np.full(3, math.nan)
+    cmd = loop.target_command
+    return SimulationReport(
+        fell=fell,
+        sim_time_s=n * loop.dt,
+        mean_vx=float(mean[0]),
+        mean_vy=float(mean[1]),
+        mean_yaw_rate=float(mean[2]),
+        min_base_height_m=min(heights) if heights else math.nan,
+        max_abs_torque_nm=max_torque,
+        max_friction_ratio=max_ratio,
+        max_stance_slip_m=loop.slip.max_slip_m,
+        control_cycle_ms=Percentiles.of(cycle_times),
+        mpc_solve_us=Percentiles.of(mpc_times),
+        qp_failures=qp_failures,
+        lqr_failures=loop.controller.lqr_failures,
+        cycles=n,
+        gait=config.planner.gait.gait.value,
+        controller=config.controller.kind.value,
+        command={"vx": cmd.vx, "vy": cmd.vy, "yaw_rate": cmd.yaw_rate},
+        friction=config.emulator.ground_friction,
+        seed=config.seed,
+    )

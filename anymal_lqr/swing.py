@@ -1,0 +1,105 @@
+"""Cubic-spline swing-foot trajectories (Sec. II.B) that keep following the updated foothold.
+
+Horizontal: every control cycle a cubic Hermite segment is rebuilt from the current desired foot
+position and velocity to the latest foothold (zero velocity at touchdown), over the remaining
+swing time, so the foothold may move during swing (the MPC is re-solved at 400 Hz) without a jump
+in the reference. In the last ``freeze_before_touchdown_s`` the target is frozen, because a Hermite
+segment over a vanishing interval would demand unbounded accelerations.
+
+Vertical: two cubic pieces, lift-off height -> apex (lift-off height + ``apex_height_m``) at mid
+swing -> foothold height, zero vertical velocity at the apex and at both ends.
+
+``sample`` returns the reference one control period ahead, as the paper feeds the controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anymal_lqr.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SwingConfig:
+    """Attributes:
+    apex_height_m: swing apex above the lift-off height [m].
+    freeze_before_touchdown_s: the foothold stops updating this long before touchdown [s].
+    """
+
+    apex_height_m: float = 0.08
+    freeze_before_touchdown_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.apex_height_m) and 0.0 < self.apex_height_m <= 0.3):
+            raise ConfigError(f"apex_height_m={self.apex_height_m} must be in (0, 0.3] m")
+        if not (math.isfinite(self.freeze_before_touchdown_s) and self.freeze_before_touchdown_s >= 0.0):
+            raise ConfigError(f"freeze_before_touchdown_s={self.freeze_before_touchdown_s} must be >= 0")
+
+
+@dataclass(frozen=True)
+class FootReference:
+    """Desired foot position [m], velocity [m/s] and acceleration [m/s^2] in the world frame."""
+
+    position: FloatArray
+    velocity: FloatArray
+    acceleration: FloatArray
+
+
+def hermite(p0: float, v0: float, p1: float, v1: float, duration: float, t: float) -> tuple[float, float, float]:
+    """Cubic Hermite segment on [0, duration] evaluated at t: (position, velocity, acceleration)."""
+    t = min(max(t, 0.0), duration)
+    d = duration
+    a2 = (3.0 * (p1 - p0) - (2.0 * v0 + v1) * d) / d**2
+    a3 = (2.0 * (p0 - p1) + (v0 + v1) * d) / d**3
+    return (
+        p0 + v0 * t + a2 * t**2 + a3 * t**3,
+        v0 + 2.0 * a2 * t + 3.0 * a3 * t**2,
+        2.0 * a2 + 6.0 * a3 * t,
+    )
+
+
+class SwingTrajectory:
+    """The swing reference of one foot, from lift-off to touchdown."""
+
+    def __init__(self, config: SwingConfig, liftoff_position: FloatArray, swing_duration_s: float) -> None:
+        self.config = config
+        self.duration = swing_duration_s
+        self.liftoff = np.asarray(liftoff_position, dtype=np.float64).copy()
+        self._xy = self.liftoff[:2].copy()
+        self._vxy = np.zeros(2)
+        self._t = 0.0
+        self.target = self.liftoff.copy()
+
+    def sample(self, elapsed_s: float, foothold_world: FloatArray, dt_s: float) -> FootReference:
+        """Advance the reference to ``elapsed_s + dt_s`` towards ``foothold_world`` (x, y, z)."""
+        cfg = self.config
+        remaining = self.duration - self._t
+        if remaining > cfg.freeze_before_touchdown_s:
+            self.target = np.asarray(foothold_world, dtype=np.float64).copy()
+        t_next = min(elapsed_s + dt_s, self.duration)
+        step = t_next - self._t
+        pos = np.empty(3)
+        vel = np.empty(3)
+        acc = np.empty(3)
+        for k in range(2):
+            if remaining > 1e-9:
+                pos[k], vel[k], acc[k] = hermite(self._xy[k], self._vxy[k], self.target[k], 0.0, remaining, step)
+            else:
+                pos[k], vel[k], acc[k] = self.target[k], 0.0, 0.0
+        half = 0.5 * self.duration
+        apex = self.liftoff[2] + cfg.apex_height_m
+        if t_next <= half:
+            pos[2], vel[2], acc[2] = hermite(self.liftoff[2], 0.0, apex, 0.0, half, t_next)
+        else:
+            pos[2], vel[2], acc[2] = hermite(apex, 0.0, self.target[2], 0.0, half, t_next - half)
+        if step > 0.0:
+            self._xy = pos[:2].copy()
+            self._vxy = vel[:2].copy()
+            self._t = t_next
+        return FootReference(pos, vel, acc)
