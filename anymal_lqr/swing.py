@@ -7,7 +7,8 @@ in the reference. In the last ``freeze_before_touchdown_s`` the target is frozen
 segment over a vanishing interval would demand unbounded accelerations.
 
 Vertical: two cubic pieces, lift-off height -> apex (lift-off height + ``apex_height_m``) at mid
-swing -> foothold height, zero vertical velocity at the apex and at both ends.
+swing -> foothold height less ``touchdown_depth_m``, zero vertical velocity at the apex and at both
+ends.
 
 ``sample`` returns the reference one control period ahead, as the paper feeds the controller.
 """
@@ -30,16 +31,22 @@ class SwingConfig:
     """Attributes:
     apex_height_m: swing apex above the lift-off height [m].
     freeze_before_touchdown_s: the foothold stops updating this long before touchdown [s].
+    touchdown_depth_m: the spline ends this far below the foothold height, so the foot meets the
+        ground slightly before the scheduled touchdown instead of being switched to stance (and
+        pushed on as if it were on the ground) while still in the air [m].
     """
 
     apex_height_m: float = 0.08
     freeze_before_touchdown_s: float = 0.05
+    touchdown_depth_m: float = 0.02
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.apex_height_m) and 0.0 < self.apex_height_m <= 0.3):
             raise ConfigError(f"apex_height_m={self.apex_height_m} must be in (0, 0.3] m")
         if not (math.isfinite(self.freeze_before_touchdown_s) and self.freeze_before_touchdown_s >= 0.0):
             raise ConfigError(f"freeze_before_touchdown_s={self.freeze_before_touchdown_s} must be >= 0")
+        if not (math.isfinite(self.touchdown_depth_m) and 0.0 <= self.touchdown_depth_m <= 0.1):
+            raise ConfigError(f"touchdown_depth_m={self.touchdown_depth_m} must be in [0, 0.1] m")
 
 
 @dataclass(frozen=True)
@@ -97,7 +104,8 @@ class SwingTrajectory:
         if t_next <= half:
             pos[2], vel[2], acc[2] = hermite(self.liftoff[2], 0.0, apex, 0.0, half, t_next)
         else:
-            pos[2], vel[2], acc[2] = hermite(apex, 0.0, self.target[2], 0.0, half, t_next - half)
+            end_z = self.target[2] - cfg.touchdown_depth_m
+            pos[2], vel[2], acc[2] = hermite(apex, 0.0, end_z, 0.0, half, t_next - half)
         if step > 0.0:
             self._xy = pos[:2].copy()
             self._vxy = vel[:2].copy()
