@@ -1,7 +1,9 @@
 """Gait scheduler: which legs swing, the support phase s and the remaining swing time t0 (Sec. II).
 
 A gait alternates two support phases of equal length T_s (instant switching, as the MPC of
-Sec. II.A assumes). ``support_sign`` is the paper's s of Eq. (9): +1 while the *left* leg of the
+Sec. II.A assumes). Pacing starts with ``transition_steps`` trot steps during which the planner
+narrows the stance to the pacing width: the paper needs a transition motion to start pacing
+(Sec. IV.E, Fig. 10). ``support_sign`` is the paper's s of Eq. (9): +1 while the *left* leg of the
 pair that contains LF is in stance (LF+RH for trot, LF+LH for pace), -1 in the other phase.
 """
 
@@ -48,11 +50,13 @@ class GaitConfig:
         swing_duration_s: T_s, the length of one support phase [s] (paper: 0.3 trot, 0.22 pace,
             i.e. a 0.44 s pacing period).
         start_delay_s: time spent standing before the first lift-off [s].
+        transition_steps: trot steps before pacing starts (ignored for trot and stand).
     """
 
     gait: GaitName = GaitName.TROT
     swing_duration_s: float = 0.3
     start_delay_s: float = 0.5
+    transition_steps: int = 8
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gait", GaitName.parse(self.gait))
@@ -60,6 +64,10 @@ class GaitConfig:
             raise ConfigError(f"swing_duration_s={self.swing_duration_s} must be in [0.05, 2.0] s")
         if not (math.isfinite(self.start_delay_s) and self.start_delay_s >= 0.0):
             raise ConfigError(f"start_delay_s={self.start_delay_s} must be finite and >= 0")
+        if isinstance(self.transition_steps, bool) or not isinstance(self.transition_steps, int):
+            raise ConfigError(f"transition_steps={self.transition_steps!r} must be an int")
+        if not 0 <= self.transition_steps <= 100:
+            raise ConfigError(f"transition_steps={self.transition_steps} must be in [0, 100]")
 
     @property
     def period_s(self) -> float:
@@ -77,6 +85,8 @@ class GaitPhase:
         remaining_swing_s: t0 of Eq. (6), time until the next touchdown [s].
         swing_elapsed_s: time since the last lift-off [s].
         step_index: number of completed support phases since walking started (-1 before).
+        transition_fraction: during the trot steps that lead into pacing, how far the transition
+            has progressed, in (0, 1]; None otherwise.
     """
 
     stance: NDArray[np.bool_]
@@ -85,6 +95,7 @@ class GaitPhase:
     remaining_swing_s: float
     swing_elapsed_s: float
     step_index: int
+    transition_fraction: float | None = None
 
     @property
     def stance_legs(self) -> tuple[Leg, ...]:
@@ -107,8 +118,13 @@ class GaitScheduler:
         step_index = int(math.floor(walking_time / ts + 1e-9))
         elapsed = max(0.0, walking_time - step_index * ts)
         phase = step_index % 2
-        swing = SWING_PAIRS[cfg.gait][phase]
+        transition = None
+        gait = cfg.gait
+        if gait is GaitName.PACE and step_index < cfg.transition_steps:
+            gait = GaitName.TROT
+            transition = (step_index + 1) / cfg.transition_steps
+        swing = SWING_PAIRS[gait][phase]
         stance = np.ones(4, dtype=bool)
         for leg in swing:
             stance[int(leg)] = False
-        return GaitPhase(stance, swing, 1 if phase == 0 else -1, ts - elapsed, elapsed, step_index)
+        return GaitPhase(stance, swing, 1 if phase == 0 else -1, ts - elapsed, elapsed, step_index, transition)

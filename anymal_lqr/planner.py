@@ -15,7 +15,7 @@ Every control cycle the planner
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -32,6 +32,10 @@ from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
 FloatArray = NDArray[np.float64]
 
 
+TROT_FOOTHOLD_ANGLE_RAD = 0.56
+"""theta_0 of the paper's trot (Sec. IV.A)."""
+
+
 @dataclass(frozen=True)
 class FootholdConfig:
     """Eq. (10) foot-pair geometry.
@@ -42,7 +46,7 @@ class FootholdConfig:
     """
 
     radius_m: float = 0.41
-    angle_rad: float = 0.56
+    angle_rad: float = TROT_FOOTHOLD_ANGLE_RAD
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.radius_m) and 0.1 <= self.radius_m <= 0.8):
@@ -148,6 +152,10 @@ class LocomotionPlanner:
         self.robot = robot
         self.gait = GaitScheduler(config.gait)
         self.mpc = FootstepMpc(config.mpc)
+        # Trot steps leading into pacing use the same MPC without the pacing offset r_y.
+        self._transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0))
+        self._transition_start_angle = TROT_FOOTHOLD_ANGLE_RAD
+        self._transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
         self.omega = lipm_omega(config.mpc.com_height_m, config.mpc.gravity_mps2)
         self._data = robot.create_data()
         self._swing: dict[Leg, SwingTrajectory] = {}
@@ -195,7 +203,13 @@ class LocomotionPlanner:
         swing_refs: dict[Leg, FootReference] = {}
         if phase.swing_legs:
             desired_vel_heading = np.array([command.vx, command.vy])
-            mpc_solution = self.mpc.solve(
+            fraction = phase.transition_fraction
+            mpc = self.mpc if fraction is None else self._transition_mpc
+            angle = cfg.footholds.angle_rad
+            if fraction is not None:
+                # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
+                angle = (1 - fraction) * self._transition_start_angle + fraction * self._transition_end_angle
+            mpc_solution = mpc.solve(
                 np.zeros(2),
                 heading.T @ vcom[:2],
                 heading.T @ (zmp_now - com[:2]),
@@ -206,7 +220,7 @@ class LocomotionPlanner:
             zmp_plan = com[:2] + mpc_solution.zmp_plan_xy @ heading.T
             p1_heading = mpc_solution.next_zmp_xy
             delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * cfg.gait.swing_duration_s)
-            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, cfg.footholds.angle_rad, delta_theta)
+            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
             for leg in phase.swing_legs:
                 target = np.empty(3)
                 target[:2] = com[:2] + heading @ (p1_heading + offsets[leg])
