@@ -60,13 +60,28 @@ class Push:
 
 @dataclass(frozen=True)
 class CommandLimits:
-    """Documented command limits: commands are clamped to these and ramped at the given rates."""
+    """Documented command limits.
+
+    A run's configured command beyond them is an error; commands changed while running
+    (``LocomotionLoop.set_command``, e.g. from teleop) are clamped to them. Either way the command
+    the planner sees is ramped at ``linear_ramp_mps2`` / ``yaw_ramp_radps2``.
+    """
 
     max_vx_mps: float = 1.2
     max_vy_mps: float = 0.5
     max_yaw_rate_radps: float = 1.0
     linear_ramp_mps2: float = 0.5
     yaw_ramp_radps2: float = 1.0
+
+    def check(self, command: VelocityCommand) -> None:
+        """Raise ``ConfigError`` naming the field if ``command`` is beyond the limits."""
+        for name, value, limit in (
+            ("vx", command.vx, self.max_vx_mps),
+            ("vy", command.vy, self.max_vy_mps),
+            ("yaw_rate", command.yaw_rate, self.max_yaw_rate_radps),
+        ):
+            if abs(value) > limit:
+                raise ConfigError(f"command.{name}={value} is outside the limit +-{limit}")
 
     def clamp(self, command: VelocityCommand) -> VelocityCommand:
         return VelocityCommand(
@@ -115,6 +130,9 @@ class SimulationConfig:
             )
         if not (math.isfinite(self.initial_joint_noise_rad) and 0.0 <= self.initial_joint_noise_rad <= 0.1):
             raise ConfigError(f"initial_joint_noise_rad={self.initial_joint_noise_rad} must be in [0, 0.1]")
+        self.limits.check(self.command)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed={self.seed!r} must be a non-negative int")
 
 
 @dataclass(frozen=True)

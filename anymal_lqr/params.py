@@ -1,0 +1,211 @@
+"""ROS 2 parameter files (``node: ros__parameters: ...``) read without ROS, turned into config objects.
+
+The same YAML is passed to the nodes with ``--ros-args --params-file``. Nested keys are flattened
+with dots, as ROS 2 does (``trot: {swing_duration_s: 0.3}`` is the parameter
+``trot.swing_duration_s``). Parameters under ``/**`` apply to every node. Unknown names are an
+error, so a typo cannot silently fall back to a default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from anymal_lqr.constraint_qp import ConstraintQpConfig
+from anymal_lqr.controller import ControllerConfig
+from anymal_lqr.emulator import EmulatorConfig
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.footstep_mpc import FootstepMpcConfig
+from anymal_lqr.gait import GaitConfig, GaitName
+from anymal_lqr.planner import FootholdConfig, PlannerConfig
+from anymal_lqr.swing import SwingConfig
+
+DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
+NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator")
+WILDCARD = "/**"
+
+ParameterDict = dict[str, Any]
+
+
+def _flatten(prefix: str, value: Any, out: ParameterDict) -> None:
+    if isinstance(value, dict):
+        for key, sub in value.items():
+            _flatten(f"{prefix}.{key}" if prefix else str(key), sub, out)
+    else:
+        out[prefix] = value
+
+
+@dataclass(frozen=True)
+class ParameterFile:
+    """Flattened parameters of each node (``/**`` entries merged into every node)."""
+
+    path: str
+    nodes: dict[str, ParameterDict]
+
+    def node(self, name: str) -> ParameterDict:
+        return dict(self.nodes.get(name, {}))
+
+
+def load_parameter_file(path: str | Path | None = None) -> ParameterFile:
+    """Read a ROS 2 parameter file; ``None`` reads ``params/anymal_lqr.yaml``."""
+    path = Path(path) if path is not None else DEFAULT_PARAMS_PATH
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"parameter file {path} does not exist") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"parameter file {path} is not valid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"parameter file {path} must map node names to 'ros__parameters'")
+    flat: dict[str, ParameterDict] = {}
+    for node, body in raw.items():
+        if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
+            raise ConfigError(f"{path}: entry {node!r} must contain exactly 'ros__parameters'")
+        out: ParameterDict = {}
+        _flatten("", body["ros__parameters"] or {}, out)
+        flat[str(node).lstrip("/") if node != WILDCARD else WILDCARD] = out
+    unknown = set(flat) - set(NODE_NAMES) - {WILDCARD}
+    if unknown:
+        raise ConfigError(f"{path}: unknown node(s) {sorted(unknown)}; expected {list(NODE_NAMES)} or '/**'")
+    shared = flat.get(WILDCARD, {})
+    nodes = {name: {**shared, **flat.get(name, {})} for name in NODE_NAMES}
+    return ParameterFile(str(path), nodes)
+
+
+class _Reader:
+    """Takes parameters by name and reports the ones nobody asked for."""
+
+    def __init__(self, node: str, params: ParameterDict, gait: GaitName) -> None:
+        self.node = node
+        self.params = params
+        self.gait = gait
+        self.used: set[str] = set()
+
+    def get(self, name: str, default: Any) -> Any:
+        """The gait-specific ``<gait>.<name>`` if present, else ``<name>``, else ``default``."""
+        for key in (f"{self.gait.value}.{name}", name):
+            if key in self.params:
+                self.used.add(key)
+                value = self.params[key]
+                if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+                    value = float(value)
+                if default is not None and not isinstance(value, type(default)):
+                    raise ConfigError(
+                        f"parameter {self.node}.{key}={value!r} has type {type(value).__name__}, "
+                        f"expected {type(default).__name__}"
+                    )
+                return value
+        return default
+
+    def check_unused(self) -> None:
+        """Raise if a parameter of this node (or of its gait) was never read: it is a typo."""
+        other_gaits = tuple(f"{g.value}." for g in GaitName if g is not self.gait)
+        unused = {k for k in self.params if k not in self.used and not k.startswith(other_gaits)}
+        if unused:
+            raise ConfigError(f"unknown parameter(s) for node {self.node}: {sorted(unused)}")
+
+
+@dataclass(frozen=True)
+class LocomotionParameters:
+    """The configs every part of the stack is built from."""
+
+    planner: PlannerConfig
+    controller: ControllerConfig
+    emulator: EmulatorConfig
+
+
+def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = None) -> LocomotionParameters:
+    """Build the configs for ``gait`` (default: the file's ``gait``) from a parameter file."""
+    shared_params = params.node("footstep_mpc")
+    gait_name = GaitName.parse(gait if gait is not None else shared_params.get("gait", "trot"))
+    readers = {n: _Reader(n, params.node(n), gait_name) for n in NODE_NAMES}
+    mpc_r, traj_r, ctrl_r, emu_r = (readers[n] for n in NODE_NAMES)
+    defaults_mpc = FootstepMpcConfig()
+    defaults_gait = GaitConfig()
+    shared_keys = {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps"}
+    for r in readers.values():
+        r.get("gait", "trot")
+    period = mpc_r.get("control_period_s", 0.0025)
+    swing_duration = mpc_r.get("swing_duration_s", defaults_gait.swing_duration_s)
+    gait_cfg = GaitConfig(
+        gait=gait_name,
+        swing_duration_s=swing_duration,
+        start_delay_s=mpc_r.get("start_delay_s", defaults_gait.start_delay_s),
+        transition_steps=mpc_r.get("transition_steps", defaults_gait.transition_steps),
+    )
+    mpc_cfg = FootstepMpcConfig(
+        swing_duration_s=swing_duration,
+        com_height_m=mpc_r.get("com_height_m", defaults_mpc.com_height_m),
+        gravity_mps2=mpc_r.get("gravity_mps2", defaults_mpc.gravity_mps2),
+        horizon_steps=mpc_r.get("horizon_steps", defaults_mpc.horizon_steps),
+        velocity_weight=mpc_r.get("velocity_weight", defaults_mpc.velocity_weight),
+        step_weight=mpc_r.get("step_weight", defaults_mpc.step_weight),
+        kinematic_bound_m=mpc_r.get("kinematic_bound_m", defaults_mpc.kinematic_bound_m),
+        pacing_offset_m=mpc_r.get("pacing_offset_m", defaults_mpc.pacing_offset_m),
+    )
+    footholds = FootholdConfig(
+        radius_m=mpc_r.get("foothold_radius_m", FootholdConfig().radius_m),
+        angle_rad=mpc_r.get("foothold_angle_rad", FootholdConfig().angle_rad),
+    )
+    sw = SwingConfig()
+    swing = SwingConfig(
+        apex_height_m=traj_r.get("apex_height_m", sw.apex_height_m),
+        freeze_before_touchdown_s=traj_r.get("freeze_before_touchdown_s", sw.freeze_before_touchdown_s),
+        touchdown_depth_m=traj_r.get("touchdown_depth_m", sw.touchdown_depth_m),
+    )
+    pl = PlannerConfig()
+    planner = PlannerConfig(
+        gait=gait_cfg,
+        mpc=mpc_cfg,
+        footholds=footholds,
+        swing=swing,
+        base_height_m=traj_r.get("base_height_m", pl.base_height_m),
+        control_period_s=period,
+        max_yaw_error_rad=traj_r.get("max_yaw_error_rad", pl.max_yaw_error_rad),
+    )
+    c = ControllerConfig()
+    qp = ConstraintQpConfig(
+        friction_coefficient=ctrl_r.get("friction_coefficient", c.qp.friction_coefficient),
+        min_normal_force_n=ctrl_r.get("min_normal_force_n", c.qp.min_normal_force_n),
+        torque_limit_nm=ctrl_r.get("torque_limit_nm", c.qp.torque_limit_nm),
+    )
+    controller = ControllerConfig(
+        kind=ctrl_r.get("base_controller", c.kind.value),
+        **{name: ctrl_r.get(name, getattr(c, name)) for name in _CONTROLLER_FLOATS},
+        qp=qp,
+    )
+    e = EmulatorConfig()
+    emulator = EmulatorConfig(
+        control_period_s=period,
+        substeps=emu_r.get("substeps", e.substeps),
+        ground_friction=emu_r.get("ground_friction", e.ground_friction),
+        torque_limit_nm=emu_r.get("torque_limit_nm", e.torque_limit_nm),
+    )
+    for r in (traj_r, ctrl_r, emu_r):
+        for key in shared_keys:
+            r.get(key, None)
+    for r in readers.values():
+        r.check_unused()
+    return LocomotionParameters(planner, controller, emulator)
+
+
+_CONTROLLER_FLOATS = (
+    "q_pose", "q_velocity", "r_stance", "r_swing_factor", "fd_step", "swing_kp", "swing_kd",
+    "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular",
+)
+
+
+def with_friction(params: LocomotionParameters, mu: float) -> LocomotionParameters:
+    """Same parameters with the ground friction and the controller's friction cones set to ``mu``."""
+    if not (isinstance(mu, int | float) and math.isfinite(mu) and mu > 0.0):
+        raise ConfigError(f"friction={mu!r} must be finite and > 0")
+    qp = replace(params.controller.qp, friction_coefficient=mu)
+    return LocomotionParameters(
+        params.planner,
+        replace(params.controller, qp=qp),
+        replace(params.emulator, ground_friction=mu),
+    )

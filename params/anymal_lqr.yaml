@@ -1,0 +1,62 @@
+# ANYmal B locomotion parameters, as a ROS 2 parameter file (node_name: ros__parameters: ...).
+# The ROS nodes load it with --ros-args --params-file; `anymal-lqr run` reads the same file without ROS.
+# Values are the paper's (Xin et al., RA-L 2021, Sec. IV) unless marked "ours".
+
+/**:
+  ros__parameters:
+    control_period_s: 0.0025        # 400 Hz for every module (Fig. 2)
+    gait: trot                      # trot | pace | stand
+    start_delay_s: 0.5              # ours: stand before the first lift-off [s]
+    trot:
+      swing_duration_s: 0.3         # T_s
+    pace:
+      swing_duration_s: 0.22        # 0.44 s pacing period
+      transition_steps: 8           # ours: trot steps that narrow the stance before pacing (Fig. 10)
+
+footstep_mpc:
+  ros__parameters:
+    com_height_m: 0.42              # z_CoM
+    gravity_mps2: 9.8               # |g|
+    horizon_steps: 3                # N
+    velocity_weight: 1000.0         # Q_i
+    step_weight: 1.0                # R_i
+    kinematic_bound_m: 0.3          # ours: d of Eq. (7) [m]
+    foothold_radius_m: 0.41         # r of Eq. (10)
+    trot:
+      pacing_offset_m: 0.0          # r_y = 0 for trot
+      foothold_angle_rad: 0.56      # theta_0
+    pace:
+      pacing_offset_m: 0.08         # r_y
+      foothold_angle_rad: 0.0       # theta_0 = 0 for pacing
+
+trajectory_generator:
+  ros__parameters:
+    apex_height_m: 0.08             # ours: swing apex above lift-off [m]
+    freeze_before_touchdown_s: 0.05 # ours: foothold frozen this long before touchdown [s]
+    touchdown_depth_m: 0.02         # ours: swing spline ends this far below the ground [m]
+    base_height_m: 0.44             # ours: base height above the stance feet [m]
+    max_yaw_error_rad: 0.3          # ours: bound on the integrated yaw reference [rad]
+
+controller:
+  ros__parameters:
+    base_controller: lqr            # lqr (the paper) | impedance (its baseline)
+    q_pose: 1500.0                  # Q = diag(1500 x6, 1 x6)
+    q_velocity: 1.0
+    r_stance: 0.03                  # R for base and stance legs
+    r_swing_factor: 10.0            # R for swing legs is 10x
+    fd_step: 1.0e-5                 # central-difference step of Eqs. (19)-(20)
+    swing_kp: 900.0                 # ours: swing Cartesian stiffness [1/s^2]
+    swing_kd: 60.0                  # ours: swing Cartesian damping [1/s]
+    base_kp_linear: 400.0           # ours: baseline impedance gains
+    base_kd_linear: 40.0
+    base_kp_angular: 400.0
+    base_kd_angular: 40.0
+    friction_coefficient: 0.8       # mu of the constraint QP's friction cones
+    min_normal_force_n: 5.0         # ours: unilateral-contact margin [N]
+    torque_limit_nm: 40.0           # ANYmal's actuator limit
+
+emulator:
+  ros__parameters:
+    substeps: 5                     # ours: 0.5 ms physics steps
+    ground_friction: 0.8            # ours: MuJoCo ground/foot friction
+    torque_limit_nm: 40.0
