@@ -108,8 +108,15 @@ class BaseDynamics:
         a[0:6, 6:12] = np.eye(6)
         a[6:12, :] = a21_a22
         rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
-        gain = ProjectedDynamics.input_matrix(terms)  # M_c^-1 P S
         b = np.zeros((STATE_DIM, NV))
-        b[6:9] = rotation @ gain[0:3]
-        b[9:12] = gain[3:6]
+        b[6:12] = self.input_rows(terms, rotation)
         return BaseLinearization(a, b, terms)
+
+    @staticmethod
+    def input_rows(terms: ContactTerms, rotation: FloatArray) -> FloatArray:
+        """B_2 = J_b M_c^-1 P S of Eq. (21) (6x18), linear rows rotated to the world frame."""
+        gain = ProjectedDynamics.input_matrix(terms)
+        b2 = np.empty((6, NV))
+        b2[0:3] = rotation @ gain[0:3]
+        b2[3:6] = gain[3:6]
+        return b2

@@ -37,6 +37,8 @@ PYRAMID_FACES = 8
 ROWS_PER_CONTACT = PYRAMID_FACES + 1
 MAX_CONTACTS = 4
 _INF = 1e20
+CONE_MARGIN = 1e-4
+"""The pyramid is shrunk by this fraction so solver tolerance cannot push a force past mu."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +119,7 @@ class ConstraintQp:
     def __init__(self, config: ConstraintQpConfig) -> None:
         self.config = config
         angles = 2.0 * np.pi * np.arange(PYRAMID_FACES) / PYRAMID_FACES
-        inner = config.friction_coefficient * math.cos(math.pi / PYRAMID_FACES)
+        inner = config.friction_coefficient * math.cos(math.pi / PYRAMID_FACES) * (1.0 - CONE_MARGIN)
         # Rows n_k . f_t - mu cos(pi/8) f_n <= 0: the pyramid inscribed in the cone |f_t| <= mu f_n.
         self._pyramid = np.column_stack([np.cos(angles), np.sin(angles), -inner * np.ones(PYRAMID_FACES)])
         self._qp = proxsuite.proxqp.dense.QP(NUM_JOINTS, 0, ROWS_PER_CONTACT * MAX_CONTACTS, True)
