@@ -125,7 +125,10 @@ class ConstraintQp:
         self._qp = proxsuite.proxqp.dense.QP(NUM_JOINTS, 0, ROWS_PER_CONTACT * MAX_CONTACTS, True)
         self._qp.settings.eps_abs = 1e-9
         self._qp.settings.eps_rel = 0.0
-        self._qp.settings.max_iter = 1000
+        # Feasible problems converge in < 30 iterations; an infeasible one ran 1000 x 1500 and took
+        # ~15 s before the fallback. These caps bound it to a few ms.
+        self._qp.settings.max_iter = 50
+        self._qp.settings.max_iter_in = 50
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
         self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)

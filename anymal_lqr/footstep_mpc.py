@@ -34,7 +34,10 @@ REMAINING_SWING_TOLERANCE_S = 1e-6
 """t0 may exceed [0, T_s] by this much (timing jitter); it is then clipped into the interval."""
 
 QP_EPS_ABS = 1e-9
-"""Absolute residual tolerance of the ProxQP solves."""
+"""Absolute residual tolerance of the ProxQP solves (on the cost normalised by max diag(H))."""
+QP_EPS_REL = 0.0
+"""Relative residual tolerance of the ProxQP solves."""
+QP_MAX_ITER = 1000
 
 
 @dataclass(frozen=True)
@@ -156,11 +159,16 @@ class FootstepMpc:
         self._phi = phi
         self._g_map = g_map
         self._d_mat = d_mat
-        self._hessian = q * g_map.T @ g_map + r * d_mat.T @ d_mat
-        self._q_gt = q * g_map.T
+        hessian = q * g_map.T @ g_map + r * d_mat.T @ d_mat
+        # The argmin is invariant to scaling the cost. With lambda_min(H) = 1 a dual residual r
+        # bounds the plan error by |r|, so the tolerance means metres whatever Q, R and N are.
+        scale = 1.0 / float(np.linalg.eigvalsh(hessian)[0])
+        self._hessian = scale * hessian
+        self._q_gt = scale * q * g_map.T
+        self._r_scaled = scale * r
         signs = np.array([(-1.0) ** (i + 1) for i in range(n)])
         self._ref_plus = signs * cfg.pacing_offset_m  # Eq. (9) target steps for s = +1
-        self._r_dt_ref_plus = r * d_mat.T @ self._ref_plus
+        self._r_dt_ref_plus = self._r_scaled * d_mat.T @ self._ref_plus
         self._h_inv = np.linalg.inv(self._hessian)
 
         # Per-cycle workspace.
@@ -176,7 +184,13 @@ class FootstepMpc:
             qp = proxsuite.proxqp.dense.QP(n, 0, n)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             qp.settings.eps_abs = QP_EPS_ABS
-            qp.settings.eps_rel = 0.0
+            qp.settings.eps_rel = QP_EPS_REL
+            qp.settings.max_iter = QP_MAX_ITER
+            # Without the gap test a warm start can stop with a bound slightly inactive but a
+            # large multiplier (primal and dual residuals small, complementarity violated).
+            qp.settings.check_duality_gap = True
+            qp.settings.eps_duality_gap_abs = QP_EPS_ABS
+            qp.settings.eps_duality_gap_rel = QP_EPS_REL
             qp.settings.verbose = False
             qp.init(self._hessian, np.zeros(n), None, None, d_mat, self._lower[axis], self._upper[axis])
             # proxsuite 0.8 segfaults if a WARM_START_WITH_PREVIOUS_RESULT problem is updated
@@ -236,7 +250,7 @@ class FootstepMpc:
             np.subtract(c, vel_des[axis], out=self._err)
             g = self._g[axis]
             np.matmul(self._q_gt, self._err, out=g)
-            g[0] -= cfg.step_weight * p0
+            g[0] -= self._r_scaled * p0
             if axis == 1 and cfg.pacing_offset_m > 0.0:
                 g -= sign * self._r_dt_ref_plus
             self._lower[axis][0] = p0 - cfg.kinematic_bound_m

@@ -73,7 +73,8 @@ def _pinocchio_contact_dynamics(robot, q, v, tau, stance):
             frame = model.frames[robot.foot_frame_ids[int(leg)]]
             models.append(
                 pin.RigidConstraintModel(
-                    pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement, pin.LOCAL_WORLD_ALIGNED
+                    pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement,
+                    pin.LOCAL_WORLD_ALIGNED,
                 )
             )
     datas = pin.StdVec_RigidConstraintData()
@@ -154,9 +155,10 @@ def test_forward_dynamics_equals_manual_kkt_system(robot, dynamics):
     for name, stance, q, v, tau in _cases(robot):
         pin.forwardKinematics(model, data, q, v, np.zeros(NV))
         pin.updateFramePlacements(model, data)
+        world = pin.LOCAL_WORLD_ALIGNED
         drift = np.concatenate(
             [
-                pin.getFrameClassicalAcceleration(model, data, robot.foot_frame_ids[int(leg)], pin.LOCAL_WORLD_ALIGNED).linear
+                pin.getFrameClassicalAcceleration(model, data, robot.foot_frame_ids[int(leg)], world).linear
                 for leg in Leg
                 if stance[int(leg)]
             ]
@@ -174,7 +176,9 @@ def test_forward_dynamics_ignores_base_torque(robot, dynamics):
         other = tau.copy()
         other[:6] = rng.standard_normal(6) * 1e3
         np.testing.assert_array_equal(
-            ProjectedDynamics.forward_dynamics(terms, tau), ProjectedDynamics.forward_dynamics(terms, other), name
+            ProjectedDynamics.forward_dynamics(terms, tau),
+            ProjectedDynamics.forward_dynamics(terms, other),
+            name,
         )
 
 
@@ -185,7 +189,8 @@ def test_input_matrix_is_derivative_of_forward_dynamics(robot, dynamics):
         qdd_tau, _ = _pinocchio_contact_dynamics(robot, q, v, tau, stance)
         qdd_zero, _ = _pinocchio_contact_dynamics(robot, q, v, np.zeros(NV), stance)
         gain = ProjectedDynamics.input_matrix(terms)
-        np.testing.assert_allclose(gain @ tau, qdd_tau - qdd_zero, atol=1e-9 * np.abs(qdd_tau - qdd_zero).max())
+        delta = qdd_tau - qdd_zero
+        np.testing.assert_allclose(gain @ tau, delta, atol=1e-9 * np.abs(delta).max(), err_msg=name)
 
 
 def test_inverse_dynamics_inverts_forward_dynamics(robot, dynamics):
