@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="seed of the initial joint-angle perturbation (default: 0)")
     run.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
     run.add_argument("--report", type=Path, default=None, help="also write the JSON report to this file")
+    run.add_argument("--plot", type=Path, default=None,
+                     help="write a PNG summary (velocity tracking, posture, torques, footholds, K) to this file")
     run.add_argument("--quiet", action="store_true", help="no progress bar; print only the report")
     return parser
 
@@ -72,7 +74,12 @@ def main(argv: list[str] | None = None) -> int:
         from anymal_lqr.simulation import run_simulation
 
         show_progress = not args.quiet and config.duration_s > PROGRESS_MIN_DURATION_S
-        report = run_simulation(config, progress=show_progress)
+        recorder = None
+        if args.plot is not None:
+            from anymal_lqr.plots import RunRecorder
+
+            recorder = RunRecorder()
+        report = run_simulation(config, progress=show_progress, on_cycle=recorder.add if recorder else None)
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
@@ -81,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(text + "\n")
+    if recorder is not None:
+        title = f"{config.planner.gait.gait.value}, {config.controller.kind.value}, command {report.command}"
+        print(f"anymal-lqr: wrote {recorder.save_png(args.plot, title)}", file=sys.stderr)
     return 1 if report.fell else 0
 
 

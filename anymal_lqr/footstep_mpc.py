@@ -35,9 +35,9 @@ REMAINING_SWING_TOLERANCE_S = 1e-6
 
 QP_EPS_ABS = 1e-9
 """Absolute residual tolerance of the ProxQP solves (on the cost normalised by max diag(H))."""
-QP_EPS_REL = 0.0
+QP_EPS_REL = 1e-12
 """Relative residual tolerance of the ProxQP solves."""
-QP_MAX_ITER = 1000
+QP_MAX_ITER = 500
 
 
 @dataclass(frozen=True)

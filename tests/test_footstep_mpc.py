@@ -112,16 +112,28 @@ def test_active_bounds_match_second_qp_solver(vel, vd, t0):
         m, v0 = _affine_velocity_map(pos[axis], vel[axis], zmp[axis], t0, cfg)
         targets = _step_targets(cfg, axis, sign)
         p0 = zmp[axis]
+        start = np.full(cfg.horizon_steps, p0)
+        diff = np.eye(cfg.horizon_steps) - np.eye(cfg.horizon_steps, k=-1)
+        # SLSQP stalls on costs of order 1e6; dividing by a constant leaves the argmin unchanged.
+        scale = 1.0 / _cost(start, m, v0, vd[axis], p0, targets, cfg)
+
+        def fun(p, m=m, v0=v0, vd_axis=vd[axis], p0=p0, targets=targets, scale=scale, diff=diff):
+            vel_err = m @ p + v0 - vd_axis
+            step_err = _steps(p0, p) - targets
+            value = _cost(p, m, v0, vd_axis, p0, targets, cfg)
+            grad = cfg.velocity_weight * m.T @ vel_err + cfg.step_weight * diff.T @ step_err
+            return scale * value, scale * grad
+
         result = minimize(
-            _cost,
-            x0=np.full(cfg.horizon_steps, p0),
-            args=(m, v0, vd[axis], p0, targets, cfg),
+            fun,
+            x0=start,
+            jac=True,
             method="SLSQP",
             constraints=[
-                {"type": "ineq", "fun": lambda p, p0=p0: d - _steps(p0, p)},
-                {"type": "ineq", "fun": lambda p, p0=p0: d + _steps(p0, p)},
+                {"type": "ineq", "fun": lambda p, p0=p0: d - _steps(p0, p), "jac": lambda _p, D=diff: -D},
+                {"type": "ineq", "fun": lambda p, p0=p0: d + _steps(p0, p), "jac": lambda _p, D=diff: D},
             ],
-            options={"ftol": 1e-14, "maxiter": 500},
+            options={"ftol": 1e-15, "maxiter": 500},
         )
         assert result.success, result.message
         np.testing.assert_allclose(sol.zmp_plan_xy[:, axis], result.x, atol=1e-4)
