@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.model import NV
+from anymal_lqr.model import NV, base_rotation_from_q
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
 FloatArray = NDArray[np.float64]
@@ -31,7 +31,7 @@ def wrap_angle(angle: FloatArray | float) -> FloatArray | float:
 
 def base_state_from_pinocchio(q: FloatArray, v: FloatArray) -> FloatArray:
     """X of Eq. (16) from Pinocchio's (q, v)."""
-    rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+    rotation = base_rotation_from_q(q)
     x = np.empty(STATE_DIM)
     x[0:3] = q[0:3]
     x[3:6] = pin.rpy.matrixToRpy(rotation)
@@ -107,7 +107,7 @@ class BaseDynamics:
         a = np.zeros((STATE_DIM, STATE_DIM))
         a[0:6, 6:12] = np.eye(6)
         a[6:12, :] = a21_a22
-        rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        rotation = base_rotation_from_q(q)
         b = np.zeros((STATE_DIM, NV))
         b[6:12] = self.input_rows(terms, rotation)
         return BaseLinearization(a, b, terms)

@@ -34,7 +34,7 @@ from anymal_lqr.base_linearization import STATE_DIM, BaseDynamics, base_state_fr
 from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.lqr import LqrError, solve_lqr
-from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel
+from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
 from anymal_lqr.planner import LocomotionReference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
@@ -194,7 +194,7 @@ class WholeBodyController:
         x_d = reference.base_state_desired
         error = x_d - x
         error[3:6] = wrap_angle(error[3:6])
-        rotation = _rotation(q)
+        rotation = base_rotation_from_q(q)
 
         lin_us = lqr_us = 0.0
         lqr_ok = True
@@ -238,9 +238,3 @@ class WholeBodyController:
             linearization_time_us=lin_us,
             lqr_time_us=lqr_us,
         )
-
-
-def _rotation(q: FloatArray) -> FloatArray:
-    import pinocchio as pin
-
-    return pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()

@@ -34,10 +34,12 @@ REMAINING_SWING_TOLERANCE_S = 1e-6
 """t0 may exceed [0, T_s] by this much (timing jitter); it is then clipped into the interval."""
 
 QP_EPS_ABS = 1e-9
-"""Absolute residual tolerance of the ProxQP solves (on the cost normalised by max diag(H))."""
+"""Absolute tolerance of the ProxQP residuals and duality gap. The cost is scaled so that
+lambda_min(H) = 1, hence this also bounds the plan error in metres (well-conditioned N <= 5)."""
 QP_EPS_REL = 1e-12
-"""Relative residual tolerance of the ProxQP solves."""
+"""Relative ProxQP tolerance; lets ill-conditioned long horizons terminate at round-off level."""
 QP_MAX_ITER = 500
+"""ProxQP iteration cap per axis and solve; a capped solve is reported and uses the fallback."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,9 @@ class FootstepMpc:
 
     with ``ref_i = 0`` for x and ``ref_i = s (-1)^i r_y`` for y. Hence
     ``H = Q G'G + R D'D`` (constant) and ``g = Q G'(c - xd_des) - R (p_0 e_1 + ref)`` where
-    ``D' e_1 = e_1`` and ``c = Phi x_CoM0``.
+    ``D' e_1 = e_1`` and ``c = Phi x_CoM0``. Both are divided by lambda_min(H) (same argmin).
+    Conditioning grows like exp(2 omega T_s N): cond(H) ~ 6e3 at N = 3, 1e8 at N = 6, so plans for
+    N > 5 are only determined to round-off in the cost and long horizons may hit the fallback.
 
     Args:
         config: The planner parameters.
@@ -158,7 +162,6 @@ class FootstepMpc:
         q, r = cfg.velocity_weight, cfg.step_weight
         self._phi = phi
         self._g_map = g_map
-        self._d_mat = d_mat
         hessian = q * g_map.T @ g_map + r * d_mat.T @ d_mat
         # The argmin is invariant to scaling the cost. With lambda_min(H) = 1 a dual residual r
         # bounds the plan error by |r|, so the tolerance means metres whatever Q, R and N are.
@@ -179,7 +182,7 @@ class FootstepMpc:
         self._lower = [np.full(n, -cfg.kinematic_bound_m), np.full(n, -cfg.kinematic_bound_m)]
         self._upper = [np.full(n, cfg.kinematic_bound_m), np.full(n, cfg.kinematic_bound_m)]
 
-        self._qps = []
+        self._qps: list[proxsuite.proxqp.dense.QP] = []
         for axis in range(2):
             qp = proxsuite.proxqp.dense.QP(n, 0, n)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT

@@ -107,6 +107,15 @@ class RobotState:
         x, y, z, w = self.base_quaternion_xyzw
         return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
+    def heading_velocity(self) -> FloatArray:
+        """(vx, vy) in the heading (yaw-only) frame and the yaw rate about world z: the command's frame."""
+        rotation = self.base_rotation
+        yaw = np.arctan2(rotation[1, 0], rotation[0, 0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        vw = self.base_linear_velocity_world
+        yaw_rate = (rotation @ self.base_angular_velocity_body)[2]
+        return np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate])
+
     def copy(self) -> RobotState:
         return RobotState(
             self.base_position_world.copy(),
@@ -116,6 +125,11 @@ class RobotState:
             self.joint_position.copy(),
             self.joint_velocity.copy(),
         )
+
+
+def base_rotation_from_q(q: FloatArray) -> FloatArray:
+    """Body -> world rotation of Pinocchio's free-flyer configuration q (quaternion x, y, z, w in q[3:7])."""
+    return pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
 
 
 def urdf_path() -> str:
@@ -185,7 +199,7 @@ class RobotModel:
         return q, v
 
     def from_pinocchio(self, q: FloatArray, v: FloatArray) -> RobotState:
-        rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        rotation = base_rotation_from_q(q)
         return RobotState(
             base_position_world=q[:3].copy(),
             base_quaternion_xyzw=q[3:7].copy(),

@@ -26,7 +26,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.lipm import lipm_omega, lipm_propagate
-from anymal_lqr.model import LEGS, Leg, RobotModel
+from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
 
 FloatArray = NDArray[np.float64]
@@ -176,7 +176,7 @@ class LocomotionPlanner:
         pin.centerOfMass(self.robot.model, self._data, q, v)
         com = self._data.com[0].copy()
         vcom = self._data.vcom[0].copy()
-        rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        rotation = base_rotation_from_q(q)
         rpy = pin.rpy.matrixToRpy(rotation)
         yaw = float(rpy[2])
         base_pos = q[0:3]

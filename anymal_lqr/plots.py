@@ -33,13 +33,8 @@ class RunRecorder:
 
     def add(self, record: CycleRecord) -> None:
         state = record.state
-        rotation = state.base_rotation
-        yaw = np.arctan2(rotation[1, 0], rotation[0, 0])
-        c, s = np.cos(yaw), np.sin(yaw)
-        vw = state.base_linear_velocity_world
-        yaw_rate = (rotation @ state.base_angular_velocity_body)[2]
         self.time_s.append(record.time_s)
-        self.velocity_heading.append(np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate]))
+        self.velocity_heading.append(state.heading_velocity())
         self.command.append(np.array([record.command.vx, record.command.vy, record.command.yaw_rate]))
         self.base_height_m.append(float(state.base_position_world[2]))
         self.roll_pitch_rad.append(record.output.base_state[3:5].copy())

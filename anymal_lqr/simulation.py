@@ -305,12 +305,7 @@ def run_simulation(
             state = loop.state
             heights.append(float(state.base_position_world[2]))
             if n > half:
-                rotation = state.base_rotation
-                yaw = math.atan2(rotation[1, 0], rotation[0, 0])
-                c, s = math.cos(yaw), math.sin(yaw)
-                vw = state.base_linear_velocity_world
-                yaw_rate = float((rotation @ state.base_angular_velocity_body)[2])
-                velocities.append(np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate]))
+                velocities.append(state.heading_velocity())
             if on_cycle is not None:
                 on_cycle(record)
             if bar is not None:

@@ -117,9 +117,12 @@ def test_cli_unknown_gait_is_rejected_by_argparse() -> None:
 
 
 def test_cli_run_writes_report(tmp_path: Path) -> None:
-    """A short CLI run prints the JSON report with every documented field and writes --report."""
+    """A short CLI run prints the JSON report with every documented field, writes --report and a PNG --plot."""
     report_path = tmp_path / "out" / "report.json"
-    result = _cli("run", "--quiet", "--duration", "0.6", "--vx", "0.3", "--report", str(report_path))
+    plot_path = tmp_path / "plot.png"
+    result = _cli(
+        "run", "--quiet", "--duration", "0.6", "--vx", "0.3", "--report", str(report_path), "--plot", str(plot_path)
+    )
     assert result.returncode == 0, result.stderr
     printed = json.loads(result.stdout)
     written = json.loads(report_path.read_text())
@@ -128,3 +131,4 @@ def test_cli_run_writes_report(tmp_path: Path) -> None:
     assert printed["fell"] is False
     assert set(printed["control_cycle_ms"]) == {"median", "p99"}
     assert printed["sim_time_s"] == pytest.approx(0.6)
+    assert plot_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
