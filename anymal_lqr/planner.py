@@ -144,8 +144,46 @@ def yaw_rotation(yaw: float) -> FloatArray:
     return np.array([[c, -s], [s, c]])
 
 
-class LocomotionPlanner:
-    """Gait + MPC + references, re-planned every control cycle."""
+@dataclass(frozen=True)
+class FootstepPlan:
+    """What the footstep MPC stage gives the trajectory generator for one cycle.
+
+    Attributes:
+        phase: the gait phase.
+        footholds_world: (4, 3) footholds of the swing legs (Eq. (10)); stance legs: their position.
+        zmp_plan_world: (N, 2) optimal ZMPs p1..pN in the world frame (empty while standing).
+        current_zmp_world: p0, the middle of the stance feet.
+        ground_height_m: mean height of the stance FOOT frames.
+        command: the (ramped) velocity command this plan used.
+        mpc: the MPC solution (None while standing).
+    """
+
+    phase: GaitPhase
+    footholds_world: FloatArray
+    zmp_plan_world: FloatArray
+    current_zmp_world: FloatArray
+    ground_height_m: float
+    command: VelocityCommand
+    mpc: FootstepMpcSolution | None
+
+
+@dataclass(frozen=True)
+class ComState:
+    """CoM position and velocity in the world frame, and the base yaw, from Pinocchio (q, v)."""
+
+    position: FloatArray
+    velocity: FloatArray
+    yaw: float
+
+
+def com_state(robot: RobotModel, data: pin.Data, q: FloatArray, v: FloatArray) -> ComState:
+    pin.centerOfMass(robot.model, data, q, v)
+    yaw = float(pin.rpy.matrixToRpy(base_rotation_from_q(q))[2])
+    return ComState(data.com[0].copy(), data.vcom[0].copy(), yaw)
+
+
+class FootstepPlanner:
+    """Gait phase, the foothold MPC (Eqs. (5)-(9)) and Eq. (10): the footstep_mpc stage."""
 
     def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
         self.config = config
@@ -156,36 +194,74 @@ class LocomotionPlanner:
         self._transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0))
         self._transition_start_angle = TROT_FOOTHOLD_ANGLE_RAD
         self._transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
+        self._data = robot.create_data()
+
+    def plan(
+        self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
+    ) -> FootstepPlan:
+        """Re-solve the MPC from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
+        cfg = self.config
+        phase = self.gait.phase(time_s)
+        com = com_state(self.robot, self._data, q, v)
+        heading = yaw_rotation(com.yaw)
+        stance_feet = foot_positions[phase.stance]
+        zmp_now = stance_feet[:, :2].mean(axis=0)
+        ground_z = float(stance_feet[:, 2].mean())
+        mpc_solution = None
+        zmp_plan = np.zeros((0, 2))
+        footholds = foot_positions.copy()
+        if phase.swing_legs:
+            desired_vel_heading = np.array([command.vx, command.vy])
+            fraction = phase.transition_fraction
+            mpc = self.mpc if fraction is None else self._transition_mpc
+            angle = cfg.footholds.angle_rad
+            if fraction is not None:
+                # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
+                angle = (1 - fraction) * self._transition_start_angle + fraction * self._transition_end_angle
+            mpc_solution = mpc.solve(
+                np.zeros(2),
+                heading.T @ com.velocity[:2],
+                heading.T @ (zmp_now - com.position[:2]),
+                phase.remaining_swing_s,
+                desired_vel_heading,
+                phase.support_sign,
+            )
+            zmp_plan = com.position[:2] + mpc_solution.zmp_plan_xy @ heading.T
+            p1_heading = mpc_solution.next_zmp_xy
+            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * cfg.gait.swing_duration_s)
+            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
+            for leg in phase.swing_legs:
+                footholds[leg, :2] = com.position[:2] + heading @ (p1_heading + offsets[leg])
+                footholds[leg, 2] = ground_z
+        return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution)
+
+
+class ReferenceGenerator:
+    """Swing splines and the base reference from a ``FootstepPlan``: the trajectory_generator stage."""
+
+    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+        self.config = config
+        self.robot = robot
         self.omega = lipm_omega(config.mpc.com_height_m, config.mpc.gravity_mps2)
         self._data = robot.create_data()
         self._swing: dict[Leg, SwingTrajectory] = {}
-        self._footholds = np.zeros((4, 3))
         self._yaw_desired: float | None = None
 
     def reset(self) -> None:
         self._swing.clear()
         self._yaw_desired = None
 
-    def update(
-        self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
-    ) -> LocomotionReference:
-        """Plan one cycle from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
+    def update(self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray) -> LocomotionReference:
+        """Advance the swing splines towards the plan's footholds and give the base reference X_d."""
         cfg = self.config
         dt = cfg.control_period_s
-        phase = self.gait.phase(time_s)
-        pin.centerOfMass(self.robot.model, self._data, q, v)
-        com = self._data.com[0].copy()
-        vcom = self._data.vcom[0].copy()
-        rotation = base_rotation_from_q(q)
-        rpy = pin.rpy.matrixToRpy(rotation)
-        yaw = float(rpy[2])
+        phase = plan.phase
+        command = plan.command
+        com_s = com_state(self.robot, self._data, q, v)
+        com, vcom, yaw = com_s.position, com_s.velocity, com_s.yaw
         base_pos = q[0:3]
-        base_vel_world = rotation @ v[0:3]
-        heading = yaw_rotation(yaw)
-
-        stance_feet = foot_positions[phase.stance]
-        zmp_now = stance_feet[:, :2].mean(axis=0)
-        ground_z = float(stance_feet[:, 2].mean())
+        base_vel_world = base_rotation_from_q(q) @ v[0:3]
+        zmp_now = plan.current_zmp_world
         self._forget_landed_legs(phase)
 
         if self._yaw_desired is None:
@@ -197,38 +273,12 @@ class LocomotionPlanner:
 
         x_d = np.zeros(STATE_DIM)
         acc_d = np.zeros(6)
-        mpc_solution = None
-        zmp_plan = np.zeros((0, 2))
-        footholds = foot_positions.copy()
         swing_refs: dict[Leg, FootReference] = {}
         if phase.swing_legs:
-            desired_vel_heading = np.array([command.vx, command.vy])
-            fraction = phase.transition_fraction
-            mpc = self.mpc if fraction is None else self._transition_mpc
-            angle = cfg.footholds.angle_rad
-            if fraction is not None:
-                # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
-                angle = (1 - fraction) * self._transition_start_angle + fraction * self._transition_end_angle
-            mpc_solution = mpc.solve(
-                np.zeros(2),
-                heading.T @ vcom[:2],
-                heading.T @ (zmp_now - com[:2]),
-                phase.remaining_swing_s,
-                desired_vel_heading,
-                phase.support_sign,
-            )
-            zmp_plan = com[:2] + mpc_solution.zmp_plan_xy @ heading.T
-            p1_heading = mpc_solution.next_zmp_xy
-            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * cfg.gait.swing_duration_s)
-            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
             for leg in phase.swing_legs:
-                target = np.empty(3)
-                target[:2] = com[:2] + heading @ (p1_heading + offsets[leg])
-                target[2] = ground_z
-                footholds[leg] = target
                 if leg not in self._swing:
                     self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], cfg.gait.swing_duration_s)
-                swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, target, dt)
+                swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, plan.footholds_world[leg], dt)
             # Eq. (2) with t = one control period, from the current CoM state and ZMP p0.
             com_next = np.empty(2)
             vcom_next = np.empty(2)
@@ -240,14 +290,35 @@ class LocomotionPlanner:
         else:
             # Standing: hold the CoM over the middle of the support polygon.
             x_d[0:2] = base_pos[:2] + (zmp_now - com[:2])
-        self._footholds = footholds
-        x_d[2] = ground_z + cfg.base_height_m
+        x_d[2] = plan.ground_height_m + cfg.base_height_m
         x_d[3:5] = 0.0
         x_d[5] = self._yaw_desired
         x_d[11] = command.yaw_rate
-        return LocomotionReference(phase, x_d, acc_d, swing_refs, footholds, zmp_plan, zmp_now, mpc_solution)
+        return LocomotionReference(
+            phase, x_d, acc_d, swing_refs, plan.footholds_world, plan.zmp_plan_world, zmp_now, plan.mpc
+        )
 
     def _forget_landed_legs(self, phase: GaitPhase) -> None:
         for leg in LEGS:
             if phase.stance[int(leg)]:
                 self._swing.pop(leg, None)
+
+
+class LocomotionPlanner:
+    """Both planning stages chained in-process (as the footstep_mpc and trajectory_generator nodes are)."""
+
+    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+        self.config = config
+        self.footsteps = FootstepPlanner(config, robot)
+        self.references = ReferenceGenerator(config, robot)
+        self.gait = self.footsteps.gait
+
+    def reset(self) -> None:
+        self.references.reset()
+
+    def update(
+        self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
+    ) -> LocomotionReference:
+        """Plan one cycle from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
+        plan = self.footsteps.plan(time_s, q, v, foot_positions, command)
+        return self.references.update(plan, q, v, foot_positions)
