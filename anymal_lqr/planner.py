@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from anymal_lqr.base_linearization import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
-from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
+from anymal_lqr.gait import GaitConfig, GaitPhase, GaitScheduler
 from anymal_lqr.lipm import lipm_omega, lipm_propagate
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory

@@ -14,20 +14,17 @@ from dataclasses import asdict, dataclass, field
 
 import mujoco
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from anymal_lqr.controller import ControllerConfig, ControllerOutput, WholeBodyController
 from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.metrics import LocomotionMetrics, Percentiles
 from anymal_lqr.model import FOOT_SPHERE_RADIUS_M, NUM_JOINTS, RobotModel, RobotState
 from anymal_lqr.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
 from anymal_lqr.runtime import limit_blas_threads
 
 FloatArray = NDArray[np.float64]
-
-FALL_HEIGHT_M = 0.25
-FALL_TILT_RAD = 1.0
 
 
 @dataclass(frozen=True)
@@ -133,19 +130,6 @@ class SimulationConfig:
         self.limits.check(self.command)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed={self.seed!r} must be a non-negative int")
-
-
-@dataclass(frozen=True)
-class Percentiles:
-    median: float
-    p99: float
-
-    @classmethod
-    def of(cls, values: list[float]) -> Percentiles:
-        if not values:
-            return cls(math.nan, math.nan)
-        arr = np.asarray(values)
-        return cls(float(np.median(arr)), float(np.percentile(arr, 99)))
 
 
 @dataclass(frozen=True)
@@ -261,13 +245,6 @@ class LocomotionLoop:
         return record
 
 
-def has_fallen(state: RobotState) -> bool:
-    rpy = pin.rpy.matrixToRpy(state.base_rotation)
-    return bool(
-        state.base_position_world[2] < FALL_HEIGHT_M or abs(rpy[0]) > FALL_TILT_RAD or abs(rpy[1]) > FALL_TILT_RAD
-    )
-
-
 def run_simulation(
     config: SimulationConfig,
     robot: RobotModel | None = None,
@@ -282,57 +259,48 @@ def run_simulation(
         from tqdm import tqdm
 
         bar = tqdm(total=cycles, unit="cycle", desc=f"{config.planner.gait.gait.value} sim", leave=False)
-    half = cycles // 2
-    velocities: list[FloatArray] = []
-    heights: list[float] = []
+    metrics = LocomotionMetrics(cycles)
     cycle_times: list[float] = []
     mpc_times: list[float] = []
-    max_torque = 0.0
     max_ratio = 0.0
     qp_failures = 0
-    fell = False
-    n = 0
     try:
-        for n in range(1, cycles + 1):
+        for _ in range(cycles):
             record = loop.step()
             out = record.output
             cycle_times.append(record.cycle_time_s * 1e3)
             if record.reference.mpc is not None:
                 mpc_times.append(record.reference.mpc.solve_time_us)
-            max_torque = max(max_torque, float(np.max(np.abs(out.joint_torque))))
+            metrics.add_torque(out.joint_torque)
             max_ratio = max(max_ratio, out.qp.max_friction_ratio)
             qp_failures += int(not out.qp.ok)
-            state = loop.state
-            heights.append(float(state.base_position_world[2]))
-            if n > half:
-                velocities.append(state.heading_velocity())
+            metrics.add_state(loop.state)
             if on_cycle is not None:
                 on_cycle(record)
             if bar is not None:
                 bar.update(1)
-            if has_fallen(state):
-                fell = True
+            if metrics.fell:
                 break
     finally:
         if bar is not None:
             bar.close()
-    mean = np.mean(velocities, axis=0) if velocities else np.full(3, math.nan)
+    mean = metrics.mean_heading_velocity
     cmd = loop.target_command
     return SimulationReport(
-        fell=fell,
-        sim_time_s=n * loop.dt,
+        fell=metrics.fell,
+        sim_time_s=metrics.cycles * loop.dt,
         mean_vx=float(mean[0]),
         mean_vy=float(mean[1]),
         mean_yaw_rate=float(mean[2]),
-        min_base_height_m=min(heights) if heights else math.nan,
-        max_abs_torque_nm=max_torque,
+        min_base_height_m=metrics.min_base_height_m,
+        max_abs_torque_nm=metrics.max_abs_torque_nm,
         max_friction_ratio=max_ratio,
         max_stance_slip_m=loop.slip.max_slip_m,
         control_cycle_ms=Percentiles.of(cycle_times),
         mpc_solve_us=Percentiles.of(mpc_times),
         qp_failures=qp_failures,
         lqr_failures=loop.controller.lqr_failures,
-        cycles=n,
+        cycles=metrics.cycles,
         gait=config.planner.gait.gait.value,
         controller=config.controller.kind.value,
         command={"vx": cmd.vx, "vy": cmd.vy, "yaw_rate": cmd.yaw_rate},

@@ -1,0 +1,131 @@
+"""The topic contract of the node graph, read from ``topics.yaml`` (the single source of truth).
+
+No ROS import here, so the launcher, tests and tools can read the contract without rclpy; ``qos()``
+builds an rclpy QoSProfile on demand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+SCHEMA_PATH = Path(__file__).with_name("topics.yaml")
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    reliability: str
+    durability: str
+    depth: int
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic: ``type`` is ``package/msg/Name``; ``publishers`` and ``subscribers`` are node names."""
+
+    name: str
+    type: str
+    qos_spec: QosSpec
+    rate_hz: float
+    publishers: tuple[str, ...]
+    subscribers: tuple[str, ...]
+    semantics: str
+
+    @property
+    def msg_class(self) -> Any:
+        """The Python message class (imports the ROS message package)."""
+        import importlib
+
+        package, _, name = self.type.split("/")
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+
+    def qos(self) -> Any:
+        """The rclpy QoSProfile of this topic."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.qos_spec.depth,
+            reliability=ReliabilityPolicy.RELIABLE if self.qos_spec.reliability == "reliable"
+            else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if self.qos_spec.durability == "transient_local"
+            else DurabilityPolicy.VOLATILE,
+        )
+
+
+@dataclass(frozen=True)
+class Schema:
+    topics: dict[str, Topic]
+    leg_order: tuple[str, ...]
+    joint_order: tuple[str, ...]
+    world_frame: str
+    base_frame: str
+
+    def published_by(self, node: str) -> list[Topic]:
+        return [t for t in self.topics.values() if node in t.publishers]
+
+    def subscribed_by(self, node: str) -> list[Topic]:
+        return [t for t in self.topics.values() if node in t.subscribers]
+
+    def __getitem__(self, name: str) -> Topic:
+        return self.topics[name]
+
+
+NODE_NAMES = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
+"""The nodes of the graph (``teleop`` is a user tool, not part of the launched graph)."""
+
+
+@cache
+def load(path: str | None = None) -> Schema:
+    raw = yaml.safe_load(Path(path or SCHEMA_PATH).read_text())
+    profiles = {k: QosSpec(**v) for k, v in raw["qos_profiles"].items()}
+    topics = {}
+    for t in raw["topics"]:
+        pubs = t["publisher"]
+        topics[t["name"]] = Topic(
+            name=t["name"],
+            type=t["type"],
+            qos_spec=profiles[t["qos"]],
+            rate_hz=float(t["rate_hz"]),
+            publishers=tuple(pubs) if isinstance(pubs, list) else (pubs,),
+            subscribers=tuple(t["subscribers"]),
+            semantics=" ".join(str(t["semantics"]).split()),
+        )
+    return Schema(
+        topics=topics,
+        leg_order=tuple(raw["leg_order"]),
+        joint_order=tuple(raw["joint_order"]),
+        world_frame=raw["frames"]["world"],
+        base_frame=raw["frames"]["base"],
+    )
+
+
+# Topic names, so code refers to them symbolically (checked against the YAML on import).
+CLOCK = "/clock"
+JOINT_STATES = "/joint_states"
+IMU = "/imu/data"
+ODOM = "/odom"
+CMD_VEL = "/cmd_vel"
+GAIT = "/gait"
+PUSH = "/emulator/push"
+GAIT_PHASE = "/footstep_mpc/gait_phase"
+MPC_COMMAND = "/footstep_mpc/command"
+ZMP_PLAN = "/footstep_mpc/zmp_plan"
+FOOTHOLDS = "/footstep_mpc/footholds"
+SWING_REFERENCES = "/trajectory_generator/swing_references"
+BASE_REFERENCE = "/trajectory_generator/base_reference"
+BASE_ACCELERATION = "/trajectory_generator/base_acceleration"
+JOINT_COMMAND = "/controller/joint_command"
+LQR_GAIN = "/controller/lqr_gain"
+DIAGNOSTICS = "/diagnostics"
+
+_missing = {
+    n for n in (CLOCK, JOINT_STATES, IMU, ODOM, CMD_VEL, GAIT, PUSH, GAIT_PHASE, MPC_COMMAND, ZMP_PLAN, FOOTHOLDS,
+                SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, DIAGNOSTICS)
+} - set(load().topics)
+if _missing:
+    raise RuntimeError(f"msgs_schema/topics.yaml lacks topics {sorted(_missing)}")

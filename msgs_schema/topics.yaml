@@ -1,0 +1,194 @@
+# The one topic contract of the anymal_lqr node graph. Nodes, launcher, recorder, bridge and tests read it
+# (via `msgs_schema.load()`); nothing else hard-codes a topic name, type or QoS.
+#
+# Conventions used below:
+#   leg order      LF, RF, LH, RH          (anymal_lqr.model.Leg)
+#   joint order    LF_HAA, LF_HFE, LF_KFE, RF_..., LH_..., RH_...   (anymal_lqr.model.JOINT_NAMES)
+#   frames         odom (world, z up, REP-105), base (ANYmal's base link)
+#   stamps         header.stamp is the simulated time of the robot state a message was computed from;
+#                  Float64MultiArray messages carry it as element 0 ("stamp_s") because they have no header.
+#   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth.
+
+frames:
+  world: odom
+  base: base
+leg_order: [LF, RF, LH, RH]
+joint_order: [LF_HAA, LF_HFE, LF_KFE, RF_HAA, RF_HFE, RF_KFE, LH_HAA, LH_HFE, LH_KFE, RH_HAA, RH_HFE, RH_KFE]
+
+qos_profiles:
+  state: {reliability: reliable, durability: volatile, depth: 10}
+  latched: {reliability: reliable, durability: transient_local, depth: 1}
+  command: {reliability: reliable, durability: volatile, depth: 10}
+
+topics:
+  - name: /clock
+    type: rosgraph_msgs/msg/Clock
+    qos: state
+    rate_hz: 400
+    publisher: emulator
+    subscribers: []
+    semantics: Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
+
+  - name: /joint_states
+    type: sensor_msgs/msg/JointState
+    qos: state
+    rate_hz: 400
+    publisher: emulator
+    subscribers: [footstep_mpc, trajectory_generator, controller]
+    semantics: >-
+      name in joint_order; position [rad], velocity [rad/s], effort = torque applied by the actuators [N m].
+      header.stamp = simulated time of the state; header.frame_id = base.
+
+  - name: /imu/data
+    type: sensor_msgs/msg/Imu
+    qos: state
+    rate_hz: 400
+    publisher: emulator
+    subscribers: []
+    semantics: >-
+      frame_id base. orientation base->odom; angular_velocity in base [rad/s]; linear_acceleration = proper
+      acceleration in base [m/s^2] (+9.81 z at rest). Covariances unknown (-1 in element 0).
+
+  - name: /odom
+    type: nav_msgs/msg/Odometry
+    qos: state
+    rate_hz: 400
+    publisher: emulator
+    subscribers: [footstep_mpc, trajectory_generator, controller]
+    semantics: >-
+      Ground-truth base state. header.frame_id odom, child_frame_id base. pose = base pose in odom;
+      twist.linear and twist.angular in base (REP-105), [m/s], [rad/s].
+
+  - name: /cmd_vel
+    type: geometry_msgs/msg/Twist
+    qos: command
+    rate_hz: 0
+    publisher: teleop
+    subscribers: [footstep_mpc]
+    semantics: >-
+      Desired base velocity in the heading (yaw-only) frame: linear.x, linear.y [m/s], angular.z [rad/s].
+      Other fields ignored. Non-finite values are rejected with a warning; values beyond the limits are clamped;
+      a command older than 0.5 s (receipt time) ramps to zero.
+
+  - name: /gait
+    type: std_msgs/msg/String
+    qos: latched
+    rate_hz: 0
+    publisher: teleop
+    subscribers: [footstep_mpc]
+    semantics: Gait selection, one of trot, pace, stand. Takes effect at the next support-phase boundary.
+
+  - name: /emulator/push
+    type: geometry_msgs/msg/WrenchStamped
+    qos: command
+    rate_hz: 0
+    publisher: teleop
+    subscribers: [emulator]
+    semantics: >-
+      External force on the base, header.frame_id odom, wrench.force [N] (torque ignored), applied at the base
+      from receipt for the emulator parameter push_duration_s.
+
+  - name: /footstep_mpc/gait_phase
+    type: std_msgs/msg/Float64MultiArray
+    qos: state
+    rate_hz: 400
+    publisher: footstep_mpc
+    subscribers: [trajectory_generator, controller]
+    semantics: >-
+      Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
+      stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of Eq. 9),
+      remaining_swing_s (t0), swing_elapsed_s, step_index, transition_fraction (NaN outside the pace
+      transition), swing_duration_s].
+
+  - name: /footstep_mpc/command
+    type: geometry_msgs/msg/TwistStamped
+    qos: state
+    rate_hz: 400
+    publisher: footstep_mpc
+    subscribers: [trajectory_generator]
+    semantics: The clamped and ramped velocity command the MPC used this cycle, heading frame (frame_id base).
+
+  - name: /footstep_mpc/zmp_plan
+    type: geometry_msgs/msg/PoseArray
+    qos: state
+    rate_hz: 400
+    publisher: footstep_mpc
+    subscribers: [trajectory_generator]
+    semantics: >-
+      frame_id odom. poses[0] = current ZMP p0 (middle of the stance feet), poses[1..N] = optimal ZMPs p1..pN
+      (Eqs. 5-9); position.z = mean stance-foot height (FOOT frames); orientation identity. Only p0 while standing.
+
+  - name: /footstep_mpc/footholds
+    type: geometry_msgs/msg/PoseArray
+    qos: state
+    rate_hz: 400
+    publisher: footstep_mpc
+    subscribers: [trajectory_generator]
+    semantics: >-
+      frame_id odom. Four poses in leg order: the Eq. (10) foothold of each swing leg, the current FOOT-frame
+      position of each stance leg; orientation identity.
+
+  - name: /trajectory_generator/swing_references
+    type: trajectory_msgs/msg/MultiDOFJointTrajectory
+    qos: state
+    rate_hz: 400
+    publisher: trajectory_generator
+    subscribers: [controller]
+    semantics: >-
+      frame_id odom. joint_names = FOOT frames of the swing legs (e.g. LF_FOOT); one point, one control period
+      ahead (time_from_start 2.5 ms): transforms[i].translation = desired foot position [m], velocities[i].linear
+      [m/s], accelerations[i].linear [m/s^2]. No joint names while standing.
+
+  - name: /trajectory_generator/base_reference
+    type: nav_msgs/msg/Odometry
+    qos: state
+    rate_hz: 400
+    publisher: trajectory_generator
+    subscribers: [controller]
+    semantics: >-
+      Desired base state X_d (Eq. 23) one period ahead. header.frame_id odom, child_frame_id base_reference.
+      pose = desired base pose (orientation from ZYX Euler angles roll, pitch, yaw); twist.linear = desired
+      linear velocity in the odom frame [m/s] (the paper's Eq. 16), twist.angular = desired angular velocity in
+      the base frame [rad/s].
+
+  - name: /trajectory_generator/base_acceleration
+    type: geometry_msgs/msg/AccelStamped
+    qos: state
+    rate_hz: 400
+    publisher: trajectory_generator
+    subscribers: [controller]
+    semantics: >-
+      Feed-forward base acceleration for the inverse dynamics: accel.linear in odom [m/s^2] (LIPM, Eq. 1),
+      accel.angular in base [rad/s^2]. frame_id odom.
+
+  - name: /controller/joint_command
+    type: sensor_msgs/msg/JointState
+    qos: command
+    rate_hz: 400
+    publisher: controller
+    subscribers: [emulator]
+    semantics: >-
+      Joint torque command: name in joint_order, effort [N m] within +-40, position and velocity empty.
+      header.stamp = stamp of the state it was computed from (lockstep matches on it).
+
+  - name: /controller/lqr_gain
+    type: std_msgs/msg/Float64MultiArray
+    qos: state
+    rate_hz: 400
+    publisher: controller
+    subscribers: []
+    semantics: >-
+      [stamp_s] followed by K (Eq. 23) row-major: layout.dim[0] rows=18 label "generalized_force: base x y z
+      wx wy wz, then joint_order", layout.dim[1] cols=12 label "state: x y z roll pitch yaw vx vy vz wx wy wz";
+      layout.data_offset = 1.
+
+  - name: /diagnostics
+    type: diagnostic_msgs/msg/DiagnosticArray
+    qos: state
+    rate_hz: 10
+    publisher: [emulator, footstep_mpc, trajectory_generator, controller]
+    subscribers: []
+    semantics: >-
+      One DiagnosticStatus per node (name = node name): cycle time median/p99 [ms], cycles, and node specifics
+      (controller: qp_failures, lqr_failures, max_friction_ratio; emulator: real_time_factor, deadline_misses,
+      deadline_miss_rate, watchdog_active).
