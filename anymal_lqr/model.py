@@ -99,7 +99,8 @@ class RobotState:
         norm = np.linalg.norm(self.base_quaternion_xyzw)
         if not 0.9 < norm < 1.1:
             raise ModelError(f"RobotState.base_quaternion_xyzw has norm {norm:.3f}, expected 1")
-        self.base_quaternion_xyzw = self.base_quaternion_xyzw / norm
+        if abs(norm - 1.0) > 1e-12:  # keep an already unit quaternion bit-for-bit (lockstep equivalence)
+            self.base_quaternion_xyzw = self.base_quaternion_xyzw / norm
 
     @property
     def base_rotation(self) -> FloatArray:

@@ -126,7 +126,9 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
     mpc_r, traj_r, ctrl_r, emu_r = (readers[n] for n in NODE_NAMES)
     defaults_mpc = FootstepMpcConfig()
     defaults_gait = GaitConfig()
-    shared_keys = {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps"}
+    shared_keys = {
+        "gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"
+    }
     for r in readers.values():
         r.get("gait", "trot")
     period = mpc_r.get("control_period_s", 0.0025)
@@ -209,3 +211,72 @@ def with_friction(params: LocomotionParameters, mu: float) -> LocomotionParamete
         replace(params.controller, qp=qp),
         replace(params.emulator, ground_friction=mu),
     )
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """A declared ROS parameter: its name, description and inclusive numeric range (None: not numeric)."""
+
+    name: str
+    description: str
+    low: float | None = None
+    high: float | None = None
+
+
+_SHARED_SPECS = (
+    ParameterSpec("control_period_s", "control period of every module [s] (400 Hz)", 1e-4, 0.02),
+    ParameterSpec("gait", "gait at start-up: trot, pace or stand"),
+    ParameterSpec("start_delay_s", "standing time before the first lift-off [s]", 0.0, 60.0),
+    ParameterSpec("com_height_m", "z_CoM of the LIPM [m]", 0.1, 1.0),
+    ParameterSpec("gravity_mps2", "|g| of the LIPM [m/s^2]", 1.0, 20.0),
+    *(ParameterSpec(f"{g}.swing_duration_s", f"T_s for {g} [s]", 0.05, 2.0) for g in ("trot", "pace")),
+    ParameterSpec("pace.transition_steps", "trot steps that narrow the stance before pacing", 0, 100),
+)
+PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
+    "footstep_mpc": _SHARED_SPECS + (
+        ParameterSpec("horizon_steps", "N, steps predicted by the MPC", 1, 20),
+        ParameterSpec("velocity_weight", "Q_i of Eqs. (8)-(9)", 1e-6, 1e9),
+        ParameterSpec("step_weight", "R_i of Eqs. (8)-(9)", 0.0, 1e9),
+        ParameterSpec("kinematic_bound_m", "d of Eq. (7) [m]", 1e-3, 2.0),
+        ParameterSpec("foothold_radius_m", "r of Eq. (10) [m]", 0.1, 0.8),
+        *(ParameterSpec(f"{g}.pacing_offset_m", f"r_y of Eq. (9) for {g} [m]", 0.0, 0.5) for g in ("trot", "pace")),
+        *(ParameterSpec(f"{g}.foothold_angle_rad", f"theta_0 of Eq. (10) for {g} [rad]", 0.0, 1.57)
+          for g in ("trot", "pace")),
+    ),
+    "trajectory_generator": _SHARED_SPECS + (
+        ParameterSpec("apex_height_m", "swing apex above lift-off [m]", 0.0, 0.3),
+        ParameterSpec("freeze_before_touchdown_s", "foothold frozen this long before touchdown [s]", 0.0, 1.0),
+        ParameterSpec("touchdown_depth_m", "swing spline ends this far below the ground [m]", 0.0, 0.1),
+        ParameterSpec("base_height_m", "base height above the stance feet [m]", 0.25, 0.6),
+        ParameterSpec("max_yaw_error_rad", "bound on the integrated yaw reference [rad]", 0.0, 3.2),
+    ),
+    "controller": _SHARED_SPECS + (
+        ParameterSpec("base_controller", "base controller: lqr (the paper) or impedance (its baseline)"),
+        ParameterSpec("q_pose", "Q for base pose states", 1e-9, 1e9),
+        ParameterSpec("q_velocity", "Q for base velocity states", 1e-9, 1e9),
+        ParameterSpec("r_stance", "R for base and stance-leg torques", 1e-9, 1e9),
+        ParameterSpec("r_swing_factor", "R of swing legs / r_stance", 1e-9, 1e9),
+        ParameterSpec("fd_step", "central-difference step of Eqs. (19)-(20)", 1e-12, 1e-2),
+        ParameterSpec("swing_kp", "swing Cartesian stiffness [1/s^2]", 1e-9, 1e6),
+        ParameterSpec("swing_kd", "swing Cartesian damping [1/s]", 1e-9, 1e4),
+        *(ParameterSpec(n, "baseline impedance gain", 1e-9, 1e6)
+          for n in ("base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular")),
+        ParameterSpec("friction_coefficient", "mu of the constraint QP's friction cones", 1e-3, 5.0),
+        ParameterSpec("min_normal_force_n", "minimum stance normal force [N]", 0.0, 1e4),
+        ParameterSpec("torque_limit_nm", "joint torque limit [N m]", 1e-3, 1e3),
+    ),
+    "emulator": _SHARED_SPECS + (
+        ParameterSpec("substeps", "MuJoCo steps per control period", 1, 100),
+        ParameterSpec("ground_friction", "MuJoCo ground/foot friction", 1e-3, 5.0),
+        ParameterSpec("torque_limit_nm", "actuator clamp [N m]", 1e-3, 1e3),
+    ),
+}
+
+
+def default_node_parameters(node: str) -> ParameterDict:
+    """The declared parameters of ``node`` with their values in the default parameter file."""
+    values = load_parameter_file().node(node)
+    missing = [s.name for s in PARAMETER_SPECS[node] if s.name not in values]
+    if missing:
+        raise ConfigError(f"{DEFAULT_PARAMS_PATH} lacks parameters {missing} of node {node}")
+    return {s.name: values[s.name] for s in PARAMETER_SPECS[node]}

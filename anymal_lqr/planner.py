@@ -139,6 +139,18 @@ def eq10_foothold_offsets(radius_m: float, angle_rad: float, delta_theta_rad: fl
     return radius_m * offsets
 
 
+def desired_orientation_xyzw(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """Unit quaternion (x, y, z, w) of ZYX Euler angles."""
+    quat = pin.Quaternion(pin.rpy.rpyToMatrix(roll, pitch, yaw))
+    return np.array([quat.x, quat.y, quat.z, quat.w])
+
+
+def orientation_rpy(quaternion_xyzw: FloatArray) -> FloatArray:
+    """ZYX Euler angles (roll, pitch, yaw) of a quaternion (x, y, z, w)."""
+    x, y, z, w = quaternion_xyzw
+    return pin.rpy.matrixToRpy(pin.Quaternion(w, x, y, z).toRotationMatrix())
+
+
 def yaw_rotation(yaw: float) -> FloatArray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s], [s, c]])
@@ -291,8 +303,9 @@ class ReferenceGenerator:
             # Standing: hold the CoM over the middle of the support polygon.
             x_d[0:2] = base_pos[:2] + (zmp_now - com[:2])
         x_d[2] = plan.ground_height_m + cfg.base_height_m
-        x_d[3:5] = 0.0
-        x_d[5] = self._yaw_desired
+        # Level roll/pitch, integrated yaw; the Euler angles are those of the unit quaternion the
+        # reference is transmitted as, so the node graph reproduces them bit for bit.
+        x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, self._yaw_desired))
         x_d[11] = command.yaw_rate
         return LocomotionReference(
             phase, x_d, acc_d, swing_refs, plan.footholds_world, plan.zmp_plan_world, zmp_now, plan.mpc

@@ -200,6 +200,23 @@ class SlipMeter:
             self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(self._travel[leg])))
 
 
+def cycle_time_s(cycle: int, period_ns: int) -> float:
+    """Time of control cycle ``cycle`` [s], computed from integer nanoseconds.
+
+    The node graph stamps messages in integer nanoseconds; computing time the same way here makes
+    the in-process loop and the lockstep graph see bit-identical times.
+    """
+    return (cycle * period_ns) / 1e9
+
+
+def initial_state(robot: RobotModel, seed: int, joint_noise_rad: float) -> RobotState:
+    """Standing state with joint angles perturbed by seeded Gaussian noise (std ``joint_noise_rad``)."""
+    state = robot.standing_state()
+    rng = np.random.default_rng(seed)
+    state.joint_position = state.joint_position + rng.normal(0.0, joint_noise_rad, NUM_JOINTS)
+    return state
+
+
 class LocomotionLoop:
     """Emulator + planner + controller, stepped one control cycle at a time."""
 
@@ -213,13 +230,12 @@ class LocomotionLoop:
         self.dt = config.emulator.control_period_s
         self.target_command = config.limits.clamp(config.command)
         self.command = VelocityCommand()
-        initial = self.robot.standing_state()
-        rng = np.random.default_rng(config.seed)
-        initial.joint_position = initial.joint_position + rng.normal(0.0, config.initial_joint_noise_rad, NUM_JOINTS)
-        self.state = self.emulator.reset(initial)
+        self.state = self.emulator.reset(initial_state(self.robot, config.seed, config.initial_joint_noise_rad))
         for push in config.pushes:
             self.emulator.schedule_push(push.start_s, np.array(push.force_world_n), push.duration_s)
         self.slip = SlipMeter(self.emulator)
+        self.cycle = 0
+        self.period_ns = int(round(self.dt * 1e9))
 
     def set_command(self, command: VelocityCommand) -> None:
         self.target_command = self.config.limits.clamp(command)
@@ -234,7 +250,8 @@ class LocomotionLoop:
         return reference, output
 
     def step(self) -> CycleRecord:
-        time_s = self.emulator.time_s
+        time_s = cycle_time_s(self.cycle, self.period_ns)
+        self.cycle += 1
         self.command = self.config.limits.ramp(self.command, self.target_command, self.dt)
         start = time.perf_counter()
         reference, output = self.control(time_s, self.state)

@@ -93,9 +93,9 @@ topics:
     qos: state
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, controller]
+    subscribers: [trajectory_generator, controller, emulator]
     semantics: >-
-      Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
+      The emulator reads it only to measure stance-foot slip. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
       stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of Eq. 9),
       remaining_swing_s (t0), swing_elapsed_s, step_index, transition_fraction (NaN outside the pace
       transition), swing_duration_s].

@@ -12,11 +12,11 @@
     pace:
       swing_duration_s: 0.22        # 0.44 s pacing period
       transition_steps: 8           # ours: trot steps that narrow the stance before pacing (Fig. 10)
+    com_height_m: 0.42              # z_CoM (the MPC and the CoM reference use it)
+    gravity_mps2: 9.8               # |g|
 
 footstep_mpc:
   ros__parameters:
-    com_height_m: 0.42              # z_CoM
-    gravity_mps2: 9.8               # |g|
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i
     step_weight: 1.0                # R_i

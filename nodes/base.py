@@ -1,0 +1,154 @@
+"""What every node shell shares: parameters from the spec table, schema-checked topics, cycle sync, diagnostics."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+import msgs_schema
+from anymal_lqr.errors import AnymalLqrError, ConfigError
+from anymal_lqr.params import (
+    PARAMETER_SPECS,
+    LocomotionParameters,
+    ParameterFile,
+    default_node_parameters,
+    locomotion_parameters,
+)
+from anymal_lqr.runtime import limit_blas_threads
+
+SCHEMA = msgs_schema.load()
+MODES = ("lockstep", "realtime")
+DIAGNOSTICS_EVERY_CYCLES = 40  # 10 Hz at 400 Hz
+
+
+class NodeStartupError(AnymalLqrError):
+    """A node cannot start, typically an invalid parameter; the message names it and its value."""
+
+
+class CycleSync:
+    """Collects the messages of one control cycle (same stamp) from several topics.
+
+    ``add`` returns the complete set the first time every required topic has a message with that
+    stamp; older incomplete stamps are dropped, and a stamp already processed is never returned
+    again (so a re-sent state cannot advance a node twice).
+    """
+
+    def __init__(self, topics: tuple[str, ...]) -> None:
+        self.topics = topics
+        self._pending: dict[int, dict[str, Any]] = {}
+        self.last_done = -1
+
+    def add(self, topic: str, key: int, msg: Any) -> dict[str, Any] | None:
+        if key <= self.last_done:
+            return None
+        bucket = self._pending.setdefault(key, {})
+        bucket[topic] = msg
+        if len(bucket) < len(self.topics):
+            if len(self._pending) > 64:
+                self._pending.pop(min(self._pending))
+            return None
+        self.last_done = key
+        for old in [k for k in self._pending if k <= key]:
+            del self._pending[old]
+        return bucket
+
+
+class GraphNode(Node):
+    """Base of the four nodes: declares the node's parameters and builds the core configs once."""
+
+    def __init__(self, name: str, extra_parameters: dict[str, tuple[Any, str]] | None = None, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        limit_blas_threads()
+        self.graph_name = name
+        values: dict[str, Any] = {}
+        try:
+            for spec in PARAMETER_SPECS[name]:
+                default = default_node_parameters(name)[spec.name]
+                values[spec.name] = self._declare(spec.name, default, spec.description, spec.low, spec.high)
+            values["mode"] = self._declare("mode", "lockstep", "lockstep (deterministic, sim time) or realtime")
+            if values["mode"] not in MODES:
+                raise ConfigError(f"parameter mode={values['mode']!r} must be one of {MODES}")
+            self.extra: dict[str, Any] = {}
+            for pname, (default, description) in (extra_parameters or {}).items():
+                self.extra[pname] = self._declare(pname, default, description)
+            node_values = {k: v for k, v in values.items() if k != "mode"}
+            self.params: LocomotionParameters = locomotion_parameters(ParameterFile("ros", {name: node_values}))
+        except (ConfigError, InvalidParameterValueException, ParameterException) as exc:
+            raise NodeStartupError(f"node {name}: {exc}") from exc
+        self.mode: str = values["mode"]
+        self._cycle_ms: list[float] = []
+        self.cycles = 0
+        self._diag_pub = self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS,
+                                               SCHEMA[msgs_schema.DIAGNOSTICS].qos())
+
+    def _declare(self, pname: str, default: Any, description: str, low: float | None = None,
+                 high: float | None = None) -> Any:
+        descriptor = ParameterDescriptor(description=description)
+        if isinstance(default, bool) or low is None:
+            pass
+        elif isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        elif isinstance(default, float):
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+        value = self.declare_parameter(pname, default, descriptor).value
+        if isinstance(default, float) and isinstance(value, int):
+            value = float(value)
+        return value
+
+    # --------------------------------------------------------------------------- topics from the schema
+    def publisher(self, topic: str) -> Any:
+        spec = SCHEMA[topic]
+        if self.graph_name not in spec.publishers:
+            raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
+        return self.create_publisher(spec.msg_class, topic, spec.qos())
+
+    def subscription(self, topic: str, callback: Callable[[Any], None]) -> Any:
+        spec = SCHEMA[topic]
+        if self.graph_name not in spec.subscribers:
+            raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as subscriber of {topic}")
+        qos = spec.qos()
+        if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
+            qos.depth = 1  # realtime: always work on the newest data
+        return self.create_subscription(spec.msg_class, topic, callback, qos)
+
+    # --------------------------------------------------------------------------- timing and diagnostics
+    def timed(self, work: Callable[[], None]) -> None:
+        start = time.perf_counter()
+        work()
+        self._cycle_ms.append((time.perf_counter() - start) * 1e3)
+        self.cycles += 1
+        if self.cycles % DIAGNOSTICS_EVERY_CYCLES == 0:
+            self.publish_diagnostics()
+
+    def diagnostic_values(self) -> dict[str, float]:
+        """Node-specific values; subclasses extend."""
+        return {}
+
+    def publish_diagnostics(self) -> None:
+        recent = np.asarray(self._cycle_ms[-4000:]) if self._cycle_ms else np.zeros(1)
+        values = {
+            "cycles": float(self.cycles),
+            "cycle_ms_median": float(np.median(recent)),
+            "cycle_ms_p99": float(np.percentile(recent, 99)),
+            **self.diagnostic_values(),
+        }
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.graph_name, message=self.mode,
+                                  hardware_id="anymal_b_sim")
+        status.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self._diag_pub.publish(msg)
+
+
+def set_parameters_args(values: dict[str, Any]) -> list[Parameter]:
+    """rclpy ``parameter_overrides`` from a plain dict (tests and in-process graphs)."""
+    return [Parameter(k, value=v) for k, v in values.items()]

@@ -1,0 +1,344 @@
+"""Message <-> core-type conversions: the only place that knows both ROS messages and anymal_lqr types.
+
+Layouts follow ``msgs_schema/topics.yaml``. Every ``*_from_msg`` validates what it reads and raises
+``MessageError`` naming the topic field, so bad data never reaches the core.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import AccelStamped, Pose, PoseArray, Transform, Twist, TwistStamped, Vector3
+from nav_msgs.msg import Odometry
+from numpy.typing import NDArray
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+import msgs_schema
+from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.gait import GaitPhase
+from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, LEGS, Leg, RobotModel, RobotState
+from anymal_lqr.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
+from anymal_lqr.swing import FootReference
+
+FloatArray = NDArray[np.float64]
+SCHEMA = msgs_schema.load()
+WORLD = SCHEMA.world_frame
+BASE = SCHEMA.base_frame
+GAIT_PHASE_SIZE = 11
+GAIN_ROWS, GAIN_COLS = 18, 12
+
+
+class MessageError(AnymalLqrError, ValueError):
+    """A message does not follow the schema; the text names the field."""
+
+
+# ---------------------------------------------------------------------------------------------- time
+def time_to_msg(time_s: float) -> Time:
+    """Simulated time -> stamp, exact for multiples of 2.5 ms below ~2^31 s (integer nanoseconds)."""
+    ns = int(round(time_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_from_msg(stamp: Time) -> float:
+    """Stamp -> seconds, computed as integer nanoseconds / 1e9 (as ``anymal_lqr.simulation.cycle_time_s``)."""
+    return stamp_key(stamp) / 1e9
+
+
+def stamp_key(stamp: Time) -> int:
+    """Integer nanoseconds, to match messages of one cycle exactly."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _finite(name: str, values: FloatArray) -> FloatArray:
+    if not np.all(np.isfinite(values)):
+        raise MessageError(f"{name} contains non-finite values {values}")
+    return values
+
+
+def _vec(v: Vector3) -> FloatArray:
+    return np.array([v.x, v.y, v.z])
+
+
+def _set_vec(target: Vector3, values: FloatArray) -> None:
+    target.x, target.y, target.z = (float(values[0]), float(values[1]), float(values[2]))
+
+
+# ---------------------------------------------------------------------------------------------- state
+def state_to_msgs(state: RobotState, time_s: float, applied_torque: FloatArray) -> tuple[JointState, Odometry]:
+    """``RobotState`` -> (/joint_states, /odom)."""
+    stamp = time_to_msg(time_s)
+    joints = JointState()
+    joints.header.stamp = stamp
+    joints.header.frame_id = BASE
+    joints.name = list(JOINT_NAMES)
+    joints.position = state.joint_position.tolist()
+    joints.velocity = state.joint_velocity.tolist()
+    joints.effort = np.asarray(applied_torque, dtype=np.float64).tolist()
+    odom = Odometry()
+    odom.header.stamp = stamp
+    odom.header.frame_id = WORLD
+    odom.child_frame_id = BASE
+    p = odom.pose.pose
+    p.position.x, p.position.y, p.position.z = (float(x) for x in state.base_position_world)
+    q = state.base_quaternion_xyzw
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(x) for x in q)
+    _set_vec(odom.twist.twist.linear, state.base_rotation.T @ state.base_linear_velocity_world)
+    _set_vec(odom.twist.twist.angular, state.base_angular_velocity_body)
+    return joints, odom
+
+
+def joints_from_msg(msg: JointState, field: str = "effort") -> FloatArray:
+    """Values of ``field`` (position, velocity or effort) in ``JOINT_NAMES`` order, matched by name."""
+    values = getattr(msg, field)
+    if len(msg.name) != len(values):
+        raise MessageError(f"JointState has {len(msg.name)} names but {len(values)} {field} values")
+    index = {name: i for i, name in enumerate(msg.name)}
+    missing = [n for n in JOINT_NAMES if n not in index]
+    if missing:
+        raise MessageError(f"JointState.name lacks joints {missing}")
+    out = np.array([values[index[n]] for n in JOINT_NAMES], dtype=np.float64)
+    return _finite(f"JointState.{field}", out)
+
+
+def state_from_msgs(joints: JointState, odom: Odometry) -> RobotState:
+    """(/joint_states, /odom) -> ``RobotState``."""
+    p = odom.pose.pose
+    quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+    _finite("Odometry.pose.pose.orientation", quat)
+    rotation = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).normalized().toRotationMatrix()
+    lin_body = _finite("Odometry.twist.twist.linear", _vec(odom.twist.twist.linear))
+    try:
+        return RobotState(
+            base_position_world=_finite("Odometry.pose.pose.position", np.array([p.position.x, p.position.y, p.position.z])),
+            base_quaternion_xyzw=quat,
+            base_linear_velocity_world=rotation @ lin_body,
+            base_angular_velocity_body=_finite("Odometry.twist.twist.angular", _vec(odom.twist.twist.angular)),
+            joint_position=joints_from_msg(joints, "position"),
+            joint_velocity=joints_from_msg(joints, "velocity"),
+        )
+    except AnymalLqrError as exc:
+        raise MessageError(str(exc)) from exc
+
+
+def pinocchio_from_msgs(robot: RobotModel, joints: JointState, odom: Odometry) -> tuple[FloatArray, FloatArray]:
+    """(/joint_states, /odom) -> Pinocchio (q, v), bit-identical to ``robot.to_pinocchio`` of the emulator's state.
+
+    /odom carries the body-frame linear velocity R^T v_world that ``to_pinocchio`` computes, so no
+    rotation is applied here (validated like ``state_from_msgs``).
+    """
+    state = state_from_msgs(joints, odom)
+    q, v = robot.to_pinocchio(state)
+    q[3:7] = (odom.pose.pose.orientation.x, odom.pose.pose.orientation.y, odom.pose.pose.orientation.z,
+              odom.pose.pose.orientation.w)
+    v[0:3] = _vec(odom.twist.twist.linear)
+    return q, v
+
+
+def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> Imu:
+    msg = Imu()
+    msg.header.stamp = time_to_msg(time_s)
+    msg.header.frame_id = BASE
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = (float(x) for x in orientation_xyzw)
+    _set_vec(msg.angular_velocity, gyro)
+    _set_vec(msg.linear_acceleration, accel)
+    return msg
+
+
+def torque_to_msg(torque: FloatArray, stamp: Time) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE
+    msg.name = list(JOINT_NAMES)
+    msg.effort = np.asarray(torque, dtype=np.float64).tolist()
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------- command
+def command_from_twist(msg: Twist) -> VelocityCommand:
+    """Twist (heading frame) -> ``VelocityCommand``; non-finite values raise MessageError naming the field."""
+    for name, value in (("linear.x", msg.linear.x), ("linear.y", msg.linear.y), ("angular.z", msg.angular.z)):
+        if not math.isfinite(value):
+            raise MessageError(f"cmd_vel.{name}={value} is not finite")
+    return VelocityCommand(msg.linear.x, msg.linear.y, msg.angular.z)
+
+
+def command_to_msg(command: VelocityCommand, stamp: Time) -> TwistStamped:
+    msg = TwistStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BASE
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = command.vx, command.vy, command.yaw_rate
+    return msg
+
+
+def command_from_stamped(msg: TwistStamped) -> VelocityCommand:
+    return command_from_twist(msg.twist)
+
+
+# ---------------------------------------------------------------------------------------------- arrays
+def _labelled_array(stamp_s: float, values: FloatArray, dims: list[tuple[str, int, int]]) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    msg.layout.data_offset = 1
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
+    msg.data = [float(stamp_s), *np.asarray(values, dtype=np.float64).ravel().tolist()]
+    return msg
+
+
+def gait_phase_to_msg(phase: GaitPhase, stamp_s: float, swing_duration_s: float) -> Float64MultiArray:
+    values = np.array([
+        *phase.stance.astype(np.float64), float(phase.support_sign), phase.remaining_swing_s, phase.swing_elapsed_s,
+        float(phase.step_index), math.nan if phase.transition_fraction is None else phase.transition_fraction,
+        swing_duration_s,
+    ])
+    msg = _labelled_array(stamp_s, values, [("gait_phase", GAIT_PHASE_SIZE, GAIT_PHASE_SIZE)])
+    msg.layout.data_offset = 0
+    return msg
+
+
+def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase, float]:
+    """-> (stamp_s, phase, swing_duration_s)."""
+    d = np.asarray(msg.data, dtype=np.float64)
+    if d.shape != (GAIT_PHASE_SIZE,):
+        raise MessageError(f"gait_phase has {d.size} elements, expected {GAIT_PHASE_SIZE}")
+    stance = d[1:5] > 0.5
+    swing = tuple(leg for leg in LEGS if not stance[int(leg)])
+    fraction = None if math.isnan(d[9]) else float(d[9])
+    phase = GaitPhase(stance, swing, int(d[5]), float(d[6]), float(d[7]), int(d[8]), fraction)
+    return float(d[0]), phase, float(d[10])
+
+
+def gain_to_msg(gain: FloatArray, stamp_s: float) -> Float64MultiArray:
+    return _labelled_array(
+        stamp_s, gain,
+        [("generalized_force: base x y z wx wy wz, then joint_order", GAIN_ROWS, GAIN_ROWS * GAIN_COLS),
+         ("state: x y z roll pitch yaw vx vy vz wx wy wz", GAIN_COLS, GAIN_COLS)],
+    )
+
+
+def gain_from_msg(msg: Float64MultiArray) -> tuple[float, FloatArray]:
+    d = np.asarray(msg.data, dtype=np.float64)
+    if d.size != 1 + GAIN_ROWS * GAIN_COLS:
+        raise MessageError(f"lqr_gain has {d.size} elements, expected {1 + GAIN_ROWS * GAIN_COLS}")
+    return float(d[0]), d[1:].reshape(GAIN_ROWS, GAIN_COLS)
+
+
+# ---------------------------------------------------------------------------------------------- plans
+def _points_to_pose_array(points: FloatArray, stamp: Time) -> PoseArray:
+    msg = PoseArray()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD
+    for p in points:
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(p[0]), float(p[1]), float(p[2]))
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+def _pose_array_points(msg: PoseArray, name: str) -> FloatArray:
+    pts = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], dtype=np.float64).reshape(-1, 3)
+    return _finite(f"{name}.poses", pts)
+
+
+def footholds_to_msg(footholds_world: FloatArray, stamp: Time) -> PoseArray:
+    return _points_to_pose_array(footholds_world, stamp)
+
+
+def footholds_from_msg(msg: PoseArray) -> FloatArray:
+    pts = _pose_array_points(msg, "footholds")
+    if pts.shape != (4, 3):
+        raise MessageError(f"footholds has {len(msg.poses)} poses, expected 4 (leg order LF, RF, LH, RH)")
+    return pts
+
+
+def zmp_plan_to_msg(current_zmp: FloatArray, zmp_plan: FloatArray, ground_height_m: float, stamp: Time) -> PoseArray:
+    pts = np.vstack([current_zmp.reshape(1, 2), zmp_plan.reshape(-1, 2)])
+    return _points_to_pose_array(np.column_stack([pts, np.full(len(pts), ground_height_m)]), stamp)
+
+
+def zmp_plan_from_msg(msg: PoseArray) -> tuple[FloatArray, FloatArray, float]:
+    """-> (current ZMP p0 (2,), plan p1..pN (N, 2), ground height)."""
+    pts = _pose_array_points(msg, "zmp_plan")
+    if len(pts) < 1:
+        raise MessageError("zmp_plan has no poses; poses[0] must be the current ZMP")
+    return pts[0, :2].copy(), pts[1:, :2].copy(), float(pts[0, 2])
+
+
+def swing_to_msg(references: dict[Leg, FootReference], stamp: Time, dt_s: float) -> MultiDOFJointTrajectory:
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD
+    point = MultiDOFJointTrajectoryPoint()
+    ns = int(round(dt_s * 1e9))
+    point.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    for leg, ref in references.items():
+        msg.joint_names.append(FOOT_FRAME_NAMES[int(leg)])
+        transform = Transform()
+        _set_vec(transform.translation, ref.position)
+        transform.rotation.w = 1.0
+        vel, acc = Twist(), Twist()
+        _set_vec(vel.linear, ref.velocity)
+        _set_vec(acc.linear, ref.acceleration)
+        point.transforms.append(transform)
+        point.velocities.append(vel)
+        point.accelerations.append(acc)
+    msg.points = [point]
+    return msg
+
+
+def swing_from_msg(msg: MultiDOFJointTrajectory) -> dict[Leg, FootReference]:
+    if len(msg.points) != 1:
+        raise MessageError(f"swing_references has {len(msg.points)} points, expected 1")
+    point = msg.points[0]
+    n = len(msg.joint_names)
+    if not (len(point.transforms) == len(point.velocities) == len(point.accelerations) == n):
+        raise MessageError("swing_references point must have one transform, velocity and acceleration per foot")
+    out: dict[Leg, FootReference] = {}
+    for i, name in enumerate(msg.joint_names):
+        if name not in FOOT_FRAME_NAMES:
+            raise MessageError(f"swing_references.joint_names[{i}]={name!r} is not a FOOT frame")
+        leg = LEGS[FOOT_FRAME_NAMES.index(name)]
+        out[leg] = FootReference(
+            _finite("swing position", _vec(point.transforms[i].translation)),
+            _finite("swing velocity", _vec(point.velocities[i].linear)),
+            _finite("swing acceleration", _vec(point.accelerations[i].linear)),
+        )
+    return out
+
+
+def base_reference_to_msgs(x_d: FloatArray, acc_d: FloatArray, stamp: Time) -> tuple[Odometry, AccelStamped]:
+    odom = Odometry()
+    odom.header.stamp = stamp
+    odom.header.frame_id = WORLD
+    odom.child_frame_id = "base_reference"
+    p = odom.pose.pose
+    p.position.x, p.position.y, p.position.z = (float(v) for v in x_d[0:3])
+    quat = desired_orientation_xyzw(*x_d[3:6])
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(c) for c in quat)
+    _set_vec(odom.twist.twist.linear, x_d[6:9])
+    _set_vec(odom.twist.twist.angular, x_d[9:12])
+    accel = AccelStamped()
+    accel.header.stamp = stamp
+    accel.header.frame_id = WORLD
+    _set_vec(accel.accel.linear, acc_d[0:3])
+    _set_vec(accel.accel.angular, acc_d[3:6])
+    return odom, accel
+
+
+def base_reference_from_msgs(odom: Odometry, accel: AccelStamped) -> tuple[FloatArray, FloatArray]:
+    """-> (X_d (12,), feed-forward acceleration (6,))."""
+    p = odom.pose.pose
+    quat = _finite("base_reference orientation", np.array([p.orientation.x, p.orientation.y, p.orientation.z,
+                                                            p.orientation.w]))
+    x_d = np.empty(12)
+    x_d[0:3] = (p.position.x, p.position.y, p.position.z)
+    x_d[3:6] = orientation_rpy(quat)
+    x_d[6:9] = _vec(odom.twist.twist.linear)
+    x_d[9:12] = _vec(odom.twist.twist.angular)
+    acc = np.r_[_vec(accel.accel.linear), _vec(accel.accel.angular)]
+    return _finite("base_reference", x_d), _finite("base_acceleration", acc)
+

@@ -1,0 +1,182 @@
+"""emulator: the MuJoCo hardware emulator (anymal_lqr.emulator) as a node.
+
+Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_command and pushes.
+
+* lockstep: publishes the state of step k, waits for the command stamped k, then advances one
+  control period. Deterministic; sim time only advances with commands.
+* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware.
+  A step whose command was not computed from the previous state is a deadline miss.
+
+Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
+no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
+and lets simulated time run), the joints are switched to damping (tau = -d qd).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from rosgraph_msgs.msg import Clock
+
+import msgs_schema
+from anymal_lqr.emulator import MujocoEmulator
+from anymal_lqr.model import NUM_JOINTS, RobotModel
+from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
+from nodes import conversions as cv
+from nodes.base import GraphNode
+
+
+class EmulatorNode(GraphNode):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(
+            "emulator",
+            extra_parameters={
+                "seed": (0, "seed of the initial joint-angle perturbation (as anymal-lqr run --seed)"),
+                "initial_joint_noise_rad": (0.005, "std of the initial joint-angle perturbation [rad]"),
+                "watchdog_timeout_s": (0.05, "command age (simulated time) after which joints go to damping [s]"),
+                "watchdog_damping_nms": (5.0, "joint damping of the watchdog [N m s/rad]"),
+                "lockstep_wait_s": (0.5, "lockstep: wall time to wait for a command before the watchdog path [s]"),
+                "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
+                "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
+            },
+            **kwargs,
+        )
+        self.robot = RobotModel()
+        self.sim = MujocoEmulator(self.params.emulator, self.robot)
+        self.dt = self.params.emulator.control_period_s
+        self.period_ns = int(round(self.dt * 1e9))
+        self.state = self.sim.reset(
+            initial_state(self.robot, int(self.extra["seed"]), float(self.extra["initial_joint_noise_rad"]))
+        )
+        self.slip = SlipMeter(self.sim)
+        self.stance = np.ones(4, dtype=bool)
+        self.command = np.zeros(NUM_JOINTS)
+        self.command_time_s = 0.0
+        self.applied = np.zeros(NUM_JOINTS)
+        self.step_index = 0
+        self.deadline_misses = 0
+        self.watchdog_active = False
+        self.watchdog_engaged_at_s: float | None = None
+        self._started = False
+        self._wall_start = 0.0
+        self._waiting_since = 0.0
+        self._fresh = False
+        self._clock_pub = self.publisher(msgs_schema.CLOCK)
+        self._joint_pub = self.publisher(msgs_schema.JOINT_STATES)
+        self._imu_pub = self.publisher(msgs_schema.IMU)
+        self._odom_pub = self.publisher(msgs_schema.ODOM)
+        self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
+        self.subscription(msgs_schema.PUSH, self._on_push)
+        self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+        self._created = time.monotonic()
+        period = self.dt if self.mode == "realtime" else 0.01
+        self._timer = self.create_timer(period, self._on_timer)
+
+    @property
+    def now_s(self) -> float:
+        """Simulated time of the current state, from the step count (as the stamps)."""
+        return cycle_time_s(self.step_index, self.period_ns)
+
+    # --------------------------------------------------------------------------- inputs
+    def _on_command(self, msg: Any) -> None:
+        key = cv.stamp_key(msg.header.stamp)
+        try:
+            torque = cv.joints_from_msg(msg, "effort")
+        except cv.MessageError as exc:
+            self.get_logger().error(f"ignoring joint command: {exc}")
+            return
+        self.command = torque
+        self.command_time_s = cv.time_from_msg(msg.header.stamp)
+        if self.mode == "lockstep" and key == self.step_index * self.period_ns:
+            self._fresh = True
+            self._advance()
+
+    def _on_push(self, msg: Any) -> None:
+        force = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
+        if not np.all(np.isfinite(force)):
+            self.get_logger().warning(f"ignoring push with non-finite force {force}")
+            return
+        self.sim.schedule_push(self.now_s, force, float(self.extra["push_duration_s"]))
+        self.get_logger().info(f"push {force.tolist()} N at t={self.now_s:.3f} s")
+
+    def _on_phase(self, msg: Any) -> None:
+        try:
+            _, phase, _ = cv.gait_phase_from_msg(msg)
+        except cv.MessageError:
+            return
+        self.stance = phase.stance
+
+    # --------------------------------------------------------------------------- stepping
+    def _graph_ready(self) -> bool:
+        for topic in (msgs_schema.JOINT_STATES, msgs_schema.ODOM):
+            if self.count_subscribers(topic) < len(msgs_schema.load()[topic].subscribers):
+                return False
+        return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
+
+    def _on_timer(self) -> None:
+        if not self._started:
+            waited = time.monotonic() - self._created
+            if self._graph_ready() or waited > float(self.extra["start_wait_s"]):
+                self._started = True
+                self._wall_start = time.monotonic()
+                self._publish_state()
+            return
+        if self.mode == "realtime":
+            self._fresh = self.command_time_s >= self.now_s - self.dt - 1e-9
+            if not self._fresh:
+                self.deadline_misses += 1
+            self._advance()
+        elif time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
+            # Lockstep and no command for this state: hold the last one (watchdog decides) and go on.
+            self._fresh = False
+            self._advance()
+
+    def _torque(self) -> np.ndarray:
+        age = self.now_s - self.command_time_s
+        active = age > float(self.extra["watchdog_timeout_s"]) + 1e-9
+        if active and not self.watchdog_active:
+            self.watchdog_engaged_at_s = self.now_s
+            self.get_logger().warning(
+                f"watchdog: no command for {age * 1e3:.1f} ms of simulated time, joints switched to damping"
+            )
+        self.watchdog_active = active
+        if active:
+            return -float(self.extra["watchdog_damping_nms"]) * self.state.joint_velocity
+        return self.command
+
+    def _advance(self) -> None:
+        def work() -> None:
+            self.applied = np.clip(self._torque(), -self.params.emulator.torque_limit_nm,
+                                   self.params.emulator.torque_limit_nm)
+            self.state = self.sim.step(self.applied)
+            self.slip.update(self.stance, self.dt)
+            self.step_index += 1
+            self._publish_state()
+
+        self.timed(work)
+
+    def _publish_state(self) -> None:
+        t = self.now_s
+        joints, odom = cv.state_to_msgs(self.state, t, self.applied)
+        imu = self.sim.imu()
+        self._clock_pub.publish(Clock(clock=cv.time_to_msg(t)))
+        self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
+                                            imu.linear_acceleration_body, t))
+        self._odom_pub.publish(odom)
+        self._joint_pub.publish(joints)
+        self._waiting_since = time.monotonic()
+
+    def diagnostic_values(self) -> dict[str, float]:
+        wall = max(time.monotonic() - self._wall_start, 1e-9) if self._started else float("nan")
+        steps = max(self.step_index, 1)
+        return {
+            "sim_time_s": self.now_s,
+            "real_time_factor": self.now_s / wall,
+            "deadline_misses": float(self.deadline_misses),
+            "deadline_miss_rate": self.deadline_misses / steps,
+            "watchdog_active": float(self.watchdog_active),
+            "watchdog_engaged_at_s": float("nan") if self.watchdog_engaged_at_s is None else self.watchdog_engaged_at_s,
+            "max_stance_slip_m": self.slip.max_slip_m,
+        }

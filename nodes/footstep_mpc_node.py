@@ -1,0 +1,130 @@
+"""footstep_mpc: gait phase, the foothold MPC and Eq. (10) (anymal_lqr.planner.FootstepPlanner) as a node.
+
+Inputs: /joint_states + /odom of one cycle, /cmd_vel (Twist, heading frame), /gait.
+Outputs, stamped with the state's time: gait phase, the command used, ZMP plan, footholds.
+
+The velocity command is validated (non-finite: rejected with a warning), clamped to the documented
+limits (one warning per kind), ramped exactly as in ``anymal-lqr run``, and falls back to zero when
+the last /cmd_vel is older than ``cmd_timeout_s``. The parameter ``command`` ([vx, vy, yaw_rate])
+gives a fixed command, as ``anymal-lqr run --vx ...`` does.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import msgs_schema
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.gait import GaitName
+from anymal_lqr.model import RobotModel
+from anymal_lqr.planner import FootstepPlanner, VelocityCommand
+from anymal_lqr.projected_dynamics import ProjectedDynamics
+from anymal_lqr.simulation import CommandLimits
+from nodes import conversions as cv
+from nodes.base import CycleSync, GraphNode, NodeStartupError
+
+
+class FootstepMpcNode(GraphNode):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(
+            "footstep_mpc",
+            extra_parameters={
+                "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
+                "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
+            },
+            **kwargs,
+        )
+        self.limits = CommandLimits()
+        fixed = list(self.extra["command"])
+        try:
+            if len(fixed) != 3:
+                raise ConfigError(f"parameter command={fixed} must be [vx, vy, yaw_rate]")
+            self.fixed_command = VelocityCommand(*(float(x) for x in fixed))
+            self.limits.check(self.fixed_command)
+        except ConfigError as exc:
+            raise NodeStartupError(f"node footstep_mpc: {exc}") from exc
+        self.robot = RobotModel()
+        self.planner = FootstepPlanner(self.params.planner, self.robot)
+        self.dynamics = ProjectedDynamics(self.robot)
+        self.command = VelocityCommand()
+        self._twist: VelocityCommand | None = None
+        self._twist_wall = 0.0
+        self._warned: set[str] = set()
+        self.dt = self.params.planner.control_period_s
+        self.sync = CycleSync((msgs_schema.JOINT_STATES, msgs_schema.ODOM))
+        self._phase_pub = self.publisher(msgs_schema.GAIT_PHASE)
+        self._cmd_pub = self.publisher(msgs_schema.MPC_COMMAND)
+        self._zmp_pub = self.publisher(msgs_schema.ZMP_PLAN)
+        self._foothold_pub = self.publisher(msgs_schema.FOOTHOLDS)
+        self.subscription(msgs_schema.JOINT_STATES, lambda m: self._on_state(msgs_schema.JOINT_STATES, m))
+        self.subscription(msgs_schema.ODOM, lambda m: self._on_state(msgs_schema.ODOM, m))
+        self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
+        self.subscription(msgs_schema.GAIT, self._on_gait)
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def _on_cmd_vel(self, msg: Any) -> None:
+        try:
+            command = cv.command_from_twist(msg)
+        except cv.MessageError as exc:
+            self._warn_once("nonfinite", f"rejected /cmd_vel: {exc}")
+            return
+        clamped = self.limits.clamp(command)
+        if clamped != command:
+            self._warn_once("clamp", f"/cmd_vel {command} clamped to the limits: {clamped}")
+        self._twist = clamped
+        self._twist_wall = time.monotonic()
+
+    def _on_gait(self, msg: Any) -> None:
+        try:
+            gait = GaitName.parse(msg.data)
+        except ConfigError as exc:
+            self.get_logger().warning(f"ignoring /gait: {exc}")
+            return
+        if gait is not self.params.planner.gait.gait:
+            self.get_logger().warning(
+                f"/gait={gait.value}: switching gaits at run time is not supported yet; "
+                f"restart with -p gait:={gait.value} (running {self.params.planner.gait.gait.value})"
+            )
+
+    def _target(self) -> VelocityCommand:
+        if self._twist is None:
+            return self.fixed_command
+        if time.monotonic() - self._twist_wall > float(self.extra["cmd_timeout_s"]):
+            self._warn_once("stale", "/cmd_vel is older than cmd_timeout_s: ramping to zero")
+            return VelocityCommand()
+        return self._twist
+
+    def _on_state(self, topic: str, msg: Any) -> None:
+        key = cv.stamp_key(msg.header.stamp)
+        complete = self.sync.add(topic, key, msg)
+        if complete is not None:
+            self.timed(lambda: self._plan(complete))
+
+    def _plan(self, msgs: dict[str, Any]) -> None:
+        joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
+        try:
+            q, v = cv.pinocchio_from_msgs(self.robot, joints, odom)
+        except cv.MessageError as exc:
+            self.get_logger().error(f"skipping cycle: {exc}")
+            return
+        stamp = odom.header.stamp
+        time_s = cv.time_from_msg(stamp)
+        self.command = self.limits.ramp(self.command, self._target(), self.dt)
+        phase = self.planner.gait.phase(time_s)
+        feet = self.dynamics.compute(q, v, phase.stance).foot_positions
+        plan = self.planner.plan(time_s, q, v, feet, self.command)
+        self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s, self.params.planner.gait.swing_duration_s))
+        self._cmd_pub.publish(cv.command_to_msg(plan.command, stamp))
+        self._zmp_pub.publish(cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world,
+                                                 plan.ground_height_m, stamp))
+        self._foothold_pub.publish(cv.footholds_to_msg(plan.footholds_world, stamp))
+        self.last_mpc_us = plan.mpc.solve_time_us if plan.mpc is not None else float("nan")
+
+    def diagnostic_values(self) -> dict[str, float]:
+        return {"mpc_solve_us_last": getattr(self, "last_mpc_us", float("nan")),
+                "cmd_vx": self.command.vx, "cmd_vy": self.command.vy, "cmd_yaw_rate": self.command.yaw_rate}

@@ -1,0 +1,29 @@
+"""Build the four nodes in one process (tests, examples): ``make_graph(context, parameter_overrides)``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.parameter import Parameter
+
+from nodes.controller_node import ControllerNode
+from nodes.emulator_node import EmulatorNode
+from nodes.footstep_mpc_node import FootstepMpcNode
+from nodes.trajectory_generator_node import TrajectoryGeneratorNode
+
+NODE_CLASSES = {
+    "emulator": EmulatorNode,
+    "footstep_mpc": FootstepMpcNode,
+    "trajectory_generator": TrajectoryGeneratorNode,
+    "controller": ControllerNode,
+}
+
+
+def make_graph(context: Any, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """All four nodes with ``overrides[node]`` as parameter overrides (e.g. {"footstep_mpc": {"command": [...]}})."""
+    overrides = overrides or {}
+    nodes = {}
+    for name, cls in NODE_CLASSES.items():
+        params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+        nodes[name] = cls(context=context, parameter_overrides=params)
+    return nodes

@@ -1,0 +1,64 @@
+"""trajectory_generator: swing splines and the base reference (anymal_lqr.planner.ReferenceGenerator) as a node.
+
+Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP plan, footholds.
+Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgs_schema
+from anymal_lqr.model import RobotModel
+from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
+from anymal_lqr.projected_dynamics import ProjectedDynamics
+from nodes import conversions as cv
+from nodes.base import CycleSync, GraphNode
+
+INPUTS = (
+    msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND,
+    msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
+)
+
+
+class TrajectoryGeneratorNode(GraphNode):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("trajectory_generator", **kwargs)
+        self.robot = RobotModel()
+        self.generator = ReferenceGenerator(self.params.planner, self.robot)
+        self.dynamics = ProjectedDynamics(self.robot)
+        self.dt = self.params.planner.control_period_s
+        self.sync = CycleSync(INPUTS)
+        self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
+        self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)
+        self._acc_pub = self.publisher(msgs_schema.BASE_ACCELERATION)
+        for topic in INPUTS:
+            self.subscription(topic, lambda m, t=topic: self._on_input(t, m))
+
+    def _on_input(self, topic: str, msg: Any) -> None:
+        if topic == msgs_schema.GAIT_PHASE:
+            key = cv.stamp_key(cv.time_to_msg(msg.data[0])) if len(msg.data) else -1
+        else:
+            key = cv.stamp_key(msg.header.stamp)
+        complete = self.sync.add(topic, key, msg)
+        if complete is not None:
+            self.timed(lambda: self._generate(complete))
+
+    def _generate(self, msgs: dict[str, Any]) -> None:
+        try:
+            q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
+            _, phase, _ = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
+            current_zmp, zmp_plan, ground = cv.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
+            footholds = cv.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
+            command = cv.command_from_stamped(msgs[msgs_schema.MPC_COMMAND])
+        except cv.MessageError as exc:
+            self.get_logger().error(f"skipping cycle: {exc}")
+            return
+        stamp = msgs[msgs_schema.ODOM].header.stamp
+        feet = self.dynamics.compute(q, v, phase.stance).foot_positions
+        plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
+        reference = self.generator.update(plan, q, v, feet)
+        self._swing_pub.publish(cv.swing_to_msg(reference.swing_references, stamp, self.dt))
+        odom, accel = cv.base_reference_to_msgs(reference.base_state_desired, reference.base_acceleration_desired, stamp)
+        self._acc_pub.publish(accel)
+        self._base_pub.publish(odom)
