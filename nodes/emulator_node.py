@@ -63,6 +63,8 @@ class EmulatorNode(GraphNode):
         self._wall_start = 0.0
         self._waiting_since = 0.0
         self._fresh = False
+        self._missed = False
+        self._received_any = False
         self._clock_pub = self.publisher(msgs_schema.CLOCK)
         self._joint_pub = self.publisher(msgs_schema.JOINT_STATES)
         self._imu_pub = self.publisher(msgs_schema.IMU)
@@ -71,7 +73,7 @@ class EmulatorNode(GraphNode):
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
-        period = self.dt if self.mode == "realtime" else 0.01
+        period = self.dt
         self._timer = self.create_timer(period, self._on_timer)
 
     @property
@@ -88,9 +90,11 @@ class EmulatorNode(GraphNode):
             self.get_logger().error(f"ignoring joint command: {exc}")
             return
         self.command = torque
+        self._received_any = True
         self.command_time_s = cv.time_from_msg(msg.header.stamp)
         if self.mode == "lockstep" and key == self.step_index * self.period_ns:
             self._fresh = True
+            self._missed = False
             self._advance()
 
     def _on_push(self, msg: Any) -> None:
@@ -123,13 +127,20 @@ class EmulatorNode(GraphNode):
                 self._wall_start = time.monotonic()
                 self._publish_state()
             return
-        if self.mode == "realtime":
+        if not self._received_any:
+            # Nothing heard yet: late discovery may have lost the first state; send it again (the nodes
+            # ignore a stamp they already processed), never advance without a first command.
+            if time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
+                self._publish_state()
+        elif self.mode == "realtime":
             self._fresh = self.command_time_s >= self.now_s - self.dt - 1e-9
             if not self._fresh:
                 self.deadline_misses += 1
             self._advance()
-        elif time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
-            # Lockstep and no command for this state: hold the last one (watchdog decides) and go on.
+        elif self._missed or time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
+            # Lockstep and no command for this state: hold the last one (the watchdog decides) and go on,
+            # one step per timer tick until commands come back.
+            self._missed = True
             self._fresh = False
             self._advance()
 

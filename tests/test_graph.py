@@ -1,0 +1,193 @@
+"""The four nodes in one process on spun executors, each test in its own ROS domain and context.
+
+Oracles: the in-process loop (``anymal_lqr.simulation.LocomotionLoop``) for the lockstep graph, MuJoCo's
+state for the Twist-driven trot, the schema file for the graph introspection.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+
+import domain_coordinator
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import Twist
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+import msgs_schema
+from anymal_lqr.metrics import LocomotionMetrics
+from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from nodes.base import NodeStartupError
+from nodes.graph import make_graph
+
+pytestmark = pytest.mark.slow
+SCHEMA = msgs_schema.load()
+
+
+def spin_until(executor, done: Callable[[], bool], timeout_s: float, each: Callable[[], None] | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+        if each is not None:
+            each()
+    return done()
+
+
+@pytest.fixture
+def context() -> Iterator[rclpy.Context]:
+    with domain_coordinator.domain_id() as domain:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        try:
+            yield ctx
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
+def _start(context, executor_cls, overrides=None):
+    nodes = make_graph(context, overrides)
+    executor = executor_cls(context=context)
+    for node in nodes.values():
+        executor.add_node(node)
+    return nodes, executor
+
+
+def _stop(nodes, executor) -> None:
+    executor.shutdown()
+    for node in nodes.values():
+        node.destroy_node()
+
+
+def test_lockstep_graph_reproduces_the_in_process_loop(context) -> None:
+    """Over 2 s of simulated trot at 0.5 m/s the lockstep graph gives the same base positions and joint
+    torques as `anymal-lqr run` (in-process loop, same command and seed) to 1e-9."""
+    duration = 2.0
+    nodes, executor = _start(context, SingleThreadedExecutor,
+                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": {"seed": 7}})
+    emulator = nodes["emulator"]
+    torques, positions = [], []
+    advance = emulator._advance
+
+    def recording_advance() -> None:
+        torques.append(emulator.command.copy())
+        advance()
+        positions.append(emulator.state.base_position_world.copy())
+
+    emulator._advance = recording_advance
+    try:
+        assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=240.0)
+    finally:
+        _stop(nodes, executor)
+    loop = LocomotionLoop(SimulationConfig(duration_s=duration, command=VelocityCommand(0.5, 0.0, 0.0), seed=7))
+    ref_torques, ref_positions = [], []
+    for _ in range(len(torques)):
+        record = loop.step()
+        ref_torques.append(record.output.joint_torque)
+        ref_positions.append(loop.state.base_position_world.copy())
+    assert len(torques) == int(round(duration / loop.dt))
+    assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
+    assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
+    assert np.max(np.abs(np.array(ref_torques))) > 1.0  # the comparison is not of zeros
+
+
+@pytest.mark.parametrize("executor_cls", [SingleThreadedExecutor, MultiThreadedExecutor])
+def test_graph_trots_at_the_twist_velocity(context, executor_cls) -> None:
+    """Publishing Twist vx=0.5 on /cmd_vel makes the graph trot: MuJoCo's mean base vx over the second half of
+    5 s of simulated time is within 0.1 of 0.5."""
+    duration = 5.0
+    nodes, executor = _start(context, executor_cls)
+    teleop = rclpy.create_node("test_teleop", context=context)
+    spec = SCHEMA[msgs_schema.CMD_VEL]
+    pub = teleop.create_publisher(spec.msg_class, spec.name, spec.qos())
+    emulator = nodes["emulator"]
+    metrics = LocomotionMetrics(int(round(duration / 0.0025)))
+    advance = emulator._advance
+
+    def recording_advance() -> None:
+        advance()
+        metrics.add_state(emulator.state)
+
+    emulator._advance = recording_advance
+    twist = Twist()
+    twist.linear.x = 0.5
+    last = [0.0]
+
+    def publish() -> None:
+        if time.monotonic() - last[0] > 0.05:
+            pub.publish(twist)
+            last[0] = time.monotonic()
+
+    try:
+        assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=400.0, each=publish)
+    finally:
+        teleop.destroy_node()
+        _stop(nodes, executor)
+    assert not metrics.fell
+    assert abs(metrics.mean_heading_velocity[0] - 0.5) <= 0.1
+
+
+def test_running_graph_matches_the_schema(context) -> None:
+    """Introspected publishers and subscriptions of every node equal msgs_schema's, with the schema's types."""
+    nodes, executor = _start(context, SingleThreadedExecutor)
+    observer = rclpy.create_node("test_observer", context=context)
+    ignored = {"/rosout", "/parameter_events"}
+
+    def endpoints(kind: str, name: str) -> dict[str, str]:
+        getter = (observer.get_publisher_names_and_types_by_node if kind == "pub"
+                  else observer.get_subscriber_names_and_types_by_node)
+        return {t: types[0] for t, types in getter(name, "/") if t not in ignored}
+
+    def expected(kind: str, name: str) -> dict[str, str]:
+        topics = SCHEMA.published_by(name) if kind == "pub" else SCHEMA.subscribed_by(name)
+        return {t.name: t.type for t in topics}
+
+    def all_match() -> bool:
+        return all(endpoints(k, n) == expected(k, n) for n in msgs_schema.NODE_NAMES for k in ("pub", "sub"))
+
+    try:
+        matched = spin_until(executor, all_match, timeout_s=20.0)
+        report = {(n, k): (endpoints(k, n), expected(k, n)) for n in msgs_schema.NODE_NAMES for k in ("pub", "sub")}
+    finally:
+        observer.destroy_node()
+        _stop(nodes, executor)
+    assert matched, {key: v for key, v in report.items() if v[0] != v[1]}
+
+
+def test_watchdog_engages_within_50_ms_of_simulated_time(context) -> None:
+    """When the controller disappears, the emulator switches to damping within 50 ms of simulated time after the
+    last command it received."""
+    nodes, executor = _start(context, SingleThreadedExecutor)
+    emulator = nodes["emulator"]
+    try:
+        assert spin_until(executor, lambda: emulator.now_s >= 0.3, timeout_s=120.0)
+        executor.remove_node(nodes["controller"])
+        nodes["controller"].destroy_node()
+        last_command_s = emulator.command_time_s
+        assert spin_until(executor, lambda: emulator.watchdog_engaged_at_s is not None, timeout_s=60.0)
+    finally:
+        del nodes["controller"]
+        _stop(nodes, executor)
+    assert not np.isnan(last_command_s) and last_command_s > 0.25
+    assert 0.0 < emulator.watchdog_engaged_at_s - last_command_s <= 0.05 + 0.0025 + 1e-9
+    assert emulator.watchdog_active
+
+
+@pytest.mark.parametrize(
+    ("node", "name", "value"),
+    [("controller", "q_pose", -1.0), ("footstep_mpc", "horizon_steps", 0), ("emulator", "mode", "fast"),
+     ("controller", "base_controller", "pid"), ("footstep_mpc", "command", [5.0, 0.0, 0.0])],
+)
+def test_invalid_parameter_stops_the_node_naming_it(context, node, name, value) -> None:
+    """An invalid parameter value makes the node fail at start-up with a message naming the parameter or field."""
+    from rclpy.parameter import Parameter
+
+    from nodes.graph import NODE_CLASSES
+
+    with pytest.raises(NodeStartupError) as info:
+        NODE_CLASSES[node](context=context, parameter_overrides=[Parameter(name, value=value)])
+    text = str(info.value)
+    assert node in text
+    assert name in text or {"base_controller": "controller", "command": "vx"}[name] in text
