@@ -28,6 +28,9 @@ from nodes import conversions as cv
 from nodes.base import GraphNode
 
 
+LOCKSTEP_TIMER_S = 0.02
+
+
 class EmulatorNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(
@@ -37,7 +40,7 @@ class EmulatorNode(GraphNode):
                 "initial_joint_noise_rad": (0.005, "std of the initial joint-angle perturbation [rad]"),
                 "watchdog_timeout_s": (0.05, "command age (simulated time) after which joints go to damping [s]"),
                 "watchdog_damping_nms": (5.0, "joint damping of the watchdog [N m s/rad]"),
-                "lockstep_wait_s": (0.5, "lockstep: wall time to wait for a command before the watchdog path [s]"),
+                "lockstep_wait_s": (2.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
                 "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
             },
@@ -73,7 +76,8 @@ class EmulatorNode(GraphNode):
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
-        period = self.dt
+        # Realtime: the 400 Hz physics clock. Lockstep: only start-up and the no-command fault path.
+        period = self.dt if self.mode == "realtime" else LOCKSTEP_TIMER_S
         self._timer = self.create_timer(period, self._on_timer)
 
     @property

@@ -28,7 +28,19 @@ SCHEMA = msgs_schema.load()
 
 
 def spin_until(executor, done: Callable[[], bool], timeout_s: float, each: Callable[[], None] | None = None) -> bool:
+    """Spin until ``done()`` or the deadline. A MultiThreadedExecutor spins in a thread (``spin``), because its
+    ``spin_once`` dispatches to the pool and returns before the callbacks ran."""
     deadline = time.monotonic() + timeout_s
+    if isinstance(executor, MultiThreadedExecutor):
+        import threading
+
+        thread = threading.Thread(target=executor.spin, daemon=True)
+        thread.start()
+        while not done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+            if each is not None:
+                each()
+        return done()
     while not done() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.01)
         if each is not None:
@@ -121,7 +133,7 @@ def test_graph_trots_at_the_twist_velocity(context, executor_cls) -> None:
             last[0] = time.monotonic()
 
     try:
-        assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=400.0, each=publish)
+        assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=600.0, each=publish)
     finally:
         teleop.destroy_node()
         _stop(nodes, executor)

@@ -1,0 +1,830 @@
+"""``anymal-lqr-launch``: run the four-node graph as separate processes, record the run, print a report.
+
+It stands in for ``ros2 launch`` (no PyPI wheel). The launch description (``params/launch.yaml``)
+lists the nodes in start order; each runs as ``python -m nodes.main NAME --ros-args --params-file
+PARAMS ... -p mode:=M -p use_sim_time:=true`` in its own process group, with ``ROS_DOMAIN_ID`` set,
+and every line it prints is forwarded to the launcher's stderr prefixed with ``[name] ``.
+
+The launcher's own node ``launcher`` (own rclpy Context, same domain) waits until every schema topic
+that a launched node publishes has its publishers, then records the run from the topics:
+
+* /odom + /joint_states of the same stamp -> ``anymal_lqr.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
+* /controller/joint_command -> largest commanded torque, /clock -> simulated time,
+* /diagnostics -> the latest values of each node (cycle times, QP/LQR failures, slip, deadline misses).
+
+It stops once the state of ``--duration`` arrived (or the robot fell), waits at most 1 s for a
+diagnostics message of every node, stops the graph, prints the JSON report to stdout and, with
+``--report``, writes it to a file. Everything else (progress bar, node output, notes) goes to stderr.
+
+Exit codes: 0 the run completed, 1 the robot fell, 2 bad usage, 3 a node died while the graph
+should run, 4 the graph did not come up or the run exceeded ``--timeout-s``, 130 SIGINT, 143 SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+import msgs_schema
+from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.gait import GaitName
+from anymal_lqr.metrics import LocomotionMetrics
+from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
+from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.simulation import CommandLimits
+
+PROG = "anymal-lqr-launch"
+DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
+MODES = ("lockstep", "realtime")
+MAX_DOMAIN_ID = 232  # Fast DDS port mapping limit
+
+EXIT_OK = 0
+EXIT_FELL = 1
+EXIT_USAGE = 2
+EXIT_NODE_DIED = 3
+EXIT_TIMEOUT = 4
+EXIT_SIGINT = 128 + signal.SIGINT
+EXIT_SIGTERM = 128 + signal.SIGTERM
+
+SIGINT_GRACE_S = 5.0
+SIGTERM_GRACE_S = 2.0
+FINAL_DIAGNOSTICS_WAIT_S = 1.0
+LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never arrived (realtime drops)
+SUPERVISE_PERIOD_S = 0.05
+PROGRESS_PERIOD_S = 0.1
+
+# Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
+# the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
+_BOOTSTRAP = """\
+import ctypes, os, signal, sys
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+except (OSError, AttributeError):
+    pass
+if os.getppid() != int(sys.argv[1]):
+    sys.exit(1)
+os.execv(sys.executable, [sys.executable, *sys.argv[2:]])
+"""
+
+
+class LaunchError(AnymalLqrError):
+    """Bad launcher input (option, launch file, parameter file); the message names the field."""
+
+
+# ---------------------------------------------------------------------------------------------- launch file
+@dataclass(frozen=True)
+class NodeEntry:
+    """One node process of the launch description.
+
+    Attributes:
+        name: graph node name (``msgs_schema.NODE_NAMES``).
+        ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
+        use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source whose timers must run on wall time).
+        wait_for_previous: start only once every node listed before it publishes all its schema topics.
+    """
+
+    name: str
+    ros_args: tuple[str, ...] = ()
+    use_sim_time: bool = True
+    wait_for_previous: bool = False
+
+
+@dataclass(frozen=True)
+class LaunchDescription:
+    nodes: tuple[NodeEntry, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n.name for n in self.nodes)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LaunchDescription:
+        path = Path(path)
+        try:
+            raw = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise LaunchError(f"--launch-file {path}: {exc}") from None
+        if not isinstance(raw, dict) or not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
+            raise LaunchError(f"--launch-file {path}: expected a mapping with a non-empty list 'nodes'")
+        unknown_top = set(raw) - {"nodes"}
+        if unknown_top:
+            raise LaunchError(f"--launch-file {path}: unknown keys {sorted(unknown_top)}")
+        entries: list[NodeEntry] = []
+        for i, item in enumerate(raw["nodes"]):
+            where = f"--launch-file {path}: nodes[{i}]"
+            if not isinstance(item, dict) or "name" not in item:
+                raise LaunchError(f"{where} must be a mapping with a 'name'")
+            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous"}
+            if unknown:
+                raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
+            name = item["name"]
+            if name not in msgs_schema.NODE_NAMES:
+                raise LaunchError(f"{where}.name={name!r} is not one of {msgs_schema.NODE_NAMES}")
+            if name in (e.name for e in entries):
+                raise LaunchError(f"{where}.name={name!r} is listed twice")
+            ros_args = item.get("ros_args") or []
+            if not isinstance(ros_args, list) or not all(isinstance(a, str | int | float) for a in ros_args):
+                raise LaunchError(f"{where}.ros_args={ros_args!r} must be a list of strings")
+            flags = {}
+            for key, default in (("use_sim_time", True), ("wait_for_previous", False)):
+                flags[key] = item.get(key, default)
+                if not isinstance(flags[key], bool):
+                    raise LaunchError(f"{where}.{key}={flags[key]!r} must be true or false")
+            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), **flags))
+        return cls(tuple(entries))
+
+
+# ---------------------------------------------------------------------------------------------- options
+def parse_command(text: str, limits: CommandLimits | None = None) -> VelocityCommand:
+    """``VX,VY,YAW_RATE`` -> ``VelocityCommand``; raises ``LaunchError`` naming the bad field."""
+    limits = limits or CommandLimits()
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise LaunchError(f"--cmd {text!r} must be VX,VY,YAW_RATE (3 comma-separated numbers)")
+    values = []
+    for name, part in zip(("vx", "vy", "yaw_rate"), parts, strict=True):
+        try:
+            value = float(part)
+        except ValueError:
+            raise LaunchError(f"--cmd {name}={part.strip()!r} is not a number") from None
+        if not math.isfinite(value):
+            raise LaunchError(f"--cmd {name}={value} is not finite")
+        values.append(value)
+    command = VelocityCommand(*values)
+    for name, value, limit in (("vx", command.vx, limits.max_vx_mps), ("vy", command.vy, limits.max_vy_mps),
+                               ("yaw_rate", command.yaw_rate, limits.max_yaw_rate_radps)):
+        if abs(value) > limit:
+            raise LaunchError(f"--cmd {name}={value} is outside the limit +-{limit}")
+    return command
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """The validated options of one launch."""
+
+    mode: str
+    duration_s: float
+    command: VelocityCommand
+    gait: str | None  # None: the parameter file's
+    gait_resolved: str
+    params_path: Path
+    launch: LaunchDescription
+    seed: int
+    report_path: Path | None
+    domain_id: int | None  # None: ROS_DOMAIN_ID, else a free one from domain_coordinator
+    timeout_s: float
+    startup_timeout_s: float
+    quiet: bool
+    control_period_s: float
+
+    @property
+    def total_cycles(self) -> int:
+        return int(round(self.duration_s / self.control_period_s))
+
+    @property
+    def period_ns(self) -> int:
+        return int(round(self.control_period_s * 1e9))
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: X)`` unless the help already states the default or there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False or action.default == argparse.SUPPRESS:
+            return text
+        return super()._get_help_string(action) or text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    limits = CommandLimits()
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Launch the anymal_lqr ROS 2 node graph (emulator, footstep_mpc, trajectory_generator, "
+        "controller) as separate processes, record the run from its topics and print a JSON report "
+        "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms and deadline_miss_rate).",
+        epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall timeout, "
+        "130 SIGINT, 143 SIGTERM. Node output goes to stderr prefixed with [name]; stdout carries only the "
+        "report. A negative first value needs '=': --cmd=-0.3,0,0.",
+        formatter_class=_HelpFormatter,
+    )
+    parser.add_argument("--mode", choices=MODES, default="lockstep",
+                        help="lockstep: deterministic, sim time advances with each command; "
+                        "realtime: the emulator steps at 400 Hz of wall time")
+    parser.add_argument("--duration", type=float, default=10.0, metavar="SIM_SECONDS", help="simulated time [s]")
+    parser.add_argument("--cmd", default="0,0,0", metavar="VX,VY,YAW_RATE",
+                        help=f"fixed velocity command in the heading frame [m/s, m/s, rad/s]; |vx| <= "
+                        f"{limits.max_vx_mps}, |vy| <= {limits.max_vy_mps}, |yaw rate| <= {limits.max_yaw_rate_radps}")
+    parser.add_argument("--gait", choices=[g.value for g in GaitName], default=None,
+                        help="gait (default: the parameter file's)")
+    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, metavar="PATH",
+                        help="ROS 2 parameter file given to every node")
+    parser.add_argument("--launch-file", type=Path, default=DEFAULT_LAUNCH_FILE, metavar="PATH",
+                        help="launch description: the nodes, their start order and extra ROS args")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="seed of the emulator's initial joint-angle perturbation")
+    parser.add_argument("--report", type=Path, default=None, metavar="PATH", help="also write the JSON report here")
+    parser.add_argument("--domain-id", type=int, default=None, metavar="N",
+                        help=f"ROS domain id 0..{MAX_DOMAIN_ID} (default: $ROS_DOMAIN_ID if set, else a free one "
+                        "reserved with domain_coordinator for the launcher's lifetime)")
+    parser.add_argument("--timeout-s", type=float, default=None, metavar="S",
+                        help="wall-time limit of the whole launch (default: 60 + 20 * duration)")
+    parser.add_argument("--startup-timeout-s", type=float, default=60.0, metavar="S",
+                        help="wall time for the graph to come up (every schema topic has its publishers)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no launcher notes on stderr")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> LaunchConfig:
+    """Validate everything before a process starts; ``LaunchError``/``AnymalLqrError`` name the bad field."""
+    if not (math.isfinite(args.duration) and 0.0 < args.duration <= 3600.0):
+        raise LaunchError(f"--duration={args.duration} must be in (0, 3600] s")
+    command = parse_command(args.cmd)
+    if args.seed < 0:
+        raise LaunchError(f"--seed={args.seed} must be >= 0")
+    if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        raise LaunchError(f"--domain-id={args.domain_id} must be in [0, {MAX_DOMAIN_ID}]")
+    timeout_s = 60.0 + 20.0 * args.duration if args.timeout_s is None else args.timeout_s
+    for name, value in (("--timeout-s", timeout_s), ("--startup-timeout-s", args.startup_timeout_s)):
+        if not (math.isfinite(value) and value > 0):
+            raise LaunchError(f"{name}={value} must be a positive number of seconds")
+    params_path = args.params.resolve()
+    if not params_path.is_file():
+        raise LaunchError(f"--params {args.params} is not a file")
+    params = locomotion_parameters(load_parameter_file(params_path), args.gait)
+    launch = LaunchDescription.load(args.launch_file)
+    return LaunchConfig(
+        mode=args.mode,
+        duration_s=float(args.duration),
+        command=command,
+        gait=args.gait,
+        gait_resolved=params.planner.gait.gait.value,
+        params_path=params_path,
+        launch=launch,
+        seed=args.seed,
+        report_path=args.report,
+        domain_id=args.domain_id,
+        timeout_s=timeout_s,
+        startup_timeout_s=args.startup_timeout_s,
+        quiet=args.quiet,
+        control_period_s=params.emulator.control_period_s,
+    )
+
+
+def _float_param(value: float) -> str:
+    text = repr(float(value))
+    return text if ("." in text or "e" in text or "n" in text) else text + ".0"
+
+
+def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
+    """The command line of one node process (what ``ros2 launch`` would run)."""
+    argv = [sys.executable, "-m", "nodes.main", entry.name, "--ros-args", "--params-file", str(config.params_path),
+            *entry.ros_args, "-p", f"mode:={config.mode}",
+            "-p", f"use_sim_time:={'true' if entry.use_sim_time else 'false'}"]
+    if config.gait is not None:
+        argv += ["-p", f"gait:={config.gait}"]
+    if entry.name == "footstep_mpc":
+        c = config.command
+        argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
+    if entry.name == "emulator":
+        argv += ["-p", f"seed:={config.seed}"]
+    return argv
+
+
+def resolve_domain_id(explicit: int | None, stack: contextlib.ExitStack) -> int:
+    """--domain-id, else $ROS_DOMAIN_ID, else a free id reserved (for the stack's lifetime) by domain_coordinator."""
+    if explicit is not None:
+        return explicit
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if env:
+        try:
+            value = int(env)
+        except ValueError:
+            raise LaunchError(f"ROS_DOMAIN_ID={env!r} is not an integer") from None
+        if not 0 <= value <= MAX_DOMAIN_ID:
+            raise LaunchError(f"ROS_DOMAIN_ID={value} must be in [0, {MAX_DOMAIN_ID}]")
+        return value
+    import domain_coordinator
+
+    return int(stack.enter_context(domain_coordinator.domain_id()))
+
+
+# ---------------------------------------------------------------------------------------------- output
+class Console:
+    """Serialises stderr lines of the launcher and its node-output threads around the progress bar."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self._lock = threading.Lock()
+        self._bar: Any = None
+
+    def line(self, text: str) -> None:
+        with self._lock:
+            if self._bar is not None:
+                self._bar.write(text, file=sys.stderr)
+            else:
+                sys.stderr.write(text + "\n")
+                sys.stderr.flush()
+
+    def note(self, text: str) -> None:
+        if not self.quiet:
+            self.line(f"{PROG}: {text}")
+
+    def error(self, text: str) -> None:
+        self.line(f"{PROG}: {text}")
+
+    def open_bar(self, total_s: float, desc: str) -> None:
+        if self.quiet or not sys.stderr.isatty():
+            return  # a redrawn bar in a log file or pipe is noise
+        from tqdm import tqdm
+
+        with self._lock:
+            self._bar = tqdm(total=total_s, desc=desc, unit="s", file=sys.stderr, leave=False, dynamic_ncols=True,
+                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim "
+                             "[{elapsed}<{remaining}]")
+
+    def progress(self, sim_time_s: float) -> None:
+        with self._lock:
+            if self._bar is not None:
+                self._bar.n = min(sim_time_s, self._bar.total)
+                self._bar.refresh()
+
+    def close_bar(self) -> None:
+        with self._lock:
+            if self._bar is not None:
+                self._bar.close()
+                self._bar = None
+
+
+# ---------------------------------------------------------------------------------------------- processes
+class NodeProcess:
+    """One node process in its own session (process group), its output forwarded with a ``[name] `` prefix."""
+
+    def __init__(self, entry: NodeEntry, argv: list[str], env: dict[str, str], console: Console) -> None:
+        self.name = entry.name
+        self.argv = argv
+        self.stopping = False
+        self.popen = subprocess.Popen(
+            [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+            start_new_session=True, text=True, errors="replace", bufsize=1,
+        )
+        self._threads = [
+            threading.Thread(target=self._pump, args=(stream, console), name=f"{self.name}-{label}", daemon=True)
+            for label, stream in (("stdout", self.popen.stdout), ("stderr", self.popen.stderr))
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def _pump(self, stream: IO[str] | None, console: Console) -> None:
+        if stream is None:
+            return
+        with contextlib.suppress(ValueError, OSError):
+            for line in stream:
+                console.line(f"[{self.name}] {line.rstrip()}")
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.popen.pid, sig)
+
+    def join_output(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for thread in self._threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+
+
+def stop_processes(processes: list[NodeProcess], console: Console, interrupted: Callable[[], bool]) -> None:
+    """SIGINT, up to ``SIGINT_GRACE_S``; then SIGTERM, up to ``SIGTERM_GRACE_S``; then SIGKILL.
+
+    Nodes that are not clock sources (``use_sim_time`` nodes) get SIGINT first and the clock source
+    (the emulator) once they exited or after half the grace: while it runs, its messages wake the
+    other nodes' executors, so they see the signal. ``interrupted()`` true (a second Ctrl-C) skips
+    straight to SIGKILL.
+    """
+    alive = [p for p in processes if p.poll() is None]
+    for p in alive:
+        p.stopping = True
+    if not alive:
+        return
+    consumers = [p for p in alive if p.name != "emulator"]
+    sources = [p for p in alive if p.name == "emulator"]
+
+    def wait(group: list[NodeProcess], seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if all(p.poll() is not None for p in group):
+                return True
+            if interrupted():
+                return False
+            time.sleep(0.02)
+        return all(p.poll() is not None for p in group)
+
+    for p in consumers:
+        p.signal(signal.SIGINT)
+    wait(consumers, SIGINT_GRACE_S / 2)
+    for p in sources:
+        p.signal(signal.SIGINT)
+    if not wait(alive, SIGINT_GRACE_S / 2 if consumers else SIGINT_GRACE_S):
+        for p in alive:
+            if p.poll() is None:
+                console.error(f"node {p.name} did not stop on SIGINT, sending SIGTERM")
+                p.signal(signal.SIGTERM)
+        if not wait(alive, SIGTERM_GRACE_S):
+            for p in alive:
+                if p.poll() is None:
+                    console.error(f"node {p.name} did not stop on SIGTERM, sending SIGKILL")
+                    p.signal(signal.SIGKILL)
+    for p in alive:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.popen.wait(timeout=2.0)
+        p.join_output(1.0)
+
+
+# ---------------------------------------------------------------------------------------------- recorder
+class RunRecorder:
+    """The launcher's rclpy node: graph readiness and the run's metrics from the topics (no control logic)."""
+
+    def __init__(self, context: Any, config: LaunchConfig) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+
+        from nodes import conversions as cv
+
+        self._cv = cv
+        self.config = config
+        self.node = Node("launcher", context=context, start_parameter_services=False)
+        self.schema = msgs_schema.load()
+        self.end_key = config.total_cycles * config.period_ns
+        self.metrics = LocomotionMetrics(config.total_cycles)
+        self.sim_time_s = 0.0  # from /clock
+        self.clock_end_wall: float | None = None
+        self.start_key: int | None = None  # the state the run is timed from (first state, or its last re-send)
+        self.start_wall = 0.0
+        self.last_key = -1  # last state recorded in the metrics
+        self.last_wall = 0.0
+        self.bad_messages = 0
+        self.diagnostics: dict[str, dict[str, float]] = {}
+        self.diagnostics_wall: dict[str, float] = {}
+        self._pending: dict[int, dict[str, Any]] = {}
+        qos = {name: topic.qos() for name, topic in self.schema.topics.items()}
+        sub = self.node.create_subscription
+        sub(self.schema[msgs_schema.CLOCK].msg_class, msgs_schema.CLOCK, self._on_clock, qos[msgs_schema.CLOCK])
+        for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+            sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
+        sub(self.schema[msgs_schema.JOINT_COMMAND].msg_class, msgs_schema.JOINT_COMMAND, self._on_command,
+            qos[msgs_schema.JOINT_COMMAND])
+        sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
+
+    # -------------------------------------------------------------------- graph readiness
+    def missing_topics(self, launched: tuple[str, ...]) -> list[str]:
+        """Schema topics published by launched nodes that lack some of those publishers (teleop-only topics exempt)."""
+        missing = []
+        for name, topic in self.schema.topics.items():
+            expected = len(set(topic.publishers) & set(launched))
+            if expected and self.node.count_publishers(name) < expected:
+                missing.append(name)
+        return missing
+
+    # -------------------------------------------------------------------- callbacks
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time_s = max(self.sim_time_s, self._cv.time_from_msg(msg.clock))
+        if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
+            self.clock_end_wall = time.monotonic()
+
+    def _on_state(self, topic: str, msg: Any) -> None:
+        key = self._cv.stamp_key(msg.header.stamp)
+        bucket = self._pending.setdefault(key, {})
+        bucket[topic] = msg
+        if len(bucket) < 2:
+            while len(self._pending) > 64:
+                self._pending.pop(min(self._pending))
+            return
+        del self._pending[key]
+        now = time.monotonic()
+        if self.last_key < 0 and (self.start_key is None or key <= self.start_key):
+            # No step recorded yet: time the run from the newest (re-)send of the first state.
+            self.start_key, self.start_wall = key, now
+        if key == 0 or key <= self.last_key or key > self.end_key or self.finished:
+            return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
+        try:
+            state = self._cv.state_from_msgs(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
+        except self._cv.MessageError as exc:
+            self.bad_messages += 1
+            self.node.get_logger().error(f"ignoring state at {key / 1e9:.4f} s: {exc}")
+            return
+        if self.start_key is None:
+            self.start_key, self.start_wall = key, now
+        self.metrics.add_state(state)
+        self.last_key, self.last_wall = key, now
+
+    def _on_command(self, msg: Any) -> None:
+        key = self._cv.stamp_key(msg.header.stamp)
+        if key >= self.end_key or self.finished:
+            return  # commands of cycles 0..N-1 drive the recorded states
+        try:
+            self.metrics.add_torque(self._cv.joints_from_msg(msg, "effort"))
+        except self._cv.MessageError as exc:
+            self.bad_messages += 1
+            self.node.get_logger().error(f"ignoring joint command at {key / 1e9:.4f} s: {exc}")
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        now = time.monotonic()
+        for status in msg.status:
+            if status.name not in self.config.launch.names:
+                continue
+            values: dict[str, float] = {}
+            for kv in status.values:
+                with contextlib.suppress(ValueError):
+                    values[kv.key] = float(kv.value)
+            self.diagnostics[status.name] = values
+            self.diagnostics_wall[status.name] = now
+
+    # -------------------------------------------------------------------- progress
+    @property
+    def run_time_s(self) -> float:
+        """Simulated time reached: the newest /clock, or the last recorded state."""
+        return max(self.sim_time_s, self.last_key / 1e9 if self.last_key > 0 else 0.0)
+
+    @property
+    def finished(self) -> bool:
+        if self.metrics.fell or self.last_key >= self.end_key:
+            return True
+        return self.clock_end_wall is not None and time.monotonic() - self.clock_end_wall > LOST_FINAL_STATE_WAIT_S
+
+    def report(self, wall_time_s: float, domain_id: int) -> dict[str, Any]:
+        """The JSON report: ``anymal-lqr run``'s locomotion fields, plus graph timing."""
+        cfg = self.config
+        diag = self.diagnostics
+        emulator, controller = diag.get("emulator", {}), diag.get("controller", {})
+        mean = self.metrics.mean_heading_velocity
+        rtf = math.nan
+        if self.start_key is not None and self.last_key > self.start_key and self.last_wall > self.start_wall:
+            rtf = (self.last_key - self.start_key) / 1e9 / (self.last_wall - self.start_wall)
+
+        def percentiles(values: dict[str, float]) -> dict[str, float]:
+            return {"median": values.get("cycle_ms_median", math.nan), "p99": values.get("cycle_ms_p99", math.nan)}
+
+        def count(values: dict[str, float], key: str) -> int | None:
+            value = values.get(key, math.nan)
+            return int(value) if math.isfinite(value) else None
+
+        watchdog = emulator.get("watchdog_engaged_at_s", math.nan)
+        report = {
+            "fell": self.metrics.fell,
+            "sim_time_s": max(self.last_key, 0) / 1e9,
+            "mean_vx": float(mean[0]),
+            "mean_vy": float(mean[1]),
+            "mean_yaw_rate": float(mean[2]),
+            "min_base_height_m": self.metrics.min_base_height_m,
+            "max_abs_torque_nm": self.metrics.max_abs_torque_nm,
+            "max_friction_ratio": controller.get("max_friction_ratio", math.nan),
+            "max_stance_slip_m": emulator.get("max_stance_slip_m", math.nan),
+            "control_cycle_ms": percentiles(controller),
+            "qp_failures": count(controller, "qp_failures"),
+            "lqr_failures": count(controller, "lqr_failures"),
+            "cycles": self.metrics.cycles,
+            "real_time_factor": rtf,
+            "deadline_miss_rate": emulator.get("deadline_miss_rate", math.nan),
+            "deadline_misses": count(emulator, "deadline_misses"),
+            "watchdog_engaged_at_s": watchdog,
+            "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
+            "mode": cfg.mode,
+            "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
+            "gait": cfg.gait_resolved,
+            "seed": cfg.seed,
+            "domain_id": domain_id,
+            "wall_time_s": wall_time_s,
+        }
+        return _json_safe(report)
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> null, so the report is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+# ---------------------------------------------------------------------------------------------- launcher
+class GraphStopped(Exception):
+    """Ends the launch early with ``exit_code``; ``message`` goes to stderr."""
+
+    def __init__(self, exit_code: int, message: str) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.message = message
+
+
+_LIVE: list[NodeProcess] = []
+
+
+def _kill_leftovers() -> None:
+    """atexit guard: no node outlives the launcher."""
+    for p in _LIVE:
+        p.signal(signal.SIGKILL)
+
+
+atexit.register(_kill_leftovers)
+
+
+class Launcher:
+    def __init__(self, config: LaunchConfig, domain_id: int) -> None:
+        self.config = config
+        self.domain_id = domain_id
+        self.console = Console(config.quiet)
+        self.processes: list[NodeProcess] = []
+        self._signal: int | None = None
+        self._signals_seen = 0
+        self._started_wall = time.monotonic()
+        self._last_supervise = 0.0
+
+    # -------------------------------------------------------------------- signals
+    @contextlib.contextmanager
+    def _signals(self) -> Iterator[None]:
+        def handler(signum: int, _frame: Any) -> None:
+            self._signals_seen += 1
+            if self._signal is None:
+                self._signal = signum
+
+        previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+
+    # -------------------------------------------------------------------- main
+    def run(self) -> tuple[int, dict[str, Any] | None]:
+        """Start, record and stop the graph: (exit code, report or None if the run did not complete)."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        cfg = self.config
+        report: dict[str, Any] | None = None
+        code = EXIT_OK
+        with self._signals():
+            context = Context()
+            rclpy.init(context=context, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+            recorder = RunRecorder(context, cfg)
+            self.recorder = recorder
+            self.executor = SingleThreadedExecutor(context=context)
+            self.executor.add_node(recorder.node)
+            try:
+                try:
+                    self.console.note(f"domain id {self.domain_id}, mode {cfg.mode}, gait {cfg.gait_resolved}, "
+                                      f"command {cfg.command}, {cfg.duration_s:g} s")
+                    self._start_graph()
+                    self._record()
+                    report = recorder.report(time.monotonic() - self._started_wall, self.domain_id)
+                    code = EXIT_FELL if recorder.metrics.fell else EXIT_OK
+                except GraphStopped as stop:
+                    self.console.close_bar()
+                    self.console.error(stop.message)
+                    code = stop.exit_code
+                finally:
+                    self.console.close_bar()
+                    stop_processes(self.processes, self.console, lambda: self._signals_seen > 1)
+            finally:
+                self.executor.shutdown(timeout_sec=1.0)
+                recorder.node.destroy_node()
+                context.try_shutdown()
+        return code, report
+
+    # -------------------------------------------------------------------- phases
+    def _tick(self, timeout_s: float = 0.02) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+        now = time.monotonic()
+        if now - self._last_supervise >= SUPERVISE_PERIOD_S:
+            self._last_supervise = now
+            self._supervise()
+
+    def _supervise(self) -> None:
+        if self._signal is not None:
+            name = signal.Signals(self._signal).name
+            raise GraphStopped(128 + self._signal, f"received {name}, stopping the graph")
+        for p in self.processes:
+            code = p.poll()
+            if code is not None:
+                raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code})")
+        elapsed = time.monotonic() - self._started_wall
+        if elapsed > self.config.timeout_s:
+            raise GraphStopped(EXIT_TIMEOUT, f"timed out after {elapsed:.1f} s of wall time (--timeout-s "
+                               f"{self.config.timeout_s:g}) at sim time {self.recorder.run_time_s:.3f} s")
+
+    def _wait_for_publishers(self, launched: tuple[str, ...], deadline: float, what: str) -> None:
+        missing = self.recorder.missing_topics(launched)
+        last_check = time.monotonic()
+        while missing:
+            if time.monotonic() > deadline:
+                raise GraphStopped(EXIT_TIMEOUT, f"{what} not up within --startup-timeout-s "
+                                   f"{self.config.startup_timeout_s:g}: no publisher yet on {', '.join(missing)}")
+            self._tick(0.05)
+            if time.monotonic() - last_check > 0.1:
+                last_check = time.monotonic()
+                missing = self.recorder.missing_topics(launched)
+
+    def _start_graph(self) -> None:
+        cfg = self.config
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
+        deadline = self._started_wall + cfg.startup_timeout_s
+        started: list[str] = []
+        for entry in cfg.launch.nodes:
+            if entry.wait_for_previous and started:
+                self._wait_for_publishers(tuple(started), deadline, f"nodes {', '.join(started)}")
+            self._supervise()
+            try:
+                process = NodeProcess(entry, node_argv(entry, cfg), env, self.console)
+            except OSError as exc:
+                raise GraphStopped(EXIT_NODE_DIED, f"could not start node {entry.name}: {exc}") from None
+            self.processes.append(process)
+            _LIVE.append(process)
+            started.append(entry.name)
+            self.console.note(f"started {entry.name} pid {process.pid}")
+        self._wait_for_publishers(cfg.launch.names, deadline, "the graph")
+        topics = sum(1 for t in msgs_schema.load().topics.values() if set(t.publishers) & set(cfg.launch.names))
+        self.console.note(f"graph running: {topics} topics have their publishers "
+                          f"({time.monotonic() - self._started_wall:.1f} s)")
+
+    def _record(self) -> None:
+        cfg, rec = self.config, self.recorder
+        self.console.open_bar(cfg.duration_s, f"{cfg.mode} {cfg.gait_resolved}")
+        last_progress = 0.0
+        while not rec.finished:
+            self._tick()
+            now = time.monotonic()
+            if now - last_progress > PROGRESS_PERIOD_S:
+                last_progress = now
+                self.console.progress(rec.run_time_s)
+        self.console.progress(rec.run_time_s)
+        self.console.close_bar()
+        if rec.last_key < rec.end_key and not rec.metrics.fell:
+            self.console.error(f"the state of t={cfg.duration_s:g} s never arrived; last recorded state "
+                               f"t={max(rec.last_key, 0) / 1e9:.4f} s")
+        # Final diagnostics: one message of every node sent after the end (each covers its whole run).
+        end = time.monotonic()
+        while time.monotonic() - end < FINAL_DIAGNOSTICS_WAIT_S:
+            if all(rec.diagnostics_wall.get(n, 0.0) > end for n in cfg.launch.names):
+                break
+            self._tick()
+        stale = [n for n in cfg.launch.names if rec.diagnostics_wall.get(n, 0.0) <= end]
+        if stale:
+            self.console.note(f"no final diagnostics from {', '.join(stale)} within {FINAL_DIAGNOSTICS_WAIT_S:g} s; "
+                              "reporting their latest")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+    except AnymalLqrError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    with contextlib.ExitStack() as stack:
+        try:
+            domain_id = resolve_domain_id(config.domain_id, stack)
+        except LaunchError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        code, report = Launcher(config, domain_id).run()
+    if report is not None:
+        text = json.dumps(report, indent=2)
+        print(text, flush=True)
+        if config.report_path is not None:
+            config.report_path.parent.mkdir(parents=True, exist_ok=True)
+            config.report_path.write_text(text + "\n")
+        if report["fell"]:
+            print(f"{PROG}: the robot fell at t={report['sim_time_s']:.3f} s", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
