@@ -61,6 +61,16 @@ class CycleSync:
         return bucket
 
 
+def cycle_key(msg: Any) -> int:
+    """Integer-nanosecond stamp of a cycle's message (-1 if it has none)."""
+    from nodes.conversions import stamp_key, time_to_msg
+
+    if hasattr(msg, "header"):
+        return stamp_key(msg.header.stamp)
+    data = getattr(msg, "data", None)
+    return stamp_key(time_to_msg(data[0])) if data is not None and len(data) else -1
+
+
 class GraphNode(Node):
     """Base of the four nodes: declares the node's parameters and builds the core configs once."""
 
@@ -118,6 +128,22 @@ class GraphNode(Node):
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
             qos.depth = 1  # realtime: always work on the newest data
         return self.create_subscription(spec.msg_class, topic, callback, qos)
+
+    def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None]) -> CycleSync:
+        """Subscribe to ``topics`` and call ``handler`` (timed) with the messages of each complete cycle.
+
+        Messages are matched by stamp (header.stamp, or element 0 of a Float64MultiArray, see the schema).
+        """
+        sync = CycleSync(topics)
+
+        def on_message(topic: str, msg: Any) -> None:
+            complete = sync.add(topic, cycle_key(msg), msg)
+            if complete is not None:
+                self.timed(lambda: handler(complete))
+
+        for topic in topics:
+            self.subscription(topic, lambda m, t=topic: on_message(t, m))
+        return sync
 
     # --------------------------------------------------------------------------- timing and diagnostics
     def timed(self, work: Callable[[], None]) -> None:

@@ -17,7 +17,7 @@ from anymal_lqr.controller import WholeBodyController
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import LocomotionReference
 from nodes import conversions as cv
-from nodes.base import CycleSync, GraphNode
+from nodes.base import GraphNode
 
 INPUTS = (
     msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES,
@@ -30,22 +30,11 @@ class ControllerNode(GraphNode):
         super().__init__("controller", **kwargs)
         self.robot = RobotModel()
         self.controller = WholeBodyController(self.params.controller, self.robot)
-        self.sync = CycleSync(INPUTS)
         self.qp_failures = 0
         self.max_friction_ratio = 0.0
         self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
         self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
-        for topic in INPUTS:
-            self.subscription(topic, lambda m, t=topic: self._on_input(t, m))
-
-    def _on_input(self, topic: str, msg: Any) -> None:
-        if topic == msgs_schema.GAIT_PHASE:
-            key = cv.stamp_key(cv.time_to_msg(msg.data[0])) if len(msg.data) else -1
-        else:
-            key = cv.stamp_key(msg.header.stamp)
-        complete = self.sync.add(topic, key, msg)
-        if complete is not None:
-            self.timed(lambda: self._control(complete))
+        self.subscribe_cycle(INPUTS, self._control)
 
     def _control(self, msgs: dict[str, Any]) -> None:
         try:

@@ -22,7 +22,7 @@ from anymal_lqr.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import CommandLimits
 from nodes import conversions as cv
-from nodes.base import CycleSync, GraphNode, NodeStartupError
+from nodes.base import GraphNode, NodeStartupError
 
 
 class FootstepMpcNode(GraphNode):
@@ -52,13 +52,11 @@ class FootstepMpcNode(GraphNode):
         self._twist_wall = 0.0
         self._warned: set[str] = set()
         self.dt = self.params.planner.control_period_s
-        self.sync = CycleSync((msgs_schema.JOINT_STATES, msgs_schema.ODOM))
         self._phase_pub = self.publisher(msgs_schema.GAIT_PHASE)
         self._cmd_pub = self.publisher(msgs_schema.MPC_COMMAND)
         self._zmp_pub = self.publisher(msgs_schema.ZMP_PLAN)
         self._foothold_pub = self.publisher(msgs_schema.FOOTHOLDS)
-        self.subscription(msgs_schema.JOINT_STATES, lambda m: self._on_state(msgs_schema.JOINT_STATES, m))
-        self.subscription(msgs_schema.ODOM, lambda m: self._on_state(msgs_schema.ODOM, m))
+        self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._plan)
         self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
         self.subscription(msgs_schema.GAIT, self._on_gait)
 
@@ -98,12 +96,6 @@ class FootstepMpcNode(GraphNode):
             self._warn_once("stale", "/cmd_vel is older than cmd_timeout_s: ramping to zero")
             return VelocityCommand()
         return self._twist
-
-    def _on_state(self, topic: str, msg: Any) -> None:
-        key = cv.stamp_key(msg.header.stamp)
-        complete = self.sync.add(topic, key, msg)
-        if complete is not None:
-            self.timed(lambda: self._plan(complete))
 
     def _plan(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]

@@ -67,6 +67,7 @@ FINAL_DIAGNOSTICS_WAIT_S = 1.0
 LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never arrived (realtime drops)
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
+RECORDER_QUEUE_DEPTH = 1000
 
 # Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
@@ -490,6 +491,8 @@ class RunRecorder:
         self.diagnostics_wall: dict[str, float] = {}
         self._pending: dict[int, dict[str, Any]] = {}
         qos = {name: topic.qos() for name, topic in self.schema.topics.items()}
+        for profile in qos.values():
+            profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
         sub(self.schema[msgs_schema.CLOCK].msg_class, msgs_schema.CLOCK, self._on_clock, qos[msgs_schema.CLOCK])
         for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):

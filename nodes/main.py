@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 
 USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller} [--ros-args ...]"
 
@@ -30,8 +31,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anymal-lqr-node: unknown node {name!r}\n{USAGE}", file=sys.stderr)
         return 2
     rclpy.init(args=["anymal-lqr-node", *ros_args], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    signal.signal(signal.SIGINT, lambda *_: rclpy.try_shutdown())
+    # The handlers only set a flag: a Python handler runs between bytecodes, so shutting rclpy down from it
+    # broke the callback in progress (RCLError tracebacks, exit 1), and a node blocked in an untimed wait
+    # (no timer, no traffic) never ran it at all. The spin loop below polls the flag every 0.1 s.
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         node = NODE_CLASSES[name]()
     except NodeStartupError as exc:
@@ -41,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

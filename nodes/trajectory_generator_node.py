@@ -13,7 +13,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
-from nodes.base import CycleSync, GraphNode
+from nodes.base import GraphNode
 
 INPUTS = (
     msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND,
@@ -28,21 +28,10 @@ class TrajectoryGeneratorNode(GraphNode):
         self.generator = ReferenceGenerator(self.params.planner, self.robot)
         self.dynamics = ProjectedDynamics(self.robot)
         self.dt = self.params.planner.control_period_s
-        self.sync = CycleSync(INPUTS)
         self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
         self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)
         self._acc_pub = self.publisher(msgs_schema.BASE_ACCELERATION)
-        for topic in INPUTS:
-            self.subscription(topic, lambda m, t=topic: self._on_input(t, m))
-
-    def _on_input(self, topic: str, msg: Any) -> None:
-        if topic == msgs_schema.GAIT_PHASE:
-            key = cv.stamp_key(cv.time_to_msg(msg.data[0])) if len(msg.data) else -1
-        else:
-            key = cv.stamp_key(msg.header.stamp)
-        complete = self.sync.add(topic, key, msg)
-        if complete is not None:
-            self.timed(lambda: self._generate(complete))
+        self.subscribe_cycle(INPUTS, self._generate)
 
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
