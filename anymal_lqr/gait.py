@@ -87,6 +87,8 @@ class GaitPhase:
         step_index: number of completed support phases since walking started (-1 before).
         transition_fraction: during the trot steps that lead into pacing, how far the transition
             has progressed, in (0, 1]; None otherwise.
+        swing_duration_s: T_s of the gait this phase belongs to.
+        gait: the gait this phase belongs to.
     """
 
     stance: NDArray[np.bool_]
@@ -96,6 +98,8 @@ class GaitPhase:
     swing_elapsed_s: float
     step_index: int
     transition_fraction: float | None = None
+    swing_duration_s: float = 0.3
+    gait: GaitName = GaitName.TROT
 
     @property
     def stance_legs(self) -> tuple[Leg, ...]:
@@ -114,7 +118,7 @@ class GaitScheduler:
         walking_time = time_s - cfg.start_delay_s
         if cfg.gait is GaitName.STAND or walking_time < 0.0:
             remaining = ts if cfg.gait is GaitName.STAND else min(ts, -walking_time)
-            return GaitPhase(np.ones(4, dtype=bool), (), 1, remaining, 0.0, -1)
+            return GaitPhase(np.ones(4, dtype=bool), (), 1, remaining, 0.0, -1, None, ts, cfg.gait)
         step_index = int(math.floor(walking_time / ts + 1e-9))
         elapsed = max(0.0, walking_time - step_index * ts)
         phase = step_index % 2
@@ -127,4 +131,6 @@ class GaitScheduler:
         stance = np.ones(4, dtype=bool)
         for leg in swing:
             stance[int(leg)] = False
-        return GaitPhase(stance, swing, 1 if phase == 0 else -1, ts - elapsed, elapsed, step_index, transition)
+        return GaitPhase(
+            stance, swing, 1 if phase == 0 else -1, ts - elapsed, elapsed, step_index, transition, ts, cfg.gait
+        )

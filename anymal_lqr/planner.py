@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from anymal_lqr.base_linearization import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
-from anymal_lqr.gait import GaitConfig, GaitPhase, GaitScheduler
+from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.lipm import lipm_omega, lipm_propagate
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
@@ -194,26 +194,73 @@ def com_state(robot: RobotModel, data: pin.Data, q: FloatArray, v: FloatArray) -
     return ComState(data.com[0].copy(), data.vcom[0].copy(), yaw)
 
 
-class FootstepPlanner:
-    """Gait phase, the foothold MPC (Eqs. (5)-(9)) and Eq. (10): the footstep_mpc stage."""
+class _GaitPlanner:
+    """The MPCs and Eq. (10) geometry of one gait."""
 
-    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+    def __init__(self, config: PlannerConfig) -> None:
         self.config = config
-        self.robot = robot
-        self.gait = GaitScheduler(config.gait)
         self.mpc = FootstepMpc(config.mpc)
         # Trot steps leading into pacing use the same MPC without the pacing offset r_y.
-        self._transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0))
-        self._transition_start_angle = TROT_FOOTHOLD_ANGLE_RAD
-        self._transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
+        self.transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0))
+        self.transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
+
+
+class FootstepPlanner:
+    """Gait phase, the foothold MPC (Eqs. (5)-(9)) and Eq. (10): the footstep_mpc stage.
+
+    ``gait_configs`` may hold a config per gait; ``request_gait`` then switches at the next
+    support-phase boundary (at once from standing), and the new gait starts walking right away.
+    """
+
+    def __init__(
+        self, config: PlannerConfig, robot: RobotModel, gait_configs: dict[GaitName, PlannerConfig] | None = None
+    ) -> None:
+        self.config = config
+        self.robot = robot
+        self._configs = dict(gait_configs or {})
+        self._configs.setdefault(config.gait.gait, config)
+        self._planners: dict[GaitName, _GaitPlanner] = {config.gait.gait: _GaitPlanner(config)}
+        self.active_gait = config.gait.gait
+        self.requested_gait = self.active_gait
+        self.gait = GaitScheduler(config.gait)
         self._data = robot.create_data()
+
+    @property
+    def mpc(self) -> FootstepMpc:
+        return self._planners[self.active_gait].mpc
+
+    def request_gait(self, gait: GaitName | str) -> None:
+        """Switch to ``gait`` at the next support-phase boundary."""
+        gait = GaitName.parse(gait)
+        if gait not in self._configs:
+            raise ConfigError(f"gait={gait.value!r} has no configuration in this planner")
+        self.requested_gait = gait
+
+    def phase(self, time_s: float) -> GaitPhase:
+        """The gait phase at ``time_s``, after applying a pending gait switch if a boundary is reached."""
+        phase = self.gait.phase(time_s)
+        if self.requested_gait is not self.active_gait:
+            at_boundary = not phase.swing_legs or phase.swing_elapsed_s < 0.5 * self.config.control_period_s
+            if at_boundary:
+                self.active_gait = self.requested_gait
+                self.config = self._configs[self.active_gait]
+                if self.active_gait not in self._planners:
+                    self._planners[self.active_gait] = _GaitPlanner(self.config)
+                self.gait = GaitScheduler(replace(self.config.gait, start_delay_s=time_s))
+                phase = self.gait.phase(time_s)
+        return phase
 
     def plan(
         self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
     ) -> FootstepPlan:
-        """Re-solve the MPC from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
+        """Re-solve the MPC from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3).
+
+        Call ``phase(time_s)`` first when the stance set is needed to compute ``foot_positions``;
+        ``plan`` uses the same phase.
+        """
+        phase = self.phase(time_s)
         cfg = self.config
-        phase = self.gait.phase(time_s)
+        gait_planner = self._planners[self.active_gait]
         com = com_state(self.robot, self._data, q, v)
         heading = yaw_rotation(com.yaw)
         stance_feet = foot_positions[phase.stance]
@@ -225,11 +272,11 @@ class FootstepPlanner:
         if phase.swing_legs:
             desired_vel_heading = np.array([command.vx, command.vy])
             fraction = phase.transition_fraction
-            mpc = self.mpc if fraction is None else self._transition_mpc
+            mpc = gait_planner.mpc if fraction is None else gait_planner.transition_mpc
             angle = cfg.footholds.angle_rad
             if fraction is not None:
                 # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
-                angle = (1 - fraction) * self._transition_start_angle + fraction * self._transition_end_angle
+                angle = (1 - fraction) * TROT_FOOTHOLD_ANGLE_RAD + fraction * gait_planner.transition_end_angle
             mpc_solution = mpc.solve(
                 np.zeros(2),
                 heading.T @ com.velocity[:2],
@@ -240,7 +287,7 @@ class FootstepPlanner:
             )
             zmp_plan = com.position[:2] + mpc_solution.zmp_plan_xy @ heading.T
             p1_heading = mpc_solution.next_zmp_xy
-            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * cfg.gait.swing_duration_s)
+            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * phase.swing_duration_s)
             offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
             for leg in phase.swing_legs:
                 footholds[leg, :2] = com.position[:2] + heading @ (p1_heading + offsets[leg])
@@ -289,7 +336,7 @@ class ReferenceGenerator:
         if phase.swing_legs:
             for leg in phase.swing_legs:
                 if leg not in self._swing:
-                    self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], cfg.gait.swing_duration_s)
+                    self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], phase.swing_duration_s)
                 swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, plan.footholds_world[leg], dt)
             # Eq. (2) with t = one control period, from the current CoM state and ZMP p0.
             com_next = np.empty(2)
@@ -324,7 +371,6 @@ class LocomotionPlanner:
         self.config = config
         self.footsteps = FootstepPlanner(config, robot)
         self.references = ReferenceGenerator(config, robot)
-        self.gait = self.footsteps.gait
 
     def reset(self) -> None:
         self.references.reset()

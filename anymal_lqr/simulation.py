@@ -243,7 +243,7 @@ class LocomotionLoop:
     def control(self, time_s: float, state: RobotState) -> tuple[LocomotionReference, ControllerOutput]:
         """Planner + controller for one cycle (the work of the ROS planner and controller nodes)."""
         q, v = self.robot.to_pinocchio(state)
-        phase = self.planner.gait.phase(time_s)
+        phase = self.planner.footsteps.phase(time_s)
         terms = self.controller.dynamics.compute(q, v, phase.stance)
         reference = self.planner.update(time_s, q, v, terms.foot_positions, self.command)
         output = self.controller.step(q, v, reference, terms)

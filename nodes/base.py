@@ -90,7 +90,8 @@ class GraphNode(Node):
             for pname, (default, description) in (extra_parameters or {}).items():
                 self.extra[pname] = self._declare(pname, default, description)
             node_values = {k: v for k, v in values.items() if k != "mode"}
-            self.params: LocomotionParameters = locomotion_parameters(ParameterFile("ros", {name: node_values}))
+            self.parameter_file = ParameterFile("ros", {name: node_values})
+            self.params: LocomotionParameters = locomotion_parameters(self.parameter_file)
         except (ConfigError, InvalidParameterValueException, ParameterException) as exc:
             raise NodeStartupError(f"node {name}: {exc}") from exc
         self.mode: str = values["mode"]

@@ -39,7 +39,7 @@ class ControllerNode(GraphNode):
     def _control(self, msgs: dict[str, Any]) -> None:
         try:
             q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
-            stamp_s, phase, _ = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
+            stamp_s, phase = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
             swing = cv.swing_from_msg(msgs[msgs_schema.SWING_REFERENCES])
             x_d, acc_d = cv.base_reference_from_msgs(msgs[msgs_schema.BASE_REFERENCE],
                                                      msgs[msgs_schema.BASE_ACCELERATION])

@@ -20,7 +20,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
-from anymal_lqr.gait import GaitPhase
+from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, LEGS, Leg, RobotModel, RobotState
 from anymal_lqr.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.swing import FootReference
@@ -29,7 +29,8 @@ FloatArray = NDArray[np.float64]
 SCHEMA = msgs_schema.load()
 WORLD = SCHEMA.world_frame
 BASE = SCHEMA.base_frame
-GAIT_PHASE_SIZE = 11
+GAIT_PHASE_SIZE = 12
+GAIT_CODES = tuple(GaitName)
 GAIN_ROWS, GAIN_COLS = 18, 12
 
 
@@ -188,27 +189,31 @@ def _labelled_array(stamp_s: float, values: FloatArray, dims: list[tuple[str, in
     return msg
 
 
-def gait_phase_to_msg(phase: GaitPhase, stamp_s: float, swing_duration_s: float) -> Float64MultiArray:
+def gait_phase_to_msg(phase: GaitPhase, stamp_s: float) -> Float64MultiArray:
     values = np.array([
         *phase.stance.astype(np.float64), float(phase.support_sign), phase.remaining_swing_s, phase.swing_elapsed_s,
         float(phase.step_index), math.nan if phase.transition_fraction is None else phase.transition_fraction,
-        swing_duration_s,
+        phase.swing_duration_s, float(GAIT_CODES.index(phase.gait)),
     ])
     msg = _labelled_array(stamp_s, values, [("gait_phase", GAIT_PHASE_SIZE, GAIT_PHASE_SIZE)])
     msg.layout.data_offset = 0
     return msg
 
 
-def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase, float]:
-    """-> (stamp_s, phase, swing_duration_s)."""
+def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase]:
+    """-> (stamp_s, phase)."""
     d = np.asarray(msg.data, dtype=np.float64)
     if d.shape != (GAIT_PHASE_SIZE,):
         raise MessageError(f"gait_phase has {d.size} elements, expected {GAIT_PHASE_SIZE}")
     stance = d[1:5] > 0.5
     swing = tuple(leg for leg in LEGS if not stance[int(leg)])
     fraction = None if math.isnan(d[9]) else float(d[9])
-    phase = GaitPhase(stance, swing, int(d[5]), float(d[6]), float(d[7]), int(d[8]), fraction)
-    return float(d[0]), phase, float(d[10])
+    code = int(d[11])
+    if not 0 <= code < len(GAIT_CODES):
+        raise MessageError(f"gait_phase gait code {d[11]} is not one of 0..{len(GAIT_CODES) - 1}")
+    phase = GaitPhase(stance, swing, int(d[5]), float(d[6]), float(d[7]), int(d[8]), fraction, float(d[10]),
+                      GAIT_CODES[code])
+    return float(d[0]), phase
 
 
 def gain_to_msg(gain: FloatArray, stamp_s: float) -> Float64MultiArray:

@@ -111,7 +111,7 @@ class EmulatorNode(GraphNode):
 
     def _on_phase(self, msg: Any) -> None:
         try:
-            _, phase, _ = cv.gait_phase_from_msg(msg)
+            _, phase = cv.gait_phase_from_msg(msg)
         except cv.MessageError:
             return
         self.stance = phase.stance

@@ -18,6 +18,7 @@ import msgs_schema
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.gait import GaitName
 from anymal_lqr.model import RobotModel
+from anymal_lqr.params import locomotion_parameters
 from anymal_lqr.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import CommandLimits
@@ -45,7 +46,8 @@ class FootstepMpcNode(GraphNode):
         except ConfigError as exc:
             raise NodeStartupError(f"node footstep_mpc: {exc}") from exc
         self.robot = RobotModel()
-        self.planner = FootstepPlanner(self.params.planner, self.robot)
+        gait_configs = {g: locomotion_parameters(self.parameter_file, g).planner for g in GaitName}
+        self.planner = FootstepPlanner(self.params.planner, self.robot, gait_configs)
         self.dynamics = ProjectedDynamics(self.robot)
         self.command = VelocityCommand()
         self._twist: VelocityCommand | None = None
@@ -83,11 +85,9 @@ class FootstepMpcNode(GraphNode):
         except ConfigError as exc:
             self.get_logger().warning(f"ignoring /gait: {exc}")
             return
-        if gait is not self.params.planner.gait.gait:
-            self.get_logger().warning(
-                f"/gait={gait.value}: switching gaits at run time is not supported yet; "
-                f"restart with -p gait:={gait.value} (running {self.params.planner.gait.gait.value})"
-            )
+        if gait is not self.planner.requested_gait:
+            self.get_logger().info(f"/gait: switching to {gait.value} at the next support-phase boundary")
+            self.planner.request_gait(gait)
 
     def _target(self) -> VelocityCommand:
         if self._twist is None:
@@ -107,10 +107,10 @@ class FootstepMpcNode(GraphNode):
         stamp = odom.header.stamp
         time_s = cv.time_from_msg(stamp)
         self.command = self.limits.ramp(self.command, self._target(), self.dt)
-        phase = self.planner.gait.phase(time_s)
+        phase = self.planner.phase(time_s)
         feet = self.dynamics.compute(q, v, phase.stance).foot_positions
         plan = self.planner.plan(time_s, q, v, feet, self.command)
-        self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s, self.params.planner.gait.swing_duration_s))
+        self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s))
         self._cmd_pub.publish(cv.command_to_msg(plan.command, stamp))
         self._zmp_pub.publish(cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world,
                                                  plan.ground_height_m, stamp))

@@ -36,7 +36,7 @@ class TrajectoryGeneratorNode(GraphNode):
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
             q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
-            _, phase, _ = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
+            _, phase = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
             current_zmp, zmp_plan, ground = cv.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
             footholds = cv.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
             command = cv.command_from_stamped(msgs[msgs_schema.MPC_COMMAND])

@@ -75,8 +75,8 @@ def test_gait_phase_round_trip() -> None:
     scheduler = GaitScheduler(GaitConfig(gait="pace", swing_duration_s=0.22))
     for t in (0.1, 0.61, 1.0, 3.3):
         phase = scheduler.phase(t)
-        stamp, back, duration = cv.gait_phase_from_msg(cv.gait_phase_to_msg(phase, t, 0.22))
-        assert stamp == t and duration == 0.22
+        stamp, back = cv.gait_phase_from_msg(cv.gait_phase_to_msg(phase, t))
+        assert stamp == t and back.swing_duration_s == 0.22 and back.gait is phase.gait
         assert np.array_equal(back.stance, phase.stance)
         assert back.swing_legs == tuple(sorted(phase.swing_legs))
         assert (back.support_sign, back.remaining_swing_s, back.swing_elapsed_s, back.step_index) == (

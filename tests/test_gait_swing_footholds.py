@@ -298,3 +298,35 @@ def test_bad_swing_config_raises(field, value):
     """Invalid swing parameters raise ConfigError naming the field."""
     with pytest.raises(ConfigError, match=field):
         SwingConfig(**{field: value})
+
+
+def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
+    """request_gait during a trot step takes effect at the next boundary, not before; from standing at once."""
+    from anymal_lqr.gait import GaitName
+    from anymal_lqr.model import RobotModel
+    from anymal_lqr.params import load_parameter_file, locomotion_parameters
+    from anymal_lqr.planner import FootstepPlanner
+
+    params = load_parameter_file()
+    configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
+    planner = FootstepPlanner(configs[GaitName.TROT], RobotModel(), configs)
+    dt = configs[GaitName.TROT].control_period_s
+    k = int(round(0.62 / dt))  # inside the first trot step (walking starts at 0.5 s, T_s = 0.3)
+    assert planner.phase(k * dt).swing_legs
+    planner.request_gait("stand")
+    switched_at = None
+    for i in range(k, k + 200):
+        phase = planner.phase(i * dt)
+        if not phase.swing_legs:
+            switched_at = i * dt
+            break
+        assert phase.gait is GaitName.TROT
+    assert switched_at is not None
+    assert abs(switched_at - 0.8) < dt / 2  # the boundary after 0.5 + 0.3
+    planner.request_gait("pace")
+    phase = planner.phase(switched_at + dt)
+    assert phase.gait is GaitName.PACE and phase.swing_legs
+    assert phase.swing_duration_s == configs[GaitName.PACE].gait.swing_duration_s
+    assert phase.transition_fraction is not None  # pacing starts with its trot transition
+    with pytest.raises(ConfigError, match="gallop"):
+        planner.request_gait("gallop")
