@@ -18,7 +18,8 @@ import time
 from typing import Any
 
 import numpy as np
-from rosgraph_msgs.msg import Clock
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msgs_schema
 from anymal_lqr.emulator import MujocoEmulator
@@ -43,6 +44,8 @@ class EmulatorNode(GraphNode):
                 "lockstep_wait_s": (2.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
                 "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
+                "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
+                                             "(the 3 graph nodes; the launcher adds its recorder)"),
             },
             **kwargs,
         )
@@ -78,7 +81,8 @@ class EmulatorNode(GraphNode):
         self._created = time.monotonic()
         # Realtime: the 400 Hz physics clock. Lockstep: only start-up and the no-command fault path.
         period = self.dt if self.mode == "realtime" else LOCKSTEP_TIMER_S
-        self._timer = self.create_timer(period, self._on_timer)
+        # Steady clock: under use_sim_time the node clock would wait for the /clock this timer publishes.
+        self._timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def now_s(self) -> float:
@@ -119,7 +123,7 @@ class EmulatorNode(GraphNode):
     # --------------------------------------------------------------------------- stepping
     def _graph_ready(self) -> bool:
         for topic in (msgs_schema.JOINT_STATES, msgs_schema.ODOM):
-            if self.count_subscribers(topic) < len(msgs_schema.load()[topic].subscribers):
+            if self.count_subscribers(topic) < int(self.extra["min_state_subscribers"]):
                 return False
         return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
 
@@ -176,7 +180,7 @@ class EmulatorNode(GraphNode):
         t = self.now_s
         joints, odom = cv.state_to_msgs(self.state, t, self.applied)
         imu = self.sim.imu()
-        self._clock_pub.publish(Clock(clock=cv.time_to_msg(t)))
+        self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
         self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
                                             imu.linear_acceleration_body, t))
         self._odom_pub.publish(odom)

@@ -95,7 +95,7 @@ class NodeEntry:
     Attributes:
         name: graph node name (``msgs_schema.NODE_NAMES``).
         ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
-        use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source whose timers must run on wall time).
+        use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source, whose timers need wall time).
         wait_for_previous: start only once every node listed before it publishes all its schema topics.
     """
 
@@ -167,8 +167,11 @@ def parse_command(text: str, limits: CommandLimits | None = None) -> VelocityCom
             raise LaunchError(f"--cmd {name}={value} is not finite")
         values.append(value)
     command = VelocityCommand(*values)
-    for name, value, limit in (("vx", command.vx, limits.max_vx_mps), ("vy", command.vy, limits.max_vy_mps),
-                               ("yaw_rate", command.yaw_rate, limits.max_yaw_rate_radps)):
+    for name, value, limit in (
+        ("vx", command.vx, limits.max_vx_mps),
+        ("vy", command.vy, limits.max_vy_mps),
+        ("yaw_rate", command.yaw_rate, limits.max_yaw_rate_radps),
+    ):
         if abs(value) > limit:
             raise LaunchError(f"--cmd {name}={value} is outside the limit +-{limit}")
     return command
@@ -207,7 +210,12 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "default" in text or action.default is None or action.default is False or action.default == argparse.SUPPRESS:
+        if (
+            "default" in text
+            or action.default is None
+            or action.default is False
+            or action.default == argparse.SUPPRESS
+        ):
             return text
         return super()._get_help_string(action) or text
 
@@ -219,35 +227,84 @@ def build_parser() -> argparse.ArgumentParser:
         description="Launch the anymal_lqr ROS 2 node graph (emulator, footstep_mpc, trajectory_generator, "
         "controller) as separate processes, record the run from its topics and print a JSON report "
         "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms and deadline_miss_rate).",
-        epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall timeout, "
+        epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall "
+        "timeout, "
         "130 SIGINT, 143 SIGTERM. Node output goes to stderr prefixed with [name]; stdout carries only the "
         "report. A negative first value needs '=': --cmd=-0.3,0,0.",
         formatter_class=_HelpFormatter,
     )
-    parser.add_argument("--mode", choices=MODES, default="lockstep",
-                        help="lockstep: deterministic, sim time advances with each command; "
-                        "realtime: the emulator steps at 400 Hz of wall time")
-    parser.add_argument("--duration", type=float, default=10.0, metavar="SIM_SECONDS", help="simulated time [s]")
-    parser.add_argument("--cmd", default="0,0,0", metavar="VX,VY,YAW_RATE",
-                        help=f"fixed velocity command in the heading frame [m/s, m/s, rad/s]; |vx| <= "
-                        f"{limits.max_vx_mps}, |vy| <= {limits.max_vy_mps}, |yaw rate| <= {limits.max_yaw_rate_radps}")
-    parser.add_argument("--gait", choices=[g.value for g in GaitName], default=None,
-                        help="gait (default: the parameter file's)")
-    parser.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, metavar="PATH",
-                        help="ROS 2 parameter file given to every node")
-    parser.add_argument("--launch-file", type=Path, default=DEFAULT_LAUNCH_FILE, metavar="PATH",
-                        help="launch description: the nodes, their start order and extra ROS args")
-    parser.add_argument("--seed", type=int, default=0, metavar="N",
-                        help="seed of the emulator's initial joint-angle perturbation")
-    parser.add_argument("--report", type=Path, default=None, metavar="PATH", help="also write the JSON report here")
-    parser.add_argument("--domain-id", type=int, default=None, metavar="N",
-                        help=f"ROS domain id 0..{MAX_DOMAIN_ID} (default: $ROS_DOMAIN_ID if set, else a free one "
-                        "reserved with domain_coordinator for the launcher's lifetime)")
-    parser.add_argument("--timeout-s", type=float, default=None, metavar="S",
-                        help="wall-time limit of the whole launch (default: 60 + 20 * duration)")
-    parser.add_argument("--startup-timeout-s", type=float, default=60.0, metavar="S",
-                        help="wall time for the graph to come up (every schema topic has its publishers)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar and no launcher notes on stderr")
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default="lockstep",
+        help="lockstep: deterministic, sim time advances with each command; "
+        "realtime: the emulator steps at 400 Hz of wall time",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=10.0, metavar="SIM_SECONDS", help="simulated time [s]"
+    )
+    parser.add_argument(
+        "--cmd",
+        default="0,0,0",
+        metavar="VX,VY,YAW_RATE",
+        help=f"fixed velocity command in the heading frame [m/s, m/s, rad/s]; |vx| <= "
+        f"{limits.max_vx_mps}, |vy| <= {limits.max_vy_mps}, |yaw rate| <= {limits.max_yaw_rate_radps}",
+    )
+    parser.add_argument(
+        "--gait",
+        choices=[g.value for g in GaitName],
+        default=None,
+        help="gait (default: the parameter file's)",
+    )
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=DEFAULT_PARAMS_PATH,
+        metavar="PATH",
+        help="ROS 2 parameter file given to every node",
+    )
+    parser.add_argument(
+        "--launch-file",
+        type=Path,
+        default=DEFAULT_LAUNCH_FILE,
+        metavar="PATH",
+        help="launch description: the nodes, their start order and extra ROS args",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="seed of the emulator's initial joint-angle perturbation",
+    )
+    parser.add_argument(
+        "--report", type=Path, default=None, metavar="PATH", help="also write the JSON report here"
+    )
+    parser.add_argument(
+        "--domain-id",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"ROS domain id 0..{MAX_DOMAIN_ID} (default: $ROS_DOMAIN_ID if set, else a free one "
+        "reserved with domain_coordinator for the launcher's lifetime)",
+    )
+    parser.add_argument(
+        "--timeout-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wall-time limit of the whole launch (default: 60 + 20 * duration)",
+    )
+    parser.add_argument(
+        "--startup-timeout-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wall time for the graph to come up (every schema topic has its publishers)",
+    )
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress bar and no launcher notes on stderr"
+    )
     return parser
 
 
@@ -294,21 +351,33 @@ def _float_param(value: float) -> str:
 
 def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
     """The command line of one node process (what ``ros2 launch`` would run)."""
-    argv = [sys.executable, "-m", "nodes.main", entry.name, "--ros-args", "--params-file", str(config.params_path),
-            *entry.ros_args, "-p", f"mode:={config.mode}",
-            "-p", f"use_sim_time:={'true' if entry.use_sim_time else 'false'}"]
+    argv = [
+        sys.executable,
+        "-m",
+        "nodes.main",
+        entry.name,
+        "--ros-args",
+        "--params-file",
+        str(config.params_path),
+        *entry.ros_args,
+        "-p",
+        f"mode:={config.mode}",
+        "-p",
+        f"use_sim_time:={'true' if entry.use_sim_time else 'false'}",
+    ]
     if config.gait is not None:
         argv += ["-p", f"gait:={config.gait}"]
     if entry.name == "footstep_mpc":
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
     if entry.name == "emulator":
-        argv += ["-p", f"seed:={config.seed}"]
+        # The launcher's recorder subscribes to the state too: start only once it and the 3 nodes listen.
+        argv += ["-p", f"seed:={config.seed}", "-p", "min_state_subscribers:=4"]
     return argv
 
 
 def resolve_domain_id(explicit: int | None, stack: contextlib.ExitStack) -> int:
-    """--domain-id, else $ROS_DOMAIN_ID, else a free id reserved (for the stack's lifetime) by domain_coordinator."""
+    """--domain-id, else $ROS_DOMAIN_ID, else a free id domain_coordinator reserves while ``stack`` lives."""
     if explicit is not None:
         return explicit
     env = os.environ.get("ROS_DOMAIN_ID", "").strip()
@@ -355,9 +424,16 @@ class Console:
         from tqdm import tqdm
 
         with self._lock:
-            self._bar = tqdm(total=total_s, desc=desc, unit="s", file=sys.stderr, leave=False, dynamic_ncols=True,
-                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim "
-                             "[{elapsed}<{remaining}]")
+            self._bar = tqdm(
+                total=total_s,
+                desc=desc,
+                unit="s",
+                file=sys.stderr,
+                leave=False,
+                dynamic_ncols=True,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s sim "
+                "[{elapsed}<{remaining}]",
+            )
 
     def progress(self, sim_time_s: float) -> None:
         with self._lock:
@@ -379,14 +455,22 @@ class NodeProcess:
     def __init__(self, entry: NodeEntry, argv: list[str], env: dict[str, str], console: Console) -> None:
         self.name = entry.name
         self.argv = argv
-        self.stopping = False
+        self.clock_source = not entry.use_sim_time
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
-            start_new_session=True, text=True, errors="replace", bufsize=1,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+            start_new_session=True,
+            text=True,
+            errors="replace",
+            bufsize=1,
         )
         self._threads = [
-            threading.Thread(target=self._pump, args=(stream, console), name=f"{self.name}-{label}", daemon=True)
+            threading.Thread(
+                target=self._pump, args=(stream, console), name=f"{self.name}-{label}", daemon=True
+            )
             for label, stream in (("stdout", self.popen.stdout), ("stderr", self.popen.stderr))
         ]
         for thread in self._threads:
@@ -420,18 +504,16 @@ class NodeProcess:
 def stop_processes(processes: list[NodeProcess], console: Console, interrupted: Callable[[], bool]) -> None:
     """SIGINT, up to ``SIGINT_GRACE_S``; then SIGTERM, up to ``SIGTERM_GRACE_S``; then SIGKILL.
 
-    Nodes that are not clock sources (``use_sim_time`` nodes) get SIGINT first and the clock source
-    (the emulator) once they exited or after half the grace: while it runs, its messages wake the
-    other nodes' executors, so they see the signal. ``interrupted()`` true (a second Ctrl-C) skips
-    straight to SIGKILL.
+    The ``use_sim_time`` nodes get SIGINT first and the clock source (the emulator) once they exited,
+    or after half the grace: while it runs, its messages keep the others' executors waking up, so
+    they see the signal even if their spin loop has no timeout. ``interrupted()`` true (a second
+    Ctrl-C) skips straight to SIGKILL.
     """
     alive = [p for p in processes if p.poll() is None]
-    for p in alive:
-        p.stopping = True
     if not alive:
         return
-    consumers = [p for p in alive if p.name != "emulator"]
-    sources = [p for p in alive if p.name == "emulator"]
+    consumers = [p for p in alive if not p.clock_source]
+    sources = [p for p in alive if p.clock_source]
 
     def wait(group: list[NodeProcess], seconds: float) -> bool:
         deadline = time.monotonic() + seconds
@@ -462,6 +544,7 @@ def stop_processes(processes: list[NodeProcess], console: Console, interrupted: 
         with contextlib.suppress(subprocess.TimeoutExpired):
             p.popen.wait(timeout=2.0)
         p.join_output(1.0)
+        console.note(f"stopped {p.name} (exit code {p.poll()})")
 
 
 # ---------------------------------------------------------------------------------------------- recorder
@@ -482,9 +565,13 @@ class RunRecorder:
         self.metrics = LocomotionMetrics(config.total_cycles)
         self.sim_time_s = 0.0  # from /clock
         self.clock_end_wall: float | None = None
-        self.start_key: int | None = None  # the state the run is timed from (first state, or its last re-send)
+        self.start_key: int | None = (
+            None  # the state the run is timed from (first state, or its last re-send)
+        )
         self.start_wall = 0.0
         self.last_key = -1  # last state recorded in the metrics
+        self.first_key: int | None = None  # first state recorded in the metrics
+        self.states_recorded = 0
         self.last_wall = 0.0
         self.bad_messages = 0
         self.diagnostics: dict[str, dict[str, float]] = {}
@@ -494,16 +581,25 @@ class RunRecorder:
         for profile in qos.values():
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
-        sub(self.schema[msgs_schema.CLOCK].msg_class, msgs_schema.CLOCK, self._on_clock, qos[msgs_schema.CLOCK])
+        sub(
+            self.schema[msgs_schema.CLOCK].msg_class,
+            msgs_schema.CLOCK,
+            self._on_clock,
+            qos[msgs_schema.CLOCK],
+        )
         for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
             sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
-        sub(self.schema[msgs_schema.JOINT_COMMAND].msg_class, msgs_schema.JOINT_COMMAND, self._on_command,
-            qos[msgs_schema.JOINT_COMMAND])
+        sub(
+            self.schema[msgs_schema.JOINT_COMMAND].msg_class,
+            msgs_schema.JOINT_COMMAND,
+            self._on_command,
+            qos[msgs_schema.JOINT_COMMAND],
+        )
         sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
 
     # -------------------------------------------------------------------- graph readiness
     def missing_topics(self, launched: tuple[str, ...]) -> list[str]:
-        """Schema topics published by launched nodes that lack some of those publishers (teleop-only topics exempt)."""
+        """Schema topics lacking some of their launched publishers (topics only teleop publishes: exempt)."""
         missing = []
         for name, topic in self.schema.topics.items():
             expected = len(set(topic.publishers) & set(launched))
@@ -540,7 +636,13 @@ class RunRecorder:
             return
         if self.start_key is None:
             self.start_key, self.start_wall = key, now
+        if self.first_key is None:
+            self.first_key = key
+        # Count cycles by stamp, so a state the launcher missed (it joined late, or realtime dropped one)
+        # does not shift the second-half window of the mean velocities.
+        self.metrics.cycles = key // self.config.period_ns - 1
         self.metrics.add_state(state)
+        self.states_recorded += 1
         self.last_key, self.last_wall = key, now
 
     def _on_command(self, msg: Any) -> None:
@@ -575,7 +677,10 @@ class RunRecorder:
     def finished(self) -> bool:
         if self.metrics.fell or self.last_key >= self.end_key:
             return True
-        return self.clock_end_wall is not None and time.monotonic() - self.clock_end_wall > LOST_FINAL_STATE_WAIT_S
+        return (
+            self.clock_end_wall is not None
+            and time.monotonic() - self.clock_end_wall > LOST_FINAL_STATE_WAIT_S
+        )
 
     def report(self, wall_time_s: float, domain_id: int) -> dict[str, Any]:
         """The JSON report: ``anymal-lqr run``'s locomotion fields, plus graph timing."""
@@ -588,7 +693,10 @@ class RunRecorder:
             rtf = (self.last_key - self.start_key) / 1e9 / (self.last_wall - self.start_wall)
 
         def percentiles(values: dict[str, float]) -> dict[str, float]:
-            return {"median": values.get("cycle_ms_median", math.nan), "p99": values.get("cycle_ms_p99", math.nan)}
+            return {
+                "median": values.get("cycle_ms_median", math.nan),
+                "p99": values.get("cycle_ms_p99", math.nan),
+            }
 
         def count(values: dict[str, float], key: str) -> int | None:
             value = values.get(key, math.nan)
@@ -609,6 +717,7 @@ class RunRecorder:
             "qp_failures": count(controller, "qp_failures"),
             "lqr_failures": count(controller, "lqr_failures"),
             "cycles": self.metrics.cycles,
+            "states_recorded": self.states_recorded,
             "real_time_factor": rtf,
             "deadline_miss_rate": emulator.get("deadline_miss_rate", math.nan),
             "deadline_misses": count(emulator, "deadline_misses"),
@@ -696,15 +805,19 @@ class Launcher:
         code = EXIT_OK
         with self._signals():
             context = Context()
-            rclpy.init(context=context, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+            rclpy.init(
+                context=context, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO
+            )
             recorder = RunRecorder(context, cfg)
             self.recorder = recorder
             self.executor = SingleThreadedExecutor(context=context)
             self.executor.add_node(recorder.node)
             try:
                 try:
-                    self.console.note(f"domain id {self.domain_id}, mode {cfg.mode}, gait {cfg.gait_resolved}, "
-                                      f"command {cfg.command}, {cfg.duration_s:g} s")
+                    self.console.note(
+                        f"domain id {self.domain_id}, mode {cfg.mode}, gait {cfg.gait_resolved}, "
+                        f"command {cfg.command}, {cfg.duration_s:g} s"
+                    )
                     self._start_graph()
                     self._record()
                     report = recorder.report(time.monotonic() - self._started_wall, self.domain_id)
@@ -740,16 +853,22 @@ class Launcher:
                 raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code})")
         elapsed = time.monotonic() - self._started_wall
         if elapsed > self.config.timeout_s:
-            raise GraphStopped(EXIT_TIMEOUT, f"timed out after {elapsed:.1f} s of wall time (--timeout-s "
-                               f"{self.config.timeout_s:g}) at sim time {self.recorder.run_time_s:.3f} s")
+            raise GraphStopped(
+                EXIT_TIMEOUT,
+                f"timed out after {elapsed:.1f} s of wall time (--timeout-s "
+                f"{self.config.timeout_s:g}) at sim time {self.recorder.run_time_s:.3f} s",
+            )
 
     def _wait_for_publishers(self, launched: tuple[str, ...], deadline: float, what: str) -> None:
         missing = self.recorder.missing_topics(launched)
         last_check = time.monotonic()
         while missing:
             if time.monotonic() > deadline:
-                raise GraphStopped(EXIT_TIMEOUT, f"{what} not up within --startup-timeout-s "
-                                   f"{self.config.startup_timeout_s:g}: no publisher yet on {', '.join(missing)}")
+                raise GraphStopped(
+                    EXIT_TIMEOUT,
+                    f"{what} not up within --startup-timeout-s "
+                    f"{self.config.startup_timeout_s:g}: no publisher yet on {', '.join(missing)}",
+                )
             self._tick(0.05)
             if time.monotonic() - last_check > 0.1:
                 last_check = time.monotonic()
@@ -773,9 +892,13 @@ class Launcher:
             started.append(entry.name)
             self.console.note(f"started {entry.name} pid {process.pid}")
         self._wait_for_publishers(cfg.launch.names, deadline, "the graph")
-        topics = sum(1 for t in msgs_schema.load().topics.values() if set(t.publishers) & set(cfg.launch.names))
-        self.console.note(f"graph running: {topics} topics have their publishers "
-                          f"({time.monotonic() - self._started_wall:.1f} s)")
+        topics = sum(
+            1 for t in msgs_schema.load().topics.values() if set(t.publishers) & set(cfg.launch.names)
+        )
+        self.console.note(
+            f"graph running: {topics} topics have their publishers "
+            f"({time.monotonic() - self._started_wall:.1f} s)"
+        )
 
     def _record(self) -> None:
         cfg, rec = self.config, self.recorder
@@ -789,9 +912,17 @@ class Launcher:
                 self.console.progress(rec.run_time_s)
         self.console.progress(rec.run_time_s)
         self.console.close_bar()
+        if rec.first_key is not None and rec.first_key > cfg.period_ns:
+            self.console.note(
+                f"recording started at t={rec.first_key / 1e9:.4f} s: the emulator started before "
+                f"it matched the launcher's subscriptions ({rec.first_key // cfg.period_ns - 1} "
+                "states missed)"
+            )
         if rec.last_key < rec.end_key and not rec.metrics.fell:
-            self.console.error(f"the state of t={cfg.duration_s:g} s never arrived; last recorded state "
-                               f"t={max(rec.last_key, 0) / 1e9:.4f} s")
+            self.console.error(
+                f"the state of t={cfg.duration_s:g} s never arrived; last recorded state "
+                f"t={max(rec.last_key, 0) / 1e9:.4f} s"
+            )
         # Final diagnostics: one message of every node sent after the end (each covers its whole run).
         end = time.monotonic()
         while time.monotonic() - end < FINAL_DIAGNOSTICS_WAIT_S:
@@ -800,8 +931,10 @@ class Launcher:
             self._tick()
         stale = [n for n in cfg.launch.names if rec.diagnostics_wall.get(n, 0.0) <= end]
         if stale:
-            self.console.note(f"no final diagnostics from {', '.join(stale)} within {FINAL_DIAGNOSTICS_WAIT_S:g} s; "
-                              "reporting their latest")
+            self.console.note(
+                f"no final diagnostics from {', '.join(stale)} within {FINAL_DIAGNOSTICS_WAIT_S:g} s; "
+                "reporting their latest"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,351 @@
+"""anymal-lqr-launch and anymal-lqr-teleop as separate processes over real DDS.
+
+Every test takes its own ROS domain from domain_coordinator and passes it with ``--domain-id``;
+every wait is bounded by a deadline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import domain_coordinator
+import pytest
+
+import msgs_schema
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+REPORT_FIELDS = (
+    "fell",
+    "sim_time_s",
+    "mean_vx",
+    "mean_vy",
+    "mean_yaw_rate",
+    "min_base_height_m",
+    "max_abs_torque_nm",
+    "max_friction_ratio",
+    "max_stance_slip_m",
+    "control_cycle_ms",
+    "qp_failures",
+    "lqr_failures",
+    "real_time_factor",
+    "node_cycle_ms",
+    "deadline_miss_rate",
+    "mode",
+    "command",
+    "gait",
+)
+
+
+def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    return done()
+
+
+class LineReader:
+    """Collects a process stream line by line in a thread, so tests can wait for a line with a deadline."""
+
+    def __init__(self, stream: Any) -> None:
+        self.lines: list[str] = []
+        self._queue: queue.Queue[str] = queue.Queue()
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream: Any) -> None:
+        for line in stream:
+            self._queue.put(line.rstrip("\n"))
+
+    def wait_for(self, pattern: str, timeout_s: float) -> re.Match[str] | None:
+        regex = re.compile(pattern)
+        for line in self.lines:
+            if match := regex.search(line):
+                return match
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self._queue.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            self.lines.append(line)
+            if match := regex.search(line):
+                return match
+        return None
+
+    def text(self, join_timeout_s: float = 5.0) -> str:
+        self._thread.join(join_timeout_s)
+        while not self._queue.empty():
+            self.lines.append(self._queue.get_nowait())
+        return "\n".join(self.lines)
+
+
+@pytest.fixture
+def domain_id() -> Iterator[int]:
+    with domain_coordinator.domain_id() as d:
+        yield d
+
+
+@pytest.fixture
+def ros(domain_id: int) -> Iterator[tuple[Any, Any]]:
+    """(node, executor) in their own Context on the test's domain."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node("launcher_test", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield node, executor
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+    context.try_shutdown()
+
+
+def launcher_argv(domain_id: int, *options: str) -> list[str]:
+    return [PY, "-m", "nodes.launch", "--domain-id", str(domain_id), *options]
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def wait_gone(pids: list[int], timeout_s: float) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(pid_alive(p) for p in pids):
+        time.sleep(0.05)
+    return [p for p in pids if pid_alive(p)]
+
+
+# ---------------------------------------------------------------------------------------------- launcher
+@pytest.mark.slow
+def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: int) -> None:
+    """A 2 s lockstep trot at 0.5 m/s through four node processes completes (exit 0) with a full report
+    whose mean velocities equal those of the in-process loop (`run_simulation`, the reference behaviour)."""
+    report_path = tmp_path / "report.json"
+    proc = subprocess.run(
+        launcher_argv(
+            domain_id,
+            "--mode",
+            "lockstep",
+            "--duration",
+            "2",
+            "--cmd",
+            "0.5,0,0",
+            "--report",
+            str(report_path),
+            "--quiet",
+            "--timeout-s",
+            "100",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    report = json.loads(report_path.read_text())
+    assert json.loads(proc.stdout) == report
+    missing = [f for f in REPORT_FIELDS if f not in report]
+    assert not missing, f"report lacks {missing}"
+    assert report["fell"] is False
+    assert report["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
+    assert report["real_time_factor"] is not None and report["real_time_factor"] > 0
+    assert set(report["node_cycle_ms"]) == set(msgs_schema.NODE_NAMES)
+    for node, cycle in report["node_cycle_ms"].items():
+        assert cycle["median"] is not None and 0 < cycle["median"] <= cycle["p99"], (node, cycle)
+    assert report["control_cycle_ms"] == report["node_cycle_ms"]["controller"]
+    assert report["mode"] == "lockstep" and report["gait"] == "trot"
+    assert report["command"] == {"vx": 0.5, "vy": 0.0, "yaw_rate": 0.0}
+    assert report["qp_failures"] == 0 and report["lqr_failures"] == 0
+    assert 0.0 < report["max_abs_torque_nm"] <= 40.0
+    assert report["deadline_miss_rate"] == 0.0
+
+    from anymal_lqr.planner import VelocityCommand
+    from anymal_lqr.simulation import SimulationConfig, run_simulation
+
+    oracle = run_simulation(SimulationConfig(duration_s=2.0, command=VelocityCommand(0.5, 0.0, 0.0)))
+    for field in ("mean_vx", "mean_vy", "mean_yaw_rate"):
+        assert report[field] == pytest.approx(getattr(oracle, field), abs=1e-6), field
+
+
+@pytest.mark.slow
+def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id: int) -> None:
+    """SIGKILL of the controller while the graph runs: the launcher names it, stops the other nodes
+    (no orphan left) and exits 3."""
+    from rosgraph_msgs.msg import Clock
+
+    node, executor = ros
+    sim_time = [0.0]
+    node.create_subscription(
+        Clock,
+        msgs_schema.CLOCK,
+        lambda m: sim_time.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9),
+        msgs_schema.load()[msgs_schema.CLOCK].qos(),
+    )
+    proc = subprocess.Popen(
+        launcher_argv(domain_id, "--duration", "600"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    stderr = LineReader(proc.stderr)
+    try:
+        assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
+        pids = {
+            m.group(1): int(m.group(2))
+            for line in stderr.lines
+            if (m := re.search(r"started (\w+) pid (\d+)", line))
+        }
+        assert set(pids) == set(msgs_schema.NODE_NAMES)
+        assert spin_until(executor, lambda: sim_time[0] >= 0.02, 30.0), "sim time never advanced"
+        os.kill(pids["controller"], signal.SIGKILL)
+        assert proc.wait(timeout=30) == 3
+        text = stderr.text()
+        assert "anymal-lqr-launch: node controller died (exit code -9)" in text, text[-3000:]
+        assert not wait_gone(list(pids.values()), 5.0), "node processes outlived the launcher"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_every_node_cleanly(sig: int, code: int, ros: tuple[Any, Any], domain_id: int) -> None:
+    """SIGINT/SIGTERM to the launcher while the graph runs: every node gets SIGINT and exits 0 (no
+    escalation), none outlives the launcher, and the launcher exits 128 + signal number."""
+    from rosgraph_msgs.msg import Clock
+
+    node, executor = ros
+    sim_time = [0.0]
+    node.create_subscription(
+        Clock,
+        msgs_schema.CLOCK,
+        lambda m: sim_time.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9),
+        msgs_schema.load()[msgs_schema.CLOCK].qos(),
+    )
+    proc = subprocess.Popen(
+        launcher_argv(domain_id, "--duration", "600"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    stderr = LineReader(proc.stderr)
+    try:
+        assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
+        pids = [int(m.group(1)) for line in stderr.lines if (m := re.search(r"started \w+ pid (\d+)", line))]
+        assert spin_until(executor, lambda: sim_time[0] >= 0.02, 30.0), "sim time never advanced"
+        proc.send_signal(sig)
+        assert proc.wait(timeout=20) == code
+        text = stderr.text()
+        for name in msgs_schema.NODE_NAMES:
+            assert f"stopped {name} (exit code 0)" in text, text[-3000:]
+        assert "did not stop" not in text
+        assert not wait_gone(pids, 5.0), "node processes outlived the launcher"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize(
+    ("cmd", "field", "reason"),
+    [
+        ("0.5,nan,0", "vy", "not finite"),
+        ("2.0,0,0", "vx", "outside the limit"),
+        ("0,0,inf", "yaw_rate", "not finite"),
+        ("0.5,0", "VX,VY,YAW_RATE", "must be"),
+    ],
+)
+def test_bad_cmd_exits_2_naming_the_field(cmd: str, field: str, reason: str, domain_id: int) -> None:
+    """--cmd that is not finite, beyond CommandLimits or malformed: exit 2 before any node starts."""
+    proc = subprocess.run(
+        launcher_argv(domain_id, f"--cmd={cmd}"), capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    assert proc.returncode == 2
+    assert field in proc.stderr and reason in proc.stderr, proc.stderr
+    assert "started" not in proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------- teleop
+def test_teleop_one_shot_streams_the_twist_then_zero(ros: tuple[Any, Any], domain_id: int) -> None:
+    """teleop --vx 0.3 --duration 0.5: Twists with linear.x == 0.3 at about 20 Hz, then a final zero Twist."""
+    node, executor = ros
+    spec = msgs_schema.load()[msgs_schema.CMD_VEL]
+    received: list[Any] = []
+    node.create_subscription(spec.msg_class, spec.name, received.append, spec.qos())
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "nodes.teleop",
+            "--vx",
+            "0.3",
+            "--duration",
+            "0.5",
+            "--domain-id",
+            str(domain_id),
+            "--wait-s",
+            "10",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+
+        def zero_after_motion() -> bool:
+            return any(m.linear.x == 0.3 for m in received) and received[-1].linear.x == 0.0
+
+        assert spin_until(executor, lambda: proc.poll() is not None and zero_after_motion(), 30.0), received
+        assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    *moving, last = received
+    assert len(moving) >= 5  # 10 are sent in 0.5 s; discovery may cost the first few
+    assert all(m.linear.x == 0.3 and m.linear.y == 0.0 and m.angular.z == 0.0 for m in moving)
+    assert (last.linear.x, last.linear.y, last.linear.z, last.angular.x, last.angular.y, last.angular.z) == (
+        0.0,
+    ) * 6
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [(["--vx", "nan"], "--vx"), (["--yaw-rate", "1.5"], "--yaw-rate"), (["--push", "0,inf,0"], "fy")],
+)
+def test_teleop_refuses_bad_values_with_exit_2(options: list[str], field: str, domain_id: int) -> None:
+    """Non-finite or out-of-limit teleop values are refused (exit 2) with a message naming the field."""
+    proc = subprocess.run(
+        [PY, "-m", "nodes.teleop", *options, "--domain-id", str(domain_id)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 2
+    assert field in proc.stderr, proc.stderr
