@@ -41,7 +41,7 @@ class EmulatorNode(GraphNode):
                 "initial_joint_noise_rad": (0.005, "std of the initial joint-angle perturbation [rad]"),
                 "watchdog_timeout_s": (0.05, "command age (simulated time) after which joints go to damping [s]"),
                 "watchdog_damping_nms": (5.0, "joint damping of the watchdog [N m s/rad]"),
-                "lockstep_wait_s": (2.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
+                "lockstep_wait_s": (10.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
                 "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
                 "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
@@ -63,6 +63,7 @@ class EmulatorNode(GraphNode):
         self.applied = np.zeros(NUM_JOINTS)
         self.step_index = 0
         self.deadline_misses = 0
+        self.lockstep_timeouts = 0
         self.watchdog_active = False
         self.watchdog_engaged_at_s: float | None = None
         self._started = False
@@ -148,6 +149,12 @@ class EmulatorNode(GraphNode):
         elif self._missed or time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
             # Lockstep and no command for this state: hold the last one (the watchdog decides) and go on,
             # one step per timer tick until commands come back.
+            if not self._missed:
+                self.lockstep_timeouts += 1
+                self.get_logger().warning(
+                    f"lockstep: no command for the state at t={self.now_s:.4f} s within lockstep_wait_s; "
+                    "holding the last command (the run is no longer deterministic)"
+                )
             self._missed = True
             self._fresh = False
             self._advance()
@@ -194,6 +201,7 @@ class EmulatorNode(GraphNode):
             "sim_time_s": self.now_s,
             "real_time_factor": self.now_s / wall,
             "deadline_misses": float(self.deadline_misses),
+            "lockstep_timeouts": float(self.lockstep_timeouts),
             "deadline_miss_rate": self.deadline_misses / steps,
             "watchdog_active": float(self.watchdog_active),
             "watchdog_engaged_at_s": float("nan") if self.watchdog_engaged_at_s is None else self.watchdog_engaged_at_s,

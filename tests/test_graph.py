@@ -137,6 +137,7 @@ def test_graph_trots_at_the_twist_velocity(context, executor_cls) -> None:
     finally:
         teleop.destroy_node()
         _stop(nodes, executor)
+    assert emulator.lockstep_timeouts == 0  # every step used the command computed from its state
     assert not metrics.fell
     assert abs(metrics.mean_heading_velocity[0] - 0.5) <= 0.1
 
