@@ -41,7 +41,7 @@ from typing import IO, Any
 import yaml
 
 import msgs_schema
-from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.errors import AnymalLqrError, ConfigError
 from anymal_lqr.gait import GaitName
 from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
@@ -167,13 +167,10 @@ def parse_command(text: str, limits: CommandLimits | None = None) -> VelocityCom
             raise LaunchError(f"--cmd {name}={value} is not finite")
         values.append(value)
     command = VelocityCommand(*values)
-    for name, value, limit in (
-        ("vx", command.vx, limits.max_vx_mps),
-        ("vy", command.vy, limits.max_vy_mps),
-        ("yaw_rate", command.yaw_rate, limits.max_yaw_rate_radps),
-    ):
-        if abs(value) > limit:
-            raise LaunchError(f"--cmd {name}={value} is outside the limit +-{limit}")
+    try:
+        limits.check(command)
+    except ConfigError as exc:
+        raise LaunchError(f"--cmd {str(exc).removeprefix('command.')}") from None
     return command
 
 

@@ -4,11 +4,12 @@ pin.constraintDynamics."""
 import numpy as np
 import pinocchio as pin
 import pytest
+from oracles import pinocchio_contact_dynamics
 
 from anymal_lqr.base_linearization import BaseDynamics, base_state_from_pinocchio
 from anymal_lqr.controller import ControllerConfig, WholeBodyController
 from anymal_lqr.lqr import solve_lqr
-from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg, RobotModel
+from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, RobotModel
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 
 ALL = np.array([True, True, True, True])
@@ -27,7 +28,6 @@ def _oracle_f(robot, x, q, v, stance, tau):
     velocity), independently of the library's conversion functions.
     """
     model = robot.model
-    data = model.createData()
     rot = pin.rpy.rpyToMatrix(x[3:6])
     quat = pin.Quaternion(rot)
     qx = q.copy()
@@ -36,21 +36,7 @@ def _oracle_f(robot, x, q, v, stance, tau):
     qx[3:7] = (quat.x, quat.y, quat.z, quat.w)
     vx[0:3] = rot.T @ x[6:9]
     vx[3:6] = x[9:12]
-    models = pin.StdVec_RigidConstraintModel()
-    for leg in Leg:
-        if stance[int(leg)]:
-            frame = model.frames[robot.foot_frame_ids[int(leg)]]
-            models.append(
-                pin.RigidConstraintModel(
-                    pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement,
-                    pin.LOCAL_WORLD_ALIGNED,
-                )
-            )
-    datas = pin.StdVec_RigidConstraintData()
-    for cm in models:
-        datas.append(cm.createData())
-    pin.initConstraintDynamics(model, data, models, datas)
-    qdd = pin.constraintDynamics(model, data, qx, vx, np.r_[np.zeros(6), tau[6:]], models, datas).copy()
+    qdd, _, data = pinocchio_contact_dynamics(robot, qx, vx, tau[6:], stance)
     pin.forwardKinematics(model, data, qx, vx, qdd)
     root = model.getJointId("root_joint")
     lin = pin.getClassicalAcceleration(model, data, root, pin.LOCAL_WORLD_ALIGNED).linear

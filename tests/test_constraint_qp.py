@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from oracles import pinocchio_contact_dynamics
 from scipy.optimize import minimize
 
 from anymal_lqr import constraint_qp
@@ -39,24 +40,7 @@ def standing(robot):
 
 def _kkt_forces(robot, q, v, stance, tau_joints):
     """Stance forces (k, 3), world axes, of M qdd + h = S tau + J^T lam, J qdd + Jdot v = 0 (pinocchio)."""
-    model = robot.model
-    data = model.createData()
-    models = pin.StdVec_RigidConstraintModel()
-    for leg in Leg:
-        if stance[int(leg)]:
-            frame = model.frames[robot.foot_frame_ids[int(leg)]]
-            models.append(
-                pin.RigidConstraintModel(
-                    pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement,
-                    pin.LOCAL_WORLD_ALIGNED,
-                )
-            )
-    datas = pin.StdVec_RigidConstraintData()
-    for cm in models:
-        datas.append(cm.createData())
-    pin.initConstraintDynamics(model, data, models, datas)
-    pin.constraintDynamics(model, data, q, v, np.r_[np.zeros(6), tau_joints], models, datas)
-    return data.lambda_c.copy().reshape(-1, 3)
+    return pinocchio_contact_dynamics(robot, q, v, tau_joints, stance)[1].reshape(-1, 3)
 
 
 def _oracle_affine_map(robot, q, v, stance):

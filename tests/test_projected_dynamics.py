@@ -3,6 +3,7 @@
 import numpy as np
 import pinocchio as pin
 import pytest
+from oracles import pinocchio_contact_dynamics
 
 from anymal_lqr.base_linearization import base_state_from_pinocchio, pinocchio_base_from_state
 from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg, RobotModel
@@ -65,25 +66,8 @@ def _cases(robot):
 
 def _pinocchio_contact_dynamics(robot, q, v, tau, stance):
     """(qdd, lambda) of M qdd + h = tau_joints + J^T lambda, J qdd + Jdot v = 0 by pin.constraintDynamics."""
-    model = robot.model
-    data = model.createData()
-    models = pin.StdVec_RigidConstraintModel()
-    for leg in Leg:
-        if stance[int(leg)]:
-            frame = model.frames[robot.foot_frame_ids[int(leg)]]
-            models.append(
-                pin.RigidConstraintModel(
-                    pin.ContactType.CONTACT_3D, model, frame.parentJoint, frame.placement,
-                    pin.LOCAL_WORLD_ALIGNED,
-                )
-            )
-    datas = pin.StdVec_RigidConstraintData()
-    for cm in models:
-        datas.append(cm.createData())
-    pin.initConstraintDynamics(model, data, models, datas)
-    tau_joint = np.r_[np.zeros(6), tau[6:]]
-    qdd = pin.constraintDynamics(model, data, q, v, tau_joint, models, datas)
-    return qdd.copy(), data.lambda_c.copy()
+    qdd, lam, _ = pinocchio_contact_dynamics(robot, q, v, tau[6:], stance)
+    return qdd, lam
 
 
 def _manual_kkt(robot, q, v, tau, stance, drift):
