@@ -204,3 +204,40 @@ def test_invalid_parameter_stops_the_node_naming_it(context, node, name, value) 
     text = str(info.value)
     assert node in text
     assert name in text or {"base_controller": "controller", "command": "vx"}[name] in text
+
+
+def test_push_on_the_topic_moves_the_robot(context) -> None:
+    """A WrenchStamped on /emulator/push is applied to the base: MuJoCo's lateral velocity jumps by about the
+    impulse over the mass (150 N for 0.1 s on 30.5 kg ~ 0.49 m/s), and the trotting robot recovers within 1.5 s."""
+    from geometry_msgs.msg import WrenchStamped
+
+    nodes, executor = _start(context, SingleThreadedExecutor)
+    emulator = nodes["emulator"]
+    operator = rclpy.create_node("test_operator", context=context)
+    spec = SCHEMA[msgs_schema.PUSH]
+    pub = operator.create_publisher(spec.msg_class, spec.name, spec.qos())
+    lateral: list[tuple[float, float]] = []
+    advance = emulator._advance
+
+    def recording_advance() -> None:
+        advance()
+        lateral.append((emulator.now_s, float(emulator.state.base_linear_velocity_world[1])))
+
+    emulator._advance = recording_advance
+    try:
+        assert spin_until(executor, lambda: emulator.now_s >= 1.0 and pub.get_subscription_count() > 0, 120.0)
+        push = WrenchStamped()
+        push.header.frame_id = SCHEMA.world_frame
+        push.wrench.force.y = 150.0
+        pub.publish(push)
+        pushed_at = emulator.now_s
+        assert spin_until(executor, lambda: emulator.now_s >= pushed_at + 2.0, 240.0)
+    finally:
+        operator.destroy_node()
+        _stop(nodes, executor)
+    times, vy = np.array(lateral).T
+    before = np.max(np.abs(vy[times <= pushed_at]))
+    after = np.max(vy[(times > pushed_at) & (times < pushed_at + 0.3)])
+    assert before < 0.2
+    assert after > 0.3
+    assert np.max(np.abs(vy[times > pushed_at + 1.5])) < 0.2  # recovered within 1.5 s
