@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up .venv and run the test suite (about 5 minutes on 2 cores). Extra arguments go to pytest.
+# Set up .venv and run the test suite (about 6 minutes on 2 cores). Extra arguments go to pytest.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$root/scripts/setup_venv.sh"
