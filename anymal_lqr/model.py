@@ -117,16 +117,6 @@ class RobotState:
         yaw_rate = (rotation @ self.base_angular_velocity_body)[2]
         return np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate])
 
-    def copy(self) -> RobotState:
-        return RobotState(
-            self.base_position_world.copy(),
-            self.base_quaternion_xyzw.copy(),
-            self.base_linear_velocity_world.copy(),
-            self.base_angular_velocity_body.copy(),
-            self.joint_position.copy(),
-            self.joint_velocity.copy(),
-        )
-
 
 def base_rotation_from_q(q: FloatArray) -> FloatArray:
     """Body -> world rotation of Pinocchio's free-flyer configuration q (quaternion x, y, z, w in q[3:7])."""

@@ -306,10 +306,6 @@ class ReferenceGenerator:
         self._swing: dict[Leg, SwingTrajectory] = {}
         self._yaw_desired: float | None = None
 
-    def reset(self) -> None:
-        self._swing.clear()
-        self._yaw_desired = None
-
     def update(self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray) -> LocomotionReference:
         """Advance the swing splines towards the plan's footholds and give the base reference X_d."""
         cfg = self.config
@@ -371,9 +367,6 @@ class LocomotionPlanner:
         self.config = config
         self.footsteps = FootstepPlanner(config, robot)
         self.references = ReferenceGenerator(config, robot)
-
-    def reset(self) -> None:
-        self.references.reset()
 
     def update(
         self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand

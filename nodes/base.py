@@ -11,7 +11,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError, ConfigError
@@ -175,7 +174,3 @@ class GraphNode(Node):
         msg.status = [status]
         self._diag_pub.publish(msg)
 
-
-def set_parameters_args(values: dict[str, Any]) -> list[Parameter]:
-    """rclpy ``parameter_overrides`` from a plain dict (tests and in-process graphs)."""
-    return [Parameter(k, value=v) for k, v in values.items()]

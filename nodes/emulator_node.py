@@ -69,7 +69,6 @@ class EmulatorNode(GraphNode):
         self._started = False
         self._wall_start = 0.0
         self._waiting_since = 0.0
-        self._fresh = False
         self._missed = False
         self._received_any = False
         self._clock_pub = self.publisher(msgs_schema.CLOCK)
@@ -102,7 +101,6 @@ class EmulatorNode(GraphNode):
         self._received_any = True
         self.command_time_s = cv.time_from_msg(msg.header.stamp)
         if self.mode == "lockstep" and key == self.step_index * self.period_ns:
-            self._fresh = True
             self._missed = False
             self._advance()
 
@@ -142,8 +140,7 @@ class EmulatorNode(GraphNode):
             if time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
                 self._publish_state()
         elif self.mode == "realtime":
-            self._fresh = self.command_time_s >= self.now_s - self.dt - 1e-9
-            if not self._fresh:
+            if self.command_time_s < self.now_s - self.dt - 1e-9:  # not computed from the previous state
                 self.deadline_misses += 1
             self._advance()
         elif self._missed or time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
@@ -156,7 +153,6 @@ class EmulatorNode(GraphNode):
                     "holding the last command (the run is no longer deterministic)"
                 )
             self._missed = True
-            self._fresh = False
             self._advance()
 
     def _torque(self) -> np.ndarray:
