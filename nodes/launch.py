@@ -47,6 +47,7 @@ from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import CommandLimits
+from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-launch"
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
@@ -154,18 +155,7 @@ class LaunchDescription:
 def parse_command(text: str, limits: CommandLimits | None = None) -> VelocityCommand:
     """``VX,VY,YAW_RATE`` -> ``VelocityCommand``; raises ``LaunchError`` naming the bad field."""
     limits = limits or CommandLimits()
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise LaunchError(f"--cmd {text!r} must be VX,VY,YAW_RATE (3 comma-separated numbers)")
-    values = []
-    for name, part in zip(("vx", "vy", "yaw_rate"), parts, strict=True):
-        try:
-            value = float(part)
-        except ValueError:
-            raise LaunchError(f"--cmd {name}={part.strip()!r} is not a number") from None
-        if not math.isfinite(value):
-            raise LaunchError(f"--cmd {name}={value} is not finite")
-        values.append(value)
+    values = parse_finite_numbers("--cmd", text, ("vx", "vy", "yaw_rate"), LaunchError)
     command = VelocityCommand(*values)
     try:
         limits.check(command)

@@ -37,6 +37,7 @@ from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.gait import GaitName
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import CommandLimits
+from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-teleop"
 MAX_DOMAIN_ID = 232
@@ -58,34 +59,19 @@ class TeleopError(AnymalLqrError):
 
 # ---------------------------------------------------------------------------------------------- validation
 def check_command(command: VelocityCommand, limits: CommandLimits | None = None) -> VelocityCommand:
-    """Refuse a non-finite command or one beyond ``CommandLimits``; ``TeleopError`` names the option."""
-    limits = limits or CommandLimits()
-    for option, value, limit in (
-        ("--vx", command.vx, limits.max_vx_mps),
-        ("--vy", command.vy, limits.max_vy_mps),
-        ("--yaw-rate", command.yaw_rate, limits.max_yaw_rate_radps),
-    ):
-        if not math.isfinite(value):
-            raise TeleopError(f"{option}={value} is not finite")
-        if abs(value) > limit:
-            raise TeleopError(f"{option}={value} is outside the limit +-{limit}")
+    """Refuse a command beyond ``CommandLimits`` (``VelocityCommand`` already refuses non-finite values);
+    ``TeleopError`` names the option."""
+    try:
+        (limits or CommandLimits()).check(command)
+    except AnymalLqrError as exc:
+        text = str(exc).removeprefix("command.")
+        raise TeleopError("--" + text.replace("yaw_rate", "yaw-rate", 1)) from None
     return command
 
 
 def parse_push(text: str) -> tuple[float, float, float]:
     """``FX,FY,FZ`` [N] -> a finite force; ``TeleopError`` names the component."""
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise TeleopError(f"--push {text!r} must be FX,FY,FZ (3 comma-separated numbers in newtons)")
-    force = []
-    for name, part in zip(("fx", "fy", "fz"), parts, strict=True):
-        try:
-            value = float(part)
-        except ValueError:
-            raise TeleopError(f"--push {name}={part.strip()!r} is not a number") from None
-        if not math.isfinite(value):
-            raise TeleopError(f"--push {name}={value} is not finite")
-        force.append(value)
+    force = parse_finite_numbers("--push", text, ("fx", "fy", "fz"), TeleopError)
     return force[0], force[1], force[2]
 
 
