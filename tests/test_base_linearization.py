@@ -9,16 +9,11 @@ from oracles import pinocchio_contact_dynamics
 from anymal_lqr.base_linearization import BaseDynamics, base_state_from_pinocchio
 from anymal_lqr.controller import ControllerConfig, WholeBodyController
 from anymal_lqr.lqr import solve_lqr
-from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, RobotModel
+from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 
 ALL = np.array([True, True, True, True])
 TROT = np.array([True, False, False, True])  # LF + RH in stance
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return RobotModel()
 
 
 def _oracle_f(robot, x, q, v, stance, tau):

@@ -12,7 +12,7 @@ from scipy.optimize import minimize
 from anymal_lqr import constraint_qp
 from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, contact_force_map
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg, RobotModel
+from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 
 ALL = np.array([True, True, True, True])
@@ -20,16 +20,6 @@ TROT = np.array([True, False, False, True])
 LIMIT = 40.0
 CONE_MARGIN = getattr(constraint_qp, "CONE_MARGIN", 0.0)
 """Design constant of the QP: its pyramid is shrunk by this fraction (a parameter, not a result)."""
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return RobotModel()
-
-
-@pytest.fixture(scope="module")
-def dynamics(robot):
-    return ProjectedDynamics(robot)
 
 
 @pytest.fixture(scope="module")

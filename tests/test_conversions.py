@@ -15,11 +15,6 @@ from anymal_lqr.swing import FootReference
 from nodes import conversions as cv
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel()
-
-
 def _random_state(robot: RobotModel, seed: int):
     rng = np.random.default_rng(seed)
     state = robot.standing_state()

@@ -25,11 +25,6 @@ from anymal_lqr.model import (
 KP, KD = 200.0, 5.0
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel()
-
-
 @pytest.fixture()
 def emu(robot: RobotModel) -> MujocoEmulator:
     return MujocoEmulator(robot=robot)

@@ -6,6 +6,7 @@ every wait is bounded by a deadline.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -186,10 +187,9 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
         assert report[field] == pytest.approx(getattr(oracle, field), abs=1e-6), field
 
 
-@pytest.mark.slow
-def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id: int) -> None:
-    """SIGKILL of the controller while the graph runs: the launcher names it, stops the other nodes
-    (no orphan left) and exits 3."""
+@contextlib.contextmanager
+def _running_graph(ros: tuple[Any, Any], domain_id: int) -> Iterator[tuple[subprocess.Popen[str], LineReader]]:
+    """A launcher with a long run whose graph is up and whose simulated time advances; killed on exit."""
     from rosgraph_msgs.msg import Clock
 
     node, executor = ros
@@ -211,22 +211,30 @@ def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id
     stderr = LineReader(proc.stderr)
     try:
         assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
+        assert spin_until(executor, lambda: sim_time[0] >= 0.02, 30.0), "sim time never advanced"
+        yield proc, stderr
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id: int) -> None:
+    """SIGKILL of the controller while the graph runs: the launcher names it, stops the other nodes
+    (no orphan left) and exits 3."""
+    with _running_graph(ros, domain_id) as (proc, stderr):
         pids = {
             m.group(1): int(m.group(2))
             for line in stderr.lines
             if (m := re.search(r"started (\w+) pid (\d+)", line))
         }
         assert set(pids) == set(msgs_schema.NODE_NAMES)
-        assert spin_until(executor, lambda: sim_time[0] >= 0.02, 30.0), "sim time never advanced"
         os.kill(pids["controller"], signal.SIGKILL)
         assert proc.wait(timeout=30) == 3
         text = stderr.text()
         assert "anymal-lqr-launch: node controller died (exit code -9)" in text, text[-3000:]
         assert not wait_gone(list(pids.values()), 5.0), "node processes outlived the launcher"
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
 
 
 @pytest.mark.slow
@@ -234,29 +242,8 @@ def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id
 def test_signal_stops_every_node_cleanly(sig: int, code: int, ros: tuple[Any, Any], domain_id: int) -> None:
     """SIGINT/SIGTERM to the launcher while the graph runs: every node gets SIGINT and exits 0 (no
     escalation), none outlives the launcher, and the launcher exits 128 + signal number."""
-    from rosgraph_msgs.msg import Clock
-
-    node, executor = ros
-    sim_time = [0.0]
-    node.create_subscription(
-        Clock,
-        msgs_schema.CLOCK,
-        lambda m: sim_time.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9),
-        msgs_schema.load()[msgs_schema.CLOCK].qos(),
-    )
-    proc = subprocess.Popen(
-        launcher_argv(domain_id, "--duration", "600"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-        start_new_session=True,
-    )
-    stderr = LineReader(proc.stderr)
-    try:
-        assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
+    with _running_graph(ros, domain_id) as (proc, stderr):
         pids = [int(m.group(1)) for line in stderr.lines if (m := re.search(r"started \w+ pid (\d+)", line))]
-        assert spin_until(executor, lambda: sim_time[0] >= 0.02, 30.0), "sim time never advanced"
         proc.send_signal(sig)
         assert proc.wait(timeout=20) == code
         text = stderr.text()
@@ -264,10 +251,6 @@ def test_signal_stops_every_node_cleanly(sig: int, code: int, ros: tuple[Any, An
             assert f"stopped {name} (exit code 0)" in text, text[-3000:]
         assert "did not stop" not in text
         assert not wait_gone(pids, 5.0), "node processes outlived the launcher"
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
 
 
 @pytest.mark.parametrize(

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pinocchio as pin
-import pytest
 from oracles import pinocchio_contact_dynamics
 
 from anymal_lqr.base_linearization import base_state_from_pinocchio, pinocchio_base_from_state
-from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg, RobotModel
+from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg
 from anymal_lqr.projected_dynamics import SELECTION, ProjectedDynamics
 
 STANCE_SETS = {
@@ -15,16 +14,6 @@ STANCE_SETS = {
     "RF+LH": np.array([False, True, True, False]),
 }
 N_CONFIGS = 5
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return RobotModel()
-
-
-@pytest.fixture(scope="module")
-def dynamics(robot):
-    return ProjectedDynamics(robot)
 
 
 def _foot_jacobian(robot, q, stance):
