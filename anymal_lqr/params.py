@@ -26,6 +26,10 @@ from anymal_lqr.swing import SwingConfig
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
 NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator")
+SHARED_PARAMETERS = frozenset(
+    {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"}
+)
+"""Parameter names (without a gait prefix) that every node receives and only some read."""
 WILDCARD = "/**"
 
 ParameterDict = dict[str, Any]
@@ -102,9 +106,17 @@ class _Reader:
         return default
 
     def check_unused(self) -> None:
-        """Raise if a parameter of this node (or of its gait) was never read: it is a typo."""
+        """Raise if a parameter of this node (or of its gait) was never read: it is a typo.
+
+        Shared parameters (``/**`` in the file, ``SHARED_PARAMETERS``) reach every node and are read by
+        some of them only, so they are not reported.
+        """
         other_gaits = tuple(f"{g.value}." for g in GaitName if g is not self.gait)
-        unused = {k for k in self.params if k not in self.used and not k.startswith(other_gaits)}
+        own_gait = f"{self.gait.value}."
+        unused = {
+            k for k in self.params
+            if k not in self.used and not k.startswith(other_gaits) and k.removeprefix(own_gait) not in SHARED_PARAMETERS
+        }
         if unused:
             raise ConfigError(f"unknown parameter(s) for node {self.node}: {sorted(unused)}")
 
@@ -126,11 +138,6 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
     mpc_r, traj_r, ctrl_r, emu_r = (readers[n] for n in NODE_NAMES)
     defaults_mpc = FootstepMpcConfig()
     defaults_gait = GaitConfig()
-    shared_keys = {
-        "gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"
-    }
-    for r in readers.values():
-        r.get("gait", "trot")
     period = mpc_r.get("control_period_s", 0.0025)
     swing_duration = mpc_r.get("swing_duration_s", defaults_gait.swing_duration_s)
     gait_cfg = GaitConfig(
@@ -187,9 +194,6 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         ground_friction=emu_r.get("ground_friction", e.ground_friction),
         torque_limit_nm=emu_r.get("torque_limit_nm", e.torque_limit_nm),
     )
-    for r in (traj_r, ctrl_r, emu_r):
-        for key in shared_keys:
-            r.get(key, None)
     for r in readers.values():
         r.check_unused()
     return LocomotionParameters(planner, controller, emulator)
