@@ -9,8 +9,11 @@ Each cycle, at the measured state and the scheduled stance set:
    J_c qdd + Jdot_c qd = 0.
 3. tau_d, the projected inverse dynamics of qdd_d (least-norm tau with P S tau = P (M qdd_d + h)).
 4. Base feedback:
-   * ``lqr`` (the paper): linearise Eq. (15) by central differences (Eqs. (17)-(21)), re-solve
-     the infinite-horizon LQR with Q, R (Eq. (22)) and add K (X_d - X) (Eq. (23));
+   * ``lqr`` (the paper): linearise Eq. (15) (Eqs. (17)-(21)), re-solve the infinite-horizon LQR
+     with Q, R (Eq. (22)) and add K (X_d - X) (Eq. (23)). Both steps run every cycle, by the
+     paper's reference method (central differences, fresh CARE) or by the exact fast path
+     (analytic KKT derivatives, warm-started Newton-Kleinman), chosen by ``linearization`` and
+     ``riccati``;
    * ``impedance`` (the paper's baseline, ref. [20]): a diagonal Cartesian impedance on the base,
      a_fb = K_p e + K_d e_dot, realised through the same input map B_2 = J_b M_c^-1 P S the LQR
      uses, by the R^-1-weighted damped pseudo-inverse  tau_fb = W B_2^T (B_2 W B_2^T + eps I)^-1 a_fb
@@ -25,15 +28,23 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.base_linearization import STATE_DIM, BaseDynamics, base_state_from_pinocchio, wrap_angle
+from anymal_lqr.base_linearization import (
+    STATE_DIM,
+    AnalyticBaseLinearizer,
+    BaseDynamics,
+    LinearizationMethod,
+    base_state_from_pinocchio,
+    cross3,
+    wrap_angle,
+)
 from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.lqr import LqrError, solve_lqr
+from anymal_lqr.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
 from anymal_lqr.planner import LocomotionReference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
@@ -72,7 +83,9 @@ class ControllerConfig:
         q_velocity: Q diagonal for base velocities (1).
         r_stance: R diagonal for base and stance-leg torques (0.03).
         r_swing_factor: R of swing-leg torques is this times r_stance (10).
-        fd_step: central-difference step of the linearisation (1e-5).
+        linearization: ``analytic`` (fast path, default) or ``finite_difference`` (the paper's).
+        riccati: ``newton_kleinman`` (fast path, default) or ``care`` (a fresh CARE every cycle).
+        fd_step: central-difference step of the ``finite_difference`` linearisation (1e-5).
         swing_kp: swing-foot Cartesian stiffness, as an acceleration gain [1/s^2].
         swing_kd: swing-foot Cartesian damping [1/s].
         base_kp_linear / base_kd_linear: baseline impedance gains on base position [1/s^2], [1/s].
@@ -85,6 +98,8 @@ class ControllerConfig:
     q_velocity: float = 1.0
     r_stance: float = 0.03
     r_swing_factor: float = 10.0
+    linearization: LinearizationMethod = LinearizationMethod.ANALYTIC
+    riccati: RiccatiMethod = RiccatiMethod.NEWTON_KLEINMAN
     fd_step: float = 1e-5
     swing_kp: float = 900.0
     swing_kd: float = 60.0
@@ -96,6 +111,8 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", BaseControllerKind.parse(self.kind))
+        object.__setattr__(self, "linearization", LinearizationMethod.parse(self.linearization))
+        object.__setattr__(self, "riccati", RiccatiMethod.parse(self.riccati))
         for name in (
             "q_pose", "q_velocity", "r_stance", "r_swing_factor", "fd_step", "swing_kp", "swing_kd",
             "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular",
@@ -103,6 +120,14 @@ class ControllerConfig:
             _positive(name, getattr(self, name))
         if self.fd_step > 1e-2:
             raise ConfigError(f"fd_step={self.fd_step} is too large for a derivative (use ~1e-5)")
+
+    @property
+    def is_reference_path(self) -> bool:
+        return self.linearization is LinearizationMethod.FINITE_DIFFERENCE and self.riccati is RiccatiMethod.CARE
+
+    def reference_path(self) -> ControllerConfig:
+        """The same controller with the paper's reference numerics: central differences and a fresh CARE."""
+        return replace(self, linearization=LinearizationMethod.FINITE_DIFFERENCE, riccati=RiccatiMethod.CARE)
 
     @property
     def state_weight(self) -> FloatArray:
@@ -140,6 +165,11 @@ class WholeBodyController:
         self.robot = robot
         self.dynamics = ProjectedDynamics(robot)
         self.base_dynamics = BaseDynamics(self.dynamics, config.fd_step)
+        self.linearizer: BaseDynamics | AnalyticBaseLinearizer = (
+            AnalyticBaseLinearizer(robot) if config.linearization is LinearizationMethod.ANALYTIC else self.base_dynamics
+        )
+        self.lqr = LqrSolver(config.riccati)
+        self._state_weight = config.state_weight
         self.qp = ConstraintQp(config.qp)
         self._gain_pin = np.zeros((NV, STATE_DIM))
         # Row permutation: canonical-order gain rows from Pinocchio-order rows.
@@ -162,7 +192,7 @@ class WholeBodyController:
         cfg = self.config
         qdd = np.zeros(NV)
         # World linear acceleration of the base -> Pinocchio's body-frame vdot.
-        qdd[0:3] = rotation.T @ base_acc_world[0:3] - np.cross(v[3:6], v[0:3])
+        qdd[0:3] = rotation.T @ base_acc_world[0:3] - cross3(v[3:6], v[0:3])
         qdd[3:6] = base_acc_world[3:6]
         stance = reference.phase.stance
         for leg in LEGS:
@@ -213,10 +243,12 @@ class WholeBodyController:
         if cfg.kind is BaseControllerKind.LQR:
             t0 = time.perf_counter()
             tau_gravity = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))
-            lin = self.base_dynamics.linearize(q, v, stance, tau_gravity, terms)
+            lin = self.linearizer.linearize(q, v, stance, tau_gravity, terms)
             t1 = time.perf_counter()
             try:
-                self._gain_pin = solve_lqr(lin.a_matrix, lin.b_matrix, cfg.state_weight, self.torque_weight(stance)).gain
+                self._gain_pin = self.lqr.solve(
+                    lin.a_matrix, lin.b_matrix, self._state_weight, self.torque_weight(stance), key=stance.tobytes()
+                ).gain
             except LqrError:
                 lqr_ok = False
                 self.lqr_failures += 1

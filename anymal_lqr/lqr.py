@@ -1,33 +1,75 @@
 """Infinite-horizon continuous LQR for the linearised base dynamics (Sec. III.B, Eqs. (22)-(23)).
 
-J = int X^T Q X + tau^T R tau dt  gives  K = R^-1 B^T S_are, with S_are the stabilising solution of
-the continuous algebraic Riccati equation; the base controller is tau = K (X_d - X) + tau_d.
+J = int X^T Q X + tau^T R tau dt  gives  K = R^-1 B^T S, with S the stabilising solution of the
+continuous algebraic Riccati equation (CARE)  A^T S + S A - S B R^-1 B^T S + Q = 0; the base
+controller is tau = K (X_d - X) + tau_d. K is recomputed every control cycle, by one of:
+
+* ``care`` (the reference): SciPy's ``solve_continuous_are`` from scratch (generalised Schur).
+* ``newton_kleinman`` (the fast path): Newton's method on the CARE, started from the previous
+  cycle's K for the same stance set. Each step solves one Lyapunov equation
+  (A - B K_i)^T S + S (A - B K_i) + Q + K_i^T R K_i = 0 and sets K_{i+1} = R^-1 B^T S. From a
+  stabilising K_0 every iterate is stabilising and convergence is quadratic; the CARE residual at
+  S_{i+1} is -(K_{i+1} - K_i)^T R (K_{i+1} - K_i), so the step size bounds the error. A failed
+  start (no stored K, a K_0 that does not stabilise, no convergence) falls back to ``care``.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dgees, dtrsyl
 
-from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.errors import AnymalLqrError, ConfigError
 
 FloatArray = NDArray[np.float64]
+
+NEWTON_KLEINMAN_TOLERANCE = 1e-4
+"""Stop when max|K_{i+1} - K_i| <= this times max|K_{i+1}|. Convergence is quadratic: the error
+left after a step of relative size d is O(d^2) (along trot trajectories the next step measured
+~0.5 d^2), so 1e-4 leaves ~1e-8 relative, below the 1e-6 the fast path is held to. From the previous
+cycle's K (which differs by ~0.4 %) this takes two steps."""
+NEWTON_KLEINMAN_MAX_ITERATIONS = 10
 
 
 class LqrError(AnymalLqrError):
     """The Riccati equation has no stabilising solution at this linearisation."""
 
 
+class RiccatiMethod(str, enum.Enum):
+    CARE = "care"
+    NEWTON_KLEINMAN = "newton_kleinman"
+
+    @classmethod
+    def parse(cls, value: str | RiccatiMethod) -> RiccatiMethod:
+        try:
+            return cls(value)
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in cls)
+            raise ConfigError(f"riccati={value!r} is not known; choose {choices}") from None
+
+
 @dataclass(frozen=True)
 class LqrSolution:
-    """Attributes: gain K (m x n), riccati S (n x n), closed_loop_eigenvalues of A - B K."""
+    """Attributes:
+    gain: K (m x n).
+    riccati: S (n x n), symmetric positive definite.
+    method: the method that produced K (``care`` also when Newton-Kleinman fell back to it).
+    iterations: Newton-Kleinman steps (Lyapunov solves); 0 for ``care``.
+    """
 
     gain: FloatArray
     riccati: FloatArray
-    closed_loop_eigenvalues: NDArray[np.complex128]
+    method: RiccatiMethod
+    iterations: int
+
+
+def closed_loop_eigenvalues(a: FloatArray, b: FloatArray, gain: FloatArray) -> NDArray[np.complex128]:
+    """Eigenvalues of A - B K."""
+    return np.linalg.eigvals(a - b @ gain)
 
 
 def solve_lqr(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray) -> LqrSolution:
@@ -43,7 +85,89 @@ def solve_lqr(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray) -> Lqr
     gain = np.linalg.solve(r, b.T @ s)
     if not np.all(np.isfinite(gain)):
         raise LqrError("LQR gain is not finite")
-    eig = np.linalg.eigvals(a - b @ gain)
+    eig = closed_loop_eigenvalues(a, b, gain)
     if np.max(eig.real) >= 0.0:
         raise LqrError(f"LQR closed loop is not Hurwitz (max real eigenvalue {np.max(eig.real):.3g})")
-    return LqrSolution(gain, s, eig)
+    return LqrSolution(gain, s, RiccatiMethod.CARE, 0)
+
+
+def solve_lyapunov(a: FloatArray, q: FloatArray) -> FloatArray:
+    """S with A^T S + S A + Q = 0 (Bartels-Stewart: real Schur A = Z T Z^T, then LAPACK trsyl).
+
+    Calls LAPACK directly: ``scipy.linalg.solve_continuous_lyapunov`` does the same with about twice
+    the argument checking per call.
+    """
+    t, _, _, _, z, _, info = dgees(_no_sort, a, compute_v=1, sort_t=0)
+    if info != 0:
+        raise LqrError(f"Schur decomposition failed (info {info})")
+    y, scale, info = dtrsyl(t, t, z.T @ q @ z, trana="T", tranb="N", isgn=1)
+    if info < 0 or not scale > 0.0:
+        raise LqrError(f"Lyapunov solve failed (info {info})")
+    s = z @ y @ z.T
+    s *= -1.0 / scale
+    return 0.5 * (s + s.T)
+
+
+def _no_sort(real: float, imag: float) -> int:
+    return 0
+
+
+def newton_kleinman(
+    a: FloatArray,
+    b: FloatArray,
+    q: FloatArray,
+    r: FloatArray,
+    initial_gain: FloatArray,
+    tolerance: float = NEWTON_KLEINMAN_TOLERANCE,
+    max_iterations: int = NEWTON_KLEINMAN_MAX_ITERATIONS,
+) -> LqrSolution:
+    """Newton-Kleinman iteration on the CARE from ``initial_gain`` (see the module docstring).
+
+    Raises:
+        LqrError: when an iterate does not stabilise A - B K (S is not positive definite), or
+            when the step does not fall below ``tolerance`` within ``max_iterations``.
+    """
+    r_inv = np.linalg.inv(r)
+    gain = initial_gain
+    for iteration in range(1, max_iterations + 1):
+        s = solve_lyapunov(a - b @ gain, q + gain.T @ (r @ gain))
+        try:
+            np.linalg.cholesky(s)
+        except np.linalg.LinAlgError:
+            raise LqrError(f"Newton-Kleinman iterate {iteration - 1} does not stabilise A - B K") from None
+        new_gain = r_inv @ (b.T @ s)
+        step = np.max(np.abs(new_gain - gain))
+        gain = new_gain
+        if not np.isfinite(step):
+            raise LqrError("Newton-Kleinman gain is not finite")
+        if step <= tolerance * np.max(np.abs(gain)):
+            return LqrSolution(gain, s, RiccatiMethod.NEWTON_KLEINMAN, iteration)
+    raise LqrError(f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {step:.3g})")
+
+
+class LqrSolver:
+    """K every cycle by ``method``; Newton-Kleinman is warm-started per stance set.
+
+    ``key`` names the stance set (A, B and R change discontinuously when it changes), so the start
+    is the previous cycle's K while the set is unchanged and the last K of that set after a switch.
+    """
+
+    def __init__(self, method: RiccatiMethod | str = RiccatiMethod.NEWTON_KLEINMAN) -> None:
+        self.method = RiccatiMethod.parse(method)
+        self._last_gain: dict[object, FloatArray] = {}
+        self.fallbacks = 0
+        """Newton-Kleinman starts that failed and were solved by CARE instead."""
+
+    def solve(self, a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, key: object = None) -> LqrSolution:
+        """Raises ``LqrError`` when no stabilising solution was found (by either method)."""
+        start = self._last_gain.get(key) if self.method is RiccatiMethod.NEWTON_KLEINMAN else None
+        solution = None
+        if start is not None:
+            try:
+                solution = newton_kleinman(a, b, q, r, start)
+            except LqrError:
+                self.fallbacks += 1
+        if solution is None:
+            solution = solve_lqr(a, b, q, r)
+        self._last_gain[key] = solution.gain
+        return solution

@@ -184,6 +184,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
     )
     controller = ControllerConfig(
         kind=ctrl_r.get("base_controller", c.kind.value),
+        linearization=ctrl_r.get("linearization", c.linearization.value),
+        riccati=ctrl_r.get("riccati", c.riccati.value),
         **{name: ctrl_r.get(name, getattr(c, name)) for name in _CONTROLLER_FLOATS},
         qp=qp,
     )
@@ -260,6 +262,8 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("q_velocity", "Q for base velocity states", 1e-9, 1e9),
         ParameterSpec("r_stance", "R for base and stance-leg torques", 1e-9, 1e9),
         ParameterSpec("r_swing_factor", "R of swing legs / r_stance", 1e-9, 1e9),
+        ParameterSpec("linearization", "Eqs. (19)-(21) by analytic (fast) or finite_difference (the paper's)"),
+        ParameterSpec("riccati", "K every cycle by newton_kleinman (warm-started, fast) or care (fresh)"),
         ParameterSpec("fd_step", "central-difference step of Eqs. (19)-(20)", 1e-12, 1e-2),
         ParameterSpec("swing_kp", "swing Cartesian stiffness [1/s^2]", 1e-9, 1e6),
         ParameterSpec("swing_kd", "swing Cartesian damping [1/s]", 1e-9, 1e4),

@@ -25,6 +25,9 @@ FloatArray = NDArray[np.float64]
 
 SELECTION = np.diag(np.r_[np.zeros(6), np.ones(NV - 6)])
 """S of Eq. (13): the base is unactuated."""
+NULL_EIGENVALUE = 1e-9
+"""Eigenvalues of P_jj (in [0, 1]) below this span its null space. Measured along trot and stand
+trajectories (2 and 4 stance feet) the non-zero ones stayed above 0.6 and the null ones below 1e-14."""
 
 
 @dataclass
@@ -42,6 +45,7 @@ class ContactTerms:
         foot_jacobians: (4, 3, 18) world-aligned point Jacobian of every foot (stance or not).
         foot_drifts: (4, 3) Jdot qd of every foot.
         foot_positions: (4, 3) world positions of the FOOT frames.
+        torque_map: W (18x18) of ``ProjectedDynamics.torque_map``, computed on first use.
     """
 
     mass_matrix: FloatArray
@@ -54,6 +58,7 @@ class ContactTerms:
     foot_jacobians: FloatArray
     foot_drifts: FloatArray
     foot_positions: FloatArray
+    torque_map: FloatArray | None = None
 
 
 class ProjectedDynamics:
@@ -109,8 +114,25 @@ class ProjectedDynamics:
         return np.linalg.solve(terms.constraint_inertia, terms.projector @ SELECTION)
 
     @staticmethod
+    def torque_map(terms: ContactTerms) -> FloatArray:
+        """W with tau = W (M qdd + h), the least-norm solution of P S tau = P (M qdd + h) (Eq. (11)).
+
+        P is a symmetric projector, so the normal equations of P S tau = P b reduce to
+        P_jj tau_j = (P b)_j with P_jj = P[6:, 6:], and the least-norm solution is
+        tau_j = P_jj^+ (P b)_j, tau_base = 0 (S zeroes the base columns). P_jj^+ comes from one
+        12x12 symmetric eigendecomposition; W is cached on ``terms`` for the cycle's other calls.
+        """
+        if terms.torque_map is None:
+            p = terms.projector
+            eigenvalues, vectors = np.linalg.eigh(p[6:, 6:])
+            keep = eigenvalues > NULL_EIGENVALUE
+            basis = vectors[:, keep]
+            w = np.zeros((NV, NV))
+            w[6:] = (basis / eigenvalues[keep]) @ (basis.T @ p[6:])
+            terms.torque_map = w
+        return terms.torque_map
+
+    @staticmethod
     def inverse_dynamics(terms: ContactTerms, qdd_desired: FloatArray) -> FloatArray:
         """Projected inverse dynamics: the least-norm tau with P S tau = P (M qdd + h) (from Eq. (11))."""
-        p = terms.projector
-        ps = p @ SELECTION
-        return np.linalg.lstsq(ps, p @ (terms.mass_matrix @ qdd_desired + terms.nonlinear), rcond=1e-9)[0]
+        return ProjectedDynamics.torque_map(terms) @ (terms.mass_matrix @ qdd_desired + terms.nonlinear)

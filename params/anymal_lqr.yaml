@@ -44,7 +44,9 @@ controller:
     q_velocity: 1.0
     r_stance: 0.03                  # R for base and stance legs
     r_swing_factor: 10.0            # R for swing legs is 10x
-    fd_step: 1.0e-5                 # central-difference step of Eqs. (19)-(20)
+    linearization: analytic         # ours: analytic KKT derivatives | finite_difference (the paper's)
+    riccati: newton_kleinman        # ours: warm-started Newton-Kleinman | care (a fresh CARE)
+    fd_step: 1.0e-5                 # central-difference step of Eqs. (19)-(20) (finite_difference)
     swing_kp: 900.0                 # ours: swing Cartesian stiffness [1/s^2]
     swing_kd: 60.0                  # ours: swing Cartesian damping [1/s]
     base_kp_linear: 400.0           # ours: baseline impedance gains

@@ -85,8 +85,6 @@ def test_closed_loop_is_hurwitz(problems):
     for name, a, b, r, sol in problems:
         eig = np.linalg.eigvals(a - b @ sol.gain)
         assert np.max(eig.real) < -1e-6, (name, eig)
-        reported = np.sort_complex(sol.closed_loop_eigenvalues)
-        np.testing.assert_allclose(reported, np.sort_complex(eig), atol=1e-8)
 
 
 def test_gain_shape_and_zero_base_rows(problems):
