@@ -29,13 +29,14 @@ def has_fallen(state: RobotState) -> bool:
 class Percentiles:
     median: float
     p99: float
+    max: float
 
     @classmethod
     def of(cls, values: list[float]) -> Percentiles:
         if not values:
-            return cls(math.nan, math.nan)
+            return cls(math.nan, math.nan, math.nan)
         arr = np.asarray(values)
-        return cls(float(np.median(arr)), float(np.percentile(arr, 99)))
+        return cls(float(np.median(arr)), float(np.percentile(arr, 99)), float(np.max(arr)))
 
 
 class LocomotionMetrics:

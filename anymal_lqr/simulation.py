@@ -8,7 +8,6 @@ control (LQR in projected inverse dynamics + constraint QP), and advance the phy
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
@@ -16,12 +15,13 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.controller import ControllerConfig, ControllerOutput, WholeBodyController
+from anymal_lqr.control_cycle import ControlCycle, StageTimes, stage_percentiles
+from anymal_lqr.controller import ControllerConfig, ControllerOutput
 from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.metrics import LocomotionMetrics, Percentiles
 from anymal_lqr.model import FOOT_SPHERE_RADIUS_M, NUM_JOINTS, RobotModel, RobotState
-from anymal_lqr.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
+from anymal_lqr.planner import LocomotionReference, PlannerConfig, VelocityCommand
 from anymal_lqr.runtime import limit_blas_threads
 
 FloatArray = NDArray[np.float64]
@@ -147,8 +147,10 @@ class SimulationReport:
     max_stance_slip_m: float
     control_cycle_ms: Percentiles
     mpc_solve_us: Percentiles
+    stage_times_us: dict[str, Percentiles]
     qp_failures: int
     lqr_failures: int
+    riccati_fallbacks: int
     cycles: int
     gait: str
     controller: str
@@ -169,7 +171,7 @@ class CycleRecord:
     command: VelocityCommand
     reference: LocomotionReference
     output: ControllerOutput
-    cycle_time_s: float
+    times: StageTimes
 
 
 class SlipMeter:
@@ -225,8 +227,9 @@ class LocomotionLoop:
         self.config = config
         self.robot = robot if robot is not None else RobotModel()
         self.emulator = MujocoEmulator(config.emulator, self.robot)
-        self.planner = LocomotionPlanner(config.planner, self.robot)
-        self.controller = WholeBodyController(config.controller, self.robot)
+        self.cycle_compute = ControlCycle(config.planner, config.controller, self.robot)
+        self.planner = self.cycle_compute.planner
+        self.controller = self.cycle_compute.controller
         self.dt = config.emulator.control_period_s
         self.target_command = config.limits.clamp(config.command)
         self.command = VelocityCommand()
@@ -240,25 +243,14 @@ class LocomotionLoop:
     def set_command(self, command: VelocityCommand) -> None:
         self.target_command = self.config.limits.clamp(command)
 
-    def control(self, time_s: float, state: RobotState) -> tuple[LocomotionReference, ControllerOutput]:
-        """Planner + controller for one cycle (the work of the ROS planner and controller nodes)."""
-        q, v = self.robot.to_pinocchio(state)
-        phase = self.planner.footsteps.phase(time_s)
-        terms = self.controller.dynamics.compute(q, v, phase.stance)
-        reference = self.planner.update(time_s, q, v, terms.foot_positions, self.command)
-        output = self.controller.step(q, v, reference, terms)
-        return reference, output
-
     def step(self) -> CycleRecord:
         time_s = cycle_time_s(self.cycle, self.period_ns)
         self.cycle += 1
         self.command = self.config.limits.ramp(self.command, self.target_command, self.dt)
-        start = time.perf_counter()
-        reference, output = self.control(time_s, self.state)
-        cycle = time.perf_counter() - start
-        record = CycleRecord(time_s, self.state, self.command, reference, output, cycle)
-        self.state = self.emulator.step(output.joint_torque)
-        self.slip.update(reference.phase.stance, self.dt)
+        result = self.cycle_compute.run(time_s, self.state, self.command)
+        record = CycleRecord(time_s, self.state, self.command, result.reference, result.output, result.times)
+        self.state = self.emulator.step(result.output.joint_torque)
+        self.slip.update(result.reference.phase.stance, self.dt)
         return record
 
 
@@ -277,17 +269,14 @@ def run_simulation(
 
         bar = tqdm(total=cycles, unit="cycle", desc=f"{config.planner.gait.gait.value} sim", leave=False)
     metrics = LocomotionMetrics(cycles)
-    cycle_times: list[float] = []
-    mpc_times: list[float] = []
+    stage_samples: list[StageTimes] = []
     max_ratio = 0.0
     qp_failures = 0
     try:
         for _ in range(cycles):
             record = loop.step()
             out = record.output
-            cycle_times.append(record.cycle_time_s * 1e3)
-            if record.reference.mpc is not None:
-                mpc_times.append(record.reference.mpc.solve_time_us)
+            stage_samples.append(record.times)
             metrics.add_torque(out.joint_torque)
             max_ratio = max(max_ratio, out.qp.max_friction_ratio)
             qp_failures += int(not out.qp.ok)
@@ -313,10 +302,12 @@ def run_simulation(
         max_abs_torque_nm=metrics.max_abs_torque_nm,
         max_friction_ratio=max_ratio,
         max_stance_slip_m=loop.slip.max_slip_m,
-        control_cycle_ms=Percentiles.of(cycle_times),
-        mpc_solve_us=Percentiles.of(mpc_times),
+        control_cycle_ms=Percentiles.of([t.total_us * 1e-3 for t in stage_samples]),
+        mpc_solve_us=Percentiles.of([t.mpc_us for t in stage_samples if t.mpc_us > 0.0]),
+        stage_times_us=stage_percentiles(stage_samples),
         qp_failures=qp_failures,
         lqr_failures=loop.controller.lqr_failures,
+        riccati_fallbacks=loop.controller.lqr.fallbacks,
         cycles=metrics.cycles,
         gait=config.planner.gait.gait.value,
         controller=config.controller.kind.value,

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from anymal_lqr.control_cycle import STAGE_NAMES
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.gait import GaitConfig
 from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_friction
@@ -19,6 +20,7 @@ from anymal_lqr.simulation import Push, SimulationConfig
 REPORT_FIELDS = {
     "fell", "sim_time_s", "mean_vx", "mean_vy", "mean_yaw_rate", "min_base_height_m", "max_abs_torque_nm",
     "max_friction_ratio", "max_stance_slip_m", "control_cycle_ms", "mpc_solve_us", "qp_failures", "lqr_failures",
+    "stage_times_us", "riccati_fallbacks",
 }
 
 
@@ -129,6 +131,7 @@ def test_cli_run_writes_report(tmp_path: Path) -> None:
     assert printed == written
     assert REPORT_FIELDS <= set(printed)
     assert printed["fell"] is False
-    assert set(printed["control_cycle_ms"]) == {"median", "p99"}
+    assert set(printed["control_cycle_ms"]) == {"median", "p99", "max"}
+    assert set(printed["stage_times_us"]) == set(STAGE_NAMES)
     assert printed["sim_time_s"] == pytest.approx(0.6)
     assert plot_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
