@@ -47,7 +47,26 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--report", type=Path, default=None, help="also write the JSON report to this file")
     run.add_argument("--plot", type=Path, default=None,
                      help="write a PNG summary (velocity tracking, posture, torques, footholds, K) to this file")
+    run.add_argument("--numerics", default=None, choices=["fast", "reference"],
+                     help="fast: analytic derivatives + warm-started Newton-Kleinman; reference: the paper's central "
+                     "differences + a fresh CARE every cycle (default: the parameter file's, fast)")
     run.add_argument("--quiet", action="store_true", help="no progress bar; print only the report")
+
+    bench = sub.add_parser(
+        "bench",
+        help="time every stage of the control cycle, reference path against fast path, and print JSON",
+        description="Trot in MuJoCo on the fast path while timing, on the same states, a second pipeline with the "
+        "paper's reference numerics (central differences at 1e-5, a fresh CARE). Prints per-stage median/p99/max "
+        "of both, their ratios (the headline), the gain difference between them and the targets met.",
+    )
+    bench.add_argument("--gait", default="trot", choices=["trot", "pace"], help="gait (default: trot)")
+    bench.add_argument("--vx", type=float, default=0.5, help="forward velocity [m/s] (default: 0.5)")
+    bench.add_argument("--duration", type=float, default=6.0, help="simulated time [s] (default: 6)")
+    bench.add_argument("--warmup", type=float, default=1.0, help="untimed start [s] (default: 1)")
+    bench.add_argument("--seed", type=int, default=0, help="seed of the initial joint-angle perturbation (default: 0)")
+    bench.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
+    bench.add_argument("--output", type=Path, default=None, help="also write the JSON to this file")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar or summary; print only the JSON")
     return parser
 
 
@@ -56,6 +75,10 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
     if args.friction is not None:
         params = with_friction(params, args.friction)
     controller = params.controller if args.controller is None else replace(params.controller, kind=args.controller)
+    if args.numerics == "reference":
+        controller = controller.reference_path()
+    elif args.numerics == "fast":
+        controller = controller.fast_path()
     return SimulationConfig(
         duration_s=args.duration,
         command=VelocityCommand(args.vx, args.vy, args.yaw_rate),
@@ -69,6 +92,8 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "bench":
+        return bench_main(args)
     try:
         config = config_from_args(args)
         from anymal_lqr.simulation import run_simulation
@@ -83,15 +108,51 @@ def main(argv: list[str] | None = None) -> int:
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
-    text = json.dumps(report.to_dict(), indent=2)
-    print(text)
-    if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(text + "\n")
+    _write_json(json.dumps(report.to_dict(), indent=2), args.report)
     if recorder is not None:
         title = f"{config.planner.gait.gait.value}, {config.controller.kind.value}, command {report.command}"
         print(f"anymal-lqr: wrote {recorder.save_png(args.plot, title)}", file=sys.stderr)
     return 1 if report.fell else 0
+
+
+def _write_json(text: str, path: Path | None) -> None:
+    print(text)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text + "\n")
+
+
+def bench_main(args: argparse.Namespace) -> int:
+    from anymal_lqr.bench import BenchConfig, run_bench
+
+    try:
+        params = locomotion_parameters(load_parameter_file(args.params), args.gait)
+        sim = SimulationConfig(
+            duration_s=args.duration,
+            command=VelocityCommand(args.vx, 0.0, 0.0),
+            seed=args.seed,
+            planner=params.planner,
+            controller=params.controller.fast_path(),
+            emulator=params.emulator,
+        )
+        report = run_bench(BenchConfig(sim, warmup_s=args.warmup), progress=not args.quiet)
+    except AnymalLqrError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return 2
+    _write_json(json.dumps(report, indent=2), args.output)
+    if not args.quiet:
+        head = report["headline"]
+        print(
+            f"anymal-lqr bench: control cycle median {head['fast_total_median_us']:.0f} us "
+            f"(p99 {head['fast_total_p99_us']:.0f}) on the fast path, "
+            f"{head['reference_total_median_us']:.0f} us on the reference path: "
+            f"{head['speedup_median']:.1f}x faster; max gain difference "
+            f"{report['equality']['max_gain_relative_difference']:.1e} (relative)",
+            file=sys.stderr,
+        )
+        for name, met in report["targets"].items():
+            print(f"  {'met   ' if met else 'MISSED'} {name}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import proxsuite
-import scipy.linalg
 from numpy.typing import NDArray
 
 from anymal_lqr.errors import ConfigError
@@ -92,14 +91,15 @@ class ConstraintQpResult:
 def contact_force_map(terms: ContactTerms) -> ContactForceMap:
     """The affine map tau -> lambda of the rigid-contact KKT system (see module docstring)."""
     jc = terms.contact_jacobian
-    chol = scipy.linalg.cho_factor(terms.mass_matrix)
-    minv_jt = scipy.linalg.cho_solve(chol, jc.T)  # M^-1 J^T  (18 x 3k)
+    minv = np.linalg.inv(terms.mass_matrix)
+    minv_jt = minv @ jc.T  # M^-1 J^T  (18 x 3k)
     g = jc @ minv_jt
-    minv_h = scipy.linalg.cho_solve(chol, terms.nonlinear)
-    offset = np.linalg.solve(g, jc @ minv_h - terms.contact_drift)
     # J_c M^-1 S = (M^-1 J_c^T)^T restricted to the joint columns, since M is symmetric.
-    matrix = -np.linalg.solve(g, minv_jt.T[:, 6:])
-    return ContactForceMap(offset, matrix)
+    rhs = np.empty((jc.shape[0], 1 + NUM_JOINTS))
+    rhs[:, 0] = minv_jt.T @ terms.nonlinear - terms.contact_drift
+    rhs[:, 1:] = minv_jt.T[:, 6:]
+    solution = np.linalg.solve(g, rhs)
+    return ContactForceMap(solution[:, 0], -solution[:, 1:])
 
 
 def friction_ratio(forces: FloatArray, mu: float) -> float:
@@ -107,10 +107,10 @@ def friction_ratio(forces: FloatArray, mu: float) -> float:
     if forces.size == 0:
         return 0.0
     fn = forces[:, 2]
-    ft = np.linalg.norm(forces[:, :2], axis=1)
-    if np.any(fn <= 0.0):
+    if fn.min() <= 0.0:
         return math.inf
-    return float(np.max(ft / (mu * fn)))
+    ft = np.sqrt(forces[:, 0] ** 2 + forces[:, 1] ** 2)
+    return float((ft / (mu * fn)).max())
 
 
 class ConstraintQp:
@@ -134,20 +134,22 @@ class ConstraintQp:
         self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)
 
     def constraint_rows(self, force_map: ContactForceMap) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(C, l, u) with l <= C tau <= u for the k stance contacts, padded to 4 contacts."""
+        """(C, l, u) with l <= C tau <= u for the k stance contacts, padded to 4 contacts.
+
+        Per contact, 8 pyramid rows F lambda <= 0 and one row lambda_n >= f_min.
+        """
         k = force_map.offset.size // 3
+        matrix = force_map.matrix.reshape(k, 3, NUM_JOINTS)
+        offset = force_map.offset.reshape(k, 3)
+        c = np.zeros((MAX_CONTACTS, ROWS_PER_CONTACT, NUM_JOINTS))
+        lower = np.full((MAX_CONTACTS, ROWS_PER_CONTACT), -_INF)
+        upper = np.full((MAX_CONTACTS, ROWS_PER_CONTACT), _INF)
+        c[:k, :PYRAMID_FACES] = self._pyramid @ matrix
+        upper[:k, :PYRAMID_FACES] = -(offset @ self._pyramid.T)
+        c[:k, PYRAMID_FACES] = matrix[:, 2]
+        lower[:k, PYRAMID_FACES] = self.config.min_normal_force_n - offset[:, 2]
         rows = ROWS_PER_CONTACT * MAX_CONTACTS
-        c = np.zeros((rows, NUM_JOINTS))
-        lower = np.full(rows, -_INF)
-        upper = np.full(rows, _INF)
-        for i in range(k):
-            block = slice(3 * i, 3 * i + 3)
-            r = ROWS_PER_CONTACT * i
-            c[r : r + PYRAMID_FACES] = self._pyramid @ force_map.matrix[block]
-            upper[r : r + PYRAMID_FACES] = -self._pyramid @ force_map.offset[block]
-            c[r + PYRAMID_FACES] = force_map.matrix[block][2]
-            lower[r + PYRAMID_FACES] = self.config.min_normal_force_n - force_map.offset[block][2]
-        return c, lower, upper
+        return c.reshape(rows, NUM_JOINTS), lower.reshape(rows), upper.reshape(rows)
 
     def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
         """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints."""

@@ -11,8 +11,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, fields
 
-import numpy as np
-
 from anymal_lqr.controller import ControllerConfig, ControllerOutput, WholeBodyController
 from anymal_lqr.metrics import Percentiles
 from anymal_lqr.model import RobotModel, RobotState
@@ -98,9 +96,3 @@ class ControlCycle:
         )
         return CycleOutput(reference, output, times)
 
-
-def relative_difference(a: np.ndarray, b: np.ndarray) -> float:
-    """max|a - b| / max|b| (0 when both are zero)."""
-    scale = float(np.max(np.abs(b)))
-    diff = float(np.max(np.abs(a - b)))
-    return diff / scale if scale > 0.0 else diff

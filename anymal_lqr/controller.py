@@ -125,6 +125,10 @@ class ControllerConfig:
     def is_reference_path(self) -> bool:
         return self.linearization is LinearizationMethod.FINITE_DIFFERENCE and self.riccati is RiccatiMethod.CARE
 
+    def fast_path(self) -> ControllerConfig:
+        """The same controller with the exact fast numerics: analytic derivatives and Newton-Kleinman."""
+        return replace(self, linearization=LinearizationMethod.ANALYTIC, riccati=RiccatiMethod.NEWTON_KLEINMAN)
+
     def reference_path(self) -> ControllerConfig:
         """The same controller with the paper's reference numerics: central differences and a fresh CARE."""
         return replace(self, linearization=LinearizationMethod.FINITE_DIFFERENCE, riccati=RiccatiMethod.CARE)
@@ -170,6 +174,11 @@ class WholeBodyController:
         )
         self.lqr = LqrSolver(config.riccati)
         self._state_weight = config.state_weight
+        # Index arrays that cut each leg's 3x3 block out of the (4, 3, 18) foot Jacobians.
+        self._leg_index = np.array(robot.pin_leg_v_index)
+        self._leg_rows = np.arange(4)[:, None, None]
+        self._leg_axes = np.arange(3)[None, :, None]
+        self._leg_cols = self._leg_index[:, None, :]
         self.qp = ConstraintQp(config.qp)
         self._gain_pin = np.zeros((NV, STATE_DIM))
         # Row permutation: canonical-order gain rows from Pinocchio-order rows.
@@ -188,28 +197,29 @@ class WholeBodyController:
         self, terms: ContactTerms, v: FloatArray, reference: LocomotionReference, base_acc_world: FloatArray,
         rotation: FloatArray,
     ) -> FloatArray:
-        """qdd_d (Pinocchio coordinates) from the base acceleration, swing impedance and contacts."""
+        """qdd_d (Pinocchio coordinates) from the base acceleration, swing impedance and contacts.
+
+        Each leg's joint accelerations solve J_leg qdd_leg = a_foot - Jdot qd - J_base qdd_base, with
+        a_foot = 0 for stance feet and the Cartesian impedance law for swing feet (all four 3x3 solves
+        in one batched call).
+        """
         cfg = self.config
         qdd = np.zeros(NV)
         # World linear acceleration of the base -> Pinocchio's body-frame vdot.
         qdd[0:3] = rotation.T @ base_acc_world[0:3] - cross3(v[3:6], v[0:3])
         qdd[3:6] = base_acc_world[3:6]
-        stance = reference.phase.stance
-        for leg in LEGS:
-            idx = self.robot.pin_leg_v_index[leg]
-            jac = terms.foot_jacobians[leg]
-            if stance[int(leg)]:
-                foot_acc = np.zeros(3)
-            else:
-                ref = reference.swing_references[leg]
-                foot_vel = jac @ v
-                foot_acc = (
-                    ref.acceleration
-                    + cfg.swing_kp * (ref.position - terms.foot_positions[leg])
-                    + cfg.swing_kd * (ref.velocity - foot_vel)
-                )
-            rhs = foot_acc - terms.foot_drifts[leg] - jac[:, 0:6] @ qdd[0:6]
-            qdd[idx] = np.linalg.solve(jac[:, idx], rhs)
+        jacobians = terms.foot_jacobians
+        foot_acc = np.zeros((4, 3))
+        for leg, ref in reference.swing_references.items():
+            i = int(leg)
+            foot_acc[i] = (
+                ref.acceleration
+                + cfg.swing_kp * (ref.position - terms.foot_positions[i])
+                + cfg.swing_kd * (ref.velocity - jacobians[i] @ v)
+            )
+        rhs = foot_acc - terms.foot_drifts - jacobians[:, :, 0:6] @ qdd[0:6]
+        solution = np.linalg.solve(jacobians[self._leg_rows, self._leg_axes, self._leg_cols], rhs[:, :, None])[:, :, 0]
+        qdd[self._leg_index] = solution
         return qdd
 
     def step(

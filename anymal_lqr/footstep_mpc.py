@@ -273,7 +273,7 @@ class FootstepMpc:
             info = qp.results.info
             iterations += int(info.iter)
             p = np.array(qp.results.x, dtype=np.float64)
-            if info.status != proxsuite.proxqp.PROXQP_SOLVED or not np.all(np.isfinite(p)):
+            if info.status != proxsuite.proxqp.PROXQP_SOLVED or not math.isfinite(float(p.sum())):
                 status_ok = False
                 p = self._fallback(self._g[axis], zmp[axis])
             plan[:, axis] = p

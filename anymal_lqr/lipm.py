@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from anymal_lqr.errors import ConfigError
 
@@ -93,28 +93,3 @@ def lipm_transition(t_s: float, omega: float) -> LipmTransition:
     a.setflags(write=False)
     b.setflags(write=False)
     return LipmTransition(A=a, B=b)
-
-
-def lipm_propagate(state_xv: ArrayLike, zmp: float, t_s: float, omega: float) -> FloatArray:
-    """Propagate one axis of the LIPM with a constant ZMP, Eq. (2): ``x(t) = A(t) x0 + B(t) p``.
-
-    Args:
-        state_xv: Initial state ``[position [m], velocity [m/s]]``, shape (2,).
-        zmp: ZMP coordinate p on the same axis [m], constant over the interval.
-        t_s: Duration t [s].
-        omega: LIPM natural frequency [1/s], > 0.
-
-    Returns:
-        The state ``[position, velocity]`` after ``t_s`` seconds, shape (2,).
-
-    Raises:
-        ConfigError: On a non-finite or wrongly shaped argument.
-    """
-    x0 = np.asarray(state_xv, dtype=np.float64)
-    if x0.shape != (2,):
-        raise ConfigError(f"state_xv has shape {x0.shape}, expected (2,)")
-    if not np.all(np.isfinite(x0)):
-        raise ConfigError(f"state_xv={x0.tolist()} is not finite")
-    p = _finite_float("zmp", zmp)
-    tr = lipm_transition(t_s, omega)
-    return tr.A @ x0 + tr.B * p

@@ -30,8 +30,9 @@ FloatArray = NDArray[np.float64]
 NEWTON_KLEINMAN_TOLERANCE = 1e-4
 """Stop when max|K_{i+1} - K_i| <= this times max|K_{i+1}|. Convergence is quadratic: the error
 left after a step of relative size d is O(d^2) (along trot trajectories the next step measured
-~0.5 d^2), so 1e-4 leaves ~1e-8 relative, below the 1e-6 the fast path is held to. From the previous
-cycle's K (which differs by ~0.4 %) this takes two steps."""
+~0.5 d^2), so 1e-4 leaves ~1e-8 relative, below the 1e-6 the fast path is held to (``anymal-lqr
+bench`` reports the largest difference it measured). From the previous cycle's K (~0.4 % away) this
+takes two steps."""
 NEWTON_KLEINMAN_MAX_ITERATIONS = 10
 
 
@@ -127,20 +128,26 @@ def newton_kleinman(
         LqrError: when an iterate does not stabilise A - B K (S is not positive definite), or
             when the step does not fall below ``tolerance`` within ``max_iterations``.
     """
-    r_inv = np.linalg.inv(r)
+    diagonal = np.diagonal(r)
+    if np.count_nonzero(r) == np.count_nonzero(diagonal):  # R is diagonal (the controller's is)
+        r_inv_bt = b.T / diagonal[:, None]
+    else:
+        r_inv_bt = np.linalg.solve(r, b.T)
     gain = initial_gain
     for iteration in range(1, max_iterations + 1):
         s = solve_lyapunov(a - b @ gain, q + gain.T @ (r @ gain))
-        try:
-            np.linalg.cholesky(s)
-        except np.linalg.LinAlgError:
-            raise LqrError(f"Newton-Kleinman iterate {iteration - 1} does not stabilise A - B K") from None
-        new_gain = r_inv @ (b.T @ s)
+        new_gain = r_inv_bt @ s
         step = np.max(np.abs(new_gain - gain))
         gain = new_gain
         if not np.isfinite(step):
             raise LqrError("Newton-Kleinman gain is not finite")
         if step <= tolerance * np.max(np.abs(gain)):
+            # From a non-stabilising start Newton can converge to another CARE solution; the
+            # stabilising one is the only positive-definite one (Q > 0).
+            try:
+                np.linalg.cholesky(s)
+            except np.linalg.LinAlgError:
+                raise LqrError("Newton-Kleinman converged to a non-stabilising solution") from None
             return LqrSolution(gain, s, RiccatiMethod.NEWTON_KLEINMAN, iteration)
     raise LqrError(f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {step:.3g})")
 
@@ -157,6 +164,8 @@ class LqrSolver:
         self._last_gain: dict[object, FloatArray] = {}
         self.fallbacks = 0
         """Newton-Kleinman starts that failed and were solved by CARE instead."""
+        self.last_iterations = 0
+        """Newton-Kleinman steps of the last solve (0: solved by CARE)."""
 
     def solve(self, a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, key: object = None) -> LqrSolution:
         """Raises ``LqrError`` when no stabilising solution was found (by either method)."""
@@ -170,4 +179,5 @@ class LqrSolver:
         if solution is None:
             solution = solve_lqr(a, b, q, r)
         self._last_gain[key] = solution.gain
+        self.last_iterations = solution.iterations
         return solution

@@ -25,7 +25,7 @@ from anymal_lqr.base_linearization import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
-from anymal_lqr.lipm import lipm_omega, lipm_propagate
+from anymal_lqr.lipm import lipm_omega, lipm_transition
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
 
@@ -264,8 +264,8 @@ class FootstepPlanner:
         com = com_state(self.robot, self._data, q, v)
         heading = yaw_rotation(com.yaw)
         stance_feet = foot_positions[phase.stance]
-        zmp_now = stance_feet[:, :2].mean(axis=0)
-        ground_z = float(stance_feet[:, 2].mean())
+        zmp_now = stance_feet[:, :2].sum(axis=0) / len(stance_feet)
+        ground_z = float(stance_feet[:, 2].sum()) / len(stance_feet)
         mpc_solution = None
         zmp_plan = np.zeros((0, 2))
         footholds = foot_positions.copy()
@@ -302,6 +302,8 @@ class ReferenceGenerator:
         self.config = config
         self.robot = robot
         self.omega = lipm_omega(config.mpc.com_height_m, config.mpc.gravity_mps2)
+        self._one_cycle = lipm_transition(config.control_period_s, self.omega)
+        """Eq. (2) over one control period (both horizontal axes)."""
         self._data = robot.create_data()
         self._swing: dict[Leg, SwingTrajectory] = {}
         self._yaw_desired: float | None = None
@@ -335,10 +337,9 @@ class ReferenceGenerator:
                     self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], phase.swing_duration_s)
                 swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, plan.footholds_world[leg], dt)
             # Eq. (2) with t = one control period, from the current CoM state and ZMP p0.
-            com_next = np.empty(2)
-            vcom_next = np.empty(2)
-            for k in range(2):
-                com_next[k], vcom_next[k] = lipm_propagate(np.array([com[k], vcom[k]]), zmp_now[k], dt, self.omega)
+            transition = self._one_cycle
+            com_next = transition.A[0, 0] * com[:2] + transition.A[0, 1] * vcom[:2] + transition.B[0] * zmp_now
+            vcom_next = transition.A[1, 0] * com[:2] + transition.A[1, 1] * vcom[:2] + transition.B[1] * zmp_now
             x_d[0:2] = base_pos[:2] + (com_next - com[:2])
             x_d[6:8] = base_vel_world[:2] + (vcom_next - vcom[:2])
             acc_d[0:2] = self.omega**2 * (com[:2] - zmp_now)

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.control_cycle import ControlCycle, StageTimes, stage_percentiles
+from anymal_lqr.control_cycle import ControlCycle, CycleOutput, StageTimes, stage_percentiles
 from anymal_lqr.controller import ControllerConfig, ControllerOutput
 from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
 from anymal_lqr.errors import ConfigError
@@ -243,11 +243,18 @@ class LocomotionLoop:
     def set_command(self, command: VelocityCommand) -> None:
         self.target_command = self.config.limits.clamp(command)
 
-    def step(self) -> CycleRecord:
-        time_s = cycle_time_s(self.cycle, self.period_ns)
-        self.cycle += 1
+    def next_time_s(self) -> float:
+        """Time of the coming cycle; also ramps ``command`` towards the target for it."""
         self.command = self.config.limits.ramp(self.command, self.target_command, self.dt)
-        result = self.cycle_compute.run(time_s, self.state, self.command)
+        return cycle_time_s(self.cycle, self.period_ns)
+
+    def step(self) -> CycleRecord:
+        time_s = self.next_time_s()
+        return self.apply(time_s, self.cycle_compute.run(time_s, self.state, self.command))
+
+    def apply(self, time_s: float, result: CycleOutput) -> CycleRecord:
+        """Send ``result``'s torques (computed for ``time_s`` from ``state``) and advance the physics."""
+        self.cycle += 1
         record = CycleRecord(time_s, self.state, self.command, result.reference, result.output, result.times)
         self.state = self.emulator.step(result.output.joint_torque)
         self.slip.update(result.reference.phase.stance, self.dt)

@@ -123,10 +123,10 @@ def test_newton_kleinman_from_a_neighbouring_gain_matches_care(trot_samples):
 
 
 def test_newton_kleinman_rejects_a_non_stabilising_start():
-    """From K = 0 on an unstable plant the first Lyapunov solution is not positive definite: LqrError."""
+    """From K = 0 on an unstable plant Newton-Kleinman diverges or ends at a non-stabilising solution: LqrError."""
     a = np.array([[0.0, 1.0], [2.0, 0.0]])  # unstable
     b = np.array([[0.0], [1.0]])
-    with pytest.raises(LqrError, match="does not stabilise"):
+    with pytest.raises(LqrError, match="did not converge|non-stabilising"):
         newton_kleinman(a, b, np.eye(2), np.eye(1), np.zeros((1, 2)))
 
 

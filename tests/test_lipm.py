@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.lipm import lipm_omega, lipm_propagate, lipm_transition
+from anymal_lqr.lipm import lipm_omega, lipm_transition
 
 
 def _integrate(x0, p, t, omega):
@@ -32,7 +32,8 @@ def _integrate(x0, p, t, omega):
 def test_propagate_matches_numerical_integration(t, x0, p, omega):
     """A(t) x0 + B(t) p equals the solution of Eq. (1) integrated by solve_ivp."""
     expected = _integrate(np.array(x0), p, t, omega)
-    actual = lipm_propagate(np.array(x0), p, t, omega)
+    tr = lipm_transition(t, omega)
+    actual = tr.A @ np.array(x0) + tr.B * p
     np.testing.assert_allclose(actual, expected, rtol=1e-10, atol=1e-12)
 
 
@@ -73,12 +74,8 @@ def test_omega_rejects_bad_arguments(kwargs, field):
         lipm_omega(**kwargs)
 
 
-def test_propagate_rejects_bad_arguments():
-    """Bad state shape, non-finite zmp or non-positive omega raise ConfigError naming the argument."""
-    with pytest.raises(ConfigError, match="state_xv"):
-        lipm_propagate(np.zeros(3), 0.0, 0.1, 2.0)
-    with pytest.raises(ConfigError, match="zmp"):
-        lipm_propagate(np.zeros(2), float("inf"), 0.1, 2.0)
+def test_transition_rejects_bad_arguments():
+    """Non-positive omega or a non-finite duration raise ConfigError naming the argument."""
     with pytest.raises(ConfigError, match="omega"):
         lipm_transition(0.1, 0.0)
     with pytest.raises(ConfigError, match="t_s"):

@@ -1,0 +1,159 @@
+"""``anymal-lqr bench``: the control cycle's cost, reference path against fast path, in one run.
+
+The robot trots in MuJoCo driven by the fast path. Every cycle, the same (time, state, command) is
+also given to a second planner + controller built with the paper's reference numerics (central
+differences at 1e-5, a fresh CARE); its torques are discarded. Both pipelines see identical inputs,
+so their stage times are measured on the same states, interleaved (the order alternates every
+cycle), and their outputs can be compared: the gain difference is reported next to the speed-up.
+Absolute times on a shared 2-core machine are noisy; the ratios measured in the same run are the
+headline figures.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import platform
+from dataclasses import asdict, dataclass
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import proxsuite
+import scipy
+
+from anymal_lqr.control_cycle import STAGE_NAMES, ControlCycle, StageTimes, stage_percentiles
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+
+TARGET_MEDIAN_US = 500.0
+TARGET_P99_US = 1250.0
+TARGET_SPEEDUP = 8.0
+TARGET_MPC_MEDIAN_US = 50.0
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Attributes:
+    simulation: the trot that is timed (its controller config is the fast path).
+    warmup_s: cycles before this time are run but not timed (standing start, first steps).
+    """
+
+    simulation: SimulationConfig
+    warmup_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.warmup_s) and 0.0 <= self.warmup_s < self.simulation.duration_s):
+            raise ConfigError(
+                f"warmup_s={self.warmup_s} must be >= 0 and below the duration {self.simulation.duration_s} s"
+            )
+        if self.simulation.controller.is_reference_path:
+            raise ConfigError("the benchmark's controller must use the fast path (analytic, newton_kleinman)")
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> float:
+    scale = float(np.max(np.abs(b)))
+    return float(np.max(np.abs(a - b))) / scale if scale > 0.0 else float(np.max(np.abs(a - b)))
+
+
+def _machine() -> dict[str, object]:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "pinocchio": pin.__version__,
+        "proxsuite": getattr(proxsuite, "__version__", "unknown"),
+        "mujoco": mujoco.__version__,
+    }
+
+
+def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, object]:
+    """Run the benchmark and return its JSON-ready report (see the module docstring)."""
+    sim = config.simulation
+    loop = LocomotionLoop(sim)
+    reference = ControlCycle(sim.planner, sim.controller.reference_path(), loop.robot)
+    fast = loop.cycle_compute
+    cycles = int(round(sim.duration_s / loop.dt))
+    times: dict[str, list[StageTimes]] = {"reference": [], "fast": []}
+    gain_error = torque_error = 0.0
+    iterations: collections.Counter[int] = collections.Counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cycles, unit="cycle", desc="bench", leave=False)
+    try:
+        for _ in range(cycles):
+            time_s = loop.next_time_s()
+            pair = (fast, reference) if loop.cycle % 2 == 0 else (reference, fast)
+            results = {id(c): c.run(time_s, loop.state, loop.command) for c in pair}
+            fast_result, ref_result = results[id(fast)], results[id(reference)]
+            record = loop.apply(time_s, fast_result)
+            if bar is not None:
+                bar.update(1)
+            if time_s < config.warmup_s:
+                continue
+            times["fast"].append(fast_result.times)
+            times["reference"].append(ref_result.times)
+            gain_error = max(gain_error, _relative(fast_result.output.gain, ref_result.output.gain))
+            torque_error = max(
+                torque_error, float(np.max(np.abs(fast_result.output.joint_torque - ref_result.output.joint_torque)))
+            )
+            iterations[fast.controller.lqr.last_iterations] += 1
+            if record.state.base_position_world[2] < 0.25:
+                raise ConfigError(f"the robot fell at t={time_s:.2f} s; the benchmark needs a steady trot")
+    finally:
+        if bar is not None:
+            bar.close()
+    stats = {path: stage_percentiles(samples) for path, samples in times.items()}
+    ratio = {
+        kind: {
+            name: getattr(stats["reference"][name], kind) / getattr(stats["fast"][name], kind)
+            if getattr(stats["fast"][name], kind) > 0.0 else math.nan
+            for name in STAGE_NAMES
+        }
+        for kind in ("median", "p99")
+    }
+    total = stats["fast"]["total_us"]
+    mpc = stats["fast"]["mpc_us"]
+    speedup = ratio["median"]["total_us"]
+    return {
+        "machine": _machine(),
+        "scenario": {
+            "gait": sim.planner.gait.gait.value,
+            "command": asdict(sim.command),
+            "duration_s": sim.duration_s,
+            "warmup_s": config.warmup_s,
+            "timed_cycles": len(times["fast"]),
+            "seed": sim.seed,
+        },
+        "headline": {
+            "speedup_median": speedup,
+            "speedup_p99": ratio["p99"]["total_us"],
+            "fast_total_median_us": total.median,
+            "fast_total_p99_us": total.p99,
+            "reference_total_median_us": stats["reference"]["total_us"].median,
+            "fast_mpc_median_us": mpc.median,
+        },
+        "targets": {
+            f"fast total median <= {TARGET_MEDIAN_US:g} us": total.median <= TARGET_MEDIAN_US,
+            f"fast total p99 <= {TARGET_P99_US:g} us": total.p99 <= TARGET_P99_US,
+            f"speed-up >= {TARGET_SPEEDUP:g}x": speedup >= TARGET_SPEEDUP,
+            f"MPC median <= {TARGET_MPC_MEDIAN_US:g} us": mpc.median <= TARGET_MPC_MEDIAN_US,
+        },
+        "equality": {
+            "max_gain_relative_difference": gain_error,
+            "max_joint_torque_difference_nm": torque_error,
+        },
+        "riccati": {
+            "newton_kleinman_iterations": {str(k): v for k, v in sorted(iterations.items())},
+            "care_fallbacks": fast.controller.lqr.fallbacks,
+        },
+        "stages_us": {path: {name: asdict(p) for name, p in s.items()} for path, s in stats.items()},
+        "ratio_reference_over_fast": ratio,
+    }
+
