@@ -67,6 +67,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
     bench.add_argument("--output", type=Path, default=None, help="also write the JSON to this file")
     bench.add_argument("--quiet", action="store_true", help="no progress bar or summary; print only the JSON")
+
+    perf = sub.add_parser(
+        "perf-report",
+        help="run the benchmark and the scaling study; write docs/performance.md and its figures",
+        description="Run `bench`, then time the cycle against the MPC horizon N = 2..20, the number of stance feet "
+        "(2, 3, 4) and the Riccati method (CARE, control.lqr, warm Newton-Kleinman); write DIR/performance.md and "
+        "DIR/figures/perf_*.png. Takes a few minutes.",
+    )
+    perf.add_argument("--output-dir", type=Path, default=Path("docs"), help="where to write (default: docs)")
+    perf.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
+    perf.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -94,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "bench":
         return bench_main(args)
+    if args.command == "perf-report":
+        return perf_main(args)
     try:
         config = config_from_args(args)
         from anymal_lqr.simulation import run_simulation
@@ -122,19 +135,35 @@ def _write_json(text: str, path: Path | None) -> None:
         path.write_text(text + "\n")
 
 
+def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed: int) -> SimulationConfig:
+    params = locomotion_parameters(load_parameter_file(params_path), gait)
+    return SimulationConfig(
+        duration_s=duration_s,
+        command=VelocityCommand(vx, 0.0, 0.0),
+        seed=seed,
+        planner=params.planner,
+        controller=params.controller.fast_path(),
+        emulator=params.emulator,
+    )
+
+
+def perf_main(args: argparse.Namespace) -> int:
+    from anymal_lqr.performance import write_report
+
+    try:
+        write_report(_fast_trot(args.params, "trot", 6.0, 0.5, 0), args.output_dir, progress=not args.quiet)
+    except AnymalLqrError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"anymal-lqr: wrote {args.output_dir / 'performance.md'}", file=sys.stderr)
+    return 0
+
+
 def bench_main(args: argparse.Namespace) -> int:
     from anymal_lqr.bench import BenchConfig, run_bench
 
     try:
-        params = locomotion_parameters(load_parameter_file(args.params), args.gait)
-        sim = SimulationConfig(
-            duration_s=args.duration,
-            command=VelocityCommand(args.vx, 0.0, 0.0),
-            seed=args.seed,
-            planner=params.planner,
-            controller=params.controller.fast_path(),
-            emulator=params.emulator,
-        )
+        sim = _fast_trot(args.params, args.gait, args.duration, args.vx, args.seed)
         report = run_bench(BenchConfig(sim, warmup_s=args.warmup), progress=not args.quiet)
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)

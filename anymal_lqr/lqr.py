@@ -27,12 +27,12 @@ from anymal_lqr.errors import AnymalLqrError, ConfigError
 
 FloatArray = NDArray[np.float64]
 
-NEWTON_KLEINMAN_TOLERANCE = 1e-4
+NEWTON_KLEINMAN_TOLERANCE = 3e-4
 """Stop when max|K_{i+1} - K_i| <= this times max|K_{i+1}|. Convergence is quadratic: the error
 left after a step of relative size d is O(d^2) (along trot trajectories the next step measured
-~0.5 d^2), so 1e-4 leaves ~1e-8 relative, below the 1e-6 the fast path is held to (``anymal-lqr
+~0.5 d^2), so 3e-4 leaves ~5e-8 relative, below the 1e-6 the fast path is held to (``anymal-lqr
 bench`` reports the largest difference it measured). From the previous cycle's K (~0.4 % away) this
-takes two steps."""
+takes two steps; from the linear extrapolation of the last two cycles' K (~1e-4 away) usually one."""
 NEWTON_KLEINMAN_MAX_ITERATIONS = 10
 
 
@@ -152,16 +152,24 @@ def newton_kleinman(
     raise LqrError(f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {step:.3g})")
 
 
+_NO_KEY = object()
+
+
 class LqrSolver:
     """K every cycle by ``method``; Newton-Kleinman is warm-started per stance set.
 
-    ``key`` names the stance set (A, B and R change discontinuously when it changes), so the start
-    is the previous cycle's K while the set is unchanged and the last K of that set after a switch.
+    ``key`` names the stance set (A, B and R change discontinuously when it changes). While the set
+    is unchanged the start is the linear extrapolation 2 K_{t-1} - K_{t-2} of the last two cycles'
+    gains (K varies smoothly along a stance phase, so this is ~30x closer than K_{t-1}); after a
+    switch it is the last K of that set.
     """
 
     def __init__(self, method: RiccatiMethod | str = RiccatiMethod.NEWTON_KLEINMAN) -> None:
         self.method = RiccatiMethod.parse(method)
         self._last_gain: dict[object, FloatArray] = {}
+        self._previous_gain: FloatArray | None = None
+        """K of the call before the last one, if that call had the same key as the last one."""
+        self._last_key: object = _NO_KEY
         self.fallbacks = 0
         """Newton-Kleinman starts that failed and were solved by CARE instead."""
         self.last_iterations = 0
@@ -170,6 +178,8 @@ class LqrSolver:
     def solve(self, a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, key: object = None) -> LqrSolution:
         """Raises ``LqrError`` when no stabilising solution was found (by either method)."""
         start = self._last_gain.get(key) if self.method is RiccatiMethod.NEWTON_KLEINMAN else None
+        if start is not None and key == self._last_key and self._previous_gain is not None:
+            start = 2.0 * start - self._previous_gain
         solution = None
         if start is not None:
             try:
@@ -178,6 +188,9 @@ class LqrSolver:
                 self.fallbacks += 1
         if solution is None:
             solution = solve_lqr(a, b, q, r)
+        same_set = key == self._last_key
+        self._previous_gain = self._last_gain.get(key) if same_set else None
         self._last_gain[key] = solution.gain
+        self._last_key = key
         self.last_iterations = solution.iterations
         return solution

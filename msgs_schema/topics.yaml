@@ -191,4 +191,7 @@ topics:
     semantics: >-
       One DiagnosticStatus per node (name = node name): cycle time median/p99 [ms], cycles, and node specifics
       (controller: qp_failures, lqr_failures, max_friction_ratio; emulator: real_time_factor, deadline_misses,
-      deadline_miss_rate, watchdog_active).
+      deadline_miss_rate, watchdog_active), plus <stage>_median and <stage>_p99 [us] over the last 10 s for the
+      node's stages of anymal_lqr.control_cycle.StageTimes (footstep_mpc: footstep_plan_us, mpc_us;
+      trajectory_generator: references_us; controller: dynamics_us, linearization_us, riccati_us,
+      constraint_qp_us, controller_us).

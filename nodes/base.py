@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -26,6 +27,8 @@ from anymal_lqr.runtime import limit_blas_threads
 SCHEMA = msgs_schema.load()
 MODES = ("lockstep", "realtime")
 DIAGNOSTICS_EVERY_CYCLES = 40  # 10 Hz at 400 Hz
+RECENT_SAMPLES = 4000
+"""Timing percentiles in diagnostics cover the last 10 s at 400 Hz (bounded memory)."""
 
 
 class NodeStartupError(AnymalLqrError):
@@ -94,7 +97,8 @@ class GraphNode(Node):
         except (ConfigError, InvalidParameterValueException, ParameterException) as exc:
             raise NodeStartupError(f"node {name}: {exc}") from exc
         self.mode: str = values["mode"]
-        self._cycle_ms: list[float] = []
+        self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
+        self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
         self._diag_pub = self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS,
                                                SCHEMA[msgs_schema.DIAGNOSTICS].qos())
@@ -154,18 +158,32 @@ class GraphNode(Node):
         if self.cycles % DIAGNOSTICS_EVERY_CYCLES == 0:
             self.publish_diagnostics()
 
+    def record_stages(self, stages_us: dict[str, float]) -> None:
+        """Wall times [us] of this cycle's stages (``anymal_lqr.control_cycle.StageTimes`` names)."""
+        for name, value in stages_us.items():
+            self._stage_us.setdefault(name, deque(maxlen=RECENT_SAMPLES)).append(value)
+
     def diagnostic_values(self) -> dict[str, float]:
         """Node-specific values; subclasses extend."""
         return {}
 
-    def publish_diagnostics(self) -> None:
-        recent = np.asarray(self._cycle_ms[-4000:]) if self._cycle_ms else np.zeros(1)
+    def diagnostic_snapshot(self) -> dict[str, float]:
+        """The key/value pairs of this node's next DiagnosticStatus."""
+        recent = np.asarray(self._cycle_ms) if self._cycle_ms else np.zeros(1)
         values = {
             "cycles": float(self.cycles),
             "cycle_ms_median": float(np.median(recent)),
             "cycle_ms_p99": float(np.percentile(recent, 99)),
             **self.diagnostic_values(),
         }
+        for name, samples in self._stage_us.items():
+            arr = np.asarray(samples)
+            values[f"{name}_median"] = float(np.median(arr))
+            values[f"{name}_p99"] = float(np.percentile(arr, 99))
+        return values
+
+    def publish_diagnostics(self) -> None:
+        values = self.diagnostic_snapshot()
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.graph_name, message=self.mode,
                                   hardware_id="anymal_b_sim")
         status.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]

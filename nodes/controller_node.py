@@ -8,6 +8,7 @@ diagnostics (timing, QP and LQR failures, max planned friction ratio).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,17 @@ class ControllerNode(GraphNode):
         stamp = msgs[msgs_schema.ODOM].header.stamp
         # The controller reads phase, X_d, feed-forward and swing references; the plan fields are not used.
         reference = LocomotionReference(phase, x_d, acc_d, swing, np.zeros((4, 3)), np.zeros((0, 2)), np.zeros(2), None)
-        out = self.controller.step(q, v, reference)
+        start = time.perf_counter()
+        terms = self.controller.dynamics.compute(q, v, phase.stance)
+        dynamics_done = time.perf_counter()
+        out = self.controller.step(q, v, reference, terms)
+        self.record_stages({
+            "dynamics_us": (dynamics_done - start) * 1e6,
+            "linearization_us": out.linearization_time_us,
+            "riccati_us": out.lqr_time_us,
+            "constraint_qp_us": out.qp.solve_time_us,
+            "controller_us": (time.perf_counter() - dynamics_done) * 1e6,
+        })
         self.qp_failures += int(not out.qp.ok)
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
         self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))

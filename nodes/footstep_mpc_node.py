@@ -107,9 +107,14 @@ class FootstepMpcNode(GraphNode):
         stamp = odom.header.stamp
         time_s = cv.time_from_msg(stamp)
         self.command = self.limits.ramp(self.command, self._target(), self.dt)
+        start = time.perf_counter()
         phase = self.planner.phase(time_s)
         feet = self.dynamics.compute(q, v, phase.stance).foot_positions
         plan = self.planner.plan(time_s, q, v, feet, self.command)
+        self.record_stages({
+            "footstep_plan_us": (time.perf_counter() - start) * 1e6,
+            "mpc_us": plan.mpc.solve_time_us if plan.mpc is not None else 0.0,
+        })
         self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s))
         self._cmd_pub.publish(cv.command_to_msg(plan.command, stamp))
         self._zmp_pub.publish(cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world,

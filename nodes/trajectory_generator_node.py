@@ -6,6 +6,7 @@ Outputs, stamped with the state's time: swing-foot references, base reference X_
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import msgs_schema
@@ -44,9 +45,11 @@ class TrajectoryGeneratorNode(GraphNode):
             self.get_logger().error(f"skipping cycle: {exc}")
             return
         stamp = msgs[msgs_schema.ODOM].header.stamp
+        start = time.perf_counter()
         feet = self.dynamics.compute(q, v, phase.stance).foot_positions
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
         reference = self.generator.update(plan, q, v, feet)
+        self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
         self._swing_pub.publish(cv.swing_to_msg(reference.swing_references, stamp, self.dt))
         odom, accel = cv.base_reference_to_msgs(reference.base_state_desired, reference.base_acceleration_desired, stamp)
         self._acc_pub.publish(accel)

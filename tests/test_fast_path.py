@@ -163,3 +163,38 @@ def test_closed_loop_fast_and_reference_paths_agree_over_2s(robot):
         travelled = float(states[0].base_position_world[0])
     assert travelled > 0.3  # it walked
     assert worst <= 1e-6, f"base positions differ by {worst:.3g} m"
+
+
+@pytest.mark.slow
+def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
+    """`anymal-lqr bench` (short) writes JSON with every stage for both paths, ratios, and a gain
+    difference between the paths below 1e-6 (speed is the benchmark's business, not the test's)."""
+    import json
+
+    from anymal_lqr.cli import main
+    from anymal_lqr.control_cycle import STAGE_NAMES
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--duration", "1.5", "--warmup", "0.8", "--quiet", "--output", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["scenario"]["timed_cycles"] == 280
+    for path in ("reference", "fast"):
+        assert set(report["stages_us"][path]) == set(STAGE_NAMES)
+        for stage in STAGE_NAMES:
+            p = report["stages_us"][path][stage]
+            assert 0.0 <= p["median"] <= p["p99"] <= p["max"], (path, stage, p)
+    assert report["equality"]["max_gain_relative_difference"] <= RELATIVE
+    assert report["equality"]["max_joint_torque_difference_nm"] <= 1e-4
+    assert set(report["targets"]) and all(isinstance(v, bool) for v in report["targets"].values())
+
+
+def test_bench_rejects_a_reference_path_config():
+    """The benchmark times the fast path against the reference; configuring the reference twice is an error."""
+    from anymal_lqr.bench import BenchConfig
+    from anymal_lqr.errors import ConfigError
+
+    sim = SimulationConfig(duration_s=2.0)
+    with pytest.raises(ConfigError, match="fast path"):
+        BenchConfig(replace(sim, controller=sim.controller.reference_path()))
+    with pytest.raises(ConfigError, match="warmup_s"):
+        BenchConfig(sim, warmup_s=2.0)

@@ -103,6 +103,12 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context) -> None:
     assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
     assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
     assert np.max(np.abs(np.array(ref_torques))) > 1.0  # the comparison is not of zeros
+    # Per-stage timing reaches the diagnostics; the controller's stages are parts of its step.
+    diag = nodes["controller"].diagnostic_snapshot()
+    for stage in ("linearization_us", "riccati_us", "constraint_qp_us"):
+        assert 0.0 < diag[f"{stage}_median"] <= diag["controller_us_median"], (stage, diag)
+    assert 0.0 < nodes["footstep_mpc"].diagnostic_snapshot()["mpc_us_median"]
+    assert 0.0 < nodes["trajectory_generator"].diagnostic_snapshot()["references_us_median"]
 
 
 @pytest.mark.parametrize("executor_cls", [SingleThreadedExecutor, MultiThreadedExecutor])

@@ -1,0 +1,381 @@
+"""``anymal-lqr perf-report``: the benchmark plus a scaling study, written to ``docs/performance.md``.
+
+Three studies, each measured on this machine in one run (absolute times are noisy; compare within
+a table):
+
+* MPC horizon N = 2..20: the MPC inputs of a closed-loop trot (default N) are recorded and re-solved,
+  in order and warm-started, by an MPC of each N; the rest of the cycle does not depend on N.
+* Stance feet 2, 3, 4: controller stages at states sampled along a trot, re-evaluated with each
+  stance set (one controller per set, so Newton-Kleinman is warm-started along the samples).
+* Riccati method: CARE (SciPy), python-control's ``lqr``, and Newton-Kleinman warm-started from
+  the previous sample's K, on the same sequence of linearisations.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from anymal_lqr.bench import BenchConfig, run_bench
+from anymal_lqr.controller import WholeBodyController
+from anymal_lqr.gait import GaitPhase
+from anymal_lqr.lqr import newton_kleinman, solve_lqr
+from anymal_lqr.metrics import Percentiles
+from anymal_lqr.model import LEGS, NV, Leg
+from anymal_lqr.planner import LocomotionReference, VelocityCommand
+from anymal_lqr.projected_dynamics import ProjectedDynamics
+from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.swing import FootReference
+
+HORIZONS = tuple(range(2, 21))
+STANCE_SETS: dict[int, tuple[Leg, ...]] = {
+    2: (Leg.LF, Leg.RH),
+    3: (Leg.LF, Leg.RF, Leg.RH),
+    4: (Leg.LF, Leg.RF, Leg.LH, Leg.RH),
+}
+
+
+@dataclass(frozen=True)
+class HorizonPoint:
+    horizon: int
+    mpc_us: Percentiles
+    mean_iterations: float
+    failures: int
+
+
+@dataclass(frozen=True)
+class MpcInputs:
+    com_xy: np.ndarray
+    vcom_xy: np.ndarray
+    zmp_xy: np.ndarray
+    remaining_swing_s: float
+    desired_velocity_xy: np.ndarray
+    support_sign: int
+
+
+def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmup_s: float = 1.0,
+                          every: int = 2) -> list[MpcInputs]:
+    """The MPC's inputs at every ``every``-th walking cycle of a closed-loop trot (default horizon)."""
+    from anymal_lqr.footstep_mpc import FootstepMpc
+
+    loop = LocomotionLoop(replace(base, duration_s=duration_s))
+    recorded: list[MpcInputs] = []
+    for planner in loop.planner.footsteps._planners.values():
+        for mpc in (planner.mpc, planner.transition_mpc):
+            original = mpc.solve
+
+            def spy(com, vcom, zmp, t0, vdes, sign, _original=original):
+                if len(recorded) < 100000 and loop.cycle % every == 0 and loop.cycle * loop.dt >= warmup_s:
+                    recorded.append(MpcInputs(np.array(com), np.array(vcom), np.array(zmp), float(t0),
+                                              np.array(vdes), int(sign)))
+                return _original(com, vcom, zmp, t0, vdes, sign)
+
+            mpc.solve = spy  # type: ignore[method-assign]
+    del FootstepMpc
+    for _ in range(int(round(duration_s / loop.dt))):
+        loop.step()
+    return recorded
+
+
+def horizon_study(base: SimulationConfig, inputs: list[MpcInputs]) -> list[HorizonPoint]:
+    """The MPC of every N in ``HORIZONS`` re-solved (warm-started, in order) on the recorded inputs."""
+    from anymal_lqr.footstep_mpc import FootstepMpc
+
+    points = []
+    for n in HORIZONS:
+        mpc = FootstepMpc(replace(base.planner.mpc, horizon_steps=n))
+        times, iterations, failures = [], [], 0
+        for x in inputs:
+            sol = mpc.solve(x.com_xy, x.vcom_xy, x.zmp_xy, x.remaining_swing_s, x.desired_velocity_xy, x.support_sign)
+            times.append(sol.solve_time_us)
+            iterations.append(sol.iterations)
+            failures += int(not sol.status_ok)
+        points.append(HorizonPoint(n, Percentiles.of(times), float(np.mean(iterations)), failures))
+    return points
+
+
+@dataclass(frozen=True)
+class TrotSample:
+    q: np.ndarray
+    v: np.ndarray
+    reference: LocomotionReference
+
+
+def trot_samples(base: SimulationConfig, duration_s: float = 3.0, every: int = 4) -> list[TrotSample]:
+    """(q, v, reference) of every ``every``-th trotting cycle of a closed-loop trot."""
+    loop = LocomotionLoop(replace(base, duration_s=duration_s))
+    samples = []
+    for cycle in range(int(round(duration_s / loop.dt))):
+        record = loop.step()
+        if cycle % every == 0 and record.reference.phase.swing_legs:
+            q, v = loop.robot.to_pinocchio(record.state)
+            samples.append(TrotSample(q, v, record.reference))
+    return samples
+
+
+def _with_stance(sample: TrotSample, stance_legs: tuple[Leg, ...], foot_positions: np.ndarray) -> LocomotionReference:
+    """The sample's reference with ``stance_legs`` in stance; swing feet are told to hold their position."""
+    stance = np.array([leg in stance_legs for leg in LEGS])
+    swing = tuple(leg for leg in LEGS if not stance[int(leg)])
+    phase: GaitPhase = replace(sample.reference.phase, stance=stance, swing_legs=swing)
+    refs = {leg: FootReference(foot_positions[int(leg)].copy(), np.zeros(3), np.zeros(3)) for leg in swing}
+    return replace(sample.reference, phase=phase, swing_references=refs)
+
+
+STANCE_STAGES = ("dynamics_us", "linearization_us", "riccati_us", "constraint_qp_us", "controller_us")
+
+
+def stance_study(robot_config: SimulationConfig, samples: list[TrotSample]) -> dict[int, dict[str, Percentiles]]:
+    """Controller stage times per number of stance feet (fast path), at the sampled states.
+
+    Also gives ``newton_kleinman_iterations`` (median/p99/max per cycle)."""
+    from anymal_lqr.model import RobotModel
+
+    robot = RobotModel()
+    out: dict[int, dict[str, Percentiles]] = {}
+    for count, legs in STANCE_SETS.items():
+        ctrl = WholeBodyController(robot_config.controller.fast_path(), robot)
+        times: dict[str, list[float]] = {name: [] for name in STANCE_STAGES}
+        iterations: list[float] = []
+        for sample in samples:
+            t0 = time.perf_counter()
+            stance = np.array([leg in legs for leg in LEGS])
+            terms = ctrl.dynamics.compute(sample.q, sample.v, stance)
+            t1 = time.perf_counter()
+            output = ctrl.step(sample.q, sample.v, _with_stance(sample, legs, terms.foot_positions), terms)
+            t2 = time.perf_counter()
+            times["dynamics_us"].append((t1 - t0) * 1e6)
+            times["linearization_us"].append(output.linearization_time_us)
+            times["riccati_us"].append(output.lqr_time_us)
+            times["constraint_qp_us"].append(output.qp.solve_time_us)
+            times["controller_us"].append((t2 - t1) * 1e6)
+            iterations.append(float(ctrl.lqr.last_iterations))
+        out[count] = {name: Percentiles.of(values) for name, values in times.items()}
+        out[count]["newton_kleinman_iterations"] = Percentiles.of(iterations)
+    return out
+
+
+RICCATI_METHODS = ("care (scipy)", "control.lqr", "newton_kleinman (warm)")
+
+
+def riccati_study(robot_config: SimulationConfig, samples: list[TrotSample]) -> dict[str, object]:
+    """Each Riccati method on the same linearisations (fast-path A, B along the trot)."""
+    import control
+
+    from anymal_lqr.model import RobotModel
+
+    robot = RobotModel()
+    ctrl = WholeBodyController(robot_config.controller.fast_path(), robot)
+    q_weight = robot_config.controller.state_weight
+    times: dict[str, list[float]] = {m: [] for m in RICCATI_METHODS}
+    worst = {m: 0.0 for m in RICCATI_METHODS}
+    iterations: list[int] = []
+    previous: dict[bytes, np.ndarray] = {}
+    for sample in samples:
+        stance = sample.reference.phase.stance
+        terms = ctrl.dynamics.compute(sample.q, sample.v, stance)
+        tau0 = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))
+        lin = ctrl.linearizer.linearize(sample.q, sample.v, stance, tau0, terms)
+        a, b, r = lin.a_matrix, lin.b_matrix, ctrl.torque_weight(stance)
+        t0 = time.perf_counter()
+        care = solve_lqr(a, b, q_weight, r).gain
+        t1 = time.perf_counter()
+        k_control = np.asarray(control.lqr(a, b, q_weight, r)[0])
+        t2 = time.perf_counter()
+        key = stance.tobytes()
+        start = previous.get(key, care)
+        t3 = time.perf_counter()
+        nk = newton_kleinman(a, b, q_weight, r, start)
+        t4 = time.perf_counter()
+        previous[key] = nk.gain
+        iterations.append(nk.iterations)
+        scale = np.abs(care).max()
+        for name, dt, gain in (
+            ("care (scipy)", t1 - t0, care),
+            ("control.lqr", t2 - t1, k_control),
+            ("newton_kleinman (warm)", t4 - t3, nk.gain),
+        ):
+            times[name].append(dt * 1e6)
+            worst[name] = max(worst[name], float(np.abs(gain - care).max() / scale))
+    return {
+        "times_us": {m: Percentiles.of(v) for m, v in times.items()},
+        "max_relative_difference_to_care": worst,
+        "newton_kleinman_iterations": {str(k): iterations.count(k) for k in sorted(set(iterations))},
+    }
+
+
+def _plot(path: Path, title: str, xlabel: str, series: dict[str, tuple[list, list]], ylabel: str = "time [us]",
+          bar: bool = False, log: bool = False) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    if bar:
+        names = list(series)
+        xs = np.arange(len(names))
+        medians = [series[n][0][0] for n in names]
+        p99s = [series[n][1][0] for n in names]
+        ax.bar(xs - 0.2, medians, width=0.4, label="median")
+        ax.bar(xs + 0.2, p99s, width=0.4, label="p99")
+        ax.set_xticks(xs, names)
+        ax.set_yscale("log")
+    else:
+        for name, (x, y) in series.items():
+            ax.plot(x, y, marker="o", label=name)
+    if log:
+        ax.set_yscale("log")
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _row(cells: list[object]) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float = 6.0,
+                 progress: bool = False) -> dict[str, object]:
+    """Run the benchmark and the three studies; write ``performance.md`` and its figures to ``docs_dir``."""
+    figures = docs_dir / "figures"
+    bench = run_bench(BenchConfig(replace(base, duration_s=bench_duration_s)), progress=progress)
+    mpc_problems = mpc_inputs_along_trot(base)
+    horizons = horizon_study(base, mpc_problems)
+    samples = trot_samples(base)
+    stances = stance_study(base, samples)
+    riccati = riccati_study(base, samples)
+
+    stages = bench["stages_us"]
+    rest_us = stages["fast"]["total_us"]["median"] - stages["fast"]["mpc_us"]["median"]
+    _plot(figures / "perf_horizon.png", "Cycle cost against MPC horizon N", "N", {
+        "MPC, both axes (median)": ([p.horizon for p in horizons], [p.mpc_us.median for p in horizons]),
+        "MPC, both axes (p99)": ([p.horizon for p in horizons], [p.mpc_us.p99 for p in horizons]),
+        "whole cycle (median, rest from bench)": ([p.horizon for p in horizons],
+                                                  [p.mpc_us.median + rest_us for p in horizons]),
+    }, log=True)
+    counts = sorted(stances)
+    _plot(figures / "perf_stance.png", "Controller stages against stance feet (median)", "stance feet", {
+        name.removesuffix("_us"): (counts, [stances[c][name].median for c in counts]) for name in STANCE_STAGES
+    })
+    rt = riccati["times_us"]
+    _plot(figures / "perf_riccati.png", "Riccati solve per cycle (12 states, 18 inputs)", "method",
+          {m: ([rt[m].median], [rt[m].p99]) for m in RICCATI_METHODS}, bar=True)
+
+    head = bench["headline"]
+    lines = [
+        "# Performance: the 400 Hz control cycle",
+        "",
+        "Generated by `anymal-lqr perf-report` (do not edit by hand). Machine: "
+        f"{bench['machine']['processor']}, {bench['machine']['cpu_count']} cores, Python {bench['machine']['python']}, "
+        f"NumPy {bench['machine']['numpy']}, Pinocchio {bench['machine']['pinocchio']}.",
+        "Absolute times on this shared 2-core machine vary by 20-30 % from run to run; ratios measured in the "
+        "same run are the figures to compare.",
+        "",
+        "## Benchmark: reference path against fast path (`anymal-lqr bench`)",
+        "",
+        f"A {bench_duration_s:g} s trot at {base.command.vx:g} m/s driven by the fast path; every cycle the same "
+        "state is also run through a pipeline with the paper's reference numerics (central differences at 1e-5, a "
+        f"fresh CARE). {bench['scenario']['timed_cycles']} cycles timed.",
+        "",
+        _row(["stage", "reference median [us]", "reference p99", "fast median [us]", "fast p99", "fast max",
+              "ratio (median)"]),
+        _row(["---"] * 7),
+    ]
+    for name in stages["fast"]:
+        ref, fast = stages["reference"][name], stages["fast"][name]
+        lines.append(_row([name.removesuffix("_us"), f"{ref['median']:.0f}", f"{ref['p99']:.0f}",
+                           f"{fast['median']:.0f}", f"{fast['p99']:.0f}", f"{fast['max']:.0f}",
+                           f"{ref['median'] / fast['median']:.1f}x" if fast["median"] > 0 else "-"]))
+    lines += [
+        "",
+        f"* Headline: the whole cycle is **{head['speedup_median']:.1f}x** faster on the fast path (median; "
+        f"{head['speedup_p99']:.1f}x at p99), with K still recomputed every cycle.",
+        f"* The two paths agree: max relative gain difference {bench['equality']['max_gain_relative_difference']:.1e}, "
+        f"max joint-torque difference {bench['equality']['max_joint_torque_difference_nm']:.1e} N m.",
+        f"* Newton-Kleinman steps per cycle: {bench['riccati']['newton_kleinman_iterations']}; CARE fallbacks: "
+        f"{bench['riccati']['care_fallbacks']}.",
+        "* Targets:",
+    ]
+    lines += [f"  * {'met' if met else '**missed**'}: {name}" for name, met in bench["targets"].items()]
+    lines += [
+        "",
+        "## Cost against the MPC horizon N",
+        "",
+        "![horizon](figures/perf_horizon.png)",
+        "",
+        _row(["N", "MPC median [us]", "MPC p99", "mean iterations (both axes)", "failed solves", "cycle median"]),
+        _row(["---"] * 6),
+    ]
+    lines += [_row([p.horizon, f"{p.mpc_us.median:.0f}", f"{p.mpc_us.p99:.0f}", f"{p.mean_iterations:.0f}",
+                    p.failures, f"{p.mpc_us.median + rest_us:.0f}"]) for p in horizons]
+    first, last = horizons[0], horizons[-1]
+    worst = max(horizons, key=lambda p: p.mpc_us.median)
+    lines += [
+        "",
+        f"{len(mpc_problems)} recorded MPC problems per N. From N = {first.horizon} to {last.horizon} the two "
+        f"solves go from {first.mpc_us.median:.0f} to {last.mpc_us.median:.0f} us (median); the most expensive "
+        f"horizon is N = {worst.horizon} ({worst.mpc_us.median:.0f} us, {worst.mean_iterations:.0f} iterations). "
+        f"Horizons with solves that stopped at the iteration cap (and used the clipped unconstrained fallback): "
+        f"{[p.horizon for p in horizons if p.failures] or 'none'}.",
+        "",
+        "The cost follows the iteration count, not the problem size. Each axis is a dense N-variable QP whose "
+        "Hessian is constant (only g, l, u change and the solve is warm-started), so one iteration costs about the "
+        "same at N = 20 as at N = 2. What changes with N is conditioning: the Hessian's condition number grows "
+        "like exp(2 omega T_s N) (about 6e3 at N = 3, 1e8 at N = 6), and beyond a few steps ProxQP needs far more "
+        "iterations to reach its 1e-9 tolerance, when it reaches it. The default N = 3 stays in the cheap, "
+        "well-conditioned range.",
+        "",
+        "## Cost against the number of stance feet",
+        "",
+        "![stance](figures/perf_stance.png)",
+        "",
+        _row(["stance feet", *[f"{n.removesuffix('_us')} median [us]" for n in STANCE_STAGES],
+              "Newton-Kleinman steps (median / max)"]),
+        _row(["---"] * (2 + len(STANCE_STAGES))),
+    ]
+    lines += [_row([c, *[f"{stances[c][n].median:.0f}" for n in STANCE_STAGES],
+                    f"{stances[c]['newton_kleinman_iterations'].median:.0f} / "
+                    f"{stances[c]['newton_kleinman_iterations'].max:.0f}"]) for c in counts]
+    lines += [
+        "",
+        f"{len(samples)} states sampled every 4th cycle of a trot, each evaluated with 2, 3 and 4 stance feet (swing "
+        "feet told to hold their position). More stance feet mean more contact rows: J_c has 3k rows, the KKT "
+        "system of the analytic derivatives and the constraint QP's force map grow with k, and the QP has 9k rows "
+        "(8 pyramid faces and a normal-force bound per foot); with 3 feet the motion torques violate the cones more "
+        "often, so the QP is solved more often. The LQR is 12 states by 18 inputs whatever k is: the Riccati time "
+        "per Newton-Kleinman step does not depend on k, and differences come from the number of steps (the warm "
+        "start here is four cycles old, and for the stance sets the gait never uses the states are further from "
+        "the ones the gain was computed at).",
+        "",
+        "## Riccati method",
+        "",
+        "![riccati](figures/perf_riccati.png)",
+        "",
+        _row(["method", "median [us]", "p99 [us]", "max relative difference to CARE"]),
+        _row(["---"] * 4),
+    ]
+    lines += [_row([m, f"{rt[m].median:.0f}", f"{rt[m].p99:.0f}",
+                    f"{riccati['max_relative_difference_to_care'][m]:.1e}"]) for m in RICCATI_METHODS]
+    lines += [
+        "",
+        f"Newton-Kleinman steps: {riccati['newton_kleinman_iterations']} (samples every 4th cycle, so the warm start "
+        "is four cycles old here; in the controller it is the extrapolation of the last two cycles, and one step "
+        "usually suffices, see the benchmark above). A fresh CARE solves a 24x24 generalised Schur problem with "
+        "reordering; each Newton-Kleinman step is one 12x12 real Schur form plus a triangular Sylvester solve. "
+        "python-control's `lqr` agrees with SciPy to the last bit because, without slycot, it calls the same "
+        "SciPy solver.",
+        "",
+    ]
+    docs_dir.mkdir(parents=True, exist_ok=True)
+    (docs_dir / "performance.md").write_text("\n".join(lines))
+    return {"bench": bench, "riccati": riccati}
