@@ -174,6 +174,7 @@ class WholeBodyController:
         )
         self.lqr = LqrSolver(config.riccati)
         self._state_weight = config.state_weight
+        self._torque_weights: dict[bytes, FloatArray] = {}
         # Index arrays that cut each leg's 3x3 block out of the (4, 3, 18) foot Jacobians.
         self._leg_index = np.array(robot.pin_leg_v_index)
         self._leg_rows = np.arange(4)[:, None, None]
@@ -186,12 +187,20 @@ class WholeBodyController:
         self.lqr_failures = 0
 
     def torque_weight(self, stance: NDArray[np.bool_]) -> FloatArray:
-        """R of Eq. (22): r_stance on base and stance legs, r_swing_factor times more on swing legs."""
-        diag = np.full(NV, self.config.r_stance)
-        for leg in LEGS:
-            if not stance[int(leg)]:
-                diag[self.robot.pin_leg_v_index[leg]] *= self.config.r_swing_factor
-        return np.diag(diag)
+        """R of Eq. (22): r_stance on base and stance legs, r_swing_factor times more on swing legs.
+
+        Built once per stance set and cached (read-only)."""
+        key = stance.tobytes()
+        weight = self._torque_weights.get(key)
+        if weight is None:
+            diag = np.full(NV, self.config.r_stance)
+            for leg in LEGS:
+                if not stance[int(leg)]:
+                    diag[self.robot.pin_leg_v_index[leg]] *= self.config.r_swing_factor
+            weight = np.diag(diag)
+            weight.setflags(write=False)
+            self._torque_weights[key] = weight
+        return weight
 
     def desired_acceleration(
         self, terms: ContactTerms, v: FloatArray, reference: LocomotionReference, base_acc_world: FloatArray,

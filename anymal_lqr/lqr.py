@@ -129,13 +129,12 @@ def newton_kleinman(
             when the step does not fall below ``tolerance`` within ``max_iterations``.
     """
     diagonal = np.diagonal(r)
-    if np.count_nonzero(r) == np.count_nonzero(diagonal):  # R is diagonal (the controller's is)
-        r_inv_bt = b.T / diagonal[:, None]
-    else:
-        r_inv_bt = np.linalg.solve(r, b.T)
+    is_diagonal = np.count_nonzero(r) == np.count_nonzero(diagonal)  # the controller's R is
+    r_inv_bt = b.T / diagonal[:, None] if is_diagonal else np.linalg.solve(r, b.T)
     gain = initial_gain
     for iteration in range(1, max_iterations + 1):
-        s = solve_lyapunov(a - b @ gain, q + gain.T @ (r @ gain))
+        r_gain = diagonal[:, None] * gain if is_diagonal else r @ gain
+        s = solve_lyapunov(a - b @ gain, q + gain.T @ r_gain)
         new_gain = r_inv_bt @ s
         step = np.max(np.abs(new_gain - gain))
         gain = new_gain

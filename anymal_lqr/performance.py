@@ -309,6 +309,27 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     lines += [f"  * {'met' if met else '**missed**'}: {name}" for name, met in bench["targets"].items()]
     lines += [
         "",
+        "Where the time goes on the fast path: the table above is the profile. No stage dominates; the cycle is some "
+        "800 Python function calls (counted with cProfile), mostly NumPy, LAPACK and Pinocchio calls of a few "
+        "microseconds each on 18x18 or smaller arrays, and running inside the closed loop (MuJoCo steps in between "
+        "evict the caches) costs about 1.5x the same calls timed back to back. What made the fast path fast, each checked against the reference path:",
+        "",
+        "* linearisation: Pinocchio's `computeConstraintDynamicsDerivatives` (one pass) instead of 24 evaluations of "
+        "Eq. (15), and no work for the base-position columns, which are zero;",
+        "* Riccati: Newton-Kleinman from the linear extrapolation of the last two gains (one Lyapunov solve in most "
+        "cycles), LAPACK `gees` + `trsyl` called directly, R's diagonal used as such;",
+        "* projected inverse dynamics: the least-norm solution from one 12x12 symmetric eigendecomposition instead of "
+        "an 18x18 SVD, shared by the feed-forward and the gravity torques;",
+        "* constraint QP: the force map from one inverse of M and one solve with all right-hand sides; the QP is "
+        "only solved when the motion torques violate a constraint;",
+        "* the four swing/stance leg solves batched in one call; small NumPy helpers (`np.cross`, `np.mean`) replaced "
+        "where their argument handling cost more than the arithmetic.",
+        "",
+        "Reaching the 0.5 ms target would need the cycle's numerics in compiled code (for example Pinocchio's CasADi "
+        "code generation of the derivatives and a C Riccati), which this Python implementation does not attempt.",
+    ]
+    lines += [
+        "",
         "## Cost against the MPC horizon N",
         "",
         "![horizon](figures/perf_horizon.png)",
@@ -349,13 +370,15 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     lines += [
         "",
         f"{len(samples)} states sampled every 4th cycle of a trot, each evaluated with 2, 3 and 4 stance feet (swing "
-        "feet told to hold their position). More stance feet mean more contact rows: J_c has 3k rows, the KKT "
-        "system of the analytic derivatives and the constraint QP's force map grow with k, and the QP has 9k rows "
-        "(8 pyramid faces and a normal-force bound per foot); with 3 feet the motion torques violate the cones more "
-        "often, so the QP is solved more often. The LQR is 12 states by 18 inputs whatever k is: the Riccati time "
-        "per Newton-Kleinman step does not depend on k, and differences come from the number of steps (the warm "
-        "start here is four cycles old, and for the stance sets the gait never uses the states are further from "
-        "the ones the gain was computed at).",
+        "feet told to hold their position). Ratio of the 4-foot to the 2-foot median: "
+        + ", ".join(f"{n.removesuffix('_us')} {stances[4][n].median / stances[2][n].median:.2f}x"
+                    for n in STANCE_STAGES)
+        + ". Each stance foot adds 3 rows to J_c and to the KKT system of the analytic derivatives and 9 rows to "
+        "the constraint QP (8 pyramid faces and a normal-force bound), but at these sizes (at most 12 contact rows "
+        "against 18 velocities) the per-call cost of Pinocchio, NumPy and LAPACK dominates, so the dynamics and the "
+        "linearisation hardly change with k. The constraint QP's time depends mostly on whether the motion torques "
+        "violate a cone or a limit, so that the QP must be solved rather than only checked. The LQR is 12 states "
+        "by 18 inputs whatever k is, so the Riccati time depends only on the number of Newton-Kleinman steps.",
         "",
         "## Riccati method",
         "",
