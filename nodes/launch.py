@@ -213,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Launch the anymal_lqr ROS 2 node graph (emulator, footstep_mpc, trajectory_generator, "
         "controller) as separate processes, record the run from its topics and print a JSON report "
-        "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms and deadline_miss_rate).",
+        "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms, node_stage_times_us and deadline_miss_rate).",
         epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall "
         "timeout, "
         "130 SIGINT, 143 SIGTERM. Node output goes to stderr prefixed with [name]; stdout carries only the "
@@ -685,6 +685,11 @@ class RunRecorder:
                 "p99": values.get("cycle_ms_p99", math.nan),
             }
 
+        def stages(values: dict[str, float]) -> dict[str, dict[str, float]]:
+            """The node's ``<stage>_median`` / ``<stage>_p99`` diagnostics, per stage [us]."""
+            names = [k.removesuffix("_median") for k in values if k.endswith("_us_median")]
+            return {n: {"median": values[f"{n}_median"], "p99": values.get(f"{n}_p99", math.nan)} for n in names}
+
         def count(values: dict[str, float], key: str) -> int | None:
             value = values.get(key, math.nan)
             return int(value) if math.isfinite(value) else None
@@ -710,6 +715,7 @@ class RunRecorder:
             "deadline_misses": count(emulator, "deadline_misses"),
             "watchdog_engaged_at_s": watchdog,
             "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
+            "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
             "mode": cfg.mode,
             "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
             "gait": cfg.gait_resolved,

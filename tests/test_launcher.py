@@ -42,6 +42,7 @@ REPORT_FIELDS = (
     "lqr_failures",
     "real_time_factor",
     "node_cycle_ms",
+    "node_stage_times_us",
     "deadline_miss_rate",
     "mode",
     "command",
@@ -173,6 +174,13 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
     for node, cycle in report["node_cycle_ms"].items():
         assert cycle["median"] is not None and 0 < cycle["median"] <= cycle["p99"], (node, cycle)
     assert report["control_cycle_ms"] == report["node_cycle_ms"]["controller"]
+    stages = report["node_stage_times_us"]
+    assert set(stages["controller"]) == {
+        "dynamics_us", "linearization_us", "riccati_us", "constraint_qp_us", "controller_us"}
+    assert set(stages["footstep_mpc"]) == {"footstep_plan_us", "mpc_us"}
+    assert set(stages["trajectory_generator"]) == {"references_us"}
+    for stage, p in stages["controller"].items():
+        assert 0.0 < p["median"] <= stages["controller"]["controller_us"]["median"] or stage == "dynamics_us", stage
     assert report["mode"] == "lockstep" and report["gait"] == "trot"
     assert report["command"] == {"vx": 0.5, "vy": 0.0, "yaw_rate": 0.0}
     assert report["qp_failures"] == 0 and report["lqr_failures"] == 0
