@@ -78,6 +78,31 @@ def build_parser() -> argparse.ArgumentParser:
     perf.add_argument("--output-dir", type=Path, default=Path("docs"), help="where to write (default: docs)")
     perf.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
     perf.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    from anymal_lqr.results_report import ALL_NAMES
+
+    scen = sub.add_parser(
+        "scenario",
+        help="run one of the paper's Section IV scenarios (or all) for LQR and the impedance baseline",
+        description="Run a scenario of the paper's Section IV in simulation for the LQR controller and the impedance "
+        "baseline; write OUTPUT_DIR/NAME.json and figures, and print the claims table as JSON.",
+    )
+    scen.add_argument("name", choices=[*ALL_NAMES, "all"], help="scenario name, or all")
+    scen.add_argument("--quick", action="store_true", help="smaller sweeps (a smoke run)")
+    scen.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
+    scen.add_argument("--output-dir", type=Path, default=Path("out/scenarios"), help="JSON and figures (default: out/scenarios)")
+    scen.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    rep = sub.add_parser(
+        "report",
+        help="run every scenario and regenerate docs/results.md with its figures",
+        description="Run every implemented scenario and regenerate DOCS_DIR/results.md (paper value | LQR | impedance "
+        "| pass/fail per claim) and DOCS_DIR/figures/results/*.png. About 30 min; --quick in a few minutes.",
+    )
+    rep.add_argument("--quick", action="store_true", help="smaller sweeps (a smoke run)")
+    rep.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
+    rep.add_argument("--docs-dir", type=Path, default=Path("docs"), help="where results.md goes (default: docs)")
+    rep.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
 
@@ -107,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         return bench_main(args)
     if args.command == "perf-report":
         return perf_main(args)
+    if args.command in ("scenario", "report"):
+        return scenario_main(args)
     try:
         config = config_from_args(args)
         from anymal_lqr.simulation import run_simulation
@@ -145,6 +172,29 @@ def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed:
         controller=params.controller.fast_path(),
         emulator=params.emulator,
     )
+
+
+def scenario_main(args: argparse.Namespace) -> int:
+    from anymal_lqr.results_report import run_scenarios, write_results_markdown
+
+    if args.jobs is not None and args.jobs < 1:
+        print(f"anymal-lqr: error: --jobs {args.jobs} must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        if args.command == "scenario":
+            results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
+                                    progress=not args.quiet)
+        else:
+            figures = args.docs_dir / "figures" / "results"
+            results = run_scenarios(["all"], args.quick, args.jobs, Path("out/scenarios"), figures,
+                                    progress=not args.quiet)
+            write_results_markdown(results, args.docs_dir / "results.md", "figures/results", args.quick)
+            print(f"anymal-lqr: wrote {args.docs_dir / 'results.md'}", file=sys.stderr)
+    except AnymalLqrError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps([{"scenario": r.name, "claims": r.claims} for r in results], indent=2))
+    return 0
 
 
 def perf_main(args: argparse.Namespace) -> int:

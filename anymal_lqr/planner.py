@@ -229,6 +229,10 @@ class FootstepPlanner:
     def mpc(self) -> FootstepMpc:
         return self._planners[self.active_gait].mpc
 
+    def configure_gait(self, config: PlannerConfig) -> None:
+        """Make ``config`` available to ``request_gait`` (for its gait)."""
+        self._configs[config.gait.gait] = config
+
     def request_gait(self, gait: GaitName | str) -> None:
         """Switch to ``gait`` at the next support-phase boundary."""
         gait = GaitName.parse(gait)

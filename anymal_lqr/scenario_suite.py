@@ -1,0 +1,394 @@
+"""The scenarios of Section IV (see ``anymal_lqr.scenarios`` for the shared definitions).
+
+Paper values are from Xin et al., RA-L 2021, Sec. IV. Every scenario runs the LQR controller and
+the impedance baseline on the same seeded runs; ``quick`` shrinks the sweeps for a smoke run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from anymal_lqr.controller import BaseControllerKind
+from anymal_lqr.gait import GaitName
+from anymal_lqr.model import NUM_JOINTS, RobotModel
+from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.scenarios import (
+    CONTROLLERS,
+    PUSH_DURATION_S,
+    RunSpec,
+    RunTrace,
+    ScenarioResult,
+    _claim,
+    push_outcome,
+    run_all,
+    scenario,
+    tracked,
+)
+from anymal_lqr.simulation import Push
+
+LQR, IMP = BaseControllerKind.LQR, BaseControllerKind.IMPEDANCE
+Progress = Callable[[int], None] | None
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, figures_dir: Path, name: str) -> str:
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    path = figures_dir / name
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return name
+
+
+def _by(traces: list[RunTrace], controller: BaseControllerKind) -> list[RunTrace]:
+    return [t for t in traces if t.controller == controller.value]
+
+
+# ------------------------------------------------------------------------------------------ max-speed
+@scenario("max-speed")
+def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Forward trot commands of increasing speed, each held 10 s (5 s quick) after the 0.5 m/s^2 ramp."""
+    speeds = [0.8, 1.0, 1.2] if quick else [round(0.6 + 0.1 * i, 1) for i in range(10)]
+    hold = 5.0 if quick else 10.0
+    start = 0.5
+
+    def duration(v: float) -> float:
+        return start + v / 0.5 + hold
+
+    specs = [RunSpec(f"{c.value} {v}", c, duration(v), command=VelocityCommand(v, 0.0, 0.0)) for c in CONTROLLERS
+             for v in speeds]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    table: dict[str, dict[str, bool]] = {}
+    best: dict[str, float] = {}
+    for spec, trace in zip(specs, traces, strict=True):
+        ok = tracked(trace, start_s=trace.time_s[-1] - hold + 1e-9) and not trace.fell and (
+            trace.time_s[-1] >= spec.duration_s - 0.01)
+        v = spec.command.vx
+        table.setdefault(spec.controller.value, {})[str(v)] = ok
+        if ok:
+            best[spec.controller.value] = max(best.get(spec.controller.value, 0.0), v)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for c in CONTROLLERS:
+        ok_speeds = [v for v in speeds if table[c.value][str(v)]]
+        if not ok_speeds:
+            continue
+        trace = next(t for s, t in zip(specs, traces, strict=True)
+                     if s.controller is c and s.command.vx == max(ok_speeds))
+        ax.plot(trace.time_s, trace.heading_velocity[:, 0], label=f"{c.value}: measured vx at {max(ok_speeds)} m/s")
+        ax.plot(trace.time_s, trace.command[:, 0], "--", label=f"{c.value}: command")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("forward velocity [m/s]")
+    ax.set_title("Fastest tracked trot (cf. Fig. 4)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig_name = _save(fig, figures_dir, "max_speed.png")
+    lqr, imp = best.get("lqr", 0.0), best.get("impedance", 0.0)
+    return ScenarioResult(
+        "max-speed",
+        [_claim(f"highest trot speed tracked for {hold:g} s [m/s]", "1.2 (sim, T_s = 0.3)", lqr, imp, lqr >= 1.2)],
+        {"speeds": speeds, "tracked": table, "hold_s": hold},
+        [fig_name],
+    )
+
+
+# -------------------------------------------------------------------------------------- push-recovery
+@scenario("push-recovery")
+def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Pushes of 0.1 s on the base: direction x velocity change x gait phase, trotting in place; plus
+    lateral pushes at 0.3 m/s. The velocity change is the impulse over the mass."""
+    directions = [0, 90, 180, 270] if quick else list(range(0, 360, 45))
+    delta_v = [1.0] if quick else [0.5, 0.75, 1.0, 1.25, 1.5]
+    phases = [0.0] if quick else [0.0, 0.25, 0.5, 0.75]
+    swing = 0.3
+    push_at = 3.0  # walking since 0.5 s: the phase is (push_at - 0.5) / T_s mod 1
+    duration = push_at + 3.0
+    mass = RobotModel().total_mass_kg
+    specs: list[RunSpec] = []
+    keys: list[tuple[str, float, float, float, float]] = []
+    for c in CONTROLLERS:
+        for vx in ([0.0] if quick else [0.0, 0.3]):
+            dirs = directions if vx == 0.0 else [90, 270]
+            for d in dirs:
+                for dv in delta_v:
+                    for ph in phases:
+                        force = dv * mass / PUSH_DURATION_S
+                        t0 = push_at + ph * swing
+                        f = (force * math.cos(math.radians(d)), force * math.sin(math.radians(d)), 0.0)
+                        specs.append(RunSpec(f"{c.value} v{vx} d{d} dv{dv} p{ph}", c, duration,
+                                             command=VelocityCommand(vx, 0.0, 0.0),
+                                             pushes=(Push(t0, f, PUSH_DURATION_S),)))
+                        keys.append((c.value, vx, d, dv, ph))
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    outcomes = []
+    for key, spec, trace in zip(keys, specs, traces, strict=True):
+        o = push_outcome(trace, spec.pushes[0].start_s + PUSH_DURATION_S, swing)
+        outcomes.append({"controller": key[0], "vx": key[1], "direction_deg": key[2], "delta_v_mps": key[3],
+                         "phase": key[4], "recovered": o.recovered, "recovery_time_s": o.recovery_time_s,
+                         "steps": o.steps, "peak_velocity_error_mps": o.peak_velocity_error_mps})
+
+    def rate(pred) -> float:
+        sel = [o for o in outcomes if pred(o)]
+        return sum(o["recovered"] and o["steps"] is not None and o["steps"] <= 2 for o in sel) / max(1, len(sel))
+
+    def lateral_1mps(c: str) -> float:
+        return rate(lambda o: o["controller"] == c and o["direction_deg"] in (90, 270) and o["delta_v_mps"] >= 1.0
+                    and o["vx"] == 0.0)
+
+    def area(c: str) -> float:
+        return rate(lambda o: o["controller"] == c and o["vx"] == 0.0)
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    for ax, c in zip(axes, CONTROLLERS, strict=True):
+        grid = np.zeros((len(delta_v), len(directions)))
+        for i, dv in enumerate(delta_v):
+            for j, d in enumerate(directions):
+                sel = [o for o in outcomes if o["controller"] == c.value and o["vx"] == 0.0
+                       and o["direction_deg"] == d and o["delta_v_mps"] == dv]
+                grid[i, j] = np.mean([o["recovered"] and (o["steps"] or 99) <= 2 for o in sel]) if sel else np.nan
+        im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
+        ax.set_xticks(range(len(directions)), [str(d) for d in directions])
+        ax.set_yticks(range(len(delta_v)), [f"{v:g}" for v in delta_v])
+        ax.set_xlabel("push direction [deg] (90 = left)")
+        ax.set_title(f"{c.value}: recovered within 2 steps")
+    axes[0].set_ylabel("velocity change [m/s]")
+    fig.colorbar(im, ax=axes, shrink=0.8, label="fraction of gait phases")
+    map_name = _save(fig, figures_dir, "push_map.png")
+    # Fig. 7 style trace: LQR, lateral 1 m/s push, first phase.
+    idx = next(i for i, k in enumerate(keys) if k[0] == "lqr" and k[1] == 0.0 and k[2] == 90 and k[3] == 1.0)
+    trace = traces[idx]
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    ax.plot(trace.time_s, trace.heading_velocity[:, 1], label="lateral velocity [m/s]")
+    ax.plot(trace.time_s, trace.heading_velocity[:, 0], label="forward velocity [m/s]")
+    ax.axvspan(specs[idx].pushes[0].start_s, specs[idx].pushes[0].start_s + PUSH_DURATION_S, color="red", alpha=0.2,
+               label="push")
+    ax.set_xlim(specs[idx].pushes[0].start_s - 1.0, trace.time_s[-1])
+    ax.set_xlabel("time [s]")
+    ax.set_title("LQR, lateral push of 1 m/s (cf. Fig. 7)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    trace_name = _save(fig, figures_dir, "push_trace.png")
+    lqr_rate, imp_rate = lateral_1mps("lqr"), lateral_1mps("impedance")
+    lqr_area, imp_area = area("lqr"), area("impedance")
+    return ScenarioResult(
+        "push-recovery",
+        [
+            _claim("lateral pushes of >= 1 m/s recovered within 2 steps [fraction of phases]",
+                   "~1 m/s peak, 1-2 steps", round(lqr_rate, 3), round(imp_rate, 3), lqr_rate >= 0.9),
+            _claim("success area of the robustness map [fraction]", "-", round(lqr_area, 3), round(imp_area, 3),
+                   lqr_area >= imp_area),
+        ],
+        {"outcomes": outcomes},
+        [map_name, trace_name],
+    )
+
+
+# -------------------------------------------------------------------------------------- longest-swing
+@scenario("longest-swing")
+def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Trot in place for 10 s (6 s quick) with longer and longer swing durations T_s."""
+    durations = [0.4, 0.6, 0.7] if quick else [round(0.3 + 0.05 * i, 2) for i in range(12)]
+    sim = 6.0 if quick else 10.0
+    specs = [RunSpec(f"{c.value} Ts{ts}", c, sim, swing_duration_s=ts) for c in CONTROLLERS for ts in durations]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    ok: dict[str, dict[str, bool]] = {}
+    for spec, trace in zip(specs, traces, strict=True):
+        ok.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = not trace.fell
+
+    def longest(c: str) -> float:
+        best = 0.0
+        for ts in durations:  # the longest T_s such that it and every shorter one survive
+            if not ok[c][str(ts)]:
+                break
+            best = ts
+        return best
+
+    lqr, imp = longest("lqr"), longest("impedance")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.0))
+    for i, c in enumerate(CONTROLLERS):
+        ax.scatter(durations, [i] * len(durations), c=["green" if ok[c.value][str(t)] else "red" for t in durations])
+    ax.set_yticks([0, 1], [c.value for c in CONTROLLERS])
+    ax.set_xlabel("swing duration T_s [s] (green: trots in place, red: falls)")
+    ax.set_title("Longest swing (paper: LQR 0.63 s, impedance 0.40 s)")
+    fig_name = _save(fig, figures_dir, "longest_swing.png")
+    return ScenarioResult(
+        "longest-swing",
+        [_claim(f"longest swing duration trotting in place {sim:g} s [s]", "LQR 0.63, impedance 0.40", lqr, imp,
+                lqr >= 0.63 and lqr > imp)],
+        {"durations": durations, "survived": ok},
+        [fig_name],
+    )
+
+
+# ------------------------------------------------------------------------------------------- slippery
+@scenario("slippery")
+def slippery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Trot in place for 10 s (5 s quick) on ground of lower and lower friction (controller mu matched)."""
+    mus = [0.3, 0.1, 0.07] if quick else [0.5, 0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.06, 0.05]
+    sim = 5.0 if quick else 10.0
+    specs = [RunSpec(f"{c.value} mu{mu}", c, sim, friction=mu, record_contacts=True) for c in CONTROLLERS
+             for mu in mus]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    ok: dict[str, dict[str, bool]] = {}
+    for spec, trace in zip(specs, traces, strict=True):
+        ok.setdefault(spec.controller.value, {})[str(spec.friction)] = not trace.fell
+
+    def lowest(c: str) -> float | None:
+        best = None
+        for mu in mus:  # sorted high -> low: the lowest mu such that it and every higher one survive
+            if not ok[c][str(mu)]:
+                break
+            best = mu
+        return best
+
+    lqr, imp = lowest("lqr"), lowest("impedance")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    if lqr is not None:
+        trace = next(t for s, t in zip(specs, traces, strict=True) if s.controller is LQR and s.friction == lqr)
+        assert trace.contact_forces is not None and trace.in_contact is not None
+        f = trace.contact_forces
+        ratio = np.linalg.norm(f[:, :, :2], axis=2) / np.maximum(f[:, :, 2], 1e-6)
+        for leg, name in enumerate(("LF", "RF", "LH", "RH")):
+            mask = trace.in_contact[:, leg] & (f[:, leg, 2] > 5.0)
+            ax.plot(trace.time_s[mask], ratio[mask, leg], ".", ms=1.5, label=name)
+        ax.axhline(lqr, color="k", ls="--", label=f"mu = {lqr}")
+        ax.set_ylim(0, 2 * lqr)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|f_t| / f_n (MuJoCo)")
+    ax.set_title("Contact forces against the friction cone, LQR at the lowest mu (cf. Fig. 9)")
+    ax.legend(fontsize=7, markerscale=5)
+    fig_name = _save(fig, figures_dir, "slippery.png")
+    return ScenarioResult(
+        "slippery",
+        [_claim(f"lowest friction trotting in place {sim:g} s", "0.07", lqr, imp, lqr is not None and lqr <= 0.1)],
+        {"mu": mus, "survived": ok},
+        [fig_name],
+    )
+
+
+# ----------------------------------------------------------------------------------------------- pace
+@scenario("pace")
+def pace(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Pace (T_s = 0.22 s, r_y = 0.08 m) entered through the trot transition, then back to trot."""
+    sim = 8.0 if quick else 12.0
+    switch = sim - 4.0
+    specs = [RunSpec(f"{c.value} pace", c, sim, gait=GaitName.PACE, gait_switch=(switch, GaitName.TROT))
+             for c in CONTROLLERS]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    fell = {t.controller: t.fell for t in traces}
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    for t in traces:
+        ax.plot(t.time_s, t.base_position[:, 1] - t.base_position[0, 1], label=f"{t.controller}: lateral base [m]")
+    ax.axvline(switch, color="k", ls=":", label="pace -> trot requested")
+    ax.set_xlabel("time [s]")
+    ax.set_title("Trot -> pace -> trot: lateral base motion (cf. Fig. 10)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig_name = _save(fig, figures_dir, "pace.png")
+    return ScenarioResult(
+        "pace",
+        [_claim("trot -> pace -> trot without a fall", "no fall", not fell["lqr"], not fell["impedance"],
+                not fell["lqr"])],
+        {"fell": fell, "switch_s": switch},
+        [fig_name],
+    )
+
+
+# ------------------------------------------------------------------------------------------- steering
+@scenario("steering")
+def steering(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Trot at 0.3 m/s with yaw-rate commands of +0.5 and -0.5 rad/s; tracking over the last half."""
+    sim = 6.0 if quick else 10.0
+    specs = [RunSpec(f"{c.value} yaw{w}", c, sim, command=VelocityCommand(0.3, 0.0, w)) for c in CONTROLLERS
+             for w in (0.5, -0.5)]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    errors: dict[str, dict[str, float | None]] = {}
+    for spec, t in zip(specs, traces, strict=True):
+        half = t.time_s >= sim / 2
+        err = None if t.fell else float(np.mean(np.abs(t.heading_velocity[half, 2] - spec.command.yaw_rate)))
+        errors.setdefault(spec.controller.value, {})[str(spec.command.yaw_rate)] = err
+
+    def worst(c: str) -> float | None:
+        values = list(errors[c].values())
+        return None if any(v is None for v in values) else round(max(values), 3)
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    for spec, t in zip(specs, traces, strict=True):
+        ax.plot(t.time_s, t.heading_velocity[:, 2], label=f"{t.controller}, command {spec.command.yaw_rate:+g}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("yaw rate [rad/s]")
+    ax.set_title("Steering at 0.3 m/s")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig_name = _save(fig, figures_dir, "steering.png")
+    lqr, imp = worst("lqr"), worst("impedance")
+    return ScenarioResult(
+        "steering",
+        [_claim("mean |yaw-rate error| at +-0.5 rad/s, second half [rad/s]", "-", lqr, imp, lqr is not None)],
+        {"errors": errors},
+        [fig_name],
+    )
+
+
+# ---------------------------------------------------------------------------------------- gain-matrix
+@scenario("gain-matrix")
+def gain_matrix(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """K (18 x 12) at mid-swing of both trot phases (cf. Fig. 8)."""
+    traces = run_all([RunSpec("lqr gains", LQR, 2.0, command=VelocityCommand(0.3, 0.0, 0.0), record_gains=True)],
+                     jobs=1, progress=progress)
+    gains = traces[0].gains
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
+    states = ["x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "wx", "wy", "wz"]
+    rows = ["base " + s for s in ("x", "y", "z", "rx", "ry", "rz")] + [
+        f"{leg}_{j}" for leg in ("LF", "RF", "LH", "RH") for j in ("HAA", "HFE", "KFE")]
+    stats = {}
+    for ax, sign in zip(axes, (1, -1), strict=True):
+        k = gains[sign]
+        lim = np.abs(k).max()
+        ax.imshow(k, cmap="coolwarm", vmin=-lim, vmax=lim, aspect="auto")
+        ax.set_xticks(range(12), states, rotation=90, fontsize=7)
+        ax.set_yticks(range(18), rows, fontsize=7)
+        ax.set_title(f"K, {'LF+RH' if sign == 1 else 'RF+LH'} stance")
+        joint = np.abs(k[6:])
+        stats[str(sign)] = {
+            "max_abs_base_rows": float(np.abs(k[:6]).max()),
+            "max_abs_joint_rows": float(joint.max()),
+            "entries_above_1pct_of_max": int((joint > 0.01 * joint.max()).sum()),
+            "joint_entries": NUM_JOINTS * 12,
+        }
+    fig_name = _save(fig, figures_dir, "gain_matrix.png")
+    zero_rows = all(s["max_abs_base_rows"] == 0.0 for s in stats.values())
+    dense = min(s["entries_above_1pct_of_max"] for s in stats.values())
+    return ScenarioResult(
+        "gain-matrix",
+        [
+            _claim("first 6 rows of K are zero", "yes (Fig. 8)", zero_rows, "-", zero_rows),
+            _claim("coupled joint entries of K (> 1 % of max, of 144)", "dense coupling", dense, "-", dense > 24),
+        ],
+        {"stats": stats},
+        [fig_name],
+    )
+
+
+NOT_YET = {
+    "rough-terrain": "needs a seeded MuJoCo heightfield in the emulator (not built yet)",
+    "adaptive-feet": "needs the SoftFoot-Q-like foot model in the emulator (not built yet)",
+}

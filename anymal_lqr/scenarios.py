@@ -1,0 +1,237 @@
+"""The paper's Section IV in simulation: scenarios that say where the controller stands on each claim.
+
+Each scenario runs closed-loop simulations (``anymal_lqr.simulation``) for the LQR controller and the
+impedance baseline, seeded, and returns a JSON-ready result with the measured value, the paper's
+value and pass/fail against it. The individual runs of a scenario are independent and are spread
+over the machine's cores with ``multiprocessing``.
+
+Definitions used throughout:
+
+* *tracked*: the one-gait-cycle (0.6 s) moving average of the heading-frame velocity stays within
+  0.15 m/s of the command (``TRACKING_TOLERANCE_MPS``), and the robot does not fall.
+* *recovered* (pushes): the base velocity is back within 0.2 m/s of the command and stays there for
+  one support phase; steps to recover = recovery time / T_s, rounded up.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from anymal_lqr.controller import BaseControllerKind
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.gait import GaitName
+from anymal_lqr.metrics import has_fallen
+from anymal_lqr.params import LocomotionParameters, load_parameter_file, locomotion_parameters, with_friction
+from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.simulation import CommandLimits, LocomotionLoop, Push, SimulationConfig
+
+CONTROLLERS = (BaseControllerKind.LQR, BaseControllerKind.IMPEDANCE)
+TRACKING_TOLERANCE_MPS = 0.15
+RECOVERY_TOLERANCE_MPS = 0.2
+PUSH_DURATION_S = 0.1
+WIDE_LIMITS = CommandLimits(max_vx_mps=2.0)
+
+
+# ----------------------------------------------------------------------------------------------- runs
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run: gait, controller, command schedule, pushes, friction, swing duration."""
+
+    label: str
+    controller: BaseControllerKind
+    duration_s: float
+    gait: GaitName = GaitName.TROT
+    command: VelocityCommand = field(default_factory=VelocityCommand)
+    pushes: tuple[Push, ...] = ()
+    friction: float | None = None
+    swing_duration_s: float | None = None
+    gait_switch: tuple[float, GaitName] | None = None
+    """At this time, request this gait (it takes effect at the next support-phase boundary)."""
+    record_gains: bool = False
+    record_contacts: bool = False
+    seed: int = 0
+
+
+@dataclass
+class RunTrace:
+    """What a run produced, sampled every control cycle."""
+
+    label: str
+    controller: str
+    fell: bool
+    fell_at_s: float | None
+    time_s: np.ndarray
+    heading_velocity: np.ndarray  # (n, 3) vx, vy [m/s], yaw rate [rad/s]
+    command: np.ndarray  # (n, 3)
+    base_position: np.ndarray  # (n, 3)
+    support_sign: np.ndarray  # (n,) +1 / -1, 0 while standing
+    gains: dict[int, np.ndarray] = field(default_factory=dict)  # support sign -> K at mid-swing
+    contact_forces: np.ndarray | None = None  # (n, 4, 3) MuJoCo foot forces, world frame
+    in_contact: np.ndarray | None = None  # (n, 4)
+
+
+def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
+    params = locomotion_parameters(load_parameter_file(params_path), spec.gait)
+    if spec.friction is not None:
+        params = with_friction(params, spec.friction)
+    planner = params.planner
+    if spec.swing_duration_s is not None:
+        planner = replace(
+            planner,
+            gait=replace(planner.gait, swing_duration_s=spec.swing_duration_s),
+            mpc=replace(planner.mpc, swing_duration_s=spec.swing_duration_s),
+        )
+    return LocomotionParameters(planner, replace(params.controller, kind=spec.controller), params.emulator)
+
+
+def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
+    """Run ``spec`` to its end or to a fall, recording the trace."""
+    params = _parameters(spec, params_path)
+    config = SimulationConfig(
+        duration_s=spec.duration_s, command=spec.command, pushes=spec.pushes, seed=spec.seed,
+        planner=params.planner, controller=params.controller, emulator=params.emulator, limits=WIDE_LIMITS,
+    )
+    loop = LocomotionLoop(config)
+    if spec.gait_switch is not None:
+        other = locomotion_parameters(load_parameter_file(params_path), spec.gait_switch[1]).planner
+        loop.planner.footsteps.configure_gait(other)
+    cycles = int(round(spec.duration_s / loop.dt))
+    t, vel, cmd, pos, sign = (np.zeros(cycles), np.zeros((cycles, 3)), np.zeros((cycles, 3)),
+                              np.zeros((cycles, 3)), np.zeros(cycles))
+    forces = np.zeros((cycles, 4, 3)) if spec.record_contacts else None
+    contact = np.zeros((cycles, 4), dtype=bool) if spec.record_contacts else None
+    gains: dict[int, np.ndarray] = {}
+    fell_at = None
+    n = 0
+    switched = False
+    for k in range(cycles):
+        if spec.gait_switch is not None and not switched and k * loop.dt >= spec.gait_switch[0]:
+            loop.planner.footsteps.request_gait(spec.gait_switch[1])
+            switched = True
+        record = loop.step()
+        phase = record.reference.phase
+        t[k] = record.time_s
+        vel[k] = loop.state.heading_velocity()
+        cmd[k] = (record.command.vx, record.command.vy, record.command.yaw_rate)
+        pos[k] = loop.state.base_position_world
+        sign[k] = phase.support_sign if phase.swing_legs else 0
+        if spec.record_gains and phase.swing_legs and abs(phase.swing_elapsed_s - 0.5 * phase.swing_duration_s) < 1e-3:
+            gains[int(phase.support_sign)] = record.output.gain.copy()
+        if forces is not None and contact is not None:
+            feet = loop.emulator.foot_contacts()
+            forces[k] = feet.force_world_n
+            contact[k] = feet.in_contact
+        n = k + 1
+        if has_fallen(loop.state):
+            fell_at = record.time_s
+            break
+    trim = slice(0, n)
+    return RunTrace(
+        spec.label, spec.controller.value, fell_at is not None, fell_at, t[trim], vel[trim], cmd[trim], pos[trim],
+        sign[trim], gains, forces[trim] if forces is not None else None, contact[trim] if contact is not None else None,
+    )
+
+
+def _simulate_star(args: tuple[RunSpec, str | None]) -> RunTrace:
+    return simulate(*args)
+
+
+def run_all(specs: Sequence[RunSpec], params_path: str | None = None, jobs: int | None = None,
+            progress: Callable[[int], None] | None = None) -> list[RunTrace]:
+    """Simulate ``specs`` on ``jobs`` processes (default: all cores), in order of ``specs``."""
+    jobs = jobs or os.cpu_count() or 1
+    work = [(s, params_path) for s in specs]
+    if jobs <= 1 or len(work) <= 1:
+        out = []
+        for w in work:
+            out.append(_simulate_star(w))
+            if progress:
+                progress(1)
+        return out
+    ctx = multiprocessing.get_context("spawn")  # MuJoCo and Pinocchio state must not be forked
+    results: list[RunTrace] = []
+    with ctx.Pool(jobs) as pool:
+        for trace in pool.imap(_simulate_star, work):
+            results.append(trace)
+            if progress:
+                progress(1)
+    return results
+
+
+# ----------------------------------------------------------------------------------------- measures
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average over ``window`` samples (shorter at the start)."""
+    csum = np.cumsum(np.r_[np.zeros((1,) + values.shape[1:]), values], axis=0)
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo).reshape((-1,) + (1,) * (values.ndim - 1))
+
+
+def tracked(trace: RunTrace, start_s: float, window_s: float = 0.6) -> bool:
+    """No fall, and the ``window_s`` moving average of vx, vy stays within the tolerance after ``start_s``."""
+    if trace.fell:
+        return False
+    dt = float(trace.time_s[1] - trace.time_s[0])
+    avg = moving_average(trace.heading_velocity[:, :2] - trace.command[:, :2], max(1, int(round(window_s / dt))))
+    after = trace.time_s >= start_s
+    return bool(np.all(np.linalg.norm(avg[after], axis=1) <= TRACKING_TOLERANCE_MPS))
+
+
+@dataclass(frozen=True)
+class PushOutcome:
+    recovered: bool
+    recovery_time_s: float | None
+    steps: int | None
+    peak_velocity_error_mps: float
+
+
+def push_outcome(trace: RunTrace, push_end_s: float, swing_duration_s: float) -> PushOutcome:
+    """Recovery after a push that ends at ``push_end_s`` (see the module docstring)."""
+    after = trace.time_s >= push_end_s - PUSH_DURATION_S
+    err = np.linalg.norm(trace.heading_velocity[:, :2] - trace.command[:, :2], axis=1)
+    peak = float(err[after].max()) if np.any(after) else math.nan
+    if trace.fell:
+        return PushOutcome(False, None, None, peak)
+    dt = float(trace.time_s[1] - trace.time_s[0])
+    hold = max(1, int(round(swing_duration_s / dt)))
+    ok = err <= RECOVERY_TOLERANCE_MPS
+    start = int(np.searchsorted(trace.time_s, push_end_s))
+    for k in range(start, len(ok) - hold + 1):
+        if ok[k : k + hold].all():
+            rec = float(trace.time_s[k] - push_end_s)
+            return PushOutcome(True, rec, max(1, math.ceil(rec / swing_duration_s - 1e-9)), peak)
+    return PushOutcome(False, None, None, peak)
+
+
+# ---------------------------------------------------------------------------------------- scenarios
+@dataclass
+class ScenarioResult:
+    """JSON-ready outcome: ``claims`` rows are (claim, paper, lqr, impedance, passed)."""
+
+    name: str
+    claims: list[dict[str, Any]]
+    details: dict[str, Any]
+    figures: list[str]
+
+
+ScenarioFn = Callable[..., ScenarioResult]
+SCENARIOS: dict[str, ScenarioFn] = {}
+
+
+def scenario(name: str) -> Callable[[ScenarioFn], ScenarioFn]:
+    def register(fn: ScenarioFn) -> ScenarioFn:
+        SCENARIOS[name] = fn
+        return fn
+
+    return register
+
+
+def _claim(claim: str, paper: str, lqr: Any, impedance: Any, passed: bool | None) -> dict[str, Any]:
+    return {"claim": claim, "paper": paper, "lqr": lqr, "impedance": impedance, "passed": passed}
