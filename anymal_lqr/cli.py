@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="smaller sweeps (a smoke run)")
     rep.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
     rep.add_argument("--docs-dir", type=Path, default=Path("docs"), help="where results.md goes (default: docs)")
+    rep.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                     help="re-run only these scenarios and take the others from out/scenarios/*.json")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
@@ -185,9 +187,16 @@ def scenario_main(args: argparse.Namespace) -> int:
             results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
                                     progress=not args.quiet)
         else:
+            from anymal_lqr.results_report import load_results
+            from anymal_lqr.scenarios import SCENARIOS
+
             figures = args.docs_dir / "figures" / "results"
-            results = run_scenarios(["all"], args.quick, args.jobs, Path("out/scenarios"), figures,
-                                    progress=not args.quiet)
+            out_dir = Path("out/scenarios")
+            rerun = list(SCENARIOS) if args.only is None else [n.strip() for n in args.only.split(",")]
+            fresh = {r.name: r for r in run_scenarios(rerun, args.quick, args.jobs, out_dir, figures,
+                                                      progress=not args.quiet)}
+            kept = {r.name: r for r in load_results([n for n in SCENARIOS if n not in fresh], out_dir)}
+            results = [fresh.get(n) or kept[n] for n in SCENARIOS]
             write_results_markdown(results, args.docs_dir / "results.md", "figures/results", args.quick)
             print(f"anymal-lqr: wrote {args.docs_dir / 'results.md'}", file=sys.stderr)
     except AnymalLqrError as exc:

@@ -3,7 +3,8 @@
 A gait alternates two support phases of equal length T_s (instant switching, as the MPC of
 Sec. II.A assumes). Pacing starts with ``transition_steps`` trot steps during which the planner
 narrows the stance to the pacing width: the paper needs a transition motion to start pacing
-(Sec. IV.E, Fig. 10). ``support_sign`` is the paper's s of Eq. (9): +1 while the *left* leg of the
+(Sec. IV.E, Fig. 10); switching back to trot widens the stance again over as many trot steps
+(``FootstepPlanner``). ``support_sign`` is the paper's s of Eq. (9): +1 while the *left* leg of the
 pair that contains LF is in stance (LF+RH for trot, LF+LH for pace), -1 in the other phase.
 """
 

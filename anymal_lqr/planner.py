@@ -224,6 +224,8 @@ class FootstepPlanner:
         self.requested_gait = self.active_gait
         self.gait = GaitScheduler(config.gait)
         self._data = robot.create_data()
+        self._widening: tuple[float, int] | None = None
+        """After pace -> trot: (start angle, steps) over which theta_0 widens back to the trot's."""
 
     @property
     def mpc(self) -> FootstepMpc:
@@ -246,12 +248,18 @@ class FootstepPlanner:
         if self.requested_gait is not self.active_gait:
             at_boundary = not phase.swing_legs or phase.swing_elapsed_s < 0.5 * self.config.control_period_s
             if at_boundary:
+                previous = self.active_gait
                 self.active_gait = self.requested_gait
                 self.config = self._configs[self.active_gait]
                 if self.active_gait not in self._planners:
                     self._planners[self.active_gait] = _GaitPlanner(self.config)
                 self.gait = GaitScheduler(replace(self.config.gait, start_delay_s=time_s))
                 phase = self.gait.phase(time_s)
+                self._widening = None
+                if previous is GaitName.PACE and self.active_gait is GaitName.TROT:
+                    # The reverse of pacing's start: trot steps that widen the stance from the pacing width.
+                    pace = self._planners[GaitName.PACE]
+                    self._widening = (pace.transition_end_angle, max(1, pace.config.gait.transition_steps))
         return phase
 
     def plan(
@@ -281,6 +289,12 @@ class FootstepPlanner:
             if fraction is not None:
                 # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
                 angle = (1 - fraction) * TROT_FOOTHOLD_ANGLE_RAD + fraction * gait_planner.transition_end_angle
+            elif self._widening is not None:
+                start_angle, steps = self._widening
+                widen = min(1.0, (phase.step_index + 1) / steps)
+                angle = (1 - widen) * start_angle + widen * angle
+                if widen >= 1.0:
+                    self._widening = None
             mpc_solution = mpc.solve(
                 np.zeros(2),
                 heading.T @ com.velocity[:2],

@@ -48,6 +48,17 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
     return results
 
 
+def load_results(names: list[str], output_dir: Path) -> list[ScenarioResult]:
+    """Results saved by earlier runs (``output_dir/NAME.json``)."""
+    out = []
+    for name in names:
+        path = output_dir / f"{name}.json"
+        if not path.exists():
+            raise ConfigError(f"{path} does not exist; run `anymal-lqr scenario {name}` first")
+        out.append(ScenarioResult(**json.loads(path.read_text())))
+    return out
+
+
 def _json_default(value: object) -> object:
     import numpy as np
 

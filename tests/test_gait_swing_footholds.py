@@ -330,3 +330,39 @@ def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
     assert phase.transition_fraction is not None  # pacing starts with its trot transition
     with pytest.raises(ConfigError, match="gallop"):
         planner.request_gait("gallop")
+
+
+def test_pace_to_trot_widens_the_stance_over_the_transition_steps() -> None:
+    """After pace -> trot the first trot footholds are pacing-narrow and widen step by step to the trot's
+    Eq. (10) spread 2 r sin(theta_0) (the reverse of the pacing start)."""
+    import math
+
+    from anymal_lqr.gait import GaitName
+    from anymal_lqr.model import RobotModel
+    from anymal_lqr.params import load_parameter_file, locomotion_parameters
+    from anymal_lqr.planner import FootstepPlanner, VelocityCommand
+
+    params = load_parameter_file()
+    configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
+    robot = RobotModel()
+    planner = FootstepPlanner(configs[GaitName.PACE], robot, configs)
+    q, v = robot.to_pinocchio(robot.standing_state())
+    feet = np.array([[0.34, 0.2, 0.0], [0.34, -0.2, 0.0], [-0.34, 0.2, 0.0], [-0.34, -0.2, 0.0]])
+    dt = configs[GaitName.PACE].control_period_s
+    k = int(round(4.0 / dt))  # well into pacing
+    planner.request_gait("trot")
+    spreads: dict[int, float] = {}
+    for i in range(k, k + int(round(4.0 / dt))):
+        plan = planner.plan(i * dt, q, v, feet, VelocityCommand())
+        phase = plan.phase
+        if phase.gait is GaitName.TROT and phase.swing_legs:
+            a, b = phase.swing_legs
+            spreads.setdefault(phase.step_index, abs(plan.footholds_world[a, 1] - plan.footholds_world[b, 1]))
+    trot = configs[GaitName.TROT].footholds
+    full = 2 * trot.radius_m * math.sin(trot.angle_rad)
+    steps = configs[GaitName.PACE].gait.transition_steps
+    values = [spreads[s] for s in sorted(spreads)]
+    assert len(values) > steps
+    assert values[0] < 0.5 * full  # starts near the pacing width
+    assert all(b > a for a, b in zip(values[: steps - 1], values[1:steps], strict=True))  # widens every step
+    assert values[steps - 1] == pytest.approx(full, abs=1e-9) and values[-1] == pytest.approx(full, abs=1e-9)

@@ -1,0 +1,76 @@
+"""The scenario suite: its measures on constructed traces, and one scenario end to end through the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from anymal_lqr.scenarios import RunTrace, moving_average, push_outcome, tracked
+
+
+def _trace(velocity: np.ndarray, command: np.ndarray, fell: bool = False, dt: float = 0.0025) -> RunTrace:
+    n = len(velocity)
+    return RunTrace("t", "lqr", fell, None, np.arange(n) * dt, velocity, command, np.zeros((n, 3)), np.zeros(n))
+
+
+def test_moving_average_matches_a_direct_computation():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((50, 2))
+    avg = moving_average(x, 7)
+    for k in range(50):
+        np.testing.assert_allclose(avg[k], x[max(0, k - 6) : k + 1].mean(axis=0), rtol=1e-12)
+
+
+def test_tracking_tolerates_oscillation_but_not_a_sustained_offset():
+    """A gait-frequency wobble of 0.3 m/s amplitude averages out over a gait cycle; a 0.2 m/s lag does not."""
+    t = np.arange(4000) * 0.0025
+    command = np.tile([0.5, 0.0, 0.0], (len(t), 1))
+    wobble = command.copy()
+    wobble[:, 0] += 0.3 * np.sin(2 * np.pi * t / 0.6)
+    assert tracked(_trace(wobble, command), start_s=1.0)
+    lag = command.copy()
+    lag[:, 0] -= 0.2
+    assert not tracked(_trace(lag, command), start_s=1.0)
+    assert not tracked(_trace(wobble, command, fell=True), start_s=1.0)
+
+
+def test_push_outcome_recovery_time_steps_and_peak():
+    """A velocity error decaying from 1.2 m/s: recovered when it stays below 0.2 m/s for one T_s."""
+    dt, ts = 0.0025, 0.3
+    t = np.arange(2400) * dt
+    push_end = 2.0
+    error = np.where(t < push_end, 0.0, 1.2 * np.exp(-(t - push_end) / 0.2))
+    velocity = np.zeros((len(t), 3))
+    velocity[:, 1] = error
+    outcome = push_outcome(_trace(velocity, np.zeros((len(t), 3))), push_end, ts)
+    expected = 0.2 * np.log(1.2 / 0.2)  # first time the error is below 0.2 (it then stays there)
+    assert outcome.recovered
+    assert outcome.recovery_time_s == pytest.approx(expected, abs=2 * dt)
+    assert outcome.steps == int(np.ceil(expected / ts))
+    assert outcome.peak_velocity_error_mps == pytest.approx(1.2, abs=1e-9)
+    fell = push_outcome(_trace(velocity, np.zeros((len(t), 3)), fell=True), push_end, ts)
+    assert not fell.recovered and fell.steps is None
+
+
+@pytest.mark.slow
+def test_gain_matrix_scenario_end_to_end(tmp_path):
+    """`anymal-lqr scenario gain-matrix` runs a real trot, writes JSON and the Fig. 8 heatmap, and finds
+    K's first 6 rows zero."""
+    from anymal_lqr.cli import main
+
+    assert main(["scenario", "gain-matrix", "--quiet", "--output-dir", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "gain-matrix.json").read_text())
+    assert (tmp_path / "gain_matrix.png").stat().st_size > 10_000
+    claims = {c["claim"]: c for c in result["claims"]}
+    assert claims["first 6 rows of K are zero"]["lqr"] is True
+    for stats in result["details"]["stats"].values():
+        assert stats["max_abs_base_rows"] == 0.0 and stats["max_abs_joint_rows"] > 1.0
+
+
+def test_unknown_and_unimplemented_scenarios_are_clear_errors(tmp_path, capsys):
+    from anymal_lqr.cli import main
+
+    assert main(["scenario", "rough-terrain", "--quiet", "--output-dir", str(tmp_path)]) == 2
+    assert "not implemented yet" in capsys.readouterr().err
