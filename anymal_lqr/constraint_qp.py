@@ -125,9 +125,11 @@ class ConstraintQp:
         self._qp = proxsuite.proxqp.dense.QP(NUM_JOINTS, 0, ROWS_PER_CONTACT * MAX_CONTACTS, True)
         self._qp.settings.eps_abs = 1e-9
         self._qp.settings.eps_rel = 0.0
-        # Feasible problems converge in < 30 iterations; an infeasible one ran 1000 x 1500 and took
-        # ~15 s before the fallback. These caps bound it to a few ms.
-        self._qp.settings.max_iter = 50
+        # On mu = 0.8 feasible problems converge in < 30 iterations; on mu = 0.1 a cap of 50 left 62 of
+        # 2256 cycles unsolved (the fallback then slipped and the robot fell after 5.6 s), 300 left 20 and
+        # it trotted for 10 s (measured). An infeasible problem ran 1000 x 1500 iterations and took ~15 s
+        # before the fallback; 300 x 50 bounds it to ~20 ms.
+        self._qp.settings.max_iter = 300
         self._qp.settings.max_iter_in = 50
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
