@@ -23,6 +23,7 @@ from anymal_lqr.scenarios import (
     RunTrace,
     ScenarioResult,
     _claim,
+    last_before_failure,
     push_outcome,
     run_all,
     scenario,
@@ -71,14 +72,11 @@ def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = No
              for v in speeds]
     traces = run_all(specs, jobs=jobs, progress=progress)
     table: dict[str, dict[str, bool]] = {}
-    best: dict[str, float] = {}
     for spec, trace in zip(specs, traces, strict=True):
         ok = tracked(trace, start_s=trace.time_s[-1] - hold + 1e-9) and not trace.fell and (
             trace.time_s[-1] >= spec.duration_s - 0.01)
-        v = spec.command.vx
-        table.setdefault(spec.controller.value, {})[str(v)] = ok
-        if ok:
-            best[spec.controller.value] = max(best.get(spec.controller.value, 0.0), v)
+        table.setdefault(spec.controller.value, {})[str(spec.command.vx)] = ok
+    best = {c: last_before_failure(speeds, row) or 0.0 for c, row in table.items()}
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for c in CONTROLLERS:
@@ -98,7 +96,8 @@ def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = No
     lqr, imp = best.get("lqr", 0.0), best.get("impedance", 0.0)
     return ScenarioResult(
         "max-speed",
-        [_claim(f"highest trot speed tracked for {hold:g} s [m/s]", "1.2 (sim, T_s = 0.3)", lqr, imp, lqr >= 1.2)],
+        [_claim(f"highest trot speed tracked for {hold:g} s, every slower one too [m/s] (0: not even "
+                f"{speeds[0]})", "1.2 (sim, T_s = 0.3)", lqr, imp, lqr >= 1.2)],
         {"speeds": speeds, "tracked": table, "hold_s": hold},
         [fig_name],
     )
@@ -216,15 +215,7 @@ def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     for spec, trace in zip(specs, traces, strict=True):
         ok.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = not trace.fell
 
-    def longest(c: str) -> float:
-        best = 0.0
-        for ts in durations:  # the longest T_s such that it and every shorter one survive
-            if not ok[c][str(ts)]:
-                break
-            best = ts
-        return best
-
-    lqr, imp = longest("lqr"), longest("impedance")
+    lqr, imp = (last_before_failure(durations, ok[c]) or 0.0 for c in ("lqr", "impedance"))
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.0))
     for i, c in enumerate(CONTROLLERS):
@@ -255,15 +246,7 @@ def slippery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = Non
     for spec, trace in zip(specs, traces, strict=True):
         ok.setdefault(spec.controller.value, {})[str(spec.friction)] = not trace.fell
 
-    def lowest(c: str) -> float | None:
-        best = None
-        for mu in mus:  # sorted high -> low: the lowest mu such that it and every higher one survive
-            if not ok[c][str(mu)]:
-                break
-            best = mu
-        return best
-
-    lqr, imp = lowest("lqr"), lowest("impedance")
+    lqr, imp = (last_before_failure(mus, ok[c]) for c in ("lqr", "impedance"))  # mus run high -> low
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.4))
     if lqr is not None:

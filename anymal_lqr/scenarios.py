@@ -184,6 +184,20 @@ def tracked(trace: RunTrace, start_s: float, window_s: float = 0.6) -> bool:
     return bool(np.all(np.linalg.norm(avg[after], axis=1) <= TRACKING_TOLERANCE_MPS))
 
 
+def last_before_failure(values: Sequence[Any], succeeded: dict[str, bool]) -> Any:
+    """The last of ``values`` (in sweep order) before the first one that failed; None if the first did.
+
+    ``succeeded`` maps ``str(value)`` to the outcome: a sweep that gets harder value by value ends at
+    its first failure, as a ramp does.
+    """
+    last = None
+    for value in values:
+        if not succeeded[str(value)]:
+            break
+        last = value
+    return last
+
+
 @dataclass(frozen=True)
 class PushOutcome:
     recovered: bool

@@ -74,3 +74,11 @@ def test_unknown_and_unimplemented_scenarios_are_clear_errors(tmp_path, capsys):
 
     assert main(["scenario", "rough-terrain", "--quiet", "--output-dir", str(tmp_path)]) == 2
     assert "not implemented yet" in capsys.readouterr().err
+
+
+def test_last_before_failure_stops_at_the_first_failure():
+    from anymal_lqr.scenarios import last_before_failure
+
+    assert last_before_failure([0.3, 0.4, 0.5, 0.6], {"0.3": True, "0.4": True, "0.5": False, "0.6": True}) == 0.4
+    assert last_before_failure([1, 2], {"1": False, "2": True}) is None
+    assert last_before_failure([1, 2], {"1": True, "2": True}) == 2
