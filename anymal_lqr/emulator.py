@@ -8,7 +8,8 @@ The MJCF is built programmatically with ``mujoco.MjSpec`` from the same URDF Pin
   mass stays Pinocchio's. (After ``fusestatic`` the real base inertia of ``base_inertia`` and the
   ``imu_link`` are fused into ``base``.)
 * A free joint is added on ``base``.
-* A ground plane ``ground`` (z = 0) is added.
+* A ground plane ``ground`` (z = 0) is added, and optionally a seeded random heightfield
+  ``terrain`` on top of it (``EmulatorConfig.terrain_amplitude_m``; the controller is not told).
 
 Contact design (explicit, the URDF's collision set is *not* used as is):
 
@@ -67,6 +68,13 @@ FloatArray = NDArray[np.float64]
 
 BASE_BODY_NAME = "base"
 GROUND_GEOM_NAME = "ground"
+TERRAIN_GEOM_NAME = "terrain"
+TERRAIN_EXTENT_M = (-1.0, 9.0, -2.0, 2.0)
+"""x min, x max, y min, y max of the heightfield [m]; the robot starts at the origin, facing +x."""
+TERRAIN_CELL_M = 0.2
+"""Spacing of the random heights; the heightfield is their bilinear interpolation at 0.025 m."""
+TERRAIN_FLAT_START_M = 0.6
+"""The terrain is flat (z = 0) for x below this, so the robot starts on level ground."""
 IMU_SITE_NAME = "imu"
 FOOT_GEOM_NAMES: tuple[str, ...] = tuple(f"{leg.name}_foot_sphere" for leg in LEGS)
 """Names given to the four foot collision spheres, canonical leg order."""
@@ -98,10 +106,19 @@ class EmulatorConfig:
     """Sliding friction coefficient of the ground/foot contact."""
     torque_limit_nm: float = TORQUE_LIMIT_NM
     """Actuator clamp [N·m]."""
+    terrain_amplitude_m: float = 0.0
+    """Peak height of the random heightfield [m] (0: flat ground only)."""
+    terrain_seed: int = 0
+    """Seed of the heightfield's random heights."""
 
     def __post_init__(self) -> None:
         for name in ("control_period_s", "ground_friction", "torque_limit_nm"):
             _positive_finite(f"EmulatorConfig.{name}", getattr(self, name))
+        if not (math.isfinite(self.terrain_amplitude_m) and 0.0 <= self.terrain_amplitude_m <= 0.3):
+            raise ConfigError(f"EmulatorConfig.terrain_amplitude_m={self.terrain_amplitude_m!r} must be in [0, 0.3] m")
+        if isinstance(self.terrain_seed, bool) or not isinstance(self.terrain_seed, (int, np.integer)) or (
+                self.terrain_seed < 0):
+            raise ConfigError(f"EmulatorConfig.terrain_seed={self.terrain_seed!r} must be an int >= 0")
         if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)):
             raise ConfigError(f"EmulatorConfig.substeps={self.substeps!r} must be an int >= 1")
         if self.substeps < 1:
@@ -199,6 +216,9 @@ def build_spec(config: EmulatorConfig) -> mujoco.MjSpec:
         friction=[config.ground_friction, 0.005, 0.0001],
     )
 
+    if config.terrain_amplitude_m > 0.0:
+        _add_terrain(spec, config)
+
     # IMU: a site at the base frame origin, aligned with the base frame.
     base.add_site(name=IMU_SITE_NAME, pos=[0.0, 0.0, 0.0], quat=[1.0, 0.0, 0.0, 0.0])
     for sensor_type, suffix in (
@@ -225,6 +245,43 @@ def build_spec(config: EmulatorConfig) -> mujoco.MjSpec:
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.ctrlrange = [-config.torque_limit_nm, config.torque_limit_nm]
     return spec
+
+
+def terrain_heights(config: EmulatorConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(x, y, z): the heightfield grid [m] (z[i, j] at y[i], x[j]), seeded, in [0, amplitude]."""
+    x0, x1, y0, y1 = TERRAIN_EXTENT_M
+    rng = np.random.default_rng(config.terrain_seed)
+    coarse_x = np.arange(x0, x1 + 1e-9, TERRAIN_CELL_M)
+    coarse_y = np.arange(y0, y1 + 1e-9, TERRAIN_CELL_M)
+    coarse = rng.uniform(0.0, config.terrain_amplitude_m, (coarse_y.size, coarse_x.size))
+    fine = 0.025
+    x = np.arange(x0, x1 + 1e-9, fine)
+    y = np.arange(y0, y1 + 1e-9, fine)
+    along_x = np.array([np.interp(x, coarse_x, row) for row in coarse])
+    z = np.array([np.interp(y, coarse_y, col) for col in along_x.T]).T
+    ramp = np.clip((x - TERRAIN_FLAT_START_M) / TERRAIN_CELL_M, 0.0, 1.0)
+    return x, y, z * ramp[None, :]
+
+
+def _add_terrain(spec: mujoco.MjSpec, config: EmulatorConfig) -> None:
+    x, y, z = terrain_heights(config)
+    x0, x1, y0, y1 = TERRAIN_EXTENT_M
+    top = float(max(z.max(), 1e-6))
+    hfield = spec.add_hfield()
+    hfield.name = TERRAIN_GEOM_NAME
+    hfield.nrow, hfield.ncol = z.shape
+    hfield.size = [0.5 * (x1 - x0), 0.5 * (y1 - y0), top, 0.05]
+    hfield.userdata = (z / top).ravel().tolist()
+    spec.worldbody.add_geom(
+        name=TERRAIN_GEOM_NAME,
+        type=mujoco.mjtGeom.mjGEOM_HFIELD,
+        hfieldname=TERRAIN_GEOM_NAME,
+        pos=[0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0],
+        contype=0,
+        conaffinity=1,
+        condim=3,
+        friction=[config.ground_friction, 0.005, 0.0001],
+    )
 
 
 class MujocoEmulator:
@@ -274,6 +331,8 @@ class MujocoEmulator:
             if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, trn) != name:
                 raise ModelError(f"actuator {i} does not drive joint {name}")
         self._ground_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, GROUND_GEOM_NAME)
+        terrain = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, TERRAIN_GEOM_NAME)
+        self._ground_geoms = {int(self._ground_geom)} | ({int(terrain)} if terrain >= 0 else set())
         self._foot_geoms = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in FOOT_GEOM_NAMES]
         )
@@ -403,7 +462,7 @@ class MujocoEmulator:
     def set_ground_friction(self, mu: float) -> None:
         """Set the sliding friction of the ground and of the feet (MuJoCo uses the max of the pair)."""
         value = _positive_finite("ground_friction", mu)
-        self.model.geom_friction[self._ground_geom, 0] = value
+        self.model.geom_friction[sorted(self._ground_geoms), 0] = value
         self.model.geom_friction[self._foot_geoms, 0] = value
         self._ground_friction = value
 
@@ -440,9 +499,9 @@ class MujocoEmulator:
             if c.exclude != 0 or c.efc_address < 0:
                 continue  # not an active constraint
             g1, g2 = int(c.geom1), int(c.geom2)
-            if g2 in self._foot_of_geom and g1 == self._ground_geom:
+            if g2 in self._foot_of_geom and g1 in self._ground_geoms:
                 foot, sign = self._foot_of_geom[g2], 1.0
-            elif g1 in self._foot_of_geom and g2 == self._ground_geom:
+            elif g1 in self._foot_of_geom and g2 in self._ground_geoms:
                 foot, sign = self._foot_of_geom[g1], -1.0
             else:
                 continue

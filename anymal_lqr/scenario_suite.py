@@ -379,7 +379,44 @@ def gain_matrix(quick: bool, jobs: int, figures_dir: Path, progress: Progress = 
     )
 
 
+# -------------------------------------------------------------------------------------- rough-terrain
+@scenario("rough-terrain")
+def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """Trot at 0.5 m/s over 5 m of a seeded random heightfield (heights uniform in [0, A] on a 0.2 m grid,
+    bilinearly interpolated) of increasing amplitude A; the controller assumes flat ground."""
+    amplitudes = [0.03, 0.06] if quick else [0.02, 0.04, 0.06, 0.08, 0.10, 0.12]
+    distance = 5.0
+    sim = 0.5 + 1.0 + distance / 0.5 + 1.5
+    specs = [RunSpec(f"{c.value} A{a}", c, sim, command=VelocityCommand(0.5, 0.0, 0.0), terrain_amplitude_m=a)
+             for c in CONTROLLERS for a in amplitudes]
+    traces = run_all(specs, jobs=jobs, progress=progress)
+    ok: dict[str, dict[str, bool]] = {}
+    reached: dict[str, dict[str, float]] = {}
+    for spec, trace in zip(specs, traces, strict=True):
+        x = float(trace.base_position[-1, 0] - trace.base_position[0, 0])
+        ok.setdefault(spec.controller.value, {})[str(spec.terrain_amplitude_m)] = not trace.fell and x >= distance
+        reached.setdefault(spec.controller.value, {})[str(spec.terrain_amplitude_m)] = round(x, 2)
+    lqr, imp = (last_before_failure(amplitudes, ok[c]) or 0.0 for c in ("lqr", "impedance"))
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    for c in CONTROLLERS:
+        ax.plot(amplitudes, [reached[c.value][str(a)] for a in amplitudes], marker="o", label=c.value)
+    ax.axhline(distance, color="k", ls="--", label=f"{distance:g} m")
+    ax.set_xlabel("terrain amplitude A [m]")
+    ax.set_ylabel("distance walked [m]")
+    ax.set_title("Rough terrain: distance before the end of the run or a fall")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig_name = _save(fig, figures_dir, "rough_terrain.png")
+    return ScenarioResult(
+        "rough-terrain",
+        [_claim(f"largest terrain amplitude crossed over {distance:g} m without a fall [m]", "- (hardware only)",
+                lqr, imp, None)],
+        {"amplitudes": amplitudes, "crossed": ok, "distance_m": reached},
+        [fig_name],
+    )
+
+
 NOT_YET = {
-    "rough-terrain": "needs a seeded MuJoCo heightfield in the emulator (not built yet)",
     "adaptive-feet": "needs the SoftFoot-Q-like foot model in the emulator (not built yet)",
 }

@@ -56,6 +56,8 @@ class RunSpec:
     """At this time, request this gait (it takes effect at the next support-phase boundary)."""
     record_gains: bool = False
     record_contacts: bool = False
+    terrain_amplitude_m: float = 0.0
+    """Peak height of the emulator's seeded random heightfield (0: flat); the controller is not told."""
     seed: int = 0
 
 
@@ -88,7 +90,8 @@ def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
             gait=replace(planner.gait, swing_duration_s=spec.swing_duration_s),
             mpc=replace(planner.mpc, swing_duration_s=spec.swing_duration_s),
         )
-    return LocomotionParameters(planner, replace(params.controller, kind=spec.controller), params.emulator)
+    emulator = replace(params.emulator, terrain_amplitude_m=spec.terrain_amplitude_m, terrain_seed=spec.seed)
+    return LocomotionParameters(planner, replace(params.controller, kind=spec.controller), emulator)
 
 
 def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:

@@ -360,3 +360,51 @@ def test_determinism_bitwise_and_measurements_do_not_perturb(robot: RobotModel) 
         np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name))
     np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
     np.testing.assert_array_equal(a.data.qvel, b.data.qvel)
+
+
+def test_terrain_heightfield_matches_its_height_grid_and_carries_the_robot():
+    """MuJoCo ray casts onto the seeded heightfield give the interpolated heights of terrain_heights
+    (within the 2.5 cm grid's linear-interpolation error), the start is flat, and a standing robot placed
+    on a bump is carried by it: its foot contacts are reported as ground contacts."""
+    import mujoco
+
+    from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator, terrain_heights
+
+    cfg = EmulatorConfig(terrain_amplitude_m=0.08, terrain_seed=3)
+    emulator = MujocoEmulator(cfg)
+    x, y, z = terrain_heights(cfg)
+    assert 0.0 <= z.min() and z.max() <= 0.08 and z.max() > 0.05
+    m, d = emulator.model, emulator.data
+    rng = np.random.default_rng(5)
+    geom = np.zeros(1, dtype=np.int32)
+    for _ in range(30):
+        px, py = rng.uniform(1.0, 8.0), rng.uniform(-1.5, 1.5)
+        hit = 2.0 - mujoco.mj_ray(m, d, np.array([px, py, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geom)
+        expected = float(np.interp(py, y, [np.interp(px, x, row) for row in z]))
+        assert abs(hit - expected) < 3e-3, (px, py, hit, expected)
+    start = 2.0 - mujoco.mj_ray(m, d, np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geom)
+    assert abs(start) < 1e-9  # flat where the robot starts
+    state = emulator.robot.standing_state()
+    state.base_position_world = state.base_position_world + np.array([5.0, 0.0, 0.1])
+    emulator.reset(state)
+    q0 = state.joint_position.copy()
+    for _ in range(400):  # 1 s of joint PD holding the standing posture
+        s = emulator.state()
+        emulator.step(np.clip(200.0 * (q0 - s.joint_position) - 5.0 * s.joint_velocity, -40.0, 40.0))
+    assert emulator.state().base_position_world[2] > 0.35  # standing on the bumps
+    terrain = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+    touched = {int(c.geom1) for c in d.contact[: d.ncon]} | {int(c.geom2) for c in d.contact[: d.ncon]}
+    assert terrain in touched and emulator.ground_geom_id not in touched  # the bumps carry it, not the plane
+    contacts = emulator.foot_contacts()
+    weight = emulator.total_mass_kg * 9.81
+    assert contacts.in_contact.all()
+    assert abs(contacts.force_world_n[:, 2].sum() - weight) < 0.2 * weight
+
+
+def test_terrain_config_is_validated():
+    from anymal_lqr.emulator import EmulatorConfig
+
+    with pytest.raises(ConfigError, match="terrain_amplitude_m"):
+        EmulatorConfig(terrain_amplitude_m=-0.01)
+    with pytest.raises(ConfigError, match="terrain_seed"):
+        EmulatorConfig(terrain_seed=-1)

@@ -72,7 +72,7 @@ def test_gain_matrix_scenario_end_to_end(tmp_path):
 def test_unknown_and_unimplemented_scenarios_are_clear_errors(tmp_path, capsys):
     from anymal_lqr.cli import main
 
-    assert main(["scenario", "rough-terrain", "--quiet", "--output-dir", str(tmp_path)]) == 2
+    assert main(["scenario", "adaptive-feet", "--quiet", "--output-dir", str(tmp_path)]) == 2
     assert "not implemented yet" in capsys.readouterr().err
 
 
