@@ -10,6 +10,10 @@ The MJCF is built programmatically with ``mujoco.MjSpec`` from the same URDF Pin
 * A free joint is added on ``base``.
 * A ground plane ``ground`` (z = 0) is added, and optionally a seeded random heightfield
   ``terrain`` on top of it (``EmulatorConfig.terrain_amplitude_m``; the controller is not told).
+* Optionally (``EmulatorConfig.feet = "adaptive"``) each point foot is replaced by a
+  SoftFoot-Q-like adaptive foot: a passive two-DoF ankle (pitch and roll hinges with a spring and
+  a damper, ``ADAPTIVE_FOOT``) carrying a flat box sole whose bottom is where the sphere's was at
+  the standing pose. The controller is not told (its model keeps the point feet).
 
 Contact design (explicit, the URDF's collision set is *not* used as is):
 
@@ -79,6 +83,22 @@ IMU_SITE_NAME = "imu"
 FOOT_GEOM_NAMES: tuple[str, ...] = tuple(f"{leg.name}_foot_sphere" for leg in LEGS)
 """Names given to the four foot collision spheres, canonical leg order."""
 
+FOOT_KINDS = ("sphere", "adaptive")
+
+
+@dataclass(frozen=True)
+class AdaptiveFootDesign:
+    """The adaptive foot (SoftFoot-Q-like): passive ankle springs and a flat sole."""
+
+    stiffness_nm_per_rad: float = 10.0
+    damping_nms_per_rad: float = 0.2
+    range_rad: float = 0.6
+    mass_kg: float = 0.05
+    sole_half_size_m: tuple[float, float, float] = (0.04, 0.03, 0.006)
+    """Half length (x), half width (y) and half thickness (z) of the sole box."""
+
+
+ADAPTIVE_FOOT = AdaptiveFootDesign()
 _BASE_DUMMY_INERTIA = (1e-6, 1e-6, 1e-6)
 NOSLIP_ITERATIONS = 10
 """Post-solver no-slip iterations: suppress soft-contact creep of standing feet (see module doc)."""
@@ -110,6 +130,8 @@ class EmulatorConfig:
     """Peak height of the random heightfield [m] (0: flat ground only)."""
     terrain_seed: int = 0
     """Seed of the heightfield's random heights."""
+    feet: str = "sphere"
+    """``sphere`` (ANYmal B's point feet) or ``adaptive`` (passive-ankle flat feet, see the module doc)."""
 
     def __post_init__(self) -> None:
         for name in ("control_period_s", "ground_friction", "torque_limit_nm"):
@@ -119,10 +141,17 @@ class EmulatorConfig:
         if isinstance(self.terrain_seed, bool) or not isinstance(self.terrain_seed, (int, np.integer)) or (
                 self.terrain_seed < 0):
             raise ConfigError(f"EmulatorConfig.terrain_seed={self.terrain_seed!r} must be an int >= 0")
+        if self.feet not in FOOT_KINDS:
+            raise ConfigError(f"EmulatorConfig.feet={self.feet!r} is not known; choose one of {FOOT_KINDS}")
         if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)):
             raise ConfigError(f"EmulatorConfig.substeps={self.substeps!r} must be an int >= 1")
         if self.substeps < 1:
             raise ConfigError(f"EmulatorConfig.substeps={self.substeps!r} must be an int >= 1")
+
+    @property
+    def passive_dofs(self) -> int:
+        """Degrees of freedom beyond the free joint and the 12 actuated joints (the ankles)."""
+        return 8 if self.feet == "adaptive" else 0
 
     @property
     def timestep_s(self) -> float:
@@ -160,8 +189,11 @@ class _Push:
     force_world_n: FloatArray
 
 
-def build_spec(config: EmulatorConfig) -> mujoco.MjSpec:
-    """The MjSpec of ANYmal B on a ground plane, with the fixes and contact design of this module."""
+def build_spec(config: EmulatorConfig, robot: RobotModel | None = None) -> mujoco.MjSpec:
+    """The MjSpec of ANYmal B on a ground plane, with the fixes and contact design of this module.
+
+    ``robot`` (Pinocchio) gives the standing pose the adaptive feet are levelled at.
+    """
     from anymal_lqr.model import urdf_path
 
     spec = mujoco.MjSpec.from_file(urdf_path())
@@ -198,8 +230,11 @@ def build_spec(config: EmulatorConfig) -> mujoco.MjSpec:
     missing = [lg.name for lg in LEGS if lg.name not in foot_geoms]
     if missing:
         raise ModelError(f"no foot sphere (radius {FOOT_SPHERE_RADIUS_M}) found on legs {missing}")
-    for leg, name in zip(LEGS, FOOT_GEOM_NAMES):
+    for leg, name in zip(LEGS, FOOT_GEOM_NAMES, strict=True):
         geom = foot_geoms[leg.name]
+        if config.feet == "adaptive":
+            geom.name = f"{leg.name}_foot_sphere_visual"  # stays for visualisation, collides with nothing
+            geom = _add_adaptive_foot(geom, leg, robot if robot is not None else RobotModel())
         geom.name = name
         geom.contype = 1
         geom.conaffinity = 0
@@ -247,6 +282,32 @@ def build_spec(config: EmulatorConfig) -> mujoco.MjSpec:
     return spec
 
 
+def _add_adaptive_foot(sphere: mujoco.MjsGeom, leg: object, robot: RobotModel) -> mujoco.MjsGeom:
+    """Ankle body at the sphere's centre, world-aligned at the standing pose; returns its sole geom."""
+    import pinocchio as pin
+
+    design = ADAPTIVE_FOOT
+    shank: mujoco.MjsBody = sphere.parent
+    q, _ = robot.to_pinocchio(robot.standing_state())
+    data = robot.create_data()
+    pin.framesForwardKinematics(robot.model, data, q)
+    shank_rotation = data.oMf[robot.model.getFrameId(shank.name)].rotation  # shank -> world at the pose
+    quat = pin.Quaternion(shank_rotation.T)  # ankle -> shank, so that the ankle is world-aligned
+    ankle = shank.add_body(name=f"{shank.name.split('_')[0]}_ankle", pos=list(sphere.pos),
+                           quat=[quat.w, quat.x, quat.y, quat.z])
+    ankle.mass = design.mass_kg
+    ankle.inertia = [1e-5, 1e-5, 1e-5]
+    for axis, suffix in (([0.0, 1.0, 0.0], "pitch"), ([1.0, 0.0, 0.0], "roll")):
+        joint = ankle.add_joint(name=f"{ankle.name}_{suffix}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis)
+        joint.stiffness = [design.stiffness_nm_per_rad, 0.0, 0.0]  # MuJoCo 4: polynomial coefficients
+        joint.damping = [design.damping_nms_per_rad, 0.0, 0.0]
+        joint.range = [-design.range_rad, design.range_rad]
+        joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    hx, hy, hz = design.sole_half_size_m
+    return ankle.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, hz],
+                          pos=[0.0, 0.0, -(FOOT_SPHERE_RADIUS_M - hz)])
+
+
 def terrain_heights(config: EmulatorConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(x, y, z): the heightfield grid [m] (z[i, j] at y[i], x[j]), seeded, in [0, amplitude]."""
     x0, x1, y0, y1 = TERRAIN_EXTENT_M
@@ -292,7 +353,7 @@ class MujocoEmulator:
             raise ConfigError(f"config={config!r} is not an EmulatorConfig")
         self.config = config
         self.robot = robot if robot is not None else RobotModel()
-        self.spec = build_spec(config)
+        self.spec = build_spec(config, self.robot)
         self.model: mujoco.MjModel = self.spec.compile()
         self.data: mujoco.MjData = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)  # for mass_matrix_canonical, never stepped
@@ -307,8 +368,9 @@ class MujocoEmulator:
     def _build_index_maps(self) -> None:
         """The one place where MuJoCo's joint order is mapped to canonical order, by name."""
         m = self.model
-        if m.nv != NV or m.nq != NV + 1:
-            raise ModelError(f"MuJoCo model has nq={m.nq}, nv={m.nv}; expected {NV + 1}, {NV}")
+        extra = self.config.passive_dofs
+        if m.nv != NV + extra or m.nq != NV + 1 + extra:
+            raise ModelError(f"MuJoCo model has nq={m.nq}, nv={m.nv}; expected {NV + 1 + extra}, {NV + extra}")
         self._base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BASE_BODY_NAME)
         free = m.body_jntadr[self._base_body]
         if free < 0 or m.jnt_type[free] != mujoco.mjtJoint.mjJNT_FREE:
@@ -356,6 +418,11 @@ class MujocoEmulator:
     def foot_geom_ids(self) -> NDArray[np.int64]:
         """MuJoCo geom ids of the four foot spheres, canonical leg order."""
         return self._foot_geoms.copy()
+
+    @property
+    def foot_bottom_offset_m(self) -> float:
+        """Distance from a foot collision geom's centre down to its contact surface (level foot)."""
+        return ADAPTIVE_FOOT.sole_half_size_m[2] if self.config.feet == "adaptive" else FOOT_SPHERE_RADIUS_M
 
     @property
     def ground_geom_id(self) -> int:

@@ -20,7 +20,6 @@ from anymal_lqr.scenarios import (
     CONTROLLERS,
     PUSH_DURATION_S,
     RunSpec,
-    RunTrace,
     ScenarioResult,
     _claim,
     last_before_failure,
@@ -53,13 +52,14 @@ def _save(fig, figures_dir: Path, name: str) -> str:
     return name
 
 
-def _by(traces: list[RunTrace], controller: BaseControllerKind) -> list[RunTrace]:
-    return [t for t in traces if t.controller == controller.value]
+def _prefixed(feet: str, name: str) -> str:
+    return name if feet == "sphere" else f"{feet}_feet_{name}"
 
 
 # ------------------------------------------------------------------------------------------ max-speed
 @scenario("max-speed")
-def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None,
+              feet: str = "sphere") -> ScenarioResult:
     """Forward trot commands of increasing speed, each held 10 s (5 s quick) after the 0.5 m/s^2 ramp."""
     speeds = [0.8, 1.0, 1.2] if quick else [round(0.6 + 0.1 * i, 1) for i in range(10)]
     hold = 5.0 if quick else 10.0
@@ -68,8 +68,8 @@ def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = No
     def duration(v: float) -> float:
         return start + v / 0.5 + hold
 
-    specs = [RunSpec(f"{c.value} {v}", c, duration(v), command=VelocityCommand(v, 0.0, 0.0)) for c in CONTROLLERS
-             for v in speeds]
+    specs = [RunSpec(f"{c.value} {v}", c, duration(v), command=VelocityCommand(v, 0.0, 0.0), feet=feet)
+             for c in CONTROLLERS for v in speeds]
     traces = run_all(specs, jobs=jobs, progress=progress)
     table: dict[str, dict[str, bool]] = {}
     for spec, trace in zip(specs, traces, strict=True):
@@ -92,7 +92,7 @@ def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = No
     ax.set_title("Fastest tracked trot (cf. Fig. 4)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig_name = _save(fig, figures_dir, "max_speed.png")
+    fig_name = _save(fig, figures_dir, _prefixed(feet, "max_speed.png"))
     lqr, imp = best.get("lqr", 0.0), best.get("impedance", 0.0)
     return ScenarioResult(
         "max-speed",
@@ -105,7 +105,8 @@ def max_speed(quick: bool, jobs: int, figures_dir: Path, progress: Progress = No
 
 # -------------------------------------------------------------------------------------- push-recovery
 @scenario("push-recovery")
-def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None,
+                  feet: str = "sphere") -> ScenarioResult:
     """Pushes of 0.1 s on the base: direction x impulse x gait phase, trotting in place; plus lateral
     pushes at 0.3 m/s. The map's magnitude is the impulse over the mass (free-body velocity change);
     the claim uses the measured peak velocity, as the paper does (its kick peaked near 1 m/s)."""
@@ -129,7 +130,7 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
                         f = (force * math.cos(math.radians(d)), force * math.sin(math.radians(d)), 0.0)
                         specs.append(RunSpec(f"{c.value} v{vx} d{d} dv{dv} p{ph}", c, duration,
                                              command=VelocityCommand(vx, 0.0, 0.0),
-                                             pushes=(Push(t0, f, PUSH_DURATION_S),)))
+                                             pushes=(Push(t0, f, PUSH_DURATION_S),), feet=feet))
                         keys.append((c.value, vx, d, dv, ph))
     traces = run_all(specs, jobs=jobs, progress=progress)
     outcomes = []
@@ -171,7 +172,7 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
         ax.set_title(f"{c.value}: recovered within 2 steps")
     axes[0].set_ylabel("velocity change [m/s]")
     fig.colorbar(im, ax=axes, shrink=0.8, label="fraction of gait phases")
-    map_name = _save(fig, figures_dir, "push_map.png")
+    map_name = _save(fig, figures_dir, _prefixed(feet, "push_map.png"))
     # Fig. 7 style trace: LQR, lateral 1 m/s push, first phase.
     idx = next(i for i, k in enumerate(keys) if k[0] == "lqr" and k[1] == 0.0 and k[2] == 90 and k[3] == 0.8)
     trace = traces[idx]
@@ -185,7 +186,7 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     ax.set_title("LQR, lateral push of 0.8 m/s impulse (cf. Fig. 7)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    trace_name = _save(fig, figures_dir, "push_trace.png")
+    trace_name = _save(fig, figures_dir, _prefixed(feet, "push_trace.png"))
     lqr_rate, imp_rate = lateral_1mps("lqr"), lateral_1mps("impedance")
     lqr_area, imp_area = area("lqr"), area("impedance")
     return ScenarioResult(
@@ -381,14 +382,15 @@ def gain_matrix(quick: bool, jobs: int, figures_dir: Path, progress: Progress = 
 
 # -------------------------------------------------------------------------------------- rough-terrain
 @scenario("rough-terrain")
-def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None,
+                  feet: str = "sphere") -> ScenarioResult:
     """Trot at 0.5 m/s over 5 m of a seeded random heightfield (heights uniform in [0, A] on a 0.2 m grid,
     bilinearly interpolated) of increasing amplitude A; the controller assumes flat ground."""
     amplitudes = [0.03, 0.06] if quick else [0.02, 0.04, 0.06, 0.08, 0.10, 0.12]
     distance = 5.0
     sim = 0.5 + 1.0 + distance / 0.5 + 1.5
-    specs = [RunSpec(f"{c.value} A{a}", c, sim, command=VelocityCommand(0.5, 0.0, 0.0), terrain_amplitude_m=a)
-             for c in CONTROLLERS for a in amplitudes]
+    specs = [RunSpec(f"{c.value} A{a}", c, sim, command=VelocityCommand(0.5, 0.0, 0.0), terrain_amplitude_m=a,
+                     feet=feet) for c in CONTROLLERS for a in amplitudes]
     traces = run_all(specs, jobs=jobs, progress=progress)
     ok: dict[str, dict[str, bool]] = {}
     reached: dict[str, dict[str, float]] = {}
@@ -407,7 +409,7 @@ def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     ax.set_title("Rough terrain: distance before the end of the run or a fall")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig_name = _save(fig, figures_dir, "rough_terrain.png")
+    fig_name = _save(fig, figures_dir, _prefixed(feet, "rough_terrain.png"))
     return ScenarioResult(
         "rough-terrain",
         [_claim(f"largest terrain amplitude crossed over {distance:g} m without a fall [m]", "- (hardware only)",
@@ -417,6 +419,16 @@ def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     )
 
 
-NOT_YET = {
-    "adaptive-feet": "needs the SoftFoot-Q-like foot model in the emulator (not built yet)",
-}
+# ------------------------------------------------------------------------------------- adaptive-feet
+@scenario("adaptive-feet")
+def adaptive_feet(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
+    """max-speed (shortened), push-recovery (a subset) and rough-terrain with the emulator's adaptive
+    feet (passive two-DoF ankles, flat soles); the controller keeps its point-foot model."""
+    parts = [fn(quick=True, jobs=jobs, figures_dir=figures_dir, progress=progress, feet="adaptive")
+             for fn in (max_speed, push_recovery, rough_terrain)]
+    claims = [dict(c, claim=f"adaptive feet, {p.name}: {c['claim']}") for p in parts for c in p.claims]
+    return ScenarioResult("adaptive-feet", claims, {p.name: p.details for p in parts},
+                          [f for p in parts for f in p.figures])
+
+
+NOT_YET: dict[str, str] = {}

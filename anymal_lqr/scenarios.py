@@ -58,6 +58,8 @@ class RunSpec:
     record_contacts: bool = False
     terrain_amplitude_m: float = 0.0
     """Peak height of the emulator's seeded random heightfield (0: flat); the controller is not told."""
+    feet: str = "sphere"
+    """The emulator's feet: ``sphere`` or ``adaptive``; the controller is not told."""
     seed: int = 0
 
 
@@ -90,7 +92,8 @@ def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
             gait=replace(planner.gait, swing_duration_s=spec.swing_duration_s),
             mpc=replace(planner.mpc, swing_duration_s=spec.swing_duration_s),
         )
-    emulator = replace(params.emulator, terrain_amplitude_m=spec.terrain_amplitude_m, terrain_seed=spec.seed)
+    emulator = replace(params.emulator, terrain_amplitude_m=spec.terrain_amplitude_m, terrain_seed=spec.seed,
+                       feet=spec.feet)
     return LocomotionParameters(planner, replace(params.controller, kind=spec.controller), emulator)
 
 

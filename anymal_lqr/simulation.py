@@ -20,7 +20,7 @@ from anymal_lqr.controller import ControllerConfig, ControllerOutput
 from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.metrics import LocomotionMetrics, Percentiles
-from anymal_lqr.model import FOOT_SPHERE_RADIUS_M, NUM_JOINTS, RobotModel, RobotState
+from anymal_lqr.model import NUM_JOINTS, RobotModel, RobotState
 from anymal_lqr.planner import LocomotionReference, PlannerConfig, VelocityCommand
 from anymal_lqr.runtime import limit_blas_threads
 
@@ -195,7 +195,7 @@ class SlipMeter:
             if not (stance[leg] and contacts.in_contact[leg]):
                 self._travel[leg] = 0.0
                 continue
-            point = d.geom_xpos[geom] - np.array([0.0, 0.0, FOOT_SPHERE_RADIUS_M])
+            point = d.geom_xpos[geom] - np.array([0.0, 0.0, self.emulator.foot_bottom_offset_m])
             mujoco.mj_jac(m, d, self._jacp, None, point, int(m.geom_bodyid[geom]))
             velocity = self._jacp @ d.qvel
             self._travel[leg] += velocity[:2] * dt

@@ -408,3 +408,38 @@ def test_terrain_config_is_validated():
         EmulatorConfig(terrain_amplitude_m=-0.01)
     with pytest.raises(ConfigError, match="terrain_seed"):
         EmulatorConfig(terrain_seed=-1)
+
+
+def test_adaptive_feet_add_passive_ankles_and_stand_on_flat_soles():
+    """With feet="adaptive" MuJoCo has 8 more (passive, sprung) dofs, the canonical state is unchanged in
+    layout, the soles touch the ground at the start pose, and under a joint PD hold the ankles carry the
+    robot's weight through the soles."""
+    from anymal_lqr.emulator import ADAPTIVE_FOOT, EmulatorConfig, MujocoEmulator
+
+    emulator = MujocoEmulator(EmulatorConfig(feet="adaptive"))
+    m = emulator.model
+    assert (m.nq, m.nv) == (27, 26)
+    ankles = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{leg}_ankle_{a}")
+              for leg in ("LF", "RF", "LH", "RH") for a in ("pitch", "roll")]
+    assert min(ankles) >= 0
+    np.testing.assert_allclose(m.jnt_stiffness[ankles], ADAPTIVE_FOOT.stiffness_nm_per_rad)
+    assert np.all(m.geom_type[emulator.foot_geom_ids] == mujoco.mjtGeom.mjGEOM_BOX)
+    state = emulator.robot.standing_state()
+    emulator.reset(state)
+    q0 = state.joint_position.copy()
+    for _ in range(400):
+        s = emulator.state()
+        assert s.joint_position.shape == (12,)
+        emulator.step(np.clip(200.0 * (q0 - s.joint_position) - 5.0 * s.joint_velocity, -40.0, 40.0))
+    contacts = emulator.foot_contacts()
+    weight = emulator.total_mass_kg * 9.81
+    assert contacts.in_contact.all()
+    assert abs(contacts.force_world_n[:, 2].sum() - weight) < 0.2 * weight
+    # Level soles on the ground: sole normals within 0.1 rad of vertical, centres at most one half-thickness
+    # up (less by MuJoCo's soft-contact penetration).
+    normals = emulator.data.geom_xmat[emulator.foot_geom_ids].reshape(4, 3, 3)[:, :, 2]
+    assert np.all(normals[:, 2] > np.cos(0.1)), normals
+    assert np.all((contacts.position_world[:, 2] > 0.0)
+                  & (contacts.position_world[:, 2] <= ADAPTIVE_FOOT.sole_half_size_m[2] + 1e-4))
+    with pytest.raises(ConfigError, match="feet"):
+        EmulatorConfig(feet="hooves")

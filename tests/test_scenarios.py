@@ -69,11 +69,12 @@ def test_gain_matrix_scenario_end_to_end(tmp_path):
         assert stats["max_abs_base_rows"] == 0.0 and stats["max_abs_joint_rows"] > 1.0
 
 
-def test_unknown_and_unimplemented_scenarios_are_clear_errors(tmp_path, capsys):
-    from anymal_lqr.cli import main
+def test_unknown_scenario_is_a_clear_error(tmp_path):
+    from anymal_lqr.errors import ConfigError
+    from anymal_lqr.results_report import run_scenarios
 
-    assert main(["scenario", "adaptive-feet", "--quiet", "--output-dir", str(tmp_path)]) == 2
-    assert "not implemented yet" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="unknown scenario"):
+        run_scenarios(["moonwalk"], quick=True, jobs=1, output_dir=tmp_path, figures_dir=tmp_path, progress=False)
 
 
 def test_last_before_failure_stops_at_the_first_failure():
