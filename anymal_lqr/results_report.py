@@ -70,11 +70,12 @@ def _json_default(value: object) -> object:
 
 
 def _cell(value: object) -> str:
+    """A Markdown table cell (pipes escaped)."""
     if value is None:
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"
-    return str(value)
+    return str(value).replace("|", "\\|")
 
 
 def write_results_markdown(results: list[ScenarioResult], path: Path, figures_rel: str, quick: bool) -> None:
@@ -92,7 +93,7 @@ def write_results_markdown(results: list[ScenarioResult], path: Path, figures_re
         figs = " ".join(f"[{f}]({figures_rel}/{f})" for f in r.figures)
         for c in r.claims:
             passed = "-" if c["passed"] is None else ("pass" if c["passed"] else "**fail**")
-            lines.append(f"| {r.name} | {c['claim']} | {c['paper']} | {_cell(c['lqr'])} | {_cell(c['impedance'])} "
+            lines.append(f"| {r.name} | {_cell(c['claim'])} | {_cell(c['paper'])} | {_cell(c['lqr'])} | {_cell(c['impedance'])} "
                          f"| {passed} | {figs} |")
     for name, why in scenario_suite.NOT_YET.items():
         lines.append(f"| {name} | - | - | - | - | **not run**: {why} | - |")

@@ -46,7 +46,8 @@ def _pyplot():
 def _save(fig, figures_dir: Path, name: str) -> str:
     figures_dir.mkdir(parents=True, exist_ok=True)
     path = figures_dir / name
-    fig.tight_layout()
+    if not fig.get_constrained_layout():
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     _pyplot().close(fig)
     return name
@@ -157,7 +158,7 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
         return rate(lambda o: o["controller"] == c and o["vx"] == 0.0)
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.6), sharey=True, layout="constrained")
     for ax, c in zip(axes, CONTROLLERS, strict=True):
         grid = np.zeros((len(delta_v), len(directions)))
         for i, dv in enumerate(delta_v):
