@@ -40,6 +40,9 @@ QP_EPS_REL = 1e-12
 """Relative ProxQP tolerance; lets ill-conditioned long horizons terminate at round-off level."""
 QP_MAX_ITER = 500
 """ProxQP iteration cap per axis and solve; a capped solve is reported and uses the fallback."""
+QP_MAX_ITER_INNER = 50
+"""ProxQP inner-iteration cap. Without it (proxsuite's default is 1500 per outer iteration) an
+ill-conditioned long horizon (N = 15) took 2.2 s for one solve (``anymal-lqr perf-report``)."""
 
 
 @dataclass(frozen=True)
@@ -189,6 +192,7 @@ class FootstepMpc:
             qp.settings.eps_abs = QP_EPS_ABS
             qp.settings.eps_rel = QP_EPS_REL
             qp.settings.max_iter = QP_MAX_ITER
+            qp.settings.max_iter_in = QP_MAX_ITER_INNER
             # Without the gap test a warm start can stop with a bound slightly inactive but a
             # large multiplier (primal and dual residuals small, complementarity violated).
             qp.settings.check_duality_gap = True
