@@ -168,9 +168,9 @@ class WholeBodyController:
         self.config = config
         self.robot = robot
         self.dynamics = ProjectedDynamics(robot)
-        self.base_dynamics = BaseDynamics(self.dynamics, config.fd_step)
         self.linearizer: BaseDynamics | AnalyticBaseLinearizer = (
-            AnalyticBaseLinearizer(robot) if config.linearization is LinearizationMethod.ANALYTIC else self.base_dynamics
+            AnalyticBaseLinearizer(robot) if config.linearization is LinearizationMethod.ANALYTIC
+            else BaseDynamics(self.dynamics, config.fd_step)
         )
         self.lqr = LqrSolver(config.riccati)
         self._state_weight = config.state_weight

@@ -176,8 +176,9 @@ class LqrSolver:
 
     def solve(self, a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray, key: object = None) -> LqrSolution:
         """Raises ``LqrError`` when no stabilising solution was found (by either method)."""
+        same_set = key == self._last_key
         start = self._last_gain.get(key) if self.method is RiccatiMethod.NEWTON_KLEINMAN else None
-        if start is not None and key == self._last_key and self._previous_gain is not None:
+        if start is not None and same_set and self._previous_gain is not None:
             start = 2.0 * start - self._previous_gain
         solution = None
         if start is not None:
@@ -187,7 +188,6 @@ class LqrSolver:
                 self.fallbacks += 1
         if solution is None:
             solution = solve_lqr(a, b, q, r)
-        same_set = key == self._last_key
         self._previous_gain = self._last_gain.get(key) if same_set else None
         self._last_gain[key] = solution.gain
         self._last_key = key

@@ -21,11 +21,12 @@ import numpy as np
 
 from anymal_lqr.bench import BenchConfig, run_bench
 from anymal_lqr.controller import WholeBodyController
+from anymal_lqr.footstep_mpc import FootstepMpc
 from anymal_lqr.gait import GaitPhase
 from anymal_lqr.lqr import newton_kleinman, solve_lqr
 from anymal_lqr.metrics import Percentiles
-from anymal_lqr.model import LEGS, NV, Leg
-from anymal_lqr.planner import LocomotionReference, VelocityCommand
+from anymal_lqr.model import LEGS, NV, Leg, RobotModel
+from anymal_lqr.planner import LocomotionReference
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
 from anymal_lqr.swing import FootReference
@@ -59,8 +60,6 @@ class MpcInputs:
 def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmup_s: float = 1.0,
                           every: int = 2) -> list[MpcInputs]:
     """The MPC's inputs at every ``every``-th walking cycle of a closed-loop trot (default horizon)."""
-    from anymal_lqr.footstep_mpc import FootstepMpc
-
     loop = LocomotionLoop(replace(base, duration_s=duration_s))
     recorded: list[MpcInputs] = []
     for planner in loop.planner.footsteps._planners.values():
@@ -68,13 +67,12 @@ def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmu
             original = mpc.solve
 
             def spy(com, vcom, zmp, t0, vdes, sign, _original=original):
-                if len(recorded) < 100000 and loop.cycle % every == 0 and loop.cycle * loop.dt >= warmup_s:
+                if loop.cycle % every == 0 and loop.cycle * loop.dt >= warmup_s:
                     recorded.append(MpcInputs(np.array(com), np.array(vcom), np.array(zmp), float(t0),
                                               np.array(vdes), int(sign)))
                 return _original(com, vcom, zmp, t0, vdes, sign)
 
             mpc.solve = spy  # type: ignore[method-assign]
-    del FootstepMpc
     for _ in range(int(round(duration_s / loop.dt))):
         loop.step()
     return recorded
@@ -82,8 +80,6 @@ def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmu
 
 def horizon_study(base: SimulationConfig, inputs: list[MpcInputs]) -> list[HorizonPoint]:
     """The MPC of every N in ``HORIZONS`` re-solved (warm-started, in order) on the recorded inputs."""
-    from anymal_lqr.footstep_mpc import FootstepMpc
-
     points = []
     for n in HORIZONS:
         mpc = FootstepMpc(replace(base.planner.mpc, horizon_steps=n))
@@ -132,8 +128,6 @@ def stance_study(robot_config: SimulationConfig, samples: list[TrotSample]) -> d
     """Controller stage times per number of stance feet (fast path), at the sampled states.
 
     Also gives ``newton_kleinman_iterations`` (median/p99/max per cycle)."""
-    from anymal_lqr.model import RobotModel
-
     robot = RobotModel()
     out: dict[int, dict[str, Percentiles]] = {}
     for count, legs in STANCE_SETS.items():
@@ -164,8 +158,6 @@ RICCATI_METHODS = ("care (scipy)", "control.lqr", "newton_kleinman (warm)")
 def riccati_study(robot_config: SimulationConfig, samples: list[TrotSample]) -> dict[str, object]:
     """Each Riccati method on the same linearisations (fast-path A, B along the trot)."""
     import control
-
-    from anymal_lqr.model import RobotModel
 
     robot = RobotModel()
     ctrl = WholeBodyController(robot_config.controller.fast_path(), robot)

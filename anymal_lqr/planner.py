@@ -380,16 +380,10 @@ class ReferenceGenerator:
 
 
 class LocomotionPlanner:
-    """Both planning stages chained in-process (as the footstep_mpc and trajectory_generator nodes are)."""
+    """Both planning stages in-process (as the footstep_mpc and trajectory_generator nodes are);
+    ``anymal_lqr.control_cycle.ControlCycle`` chains them, timing each."""
 
     def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
         self.config = config
         self.footsteps = FootstepPlanner(config, robot)
         self.references = ReferenceGenerator(config, robot)
-
-    def update(
-        self, time_s: float, q: FloatArray, v: FloatArray, foot_positions: FloatArray, command: VelocityCommand
-    ) -> LocomotionReference:
-        """Plan one cycle from the measured (q, v) (Pinocchio) and FOOT-frame world positions (4, 3)."""
-        plan = self.footsteps.plan(time_s, q, v, foot_positions, command)
-        return self.references.update(plan, q, v, foot_positions)

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 from anymal_lqr.controller import BaseControllerKind
-from anymal_lqr.errors import ConfigError
 from anymal_lqr.gait import GaitName
 from anymal_lqr.metrics import has_fallen
 from anymal_lqr.params import LocomotionParameters, load_parameter_file, locomotion_parameters, with_friction
