@@ -127,6 +127,27 @@ class LocomotionReference:
     mpc: FootstepMpcSolution | None
 
 
+def hold_reference(reference: LocomotionReference, age_s: float) -> LocomotionReference:
+    """``reference``, computed ``age_s`` ago, carried forward to now: the controller's hold in realtime mode.
+
+    In realtime mode the controller runs on every new state but the planner stages deliver their
+    references later and less often. The base reference X_d (Eq. (23)) is carried forward at its
+    own rates (first-order hold): position by the desired linear velocity, yaw by the desired yaw
+    rate. The gait phase, the swing-foot references and the feed-forward acceleration are held as
+    they are (zero-order hold): extrapolating the swing splines past touchdown drove them into the
+    ground, and the controller reads only the stance set of the phase.
+    ``age_s = 0`` returns ``reference`` itself, so lockstep runs are unaffected.
+    """
+    if not math.isfinite(age_s) or age_s < 0.0:
+        raise ValueError(f"reference age {age_s} s must be finite and >= 0")
+    if age_s == 0.0:
+        return reference
+    x_d = reference.base_state_desired.copy()
+    x_d[0:3] += x_d[6:9] * age_s
+    x_d[5] = float(wrap_angle(x_d[5] + x_d[11] * age_s))
+    return replace(reference, base_state_desired=x_d)
+
+
 def eq10_foothold_offsets(radius_m: float, angle_rad: float, delta_theta_rad: float) -> FloatArray:
     """Eq. (10): offsets (4, 2) of LF, RF, LH, RH from the ZMP, in the heading frame."""
     a_plus = angle_rad + delta_theta_rad
@@ -226,6 +247,7 @@ class FootstepPlanner:
         self._data = robot.create_data()
         self._widening: tuple[float, int] | None = None
         """After pace -> trot: (start angle, steps) over which theta_0 widens back to the trot's."""
+        self._last_phase_time_s: float | None = None
 
     @property
     def mpc(self) -> FootstepMpc:
@@ -245,8 +267,13 @@ class FootstepPlanner:
     def phase(self, time_s: float) -> GaitPhase:
         """The gait phase at ``time_s``, after applying a pending gait switch if a boundary is reached."""
         phase = self.gait.phase(time_s)
+        period = self.config.control_period_s
+        # A boundary passed since the previous call (one period every cycle; longer when the planner
+        # runs less often, as in realtime mode).
+        since_last = period if self._last_phase_time_s is None else max(period, time_s - self._last_phase_time_s)
+        self._last_phase_time_s = time_s
         if self.requested_gait is not self.active_gait:
-            at_boundary = not phase.swing_legs or phase.swing_elapsed_s < 0.5 * self.config.control_period_s
+            at_boundary = not phase.swing_legs or phase.swing_elapsed_s < since_last - 0.5 * period
             if at_boundary:
                 previous = self.active_gait
                 self.active_gait = self.requested_gait
@@ -326,10 +353,18 @@ class ReferenceGenerator:
         self._swing: dict[Leg, SwingTrajectory] = {}
         self._yaw_desired: float | None = None
 
-    def update(self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray) -> LocomotionReference:
-        """Advance the swing splines towards the plan's footholds and give the base reference X_d."""
+    def update(
+        self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray,
+        elapsed_s: float | None = None,
+    ) -> LocomotionReference:
+        """Advance the swing splines towards the plan's footholds and give the base reference X_d.
+
+        ``elapsed_s``: time since the previous update, over which the desired yaw integrates the
+        commanded yaw rate (default: one control period, as when called every cycle).
+        """
         cfg = self.config
         dt = cfg.control_period_s
+        yaw_dt = dt if elapsed_s is None else elapsed_s
         phase = plan.phase
         command = plan.command
         com_s = com_state(self.robot, self._data, q, v)
@@ -342,7 +377,7 @@ class ReferenceGenerator:
         if self._yaw_desired is None:
             self._yaw_desired = yaw
         self._yaw_desired = yaw + float(
-            np.clip(wrap_angle(self._yaw_desired + command.yaw_rate * dt - yaw), -cfg.max_yaw_error_rad,
+            np.clip(wrap_angle(self._yaw_desired + command.yaw_rate * yaw_dt - yaw), -cfg.max_yaw_error_rad,
                     cfg.max_yaw_error_rad)
         )
 

@@ -133,8 +133,10 @@ class GraphNode(Node):
             qos.depth = 1  # realtime: always work on the newest data
         return self.create_subscription(spec.msg_class, topic, callback, qos)
 
-    def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None]) -> CycleSync:
-        """Subscribe to ``topics`` and call ``handler`` (timed) with the messages of each complete cycle.
+    def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None],
+                        timed: bool = True) -> CycleSync:
+        """Subscribe to ``topics`` and call ``handler`` with the messages of each complete cycle
+        (counted and timed as this node's cycle unless ``timed`` is False).
 
         Messages are matched by stamp (header.stamp, or element 0 of a Float64MultiArray, see the schema).
         """
@@ -143,7 +145,10 @@ class GraphNode(Node):
         def on_message(topic: str, msg: Any) -> None:
             complete = sync.add(topic, cycle_key(msg), msg)
             if complete is not None:
-                self.timed(lambda: handler(complete))
+                if timed:
+                    self.timed(lambda: handler(complete))
+                else:
+                    handler(complete)
 
         for topic in topics:
             self.subscription(topic, lambda m, t=topic: on_message(t, m))

@@ -7,10 +7,14 @@ The velocity command is validated (non-finite: rejected with a warning), clamped
 limits (one warning per kind), ramped exactly as in ``anymal-lqr run``, and falls back to zero when
 the last /cmd_vel is older than ``cmd_timeout_s``. The parameter ``command`` ([vx, vy, yaw_rate])
 gives a fixed command, as ``anymal-lqr run --vx ...`` does.
+
+In realtime mode the node plans from the newest state at most every ``realtime_plan_period_s`` of
+simulated time (the controller carries the references forward in between); lockstep plans every cycle.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -33,6 +37,8 @@ class FootstepMpcNode(GraphNode):
             extra_parameters={
                 "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
                 "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
+                "realtime_plan_period_s": (0.01, "realtime mode: plan at most this often (simulated time) [s]; "
+                                                 "lockstep plans every cycle"),
             },
             **kwargs,
         )
@@ -43,8 +49,13 @@ class FootstepMpcNode(GraphNode):
                 raise ConfigError(f"parameter command={fixed} must be [vx, vy, yaw_rate]")
             self.fixed_command = VelocityCommand(*(float(x) for x in fixed))
             self.limits.check(self.fixed_command)
+            plan_period = float(self.extra["realtime_plan_period_s"])
+            if not (math.isfinite(plan_period) and 0.0 <= plan_period <= 0.1):
+                raise ConfigError(f"parameter realtime_plan_period_s={plan_period} must be in [0, 0.1] s")
         except ConfigError as exc:
             raise NodeStartupError(f"node footstep_mpc: {exc}") from exc
+        self.plan_period_s = plan_period if self.mode == "realtime" else 0.0
+        self._last_plan_s: float | None = None
         self.robot = RobotModel()
         gait_configs = {g: locomotion_parameters(self.parameter_file, g).planner for g in GaitName}
         self.planner = FootstepPlanner(self.params.planner, self.robot, gait_configs)
@@ -106,7 +117,12 @@ class FootstepMpcNode(GraphNode):
             return
         stamp = odom.header.stamp
         time_s = cv.time_from_msg(stamp)
-        self.command = self.limits.ramp(self.command, self._target(), self.dt)
+        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - 1e-9:
+            return
+        # The command ramps over the simulated time since the last plan (one cycle in lockstep).
+        elapsed_s = self.dt if self._last_plan_s is None or self.mode == "lockstep" else time_s - self._last_plan_s
+        self._last_plan_s = time_s
+        self.command = self.limits.ramp(self.command, self._target(), elapsed_s)
         start = time.perf_counter()
         phase = self.planner.phase(time_s)
         feet = self.dynamics.compute(q, v, phase.stance).foot_positions

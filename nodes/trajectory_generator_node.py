@@ -2,6 +2,8 @@
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP plan, footholds.
 Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
+In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
+commanded yaw rate over the simulated time since the previous plan.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class TrajectoryGeneratorNode(GraphNode):
         self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
         self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)
         self._acc_pub = self.publisher(msgs_schema.BASE_ACCELERATION)
+        self._last_s: float | None = None
         self.subscribe_cycle(INPUTS, self._generate)
 
     def _generate(self, msgs: dict[str, Any]) -> None:
@@ -45,10 +48,13 @@ class TrajectoryGeneratorNode(GraphNode):
             self.get_logger().error(f"skipping cycle: {exc}")
             return
         stamp = msgs[msgs_schema.ODOM].header.stamp
+        time_s = cv.time_from_msg(stamp)
+        elapsed_s = None if self.mode == "lockstep" or self._last_s is None else time_s - self._last_s
+        self._last_s = time_s
         start = time.perf_counter()
         feet = self.dynamics.compute(q, v, phase.stance).foot_positions
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
-        reference = self.generator.update(plan, q, v, feet)
+        reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
         self._swing_pub.publish(cv.swing_to_msg(reference.swing_references, stamp, self.dt))
         odom, accel = cv.base_reference_to_msgs(reference.base_state_desired, reference.base_acceleration_desired, stamp)

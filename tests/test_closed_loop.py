@@ -16,7 +16,8 @@ from anymal_lqr.controller import ControllerConfig
 from anymal_lqr.gait import GaitConfig
 from anymal_lqr.model import TORQUE_LIMIT_NM
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
-from anymal_lqr.planner import PlannerConfig, VelocityCommand
+from anymal_lqr.metrics import LocomotionMetrics
+from anymal_lqr.planner import PlannerConfig, VelocityCommand, hold_reference
 from anymal_lqr.simulation import LocomotionLoop, SimulationConfig, run_simulation
 
 pytestmark = pytest.mark.slow
@@ -147,3 +148,78 @@ def test_stand_gait_holds_still() -> None:
     assert not report.fell
     assert math.isnan(report.mpc_solve_us.median)  # no MPC while standing
     assert abs(report.mean_vx) < 0.01 and abs(report.mean_vy) < 0.01
+
+
+def _late_reference_trot(duration_s: float, plan_every: int, plan_latency: int, command_latency: int,
+                         hold: bool) -> tuple[LocomotionLoop, LocomotionMetrics, list[float]]:
+    """Realtime conditions, replayed deterministically: the planner runs every ``plan_every`` cycles and
+    its references reach the controller ``plan_latency`` cycles later; torques are applied
+    ``command_latency`` cycles after the state they were computed from."""
+    from collections import deque
+
+    loop = LocomotionLoop(_trot(duration_s, vx=0.5))
+    robot, planner, controller = loop.robot, loop.planner, loop.controller
+    cycles = int(round(duration_s / loop.dt))
+    metrics = LocomotionMetrics(cycles)
+    in_flight: deque = deque()
+    torques: deque = deque([np.zeros(12)] * command_latency)
+    latest = None
+    ages: list[float] = []
+    for k in range(cycles):
+        time_s = loop.next_time_s()
+        q, v = robot.to_pinocchio(loop.state)
+        if k % plan_every == 0:
+            phase = planner.footsteps.phase(time_s)
+            feet = controller.dynamics.compute(q, v, phase.stance).foot_positions
+            plan = planner.footsteps.plan(time_s, q, v, feet, loop.command)
+            elapsed = None if k == 0 else plan_every * loop.dt
+            reference = planner.references.update(plan, q, v, feet, elapsed)
+            in_flight.append((k + (plan_latency if k else 0), time_s, reference))
+        while in_flight and in_flight[0][0] <= k:
+            _, latest_s, latest = in_flight.popleft()
+        age = time_s - latest_s
+        ages.append(age)
+        reference = hold_reference(latest, age) if hold else latest
+        out = controller.step(q, v, reference, controller.dynamics.compute(q, v, reference.phase.stance))
+        torques.append(out.joint_torque)
+        applied = torques.popleft()
+        metrics.add_torque(applied)
+        loop.state = loop.emulator.step(applied)
+        loop.cycle += 1
+        metrics.add_state(loop.state)
+        if metrics.fell:
+            break
+    return loop, metrics, ages
+
+
+def test_realtime_conditions_late_references_held_still_trot() -> None:
+    """The realtime graph's worst case on this machine, replayed in-process: plans at 100 Hz arriving
+    10 ms late, torques 5 ms late. With the controller's hold (``hold_reference``) ANYmal still trots
+    at 0.5 m/s in MuJoCo, within the torque limit."""
+    _, metrics, ages = _late_reference_trot(5.0, plan_every=4, plan_latency=4, command_latency=2, hold=True)
+    assert not metrics.fell
+    assert max(ages) >= 7 * 0.0025  # the references really were late
+    assert abs(metrics.mean_heading_velocity[0] - 0.5) <= 0.1
+    assert metrics.max_abs_torque_nm <= TORQUE_LIMIT_NM
+
+
+def test_held_reference_is_nearer_the_fresh_one_than_the_stale_one() -> None:
+    """Oracle: the reference the planner computes from the current state. Carrying a reference
+    planned d cycles ago forward (``hold_reference``) lands nearer it than using it as it is, for the
+    base position and yaw, over a trot at 0.5 m/s; age 0 is the identity and a bad age is refused."""
+    loop = LocomotionLoop(_trot(2.0, vx=0.5))
+    references = [loop.step().reference for _ in range(int(2.0 / loop.dt))]
+    delay = 4
+    stale_err, held_err = [], []
+    for k in range(400, len(references)):  # walking at speed
+        old, fresh = references[k - delay], references[k]
+        held = hold_reference(old, delay * loop.dt)
+        stale_err.append(np.linalg.norm(old.base_state_desired[0:3] - fresh.base_state_desired[0:3]))
+        held_err.append(np.linalg.norm(held.base_state_desired[0:3] - fresh.base_state_desired[0:3]))
+        assert held.phase is old.phase and held.swing_references is old.swing_references
+    assert np.mean(held_err) < 0.5 * np.mean(stale_err)
+    assert hold_reference(references[0], 0.0) is references[0]
+    with pytest.raises(ValueError, match="age"):
+        hold_reference(references[0], -0.01)
+    with pytest.raises(ValueError, match="age"):
+        hold_reference(references[0], math.nan)
