@@ -332,6 +332,31 @@ def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
         planner.request_gait("gallop")
 
 
+@pytest.mark.parametrize("every", [3, 4, 7])
+def test_gait_switch_is_not_missed_when_planning_less_often(every: int) -> None:
+    """Realtime mode plans every few cycles: a switch requested mid-step still happens, at the first
+    plan after the boundary (a boundary is never skipped because no plan fell exactly on it)."""
+    from anymal_lqr.gait import GaitName
+    from anymal_lqr.model import RobotModel
+    from anymal_lqr.params import load_parameter_file, locomotion_parameters
+    from anymal_lqr.planner import FootstepPlanner
+
+    params = load_parameter_file()
+    configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
+    planner = FootstepPlanner(configs[GaitName.TROT], RobotModel(), configs)
+    dt = configs[GaitName.TROT].control_period_s
+    k = int(round(0.62 / dt)) + 1
+    assert planner.phase(k * dt).swing_legs
+    planner.request_gait("stand")
+    switched_at = None
+    for i in range(k, k + 400, every):
+        if not planner.phase(i * dt).swing_legs:
+            switched_at = i * dt
+            break
+    assert switched_at is not None
+    assert 0.8 - dt / 2 <= switched_at < 0.8 + every * dt  # first plan at or after the boundary
+
+
 def test_pace_to_trot_widens_the_stance_over_the_transition_steps() -> None:
     """After pace -> trot the first trot footholds are pacing-narrow and widen step by step to the trot's
     Eq. (10) spread 2 r sin(theta_0) (the reverse of the pacing start)."""
