@@ -8,8 +8,8 @@ feet. ``SafeStand`` instead
 1. lowers every swing foot from where it is to the ground straight below it (a smoothstep over
    ``touchdown_time_s``, ending ``touchdown_depth_m`` below the ground so it really lands),
 2. turns each such leg to stance once its time is up (or at once for the stance legs), and
-3. brings the base to rest over the middle of the stance feet at the nominal height, level, at the
-   yaw it had when the safe mode engaged, with zero desired velocity.
+3. brings the base to rest over the middle of the stance feet, level, at the height above the ground
+   and the yaw the last reference asked for, with zero desired velocity.
 
 It builds an ordinary ``LocomotionReference``, so the same LQR / projected inverse dynamics /
 constraint QP computes the torques; nothing else changes in the controller.
@@ -38,20 +38,16 @@ class SafeStandConfig:
     """Attributes:
     touchdown_time_s: time over which a swing foot is lowered to the ground [s].
     touchdown_depth_m: the lowering ends this far below the ground height [m] (as the swing splines).
-    base_height_m: desired base height above the ground [m] (the planner's ``base_height_m``).
     """
 
     touchdown_time_s: float = 0.15
     touchdown_depth_m: float = 0.02
-    base_height_m: float = 0.44
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.touchdown_time_s) and 0.01 <= self.touchdown_time_s <= 1.0):
             raise ConfigError(f"touchdown_time_s={self.touchdown_time_s} must be in [0.01, 1] s")
         if not (math.isfinite(self.touchdown_depth_m) and 0.0 <= self.touchdown_depth_m <= 0.1):
             raise ConfigError(f"touchdown_depth_m={self.touchdown_depth_m} must be in [0, 0.1] m")
-        if not (math.isfinite(self.base_height_m) and 0.25 <= self.base_height_m <= 0.6):
-            raise ConfigError(f"base_height_m={self.base_height_m} must be in [0.25, 0.6] m")
 
 
 def _smoothstep(s: float) -> tuple[float, float, float]:
@@ -73,6 +69,7 @@ class SafeStand:
         self.config = config
         self.engaged_at_s: float | None = None
         self._ground_m = 0.0
+        self._height_m = 0.0
         self._yaw = 0.0
         self._lowering: dict[Leg, _Lowering] = {}
         self._stance0 = np.ones(4, dtype=bool)
@@ -88,6 +85,7 @@ class SafeStand:
         stance = last.phase.stance
         self._stance0 = stance.copy()
         self._ground_m = float(np.mean(foot_positions_world[stance, 2])) if stance.any() else 0.0
+        self._height_m = float(last.base_state_desired[2]) - self._ground_m  # the planner's base height
         self._yaw = float(last.base_state_desired[5])
         self._lowering = {}
         for leg in LEGS:
@@ -122,7 +120,7 @@ class SafeStand:
         support_middle = stance_feet[:, :2].mean(axis=0)
         x_d = np.zeros(STATE_DIM)
         x_d[0:2] = base_position_world[:2] + (support_middle - com_world[:2])
-        x_d[2] = self._ground_m + cfg.base_height_m
+        x_d[2] = self._ground_m + self._height_m
         x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, self._yaw))
         swing_legs = tuple(leg for leg in LEGS if not stance[int(leg)])
         phase = GaitPhase(stance, swing_legs, 1, max(cfg.touchdown_time_s - elapsed, 0.0), max(elapsed, 0.0), -1,

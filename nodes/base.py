@@ -172,6 +172,10 @@ class GraphNode(Node):
         """Node-specific values; subclasses extend."""
         return {}
 
+    def diagnostic_level(self) -> bytes:
+        """DiagnosticStatus level of this node's status (OK; subclasses raise it in a degraded mode)."""
+        return DiagnosticStatus.OK
+
     def diagnostic_snapshot(self) -> dict[str, float]:
         """The key/value pairs of this node's next DiagnosticStatus."""
         recent = np.asarray(self._cycle_ms) if self._cycle_ms else np.zeros(1)
@@ -189,7 +193,7 @@ class GraphNode(Node):
 
     def publish_diagnostics(self) -> None:
         values = self.diagnostic_snapshot()
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.graph_name, message=self.mode,
+        status = DiagnosticStatus(level=self.diagnostic_level(), name=self.graph_name, message=self.mode,
                                   hardware_id="anymal_b_sim")
         status.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]
         msg = DiagnosticArray()

@@ -3,56 +3,96 @@
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, swing references, base reference,
 base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K and
-diagnostics (timing, QP and LQR failures, max planned friction ratio).
+diagnostics (timing, QP and LQR failures, max planned friction ratio, safe mode).
 
 * lockstep: one control step per cycle, once the state and all four references of that stamp are in.
 * realtime: one control step per new state, with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
+
+Safe mode (``anymal_lqr.safe_mode.SafeStand``): when the references stop coming (the planner nodes
+died or hang) the controller lowers the swing feet and stands. It engages in realtime when the newest
+references are older than ``reference_timeout_s`` of simulated time, in lockstep when a state's
+references have not come within ``reference_wait_s`` of wall time (then each further state is
+controlled as it comes). It is left as soon as references within ``reference_timeout_s`` of the
+newest state are back. Every transition is logged and published at once in /diagnostics (level
+WARN while active).
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 
 import msgs_schema
 from anymal_lqr.controller import WholeBodyController
 from anymal_lqr.model import RobotModel
-from anymal_lqr.planner import LocomotionReference, hold_reference
+from anymal_lqr.planner import LocomotionReference, com_state, hold_reference
+from anymal_lqr.safe_mode import SafeStand, SafeStandConfig
 from nodes import conversions as cv
-from nodes.base import RECENT_SAMPLES, GraphNode
+from nodes.base import RECENT_SAMPLES, GraphNode, cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 REFERENCE_INPUTS = (
-    msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE, msgs_schema.BASE_ACCELERATION,
+    msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE,
+    msgs_schema.BASE_ACCELERATION,
 )
 INPUTS = STATE_INPUTS + REFERENCE_INPUTS
+STALE_CHECK_PERIOD_S = 0.02
+KEPT_REFERENCES = 64
+
+
+@dataclass(frozen=True)
+class _State:
+    q: np.ndarray
+    v: np.ndarray
+    stamp: Any
+    key: int
+    received_wall_s: float
 
 
 class ControllerNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("controller", **kwargs)
+        super().__init__(
+            "controller",
+            extra_parameters={
+                "reference_timeout_s": (0.1, "realtime: references older than this (simulated time) engage "
+                                             "the safe stand [s]"),
+                "reference_wait_s": (1.0, "lockstep: a state whose references have not come within this "
+                                          "wall time is controlled in the safe stand [s]"),
+            },
+            **kwargs,
+        )
         self.robot = RobotModel()
         self.controller = WholeBodyController(self.params.controller, self.robot)
+        self.safe = SafeStand(SafeStandConfig())
+        self._com_data = self.robot.create_data()
         self.qp_failures = 0
         self.max_friction_ratio = 0.0
-        self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
-        self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
+        self.safe_mode_engagements = 0
+        self.safe_mode_cycles = 0
         self.reference_ages_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self.cycles_without_reference = 0
         self._latest: tuple[float, LocomotionReference] | None = None
-        self._waiting_state: tuple[np.ndarray, np.ndarray, Any] | None = None
-        """Realtime: a state that came before any reference (start-up); controlled once one arrives."""
+        self._by_stamp: dict[int, LocomotionReference] = {}
+        """Lockstep: complete references by stamp, until their state is controlled."""
+        self._newest_state_s = -1.0
+        self._pending: _State | None = None
+        """The newest state not controlled yet (lockstep: waiting for its references; realtime: start-up)."""
+        self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
+        self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
+        self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
+        self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         if self.mode == "lockstep":
-            self.subscribe_cycle(INPUTS, self._control_cycle)
-        else:
-            self.subscribe_cycle(REFERENCE_INPUTS, self._store_reference, timed=False)
-            self.subscribe_cycle(STATE_INPUTS, self._control_newest)
+            self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    # --------------------------------------------------------------------------- inputs
     def _reference(self, msgs: dict[str, Any]) -> tuple[float, LocomotionReference] | None:
         """(stamp_s, reference) from the four reference messages of one stamp, None if they are invalid."""
         try:
@@ -71,48 +111,103 @@ class ControllerNode(GraphNode):
         return stamp_s, LocomotionReference(phase, x_d, acc_d, swing, np.zeros((4, 3)), np.zeros((0, 2)),
                                             np.zeros(2), None)
 
-    def _state(self, msgs: dict[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
-        try:
-            return cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
-        except cv.MessageError as exc:
-            self.get_logger().error(f"skipping cycle: {exc}")
-            return None
-
-    def _control_cycle(self, msgs: dict[str, Any]) -> None:
-        """Lockstep: state and references of the same stamp."""
-        state, reference = self._state(msgs), self._reference(msgs)
-        if state is not None and reference is not None:
-            self._control(*state, reference[1], msgs[msgs_schema.ODOM].header.stamp)
-
-    def _store_reference(self, msgs: dict[str, Any]) -> None:
+    def _on_reference(self, msgs: dict[str, Any]) -> None:
         reference = self._reference(msgs)
         if reference is None:
             return
         self._latest = reference
-        if self._waiting_state is not None:
-            q, v, stamp = self._waiting_state
-            self._waiting_state = None
-            self.timed(lambda: self._control_held(q, v, stamp))
+        if self.mode == "lockstep":
+            self._by_stamp[cycle_key(msgs[msgs_schema.GAIT_PHASE])] = reference[1]
+            while len(self._by_stamp) > KEPT_REFERENCES:
+                self._by_stamp.pop(min(self._by_stamp))
+            if self._newest_state_s - reference[0] <= float(self.extra["reference_timeout_s"]):
+                self._leave_safe_mode(reference[0])  # the planner keeps up again: wait for references
+            self._control_pending_lockstep()
+        elif self._pending is not None:  # realtime start-up: the first state came before any reference
+            pending, self._pending = self._pending, None
+            self.timed(lambda: self._control_held(pending))
 
-    def _control_newest(self, msgs: dict[str, Any]) -> None:
-        """Realtime: the newest state with the newest references, carried forward to the state's time."""
-        state = self._state(msgs)
-        if state is None:
+    def _on_state(self, msgs: dict[str, Any]) -> None:
+        try:
+            q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
+        except cv.MessageError as exc:
+            self.get_logger().error(f"skipping cycle: {exc}")
             return
         stamp = msgs[msgs_schema.ODOM].header.stamp
-        if self._latest is None:
+        state = _State(q, v, stamp, cv.stamp_key(stamp), time.monotonic())
+        self._newest_state_s = max(self._newest_state_s, cv.time_from_msg(stamp))
+        if self.mode == "lockstep":
+            self._pending = state
+            self._control_pending_lockstep()
+            if self.safe.active and self._pending is not None:  # no references for it: do not wait
+                self._pending = None
+                self.timed(lambda: self._control_safe(state, ""))
+        elif self._latest is None:
             self.cycles_without_reference += 1
-            self._waiting_state = (*state, stamp)
-            return
-        self._control_held(*state, stamp)
+            self._pending = state
+        else:
+            self.timed(lambda: self._control_held(state))
 
-    def _control_held(self, q: np.ndarray, v: np.ndarray, stamp: Any) -> None:
+    # --------------------------------------------------------------------------- lockstep
+    def _control_pending_lockstep(self) -> None:
+        """Control the waiting state once the references of its stamp are in (the lockstep contract)."""
+        state = self._pending
+        if state is None or state.key not in self._by_stamp:
+            return
+        reference = self._by_stamp[state.key]
+        for key in [k for k in self._by_stamp if k <= state.key]:
+            del self._by_stamp[key]
+        self._pending = None
+        self.timed(lambda: self._control(state.q, state.v, reference, state.stamp))
+
+    def _check_waiting(self) -> None:
+        """Lockstep: a state whose references do not come is controlled in the safe stand."""
+        state = self._pending
+        if state is None:
+            return
+        if time.monotonic() - state.received_wall_s > float(self.extra["reference_wait_s"]):
+            self._pending = None
+            self.timed(lambda: self._control_safe(state, "no references for the state at "
+                                                         f"t={cv.time_from_msg(state.stamp):.4f} s within "
+                                                         f"reference_wait_s"))
+
+    # --------------------------------------------------------------------------- realtime
+    def _control_held(self, state: _State) -> None:
+        """Realtime: the newest references carried forward to the state's time, or the safe stand if stale."""
         assert self._latest is not None
         reference_s, reference = self._latest
-        age_s = max(0.0, cv.time_from_msg(stamp) - reference_s)
+        time_s = cv.time_from_msg(state.stamp)
+        age_s = max(0.0, time_s - reference_s)
         self.reference_ages_ms.append(age_s * 1e3)
-        self._control(q, v, hold_reference(reference, age_s), stamp)
+        if age_s > float(self.extra["reference_timeout_s"]):
+            self._control_safe(state, f"references are {age_s * 1e3:.0f} ms old (reference_timeout_s)")
+            return
+        self._leave_safe_mode(time_s)
+        self._control(state.q, state.v, hold_reference(reference, age_s), state.stamp)
 
+    # --------------------------------------------------------------------------- safe mode
+    def _control_safe(self, state: _State, why: str) -> None:
+        if self._latest is None:
+            self.cycles_without_reference += 1
+            return  # never had references: nothing to stand from; the emulator's watchdog damps
+        time_s = cv.time_from_msg(state.stamp)
+        feet = self.controller.dynamics.compute(state.q, state.v, np.ones(4, dtype=bool)).foot_positions
+        if not self.safe.active:
+            self.safe.engage(time_s, self._latest[1], feet)
+            self.safe_mode_engagements += 1
+            self.get_logger().warning(f"safe mode: {why}; lowering the swing feet and standing")
+            self.publish_diagnostics()
+        com = com_state(self.robot, self._com_data, state.q, state.v).position
+        self.safe_mode_cycles += 1
+        self._control(state.q, state.v, self.safe.reference(time_s, state.q[0:3], com, feet), state.stamp)
+
+    def _leave_safe_mode(self, time_s: float) -> None:
+        if self.safe.active:
+            self.safe.release()
+            self.get_logger().info(f"safe mode: fresh references at t={time_s:.4f} s, back to the planner's")
+            self.publish_diagnostics()
+
+    # --------------------------------------------------------------------------- control
     def _control(self, q: np.ndarray, v: np.ndarray, reference: LocomotionReference, stamp: Any) -> None:
         start = time.perf_counter()
         terms = self.controller.dynamics.compute(q, v, reference.phase.stance)
@@ -130,9 +225,14 @@ class ControllerNode(GraphNode):
         self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))
         self._gain_pub.publish(cv.gain_to_msg(out.gain, cv.time_from_msg(stamp)))
 
+    def diagnostic_level(self) -> bytes:
+        return DiagnosticStatus.WARN if self.safe.active else super().diagnostic_level()
+
     def diagnostic_values(self) -> dict[str, float]:
         values = {"qp_failures": float(self.qp_failures), "lqr_failures": float(self.controller.lqr_failures),
-                  "max_friction_ratio": self.max_friction_ratio}
+                  "max_friction_ratio": self.max_friction_ratio, "safe_mode_active": float(self.safe.active),
+                  "safe_mode_engagements": float(self.safe_mode_engagements),
+                  "safe_mode_cycles": float(self.safe_mode_cycles)}
         if self.mode == "realtime":
             ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
             values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)),

@@ -14,9 +14,9 @@ import pytest
 from anymal_lqr.constraint_qp import ConstraintQpConfig
 from anymal_lqr.controller import ControllerConfig
 from anymal_lqr.gait import GaitConfig
+from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.model import TORQUE_LIMIT_NM
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
-from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.planner import PlannerConfig, VelocityCommand, hold_reference
 from anymal_lqr.simulation import LocomotionLoop, SimulationConfig, run_simulation
 

@@ -13,14 +13,17 @@ import domain_coordinator
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Twist
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.parameter import Parameter
 
 import msgs_schema
 from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
 from nodes.base import NodeStartupError
+from nodes.footstep_mpc_node import FootstepMpcNode
 from nodes.graph import make_graph
 
 pytestmark = pytest.mark.slow
@@ -247,3 +250,54 @@ def test_push_on_the_topic_moves_the_robot(context) -> None:
     assert before < 0.2
     assert after > 0.3
     assert np.max(np.abs(vy[times > pushed_at + 1.5])) < 0.2  # recovered within 1.5 s
+
+
+def _diagnostic_values(msg) -> dict[str, dict[str, float]]:
+    return {status.name: {kv.key: float(kv.value) for kv in status.values} for status in msg.status}
+
+
+def test_planner_dies_mid_trot_the_controller_stands_and_resumes_when_it_is_back(context) -> None:
+    """footstep_mpc disappears while trotting at 0.5 m/s (lockstep): after reference_wait_s the controller
+    enters the safe stand (published at once in /diagnostics, level WARN), ANYmal does not fall and comes
+    to rest in MuJoCo; a new footstep_mpc brings the references back and the controller leaves the safe mode."""
+    nodes, executor = _start(context, SingleThreadedExecutor,
+                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "controller": {"reference_wait_s": 0.3}})
+    emulator, controller = nodes["emulator"], nodes["controller"]
+    observer = rclpy.create_node("test_observer", context=context)
+    levels: list[bytes] = []
+    observer.create_subscription(SCHEMA[msgs_schema.DIAGNOSTICS].msg_class, msgs_schema.DIAGNOSTICS,
+                                 lambda m: levels.extend(s.level for s in m.status if s.name == "controller"),
+                                 SCHEMA[msgs_schema.DIAGNOSTICS].qos())
+    executor.add_node(observer)
+    metrics = LocomotionMetrics(4000)
+    advance = emulator._advance
+
+    def recording_advance() -> None:
+        advance()
+        metrics.add_state(emulator.state)
+
+    emulator._advance = recording_advance
+    try:
+        assert spin_until(executor, lambda: emulator.now_s >= 1.6, timeout_s=240.0)
+        executor.remove_node(nodes["footstep_mpc"])
+        nodes.pop("footstep_mpc").destroy_node()
+        killed_s = emulator.now_s
+        speed_at_kill = float(np.linalg.norm(emulator.state.base_linear_velocity_world[:2]))
+        assert spin_until(executor, lambda: emulator.now_s >= killed_s + 2.0, timeout_s=240.0)
+        assert controller.safe.active and controller.safe_mode_engagements == 1
+        speed_standing = float(np.linalg.norm(emulator.state.base_linear_velocity_world[:2]))
+        assert not emulator.watchdog_engaged_at_s  # commands never stopped
+        nodes["footstep_mpc"] = FootstepMpcNode(context=context,
+                                                parameter_overrides=[Parameter("command", value=[0.5, 0.0, 0.0])])
+        executor.add_node(nodes["footstep_mpc"])
+        assert spin_until(executor, lambda: not controller.safe.active, timeout_s=120.0)
+        resumed_s = emulator.now_s
+        assert spin_until(executor, lambda: emulator.now_s >= resumed_s + 1.5, timeout_s=240.0)
+    finally:
+        observer.destroy_node()
+        _stop(nodes, executor)
+    assert not metrics.fell
+    assert speed_at_kill > 0.3 and speed_standing < 0.05
+    assert DiagnosticStatus.WARN in levels  # the transition was published
+    assert not controller.safe.active and controller.safe_mode_engagements == 1
+    assert float(np.linalg.norm(emulator.state.base_linear_velocity_world[:2])) > 0.2  # walking again

@@ -26,7 +26,7 @@ def _cut_planner_mid_trot(cut_s: float, after_s: float, vx: float = 0.5):
     last = None
     for _ in range(int(round(cut_s / loop.dt))):
         last = loop.step().reference
-    safe = SafeStand(SafeStandConfig(base_height_m=loop.config.planner.base_height_m))
+    safe = SafeStand(SafeStandConfig())
     robot, controller = loop.robot, loop.controller
     data = robot.create_data()
     metrics = LocomotionMetrics(int(round(after_s / loop.dt)))
@@ -68,7 +68,7 @@ def test_safe_stand_after_the_planner_stops_mid_trot_comes_to_rest_on_four_feet(
 
 
 @pytest.mark.parametrize(("field", "value"), [("touchdown_time_s", 0.0), ("touchdown_time_s", math.nan),
-                                              ("touchdown_depth_m", -0.1), ("base_height_m", 1.0)])
+                                              ("touchdown_depth_m", -0.1), ("touchdown_depth_m", 0.5)])
 def test_bad_safe_stand_config_names_the_field(field: str, value: float) -> None:
     with pytest.raises(ConfigError, match=field):
         SafeStandConfig(**{field: value})
