@@ -16,6 +16,10 @@ It stops once the state of ``--duration`` arrived (or the robot fell), waits at 
 diagnostics message of every node, stops the graph, prints the JSON report to stdout and, with
 ``--report``, writes it to a file. Everything else (progress bar, node output, notes) goes to stderr.
 
+A node that dies stops the graph (fail-fast), unless its launch entry says ``respawn: true`` (or
+``--respawn NAME``): then it is restarted with the same command line, up to ``respawn_max`` times,
+and ``respawns`` in the report counts the restarts. The emulator cannot respawn.
+
 Exit codes: 0 the run completed, 1 the robot fell, 2 bad usage, 3 a node died while the graph
 should run, 4 the graph did not come up or the run exceeded ``--timeout-s``, 130 SIGINT, 143 SIGTERM.
 """
@@ -98,12 +102,17 @@ class NodeEntry:
         ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
         use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source, whose timers need wall time).
         wait_for_previous: start only once every node listed before it publishes all its schema topics.
+        respawn: restart the node when it dies, up to ``respawn_max`` times (like ``ros2 launch``'s
+            ``respawn=True``); otherwise (the default) a dying node stops the graph (fail-fast).
+        respawn_max: how many restarts ``respawn`` allows before the graph is stopped.
     """
 
     name: str
     ros_args: tuple[str, ...] = ()
     use_sim_time: bool = True
     wait_for_previous: bool = False
+    respawn: bool = False
+    respawn_max: int = 3
 
 
 @dataclass(frozen=True)
@@ -131,7 +140,7 @@ class LaunchDescription:
             where = f"--launch-file {path}: nodes[{i}]"
             if not isinstance(item, dict) or "name" not in item:
                 raise LaunchError(f"{where} must be a mapping with a 'name'")
-            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous"}
+            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous", "respawn", "respawn_max"}
             if unknown:
                 raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
             name = item["name"]
@@ -143,11 +152,16 @@ class LaunchDescription:
             if not isinstance(ros_args, list) or not all(isinstance(a, str | int | float) for a in ros_args):
                 raise LaunchError(f"{where}.ros_args={ros_args!r} must be a list of strings")
             flags = {}
-            for key, default in (("use_sim_time", True), ("wait_for_previous", False)):
+            for key, default in (("use_sim_time", True), ("wait_for_previous", False), ("respawn", False)):
                 flags[key] = item.get(key, default)
                 if not isinstance(flags[key], bool):
                     raise LaunchError(f"{where}.{key}={flags[key]!r} must be true or false")
-            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), **flags))
+            respawn_max = item.get("respawn_max", 3)
+            if isinstance(respawn_max, bool) or not isinstance(respawn_max, int) or not 0 <= respawn_max <= 100:
+                raise LaunchError(f"{where}.respawn_max={respawn_max!r} must be an integer in 0..100")
+            if flags["respawn"] and name == "emulator":
+                raise LaunchError(f"{where}: the emulator cannot respawn (a new one would restart the simulation)")
+            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), respawn_max=respawn_max, **flags))
         return cls(tuple(entries))
 
 
@@ -258,6 +272,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="launch description: the nodes, their start order and extra ROS args",
     )
     parser.add_argument(
+        "--respawn",
+        default="",
+        metavar="NODE[,NODE]",
+        help="restart these nodes when they die (as the launch file's respawn: true); the emulator "
+        "cannot respawn (default: none, a dying node stops the graph)",
+    )
+    parser.add_argument(
         "--seed",
         type=int,
         default=0,
@@ -313,6 +334,16 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--params {args.params} is not a file")
     params = locomotion_parameters(load_parameter_file(params_path), args.gait)
     launch = LaunchDescription.load(args.launch_file)
+    respawn = [n.strip() for n in args.respawn.split(",") if n.strip()]
+    for name in respawn:
+        if name not in launch.names:
+            raise LaunchError(f"--respawn {name!r} is not a node of the launch description {launch.names}")
+        if name == "emulator":
+            raise LaunchError("--respawn emulator: the emulator cannot respawn (a new one would restart the simulation)")
+    if respawn:
+        from dataclasses import replace
+
+        launch = LaunchDescription(tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
     return LaunchConfig(
         mode=args.mode,
         duration_s=float(args.duration),
@@ -766,6 +797,8 @@ class Launcher:
         self.console = Console(config.quiet)
         self.processes: list[NodeProcess] = []
         self._signal: int | None = None
+        self.respawns: dict[str, int] = {}
+        """Restarts per node (launch description ``respawn``), reported as ``respawns``."""
         self._signals_seen = 0
         self._started_wall = time.monotonic()
         self._last_supervise = 0.0
@@ -814,6 +847,7 @@ class Launcher:
                     self._start_graph()
                     self._record()
                     report = recorder.report(time.monotonic() - self._started_wall, self.domain_id)
+                    report["respawns"] = dict(self.respawns)
                     code = EXIT_FELL if recorder.metrics.fell else EXIT_OK
                 except GraphStopped as stop:
                     self.console.close_bar()
@@ -840,10 +874,26 @@ class Launcher:
         if self._signal is not None:
             name = signal.Signals(self._signal).name
             raise GraphStopped(128 + self._signal, f"received {name}, stopping the graph")
-        for p in self.processes:
+        for i, p in enumerate(self.processes):
             code = p.poll()
-            if code is not None:
-                raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code})")
+            if code is None:
+                continue
+            entry = next(e for e in self.config.launch.nodes if e.name == p.name)
+            done = self.respawns.get(p.name, 0)
+            if not entry.respawn or done >= entry.respawn_max:
+                limit = f" after {done} respawns (respawn_max {entry.respawn_max})" if entry.respawn else ""
+                raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code}){limit}")
+            self.respawns[p.name] = done + 1
+            self.console.note(f"node {p.name} died (exit code {code}); respawning ({done + 1}/{entry.respawn_max})")
+            p.join_output(1.0)
+            env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
+            try:
+                process = NodeProcess(entry, p.argv, env, self.console)
+            except OSError as exc:
+                raise GraphStopped(EXIT_NODE_DIED, f"could not respawn node {p.name}: {exc}") from None
+            self.processes[i] = process
+            _LIVE.append(process)
+            self.console.note(f"started {entry.name} pid {process.pid} (respawn {done + 1})")
         elapsed = time.monotonic() - self._started_wall
         if elapsed > self.config.timeout_s:
             raise GraphStopped(

@@ -9,6 +9,9 @@
 #                      wait for a /clock that only that timer publishes, so it keeps wall time.
 #   wait_for_previous  start this node only once every node listed above publishes all of its
 #                      schema topics (optional, default false)
+#   respawn            restart the node when it dies (optional, default false: a dying node stops
+#                      the graph); not for the emulator. Same as `anymal-lqr-launch --respawn NAME`.
+#   respawn_max        restarts allowed before the graph is stopped (optional, default 3)
 #
 # Nodes start in the order listed. The emulator starts last, once the other three nodes are up, so
 # that its first state reaches every subscriber and a lockstep run is deterministic: its own

@@ -340,3 +340,42 @@ def test_teleop_refuses_bad_values_with_exit_2(options: list[str], field: str, d
     )
     assert proc.returncode == 2
     assert field in proc.stderr, proc.stderr
+
+
+@pytest.mark.slow
+def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path: Path, domain_id: int) -> None:
+    """SIGKILL of footstep_mpc mid-trot with ``--respawn footstep_mpc``: the launcher restarts it and the
+    run completes (exit 0) without a fall; meanwhile the controller stood in its safe mode, and the
+    report counts the respawn."""
+    report_path = tmp_path / "report.json"
+    proc = subprocess.Popen(
+        launcher_argv(domain_id, "--mode", "lockstep", "--duration", "4", "--cmd", "0.5,0,0", "--respawn",
+                      "footstep_mpc", "--report", str(report_path), "--timeout-s", "200"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True,
+    )
+    stderr = LineReader(proc.stderr)
+    try:
+        started = stderr.wait_for(r"started footstep_mpc pid (\d+)", 90.0)
+        assert started, stderr.text(0.1)
+        assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
+        time.sleep(8.0)  # about 1 s of simulated trot
+        os.kill(int(started.group(1)), signal.SIGKILL)
+        assert stderr.wait_for(r"node footstep_mpc died \(exit code -9\); respawning \(1/3\)", 30.0), stderr.text(0.1)
+        assert proc.wait(timeout=200) == 0, stderr.text()[-4000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    report = json.loads(report_path.read_text())
+    text = stderr.text()
+    assert report["respawns"] == {"footstep_mpc": 1}
+    assert report["fell"] is False
+    assert "safe mode:" in text and "back to the planner's" in text, text[-4000:]
+    assert report["sim_time_s"] == pytest.approx(4.0, abs=1e-9)
+
+
+def test_respawn_of_the_emulator_or_an_unknown_node_is_refused(domain_id: int) -> None:
+    for name, reason in (("emulator", "cannot respawn"), ("planner", "not a node")):
+        proc = subprocess.run(launcher_argv(domain_id, "--respawn", name, "--duration", "1"),
+                              capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
