@@ -22,19 +22,17 @@ Exit codes: 0 done, 1 nobody subscribed within ``--wait-s`` (the message was not
 from __future__ import annotations
 
 import argparse
-import atexit
-import contextlib
 import math
 import os
 import select
 import sys
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.gait import GaitName
+from anymal_lqr.keyboard import KEY_PUSH_FORCE_N, KEYS_HELP, KeyState, apply_key, raw_terminal
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import CommandLimits
 from nodes.cli_args import parse_finite_numbers
@@ -43,14 +41,6 @@ PROG = "anymal-lqr-teleop"
 MAX_DOMAIN_ID = 232
 EXIT_OK, EXIT_UNDELIVERED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
-KEY_LINEAR_STEP_MPS = 0.1
-KEY_YAW_STEP_RADPS = 0.2
-KEY_PUSH_FORCE_N = (0.0, 150.0, 0.0)
-KEY_GAITS = {"1": "trot", "2": "pace", "3": "stand"}
-KEYS_HELP = (
-    "w/s: vx +-0.1, a/d: vy +-0.1, q/e: yaw rate +-0.2, space: stop, 1/2/3: trot/pace/stand, "
-    "p: push 150 N along +y, x or Ctrl-C: quit"
-)
 
 
 class TeleopError(AnymalLqrError):
@@ -276,60 +266,6 @@ def run_one_shot(teleop: Teleop, config: TeleopConfig) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- keyboard
-@contextlib.contextmanager
-def raw_terminal(fd: int) -> Iterator[None]:
-    """Character-at-a-time input without echo; the previous settings come back on exit (also via atexit)."""
-    import termios
-    import tty
-
-    saved = termios.tcgetattr(fd)
-
-    def restore() -> None:
-        with contextlib.suppress(termios.error):
-            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
-
-    atexit.register(restore)
-    tty.setcbreak(fd)
-    try:
-        yield
-    finally:
-        restore()
-        atexit.unregister(restore)
-
-
-@dataclass(frozen=True)
-class KeyState:
-    command: VelocityCommand = VelocityCommand()
-    gait: str | None = None
-    quit: bool = False
-
-
-def apply_key(state: KeyState, key: str, limits: CommandLimits) -> tuple[KeyState, str | None]:
-    """One key press -> new state and an action ('gait' or 'push'); velocities are clamped to the limits."""
-    c = state.command
-    steps = {
-        "w": (KEY_LINEAR_STEP_MPS, 0, 0),
-        "s": (-KEY_LINEAR_STEP_MPS, 0, 0),
-        "a": (0, KEY_LINEAR_STEP_MPS, 0),
-        "d": (0, -KEY_LINEAR_STEP_MPS, 0),
-        "q": (0, 0, KEY_YAW_STEP_RADPS),
-        "e": (0, 0, -KEY_YAW_STEP_RADPS),
-    }
-    if key in steps:
-        dvx, dvy, dwz = steps[key]
-        moved = VelocityCommand(round(c.vx + dvx, 6), round(c.vy + dvy, 6), round(c.yaw_rate + dwz, 6))
-        return replace(state, command=limits.clamp(moved)), None
-    if key == " ":
-        return replace(state, command=VelocityCommand()), None
-    if key in KEY_GAITS:
-        return replace(state, gait=KEY_GAITS[key]), "gait"
-    if key == "p":
-        return state, "push"
-    if key in ("x", "X", "\x03", "\x04"):
-        return replace(state, quit=True), None
-    return state, None
-
-
 def run_keyboard(teleop: Teleop, config: TeleopConfig) -> int:
     limits = CommandLimits()
     fd = sys.stdin.fileno()
