@@ -26,6 +26,8 @@ from anymal_lqr.swing import SwingConfig
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
 NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator")
+TOOL_NODE_NAMES = ("bridge",)
+"""Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote``)."""
 SHARED_PARAMETERS = frozenset(
     {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"}
 )
@@ -72,11 +74,13 @@ def load_parameter_file(path: str | Path | None = None) -> ParameterFile:
         out: ParameterDict = {}
         _flatten("", body["ros__parameters"] or {}, out)
         flat[str(node).lstrip("/") if node != WILDCARD else WILDCARD] = out
-    unknown = set(flat) - set(NODE_NAMES) - {WILDCARD}
+    known = NODE_NAMES + TOOL_NODE_NAMES
+    unknown = set(flat) - set(known) - {WILDCARD}
     if unknown:
-        raise ConfigError(f"{path}: unknown node(s) {sorted(unknown)}; expected {list(NODE_NAMES)} or '/**'")
+        raise ConfigError(f"{path}: unknown node(s) {sorted(unknown)}; expected {list(known)} or '/**'")
     shared = flat.get(WILDCARD, {})
     nodes = {name: {**shared, **flat.get(name, {})} for name in NODE_NAMES}
+    nodes.update({name: dict(flat.get(name, {})) for name in TOOL_NODE_NAMES})  # no shared locomotion values
     return ParameterFile(str(path), nodes)
 
 
@@ -277,6 +281,18 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("substeps", "MuJoCo steps per control period", 1, 100),
         ParameterSpec("ground_friction", "MuJoCo ground/foot friction", 1e-3, 5.0),
         ParameterSpec("torque_limit_nm", "actuator clamp [N m]", 1e-3, 1e3),
+    ),
+    "bridge": (
+        ParameterSpec("namespace", "zenoh key prefix: topic /odom is the key <namespace>/odom"),
+        ParameterSpec("listen_endpoint", "zenoh listen endpoint, PROTOCOL/HOST:PORT (loopback by default)"),
+        ParameterSpec("forward_topics", "ROS topics forwarded (raw CDR) to zenoh; the schema lists the allowed ones"),
+        ParameterSpec("forward_rates_hz", "wall-time rate limit of each forwarded topic [Hz], same order"),
+        ParameterSpec("cmd_vel_max_rate_hz", "operator cmd_vel accepted at most this often [Hz]", 0.1, 1000.0),
+        ParameterSpec("gait_max_rate_hz", "operator gait accepted at most this often [Hz]", 0.1, 1000.0),
+        ParameterSpec("max_payload_bytes", "larger operator payloads are dropped unread [bytes]", 16, 1_000_000),
+        ParameterSpec("auth_dictionary_file", "zenoh user:password file ('' = no authentication)"),
+        ParameterSpec("acl_enabled", "zenoh access control: acl_users may only put cmd_vel/gait, read telemetry"),
+        ParameterSpec("acl_users", "user names the access control allows"),
     ),
 }
 

@@ -77,6 +77,8 @@ class Schema:
 
 NODE_NAMES = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
 """The nodes of the graph (``teleop`` is a user tool, not part of the launched graph)."""
+OPTIONAL_NODE_NAMES = ("bridge",)
+"""Nodes a launch may add to the graph: ``bridge`` (zenoh link to a remote operator)."""
 
 
 @cache

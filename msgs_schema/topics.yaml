@@ -1,5 +1,7 @@
 # The one topic contract of the anymal_lqr node graph. Nodes, launcher, recorder, bridge and tests read it
 # (via `msgs_schema.load()`); nothing else hard-codes a topic name, type or QoS.
+# The optional `bridge` node (zenoh, anymal_lqr.remote) may forward exactly the topics that list it as a
+# subscriber, as zenoh key <namespace>/<topic>; it publishes what a remote operator sends on /cmd_vel and /gait.
 #
 # Conventions used below:
 #   leg order      LF, RF, LH, RH          (anymal_lqr.model.Leg)
@@ -54,7 +56,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: emulator
-    subscribers: [footstep_mpc, trajectory_generator, controller]
+    subscribers: [footstep_mpc, trajectory_generator, controller, bridge]
     semantics: >-
       Ground-truth base state. header.frame_id odom, child_frame_id base. pose = base pose in odom;
       twist.linear and twist.angular in base (REP-105), [m/s], [rad/s].
@@ -63,7 +65,7 @@ topics:
     type: geometry_msgs/msg/Twist
     qos: command
     rate_hz: 0
-    publisher: teleop
+    publisher: [teleop, bridge]
     subscribers: [footstep_mpc]
     semantics: >-
       Desired base velocity in the heading (yaw-only) frame: linear.x, linear.y [m/s], angular.z [rad/s].
@@ -74,7 +76,7 @@ topics:
     type: std_msgs/msg/String
     qos: latched
     rate_hz: 0
-    publisher: teleop
+    publisher: [teleop, bridge]
     subscribers: [footstep_mpc]
     semantics: Gait selection, one of trot, pace, stand. Takes effect at the next support-phase boundary.
 
@@ -93,7 +95,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, controller, emulator]
+    subscribers: [trajectory_generator, controller, emulator, bridge]
     semantics: >-
       The emulator reads it only to measure stance-foot slip. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
       stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of Eq. 9),
@@ -105,7 +107,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator]
+    subscribers: [trajectory_generator, bridge]
     semantics: The clamped and ramped velocity command the MPC used this cycle, heading frame (frame_id base).
 
   - name: /footstep_mpc/zmp_plan
@@ -123,7 +125,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator]
+    subscribers: [trajectory_generator, bridge]
     semantics: >-
       frame_id odom. Four poses in leg order: the Eq. (10) foothold of each swing leg, the current FOOT-frame
       position of each stance leg; orientation identity.
@@ -176,7 +178,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: controller
-    subscribers: []
+    subscribers: [bridge]
     semantics: >-
       [stamp_s] followed by K (Eq. 23) row-major: layout.dim[0] rows=18 label "generalized_force: base x y z
       wx wy wz, then joint_order", layout.dim[1] cols=12 label "state: x y z roll pitch yaw vx vy vz wx wy wz";
@@ -186,8 +188,8 @@ topics:
     type: diagnostic_msgs/msg/DiagnosticArray
     qos: state
     rate_hz: 10
-    publisher: [emulator, footstep_mpc, trajectory_generator, controller]
-    subscribers: []
+    publisher: [emulator, footstep_mpc, trajectory_generator, controller, bridge]
+    subscribers: [bridge]
     semantics: >-
       One DiagnosticStatus per node (name = node name): cycle time median/p99 [ms], cycles, and node specifics
       (controller: qp_failures, lqr_failures, max_friction_ratio; emulator: real_time_factor, deadline_misses,

@@ -74,7 +74,7 @@ def cycle_key(msg: Any) -> int:
 
 
 class GraphNode(Node):
-    """Base of the four nodes: declares the node's parameters and builds the core configs once."""
+    """Base of the graph's nodes: declares the node's parameters and builds the core configs once."""
 
     def __init__(self, name: str, extra_parameters: dict[str, tuple[Any, str]] | None = None, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -124,14 +124,15 @@ class GraphNode(Node):
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
         return self.create_publisher(spec.msg_class, topic, spec.qos())
 
-    def subscription(self, topic: str, callback: Callable[[Any], None]) -> Any:
+    def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
+        """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message."""
         spec = SCHEMA[topic]
         if self.graph_name not in spec.subscribers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as subscriber of {topic}")
         qos = spec.qos()
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
             qos.depth = 1  # realtime: always work on the newest data
-        return self.create_subscription(spec.msg_class, topic, callback, qos)
+        return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw)
 
     def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None]) -> CycleSync:
         """Subscribe to ``topics`` and call ``handler`` (timed) with the messages of each complete cycle.

@@ -168,6 +168,13 @@ def command_from_twist(msg: Twist) -> VelocityCommand:
     return VelocityCommand(msg.linear.x, msg.linear.y, msg.angular.z)
 
 
+def twist_from_command(command: VelocityCommand) -> Twist:
+    """``VelocityCommand`` -> Twist (heading frame): linear.x, linear.y [m/s], angular.z [rad/s], others 0."""
+    msg = Twist()
+    msg.linear.x, msg.linear.y, msg.angular.z = float(command.vx), float(command.vy), float(command.yaw_rate)
+    return msg
+
+
 def command_to_msg(command: VelocityCommand, stamp: Time) -> TwistStamped:
     msg = TwistStamped()
     msg.header.stamp = stamp

@@ -46,6 +46,8 @@ class EmulatorNode(GraphNode):
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
                 "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
                                              "(the 3 graph nodes; the launcher adds its recorder)"),
+                "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
+                                            " the launcher adds the bridge, which reads /odom only)"),
             },
             **kwargs,
         )
@@ -121,8 +123,11 @@ class EmulatorNode(GraphNode):
 
     # --------------------------------------------------------------------------- stepping
     def _graph_ready(self) -> bool:
-        for topic in (msgs_schema.JOINT_STATES, msgs_schema.ODOM):
-            if self.count_subscribers(topic) < int(self.extra["min_state_subscribers"]):
+        min_state = int(self.extra["min_state_subscribers"])
+        min_odom = int(self.extra["min_odom_subscribers"])
+        for topic, needed in ((msgs_schema.JOINT_STATES, min_state), (msgs_schema.ODOM, min_odom if min_odom >= 0
+                                                                          else min_state)):
+            if self.count_subscribers(topic) < needed:
                 return False
         return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
 

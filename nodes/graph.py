@@ -6,6 +6,7 @@ from typing import Any
 
 from rclpy.parameter import Parameter
 
+from nodes.bridge_node import BridgeNode
 from nodes.controller_node import ControllerNode
 from nodes.emulator_node import EmulatorNode
 from nodes.footstep_mpc_node import FootstepMpcNode
@@ -17,6 +18,8 @@ NODE_CLASSES = {
     "trajectory_generator": TrajectoryGeneratorNode,
     "controller": ControllerNode,
 }
+OPTIONAL_NODE_CLASSES = {"bridge": BridgeNode}
+"""Nodes a launch may add (``msgs_schema.OPTIONAL_NODE_NAMES``); ``anymal-lqr-node`` runs them too."""
 
 
 def make_graph(context: Any, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:

@@ -53,6 +53,7 @@ PROG = "anymal-lqr-launch"
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
 MODES = ("lockstep", "realtime")
 MAX_DOMAIN_ID = 232  # Fast DDS port mapping limit
+LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES
 
 EXIT_OK = 0
 EXIT_FELL = 1
@@ -94,7 +95,7 @@ class NodeEntry:
     """One node process of the launch description.
 
     Attributes:
-        name: graph node name (``msgs_schema.NODE_NAMES``).
+        name: graph node name (``msgs_schema.NODE_NAMES``, or ``OPTIONAL_NODE_NAMES``: bridge).
         ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
         use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source, whose timers need wall time).
         wait_for_previous: start only once every node listed before it publishes all its schema topics.
@@ -113,6 +114,18 @@ class LaunchDescription:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
+
+    def with_bridge(self, ros_args: tuple[str, ...] = ()) -> LaunchDescription:
+        """This description with the bridge started just before the emulator (kept if already listed; the
+        ``ros_args`` are appended to its entry)."""
+        if "bridge" in self.names:
+            return LaunchDescription(tuple(
+                NodeEntry(e.name, e.ros_args + ros_args, e.use_sim_time, e.wait_for_previous) if e.name == "bridge"
+                else e for e in self.nodes))
+        entries = list(self.nodes)
+        at = self.names.index("emulator") if "emulator" in self.names else len(entries)
+        entries.insert(at, NodeEntry("bridge", ros_args))
+        return LaunchDescription(tuple(entries))
 
     @classmethod
     def load(cls, path: str | Path) -> LaunchDescription:
@@ -135,8 +148,8 @@ class LaunchDescription:
             if unknown:
                 raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
             name = item["name"]
-            if name not in msgs_schema.NODE_NAMES:
-                raise LaunchError(f"{where}.name={name!r} is not one of {msgs_schema.NODE_NAMES}")
+            if name not in LAUNCHABLE_NODES:
+                raise LaunchError(f"{where}.name={name!r} is not one of {LAUNCHABLE_NODES}")
             if name in (e.name for e in entries):
                 raise LaunchError(f"{where}.name={name!r} is listed twice")
             ros_args = item.get("ros_args") or []
@@ -292,7 +305,39 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--quiet", action="store_true", help="no progress bar and no launcher notes on stderr"
     )
+    parser.add_argument(
+        "--bridge",
+        action="store_true",
+        help="also run the zenoh bridge node (parameters: the 'bridge' section of --params), for "
+        "`anymal-lqr operator --connect ...`; it listens on 127.0.0.1:7447 unless --bridge-param changes it",
+    )
+    parser.add_argument(
+        "--bridge-param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="override a bridge parameter, e.g. listen_endpoint:=tcp/127.0.0.1:7450 (repeatable; implies --bridge)",
+    )
     return parser
+
+
+def parse_bridge_params(items: list[str]) -> tuple[str, ...]:
+    """``NAME:=VALUE`` items -> ROS args; the name must be a declared bridge parameter."""
+    from anymal_lqr.params import PARAMETER_SPECS
+
+    names = [spec.name for spec in PARAMETER_SPECS["bridge"]]
+    args: list[str] = []
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not sep or name not in names:
+            raise LaunchError(f"--bridge-param {item!r} must be NAME:=VALUE with NAME one of {names}")
+        if name == "listen_endpoint":
+            from anymal_lqr.remote import check_endpoint
+
+            check_endpoint(value, "--bridge-param listen_endpoint")
+        # node-qualified: a plain -p does not override a value set in the file's bridge section
+        args += ["-p", f"bridge:{name}:={value}"]
+    return tuple(args)
 
 
 def config_from_args(args: argparse.Namespace) -> LaunchConfig:
@@ -313,6 +358,8 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--params {args.params} is not a file")
     params = locomotion_parameters(load_parameter_file(params_path), args.gait)
     launch = LaunchDescription.load(args.launch_file)
+    if args.bridge or args.bridge_param:
+        launch = launch.with_bridge(parse_bridge_params(args.bridge_param))
     return LaunchConfig(
         mode=args.mode,
         duration_s=float(args.duration),
@@ -358,8 +405,17 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
     if entry.name == "emulator":
-        # The launcher's recorder subscribes to the state too: start only once it and the 3 nodes listen.
-        argv += ["-p", f"seed:={config.seed}", "-p", "min_state_subscribers:=4"]
+        # Start only once the launched subscribers of the state (per the schema) and the launcher's recorder listen.
+        schema = msgs_schema.load()
+
+        def listeners(topic: str) -> int:
+            return len(set(schema[topic].subscribers) & set(config.launch.names)) + 1
+
+        argv += [
+            "-p", f"seed:={config.seed}",
+            "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
+            "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
+        ]
     return argv
 
 
@@ -716,6 +772,7 @@ class RunRecorder:
             "watchdog_engaged_at_s": watchdog,
             "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
             "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
+            "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
             "mode": cfg.mode,
             "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
             "gait": cfg.gait_resolved,

@@ -1,6 +1,7 @@
 """``anymal-lqr-node NAME [--ros-args ...]``: run one node of the graph, as ``ros2 run`` would.
 
-NAME is one of emulator, footstep_mpc, trajectory_generator, controller. Parameters come from
+NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
+``anymal-lqr operator``). Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
 shutdown (Ctrl-C, SIGTERM), 2 for bad usage or an invalid parameter (the message names it).
 """
@@ -11,7 +12,7 @@ import signal
 import sys
 import threading
 
-USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller} [--ros-args ...]"
+USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge} [--ros-args ...]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,9 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from nodes.base import NodeStartupError
-    from nodes.graph import NODE_CLASSES
+    from nodes.graph import NODE_CLASSES, OPTIONAL_NODE_CLASSES
 
-    if name not in NODE_CLASSES:
+    classes = {**NODE_CLASSES, **OPTIONAL_NODE_CLASSES}
+    if name not in classes:
         print(f"anymal-lqr-node: unknown node {name!r}\n{USAGE}", file=sys.stderr)
         return 2
     rclpy.init(args=["anymal-lqr-node", *ros_args], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        node = NODE_CLASSES[name]()
+        node = classes[name]()
     except NodeStartupError as exc:
         print(f"anymal-lqr-node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()

@@ -203,13 +203,9 @@ class Teleop:
         return bool(self.pubs[topic].wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9))))
 
     def twist(self, command: VelocityCommand) -> None:
-        msg = self.schema[msgs_schema.CMD_VEL].msg_class()
-        msg.linear.x, msg.linear.y, msg.angular.z = (
-            float(command.vx),
-            float(command.vy),
-            float(command.yaw_rate),
-        )
-        self.pubs[msgs_schema.CMD_VEL].publish(msg)
+        from nodes.conversions import twist_from_command
+
+        self.pubs[msgs_schema.CMD_VEL].publish(twist_from_command(command))
 
     def gait(self, gait: str) -> None:
         self.pubs[msgs_schema.GAIT].publish(self.schema[msgs_schema.GAIT].msg_class(data=gait))

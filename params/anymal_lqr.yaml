@@ -63,3 +63,17 @@ emulator:
     substeps: 5                     # ours: 0.5 ms physics steps
     ground_friction: 0.8            # ours: MuJoCo ground/foot friction
     torque_limit_nm: 40.0
+
+bridge:                             # optional zenoh bridge (anymal-lqr-launch --bridge; README "Remote operator")
+  ros__parameters:
+    namespace: anymal               # zenoh keys <namespace>/<topic> (zenoh-bridge-ros2dds convention)
+    listen_endpoint: tcp/127.0.0.1:7447   # loopback only; open it up only together with auth and ACL
+    forward_topics: [/odom, /footstep_mpc/gait_phase, /footstep_mpc/footholds, /footstep_mpc/command,
+                     /controller/lqr_gain, /diagnostics]
+    forward_rates_hz: [50.0, 50.0, 10.0, 10.0, 10.0, 40.0]   # wall-time rate limits, one per topic [Hz]
+    cmd_vel_max_rate_hz: 50.0       # operator -> robot rate limits [Hz]; the operator sends 10 Hz
+    gait_max_rate_hz: 2.0
+    max_payload_bytes: 1024         # a Twist is 52 bytes
+    auth_dictionary_file: ""        # e.g. /etc/anymal_lqr/zenoh_users.txt with lines user:password
+    acl_enabled: false              # needs auth_dictionary_file
+    acl_users: [operator]

@@ -1,7 +1,8 @@
 # Launch description of the anymal_lqr node graph, read by `anymal-lqr-launch` (it stands in for
 # `ros2 launch`, which has no PyPI wheel). Each entry is one node process:
 #
-#   name               one of emulator, footstep_mpc, trajectory_generator, controller
+#   name               one of emulator, footstep_mpc, trajectory_generator, controller, or the optional
+#                      bridge (zenoh link to `anymal-lqr operator`; `anymal-lqr-launch --bridge` adds it)
 #   ros_args           extra ROS arguments, appended after `--params-file PARAMS` and before the
 #                      launcher's own `-p mode:=... -p use_sim_time:=true ...`, e.g. ["-p", "lockstep_wait_s:=1.0"]
 #   use_sim_time       pass -p use_sim_time:=true (optional, default true). The emulator is the /clock
