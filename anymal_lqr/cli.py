@@ -105,6 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--only", default=None, metavar="NAME[,NAME]",
                      help="re-run only these scenarios and take the others from out/scenarios/*.json")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    from anymal_lqr import operator
+
+    op = sub.add_parser(
+        "operator",
+        help="watch and drive the robot remotely over zenoh (through the bridge node; no ROS needed)",
+        description=operator.__doc__.split("\n\n", 1)[1].replace("``", "").strip(),
+        epilog="Exit codes: 0 done, 1 could not connect (bridge down, wrong endpoint or credentials), 2 bad usage, "
+        "130 SIGINT, 143 SIGTERM (the summary is printed in every case). Example: anymal-lqr operator --connect tcp/127.0.0.1:7447 --vx 0.5. "
+        "A negative first value needs '=': --vx=-0.3.",
+    )
+    operator.add_arguments(op)
     return parser
 
 
@@ -136,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
         return perf_main(args)
     if args.command in ("scenario", "report"):
         return scenario_main(args)
+    if args.command == "operator":
+        from anymal_lqr.operator import main as operator_main
+
+        return operator_main(args)
     try:
         config = config_from_args(args)
         from anymal_lqr.simulation import run_simulation

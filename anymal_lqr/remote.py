@@ -37,6 +37,9 @@ CMD_VEL_SUFFIX = "cmd_vel"
 GAIT_SUFFIX = "gait"
 DEFAULT_NAMESPACE = "anymal"
 DEFAULT_LISTEN_ENDPOINT = "tcp/127.0.0.1:7447"
+INBOUND_BURST = 3
+"""Operator messages accepted back to back: a link's jitter can bunch 10 Hz commands closer than 1/limit; a
+flood is still cut to the limit on average."""
 LOG_EVERY_S = 5.0
 """Rate-limited logs: at most one line per reason and this many seconds."""
 
@@ -94,24 +97,27 @@ def endpoint_is_loopback(endpoint: str) -> bool:
 
 # ---------------------------------------------------------------------------------------------- rate limits
 class RateLimiter:
-    """Lets at most ``rate_hz`` events per second of wall time through, in phase with the first one.
+    """Lets at most ``rate_hz`` events per second of wall time through, ``burst`` of them back to back.
 
-    After a gap longer than one period the phase restarts, so a burst after a pause passes one event, not many.
+    Virtual scheduling (GCRA): an event passes if it is no earlier than its slot minus ``(burst - 1)`` periods;
+    slots advance one period per passed event, so a faster source is cut to exactly ``rate_hz``. After a gap
+    longer than one period the slots restart from now: a burst after a pause passes ``burst`` events, not more.
     """
 
-    def __init__(self, rate_hz: float) -> None:
+    def __init__(self, rate_hz: float, burst: int = 1) -> None:
         if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ConfigError(f"rate_hz={rate_hz!r} must be a positive finite number")
+        if not (isinstance(burst, int) and burst >= 1):
+            raise ConfigError(f"burst={burst!r} must be an integer >= 1")
         self.period_s = 1.0 / float(rate_hz)
+        self._tolerance_s = (burst - 1) * self.period_s
         self._next_s: float | None = None
 
     def allow(self, now_s: float) -> bool:
-        if self._next_s is not None and now_s < self._next_s:
+        if self._next_s is not None and now_s < self._next_s - self._tolerance_s:
             return False
-        if self._next_s is None or now_s - self._next_s >= self.period_s:
-            self._next_s = now_s + self.period_s
-        else:
-            self._next_s += self.period_s
+        late = self._next_s is None or now_s - self._next_s >= self.period_s
+        self._next_s = (now_s if late else self._next_s) + self.period_s  # type: ignore[operator]
         return True
 
 
@@ -195,6 +201,15 @@ class ForwardedTopic:
         if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 10000.0):
             raise ConfigError(f"rate of {self.topic}: {self.rate_hz!r} Hz must be in (0, 10000]")
 
+    @property
+    def burst(self) -> int:
+        """Messages let through back to back: one per schema publisher. Every node publishes /diagnostics in
+        the same cycle, so a burst of 1 would forward mostly the first node's status."""
+        import msgs_schema
+
+        topic = msgs_schema.load().topics.get(self.topic)
+        return max(1, len(topic.publishers)) if topic is not None else 1
+
 
 DEFAULT_FORWARD = (
     ForwardedTopic("/odom", 50.0),
@@ -202,7 +217,7 @@ DEFAULT_FORWARD = (
     ForwardedTopic("/footstep_mpc/footholds", 10.0),
     ForwardedTopic("/footstep_mpc/command", 10.0),
     ForwardedTopic("/controller/lqr_gain", 10.0),
-    ForwardedTopic("/diagnostics", 40.0),
+    ForwardedTopic("/diagnostics", 50.0),
 )
 
 
@@ -311,7 +326,8 @@ class Credentials:
 
 def access_control_rules(config: BridgeConfig) -> dict[str, Any]:
     """zenoh 1.x ``access_control``: default deny; ``acl_users`` may put cmd_vel and gait into the bridge,
-    declare subscribers on the telemetry keys, and receive the telemetry puts."""
+    declare subscribers on the telemetry keys, and receive the telemetry puts and the declarations of the
+    bridge's cmd_vel and gait subscribers."""
     telemetry = list(config.telemetry_keys)
     return {
         "enabled": True,
@@ -323,10 +339,13 @@ def access_control_rules(config: BridgeConfig) -> dict[str, Any]:
              "messages": ["declare_subscriber"], "key_exprs": telemetry},
             {"id": "telemetry_data", "permission": "allow", "flows": ["egress"], "messages": ["put"],
              "key_exprs": telemetry},
+            # Publishers send only to subscribers they know of: the operator must learn of the bridge's two.
+            {"id": "command_subscriptions", "permission": "allow", "flows": ["egress"],
+             "messages": ["declare_subscriber"], "key_exprs": [config.cmd_vel_key, config.gait_key]},
         ],
         "subjects": [{"id": "operators", "usernames": list(config.acl_users)}],
-        "policies": [{"rules": ["operator_commands", "telemetry_subscriptions", "telemetry_data"],
-                      "subjects": ["operators"]}],
+        "policies": [{"rules": ["operator_commands", "telemetry_subscriptions", "telemetry_data",
+                                "command_subscriptions"], "subjects": ["operators"]}],
     }
 
 
@@ -416,8 +435,8 @@ class InboundFilter:
         self.limits = limits or CommandLimits()
         self.counters = InboundCounters()
         self._rates = {
-            config.cmd_vel_key: RateLimiter(config.cmd_vel_max_rate_hz),
-            config.gait_key: RateLimiter(config.gait_max_rate_hz),
+            config.cmd_vel_key: RateLimiter(config.cmd_vel_max_rate_hz, INBOUND_BURST),
+            config.gait_key: RateLimiter(config.gait_max_rate_hz, INBOUND_BURST),
         }
 
     def accept(self, key: str, payload: bytes, now_s: float) -> AcceptedCommand:

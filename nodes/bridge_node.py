@@ -4,7 +4,7 @@ Robot -> operator: each topic of the parameter ``forward_topics`` (raw CDR subsc
 lists the bridge as subscriber of) is put on the zenoh key ``<namespace>/<topic>``, at most
 ``forward_rates_hz`` times per second of wall time; the rest is skipped and counted.
 
-Operator -> robot: every remote sample (the bridge subscribes to ``**``) goes through
+Operator -> robot: every remote sample (the bridge subscribes to the two command keys, and to ``**``) goes through
 ``anymal_lqr.remote.InboundFilter``: only ``<namespace>/cmd_vel`` (Twist) and ``<namespace>/gait`` (String) pass,
 validated, clamped and rate-limited; drops are counted by reason and logged at most once per 5 s per reason.
 zenoh calls back on its own threads, so accepted commands go through a bounded queue that a steady-clock timer
@@ -57,7 +57,7 @@ class BridgeNode(GraphNode):
         self.queue_overflow = 0
         self.forwarded = {f.topic: 0 for f in cfg.forward}
         self.skipped = {f.topic: 0 for f in cfg.forward}
-        self._limiters = {f.topic: remote.RateLimiter(f.rate_hz) for f in cfg.forward}
+        self._limiters = {f.topic: remote.RateLimiter(f.rate_hz, f.burst) for f in cfg.forward}
         self._cmd_pub = self.publisher(msgs_schema.CMD_VEL)
         self._gait_pub = self.publisher(msgs_schema.GAIT)
         try:
@@ -75,9 +75,14 @@ class BridgeNode(GraphNode):
         }
         for f in cfg.forward:
             self.subscription(f.topic, lambda data, t=f.topic: self._forward(t, data), raw=True)
-        self._remote_sub = self.session.declare_subscriber(
-            "**", self._on_remote, allowed_origin=zenoh.Locality.REMOTE
-        )
+        remote_only = zenoh.Locality.REMOTE
+        command_keys = (cfg.cmd_vel_key, cfg.gait_key)
+        # Exact subscribers for the two command keys (a publisher sends only where it knows a matching subscriber,
+        # and the ACL lets operators learn of exactly these); "**" sees everything else, to count and refuse it.
+        self._remote_subs = [self.session.declare_subscriber(key, self._on_remote, allowed_origin=remote_only)
+                             for key in command_keys]
+        self._remote_subs.append(self.session.declare_subscriber(
+            "**", lambda s: None if str(s.key_expr) in command_keys else self._on_remote(s), allowed_origin=remote_only))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(DRAIN_PERIOD_S, self._drain, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics, clock=steady)

@@ -1,0 +1,477 @@
+"""The bridge node between a spun ROS executor (isolated domain) and zenoh clients on loopback.
+
+Oracles: the ROS messages the test publishes (decoded back with rosbags), the counts of what the zenoh clients
+sent, what ROS subscribers in the test received, and footstep_mpc's own command state. Every zenoh session uses a
+free loopback port and no multicast scouting. The operator runs in a subprocess where ``import rclpy`` fails.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import domain_coordinator
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+import msgs_schema
+from anymal_lqr import remote
+from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.simulation import CommandLimits
+from nodes.bridge_node import BridgeNode
+
+pytestmark = pytest.mark.slow
+SCHEMA = msgs_schema.load()
+ROOT = Path(__file__).resolve().parent.parent
+USER, PASSWORD = "operator", "correct-horse"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float, each: Callable[[], None] | None = None) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.005)
+        if each is not None:
+            each()
+    return done()
+
+
+class Robot:
+    """The test's ROS side: publishes the forwarded topics, records /cmd_vel and /gait."""
+
+    def __init__(self, context: Any) -> None:
+        self.node = rclpy.create_node("test_robot", context=context, start_parameter_services=False)
+        self.pubs = {t: self.node.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos())
+                     for t in (msgs_schema.ODOM, msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE)}
+        self.twists: list[Any] = []
+        self.gaits: list[str] = []
+        self.node.create_subscription(SCHEMA[msgs_schema.CMD_VEL].msg_class, msgs_schema.CMD_VEL,
+                                      self.twists.append, SCHEMA[msgs_schema.CMD_VEL].qos())
+        self.node.create_subscription(SCHEMA[msgs_schema.GAIT].msg_class, msgs_schema.GAIT,
+                                      lambda m: self.gaits.append(m.data), SCHEMA[msgs_schema.GAIT].qos())
+        self.sent_odom: dict[int, Any] = {}
+        self.n = 0
+
+    def publish_state(self) -> None:
+        """One cycle of /odom, /footstep_mpc/gait_phase and /controller/lqr_gain with a distinct stamp and values."""
+        self.n += 1
+        odom = SCHEMA[msgs_schema.ODOM].msg_class()
+        odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(self.n * 2_500_000, 1_000_000_000)
+        odom.header.frame_id = "odom"
+        odom.pose.pose.position.z = 0.4 + 1e-6 * self.n
+        odom.twist.twist.linear.x = 0.001 * self.n
+        self.sent_odom[self.n * 2_500_000] = odom
+        self.pubs[msgs_schema.ODOM].publish(odom)
+        gain = SCHEMA[msgs_schema.LQR_GAIN].msg_class(data=[self.n * 0.0025] + [float(self.n)] * 216)
+        self.pubs[msgs_schema.LQR_GAIN].publish(gain)
+        phase = SCHEMA[msgs_schema.GAIT_PHASE].msg_class(data=[self.n * 0.0025, 1, 0, 0, 1, 1, 0.1, 0.1, 1, math.nan, 0.3])
+        self.pubs[msgs_schema.GAIT_PHASE].publish(phase)
+
+
+@pytest.fixture
+def context() -> Iterator[Any]:
+    with domain_coordinator.domain_id() as domain:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        try:
+            yield ctx
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def users_file(tmp_path: Path) -> Path:
+    path = tmp_path / "zenoh_users.txt"
+    path.write_text(f"{USER}:{PASSWORD}\n")
+    return path
+
+
+def start_bridge(context: Any, port: int, **params: Any) -> BridgeNode:
+    overrides = [Parameter("listen_endpoint", value=f"tcp/127.0.0.1:{port}")]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    return BridgeNode(context=context, parameter_overrides=overrides)
+
+
+def client(port: int, credentials: remote.Credentials | None = None) -> Any:
+    return remote.open_session(remote.operator_session_settings(f"tcp/127.0.0.1:{port}", credentials))
+
+
+def block_publisher(session: Any, key: str) -> Any:
+    import zenoh
+
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) -> None:
+    """With /odom and the LQR gain published at 200 Hz for 2.5 s, the client receives the sent CDR (rosbags decodes
+    the sent values) at 50 Hz and 10 Hz (+-12 %), exactly as many as the bridge counts as forwarded; the bridge's
+    ROS endpoints are the schema's."""
+    port = free_port()
+    bridge = start_bridge(context, port)
+    robot = Robot(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(bridge)
+    executor.add_node(robot.node)
+    cfg = bridge.config
+    received: dict[str, list[tuple[float, bytes]]] = {cfg.key(msgs_schema.ODOM): [], cfg.key(msgs_schema.LQR_GAIN): []}
+    session = client(port)
+    subs = [session.declare_subscriber(k, lambda s, k=k: received[k].append((time.monotonic(), s.payload.to_bytes())))
+            for k in received]
+    observer = rclpy.create_node("test_observer", context=context)
+    try:
+        ignored = {"/rosout", "/parameter_events"}
+
+        def endpoints() -> tuple[dict[str, str], dict[str, str]]:
+            return tuple(  # type: ignore[return-value]
+                {t: types[0] for t, types in getter("bridge", "/") if t not in ignored}
+                for getter in (observer.get_publisher_names_and_types_by_node,
+                               observer.get_subscriber_names_and_types_by_node))
+
+        expected = ({t.name: t.type for t in SCHEMA.published_by("bridge")},
+                    {t.name: t.type for t in SCHEMA.subscribed_by("bridge")})
+
+        def endpoints_match() -> bool:
+            return endpoints() == expected
+
+        assert spin_until(executor, endpoints_match, 10.0), (endpoints(), expected)
+        assert spin_until(executor, lambda: robot.pubs[msgs_schema.ODOM].get_subscription_count() >= 1, 10.0)
+        time.sleep(0.3)  # the zenoh subscriptions reach the bridge
+        start, next_pub = time.monotonic(), time.monotonic()
+
+        def publish() -> None:
+            nonlocal next_pub
+            if time.monotonic() >= next_pub:
+                robot.publish_state()
+                next_pub += 0.005
+
+        spin_until(executor, lambda: time.monotonic() - start > 2.5, 10.0, each=publish)
+        spin_until(executor, lambda: False, 0.3)
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        observer.destroy_node()
+        executor.shutdown()
+        bridge.destroy_node()
+        robot.node.destroy_node()
+    sent_rate = robot.n / 2.5
+    assert sent_rate > 150, f"the test published only {sent_rate:.0f} Hz"
+    for topic, rate in ((msgs_schema.ODOM, 50.0), (msgs_schema.LQR_GAIN, 10.0)):
+        samples = received[cfg.key(topic)]
+        assert len(samples) == bridge.forwarded[topic] and bridge.skipped[topic] > 0
+        measured = (len(samples) - 1) / (samples[-1][0] - samples[0][0])
+        assert abs(measured - rate) < 0.12 * rate, f"{topic}: {measured:.1f} Hz, limit {rate} Hz"
+    for _, payload in received[cfg.key(msgs_schema.ODOM)]:
+        msg = remote.decode_cdr(payload, SCHEMA[msgs_schema.ODOM].type)
+        sent = robot.sent_odom[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec]
+        assert msg.twist.twist.linear.x == sent.twist.twist.linear.x
+        assert msg.pose.pose.position.z == sent.pose.pose.position.z and msg.header.frame_id == "odom"
+
+
+def test_wrong_credentials_get_no_session_no_data_and_no_command(context: Any, users_file: Path) -> None:
+    """With authentication and ACL on, a wrong password, an unknown user and no credentials each fail to open a
+    session (3 of 3 refused); meanwhile the robot side receives no command and the bridge counts nothing."""
+    port = free_port()
+    bridge = start_bridge(context, port, auth_dictionary_file=str(users_file), acl_enabled=True)
+    robot = Robot(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(bridge)
+    executor.add_node(robot.node)
+    refused = []
+    try:
+        for credentials in (remote.Credentials(USER, "wrong"), remote.Credentials("mallory", PASSWORD), None):
+            try:
+                session = client(port, credentials)
+            except remote.RemoteError as exc:
+                refused.append(str(exc))
+                continue
+            try:  # if it ever opened, it must still get nothing through
+                session.put(bridge.config.cmd_vel_key, remote.encode_twist(VelocityCommand(0.5)))
+            finally:
+                session.close()
+        for _ in range(20):
+            robot.publish_state()
+            spin_until(executor, lambda: False, 0.01)
+    finally:
+        executor.shutdown()
+        bridge.destroy_node()
+        robot.node.destroy_node()
+    print(f"refused sessions: {len(refused)} of 3: {refused[0]}")
+    assert len(refused) == 3
+    assert robot.twists == [] and robot.gaits == []
+    assert bridge.inbound.counters.as_dict() == remote.InboundCounters().as_dict()
+
+
+def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, users_file: Path) -> None:
+    """With ACL on, the operator receives telemetry and its cmd_vel and gait reach ROS (5 and 1 sent, 5 and 1
+    received); its puts on 4 other keys (30 messages, some garbage or oversize) are stopped by zenoh's ACL before
+    the bridge sees them, and a wildcard subscription receives the telemetry keys only."""
+    import zenoh
+
+    port = free_port()
+    bridge = start_bridge(context, port, auth_dictionary_file=str(users_file), acl_enabled=True)
+    robot = Robot(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(bridge)
+    executor.add_node(robot.node)
+    cfg = bridge.config
+    session = client(port, remote.Credentials(USER, PASSWORD))
+    telemetry: list[bytes] = []
+    wildcard_seen: list[str] = []
+    subs = [session.declare_subscriber(cfg.key(msgs_schema.ODOM), lambda s: telemetry.append(s.payload.to_bytes())),
+            session.declare_subscriber(f"{cfg.namespace}/**", lambda s: wildcard_seen.append(str(s.key_expr)),
+                                       allowed_origin=zenoh.Locality.REMOTE)]
+    forbidden_keys = [cfg.key(msgs_schema.PUSH), cfg.key(msgs_schema.JOINT_COMMAND), cfg.key(msgs_schema.ODOM),
+                      "elsewhere/cmd_vel"]
+    try:
+        assert spin_until(executor, lambda: robot.pubs[msgs_schema.ODOM].get_subscription_count() >= 1, 10.0)
+        time.sleep(0.3)
+        cmd = block_publisher(session, cfg.cmd_vel_key)
+        others = [block_publisher(session, k) for k in forbidden_keys]
+        for i in range(5):
+            cmd.put(remote.encode_twist(VelocityCommand(0.1 * (i + 1))))
+            for pub in others:
+                pub.put(remote.encode_twist(VelocityCommand(1.0)))
+            others[0].put(b"\x00\x01\x00\x00junk")
+            others[1].put(b"\x00" * 4000)
+            spin_until(executor, lambda: False, 0.03)  # under the 50 Hz cmd_vel limit
+        session.put(cfg.gait_key, remote.encode_gait(remote.GaitName.PACE))
+        for _ in range(20):
+            robot.publish_state()
+            spin_until(executor, lambda: False, 0.03)
+        assert spin_until(executor, lambda: len(robot.twists) >= 5 and robot.gaits, 5.0), (
+            robot.twists, robot.gaits, bridge.inbound.counters, len(telemetry), wildcard_seen)
+        spin_until(executor, lambda: False, 0.3)
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        executor.shutdown()
+        bridge.destroy_node()
+        robot.node.destroy_node()
+    counters = bridge.inbound.counters
+    print(f"ACL: accepted cmd_vel {counters.accepted_cmd_vel}/5, gait {counters.accepted_gait}/1, "
+          f"forbidden puts sent 30, seen by the bridge {counters.refused_key}; telemetry received {len(telemetry)}")
+    assert [t.linear.x for t in robot.twists] == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5])
+    assert robot.gaits == ["pace"]
+    assert counters.accepted_cmd_vel == 5 and counters.accepted_gait == 1
+    assert counters.dropped == 0  # the ACL stopped the 30 forbidden puts before the bridge's subscriber
+    assert len(telemetry) > 0
+    assert wildcard_seen and set(wildcard_seen) <= set(cfg.telemetry_keys)
+
+
+def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_valid_command(context: Any) -> None:
+    """Without ACL (application-level filter only): 20 malformed, 5 oversize, 15 invalid (NaN Twists, unknown
+    gait) and 10 wrong-key messages are each counted as sent; a flood of 400 valid Twists is cut to the 50 Hz
+    limit; ROS receives exactly the accepted commands; footstep_mpc keeps the last valid (clamped) command and
+    ramps to zero once it is older than cmd_timeout_s; the bridge still accepts a gait afterwards."""
+    from nodes.footstep_mpc_node import FootstepMpcNode
+
+    port = free_port()
+    bridge = start_bridge(context, port)
+    robot = Robot(context)
+    mpc = FootstepMpcNode(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (bridge, robot.node, mpc):
+        executor.add_node(node)
+    cfg = bridge.config
+    session = client(port)
+    sent = {"malformed": 0, "oversize": 0, "invalid": 0, "refused_key": 0, "cmd_vel": 0, "gait": 0}
+    cmd = block_publisher(session, cfg.cmd_vel_key)
+    gait = block_publisher(session, cfg.gait_key)
+    wrong = [block_publisher(session, cfg.key(msgs_schema.PUSH)), block_publisher(session, "anymal/controller/joint_command")]
+
+    def total_seen() -> int:
+        c = bridge.inbound.counters
+        return c.accepted_cmd_vel + c.accepted_gait + c.dropped
+
+    try:
+        time.sleep(0.3)
+        for i in range(20):
+            cmd.put(bytes([0, 1, 0, 0]) + os.urandom(i))
+            sent["malformed"] += 1
+        for _ in range(5):
+            cmd.put(remote.encode_twist(VelocityCommand(0.2)) + b"\x00" * 2000)
+            sent["oversize"] += 1
+        for value in (math.nan, math.inf, -math.inf) * 4:
+            cmd.put(raw_twist(0.1, value, 0.0))
+            sent["invalid"] += 1
+        for name in ("gallop", "TROT", ""):
+            gait.put(bytes(remote.typestore().serialize_cdr(
+                remote.typestore().types["std_msgs/msg/String"](data=name), "std_msgs/msg/String")))
+            sent["invalid"] += 1
+        for i in range(10):
+            wrong[i % 2].put(remote.encode_twist(VelocityCommand(1.0)))
+            sent["refused_key"] += 1
+        assert spin_until(executor, lambda: total_seen() == sum(sent.values()), 10.0), bridge.inbound.counters
+        assert robot.twists == []
+        flood_start = time.monotonic()
+        for i in range(400):
+            cmd.put(remote.encode_twist(VelocityCommand(0.3 + 0.001 * (i % 2))))
+            sent["cmd_vel"] += 1
+            if i % 50 == 0:
+                executor.spin_once(timeout_sec=0)
+        flood_s = time.monotonic() - flood_start
+        assert spin_until(executor, lambda: total_seen() == sum(sent.values()), 10.0)
+        time.sleep(0.05)
+        cmd.put(remote.encode_twist(VelocityCommand(5.0, 0.0, 0.0)))  # beyond the limits: clamped
+        sent["cmd_vel"] += 1
+        last_valid = VelocityCommand(CommandLimits().max_vx_mps, 0.0, 0.0)
+        c = bridge.inbound.counters
+        assert spin_until(executor, lambda: mpc._twist == last_valid and len(robot.twists) == c.accepted_cmd_vel, 5.0)
+        for _ in range(5):  # garbage after the last valid command changes nothing
+            cmd.put(b"\x00\x01\x00\x00" + b"\xff" * 47)  # one byte short of a Twist
+            sent["malformed"] += 1
+        assert spin_until(executor, lambda: total_seen() == sum(sent.values()), 5.0)
+        kept = mpc._target()
+        assert spin_until(executor, lambda: False, float(mpc.extra["cmd_timeout_s"]) + 0.2) is False
+        stale = mpc._target()
+        gait.put(remote.encode_gait(remote.GaitName.STAND))
+        sent["gait"] += 1
+        assert spin_until(executor, lambda: robot.gaits == ["stand"], 5.0)
+    finally:
+        session.close()
+        executor.shutdown()
+        for node in (bridge, robot.node, mpc):
+            node.destroy_node()
+    c = bridge.inbound.counters
+    print("sent", sent, "counted", c.as_dict(), f"flood {400 / flood_s:.0f} msg/s")
+    assert (c.malformed, c.oversize, c.invalid, c.refused_key) == (
+        sent["malformed"], sent["oversize"], sent["invalid"], sent["refused_key"])
+    assert c.accepted_cmd_vel + c.rate_limited == sent["cmd_vel"] and c.rate_limited > 0
+    assert c.accepted_cmd_vel <= 50.0 * (flood_s + 0.1) + remote.INBOUND_BURST + 1  # the flood + the clamped one
+    assert c.clamped_cmd_vel == 1 and c.accepted_gait == 1
+    assert len(robot.twists) == c.accepted_cmd_vel
+    assert all(t.linear.x in (0.3, 0.301, last_valid.vx) and math.isfinite(t.linear.y) for t in robot.twists)
+    assert kept == last_valid and stale == VelocityCommand()
+
+
+def raw_twist(vx: float, vy: float, yaw_rate: float) -> bytes:
+    """Twist CDR straight from rosbags (no VelocityCommand validation, so NaN can be sent)."""
+    ts = remote.typestore()
+    vec = ts.types["geometry_msgs/msg/Vector3"]
+    msg = ts.types["geometry_msgs/msg/Twist"](linear=vec(x=vx, y=vy, z=0.0), angular=vec(x=0.0, y=0.0, z=yaw_rate))
+    return bytes(ts.serialize_cdr(msg, "geometry_msgs/msg/Twist"))
+
+
+def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_path: Path) -> None:
+    """The operator in a subprocess where importing rclpy fails: ROS receives its 0.5 m/s Twists at about 10 Hz
+    (then a zero Twist); its bag, read with the independent mcap reader, holds as many /odom messages as it
+    reports, each one the test sent; it measures /odom at the 50 Hz limit and the gain at 10 Hz."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    port = free_port()
+    bridge = start_bridge(context, port)
+    robot = Robot(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(bridge)
+    executor.add_node(robot.node)
+    bag, summary_path = tmp_path / "bag", tmp_path / "summary.json"
+    guard = ("import sys; sys.modules['rclpy'] = None\n"
+             "from anymal_lqr import cli\n"
+             "rc = cli.main(sys.argv[1:])\n"
+             "assert not [m for m, v in sys.modules.items() if m.startswith('rclpy') and v is not None]\n"
+             "sys.exit(rc)\n")
+    duration = 4.0
+    argv = [sys.executable, "-c", guard, "operator", "--connect", f"tcp/127.0.0.1:{port}", "--vx", "0.5",
+            "--duration", str(duration), "--no-tui", "--record", str(bag), "--summary", str(summary_path),
+            "--topics", f"{msgs_schema.ODOM},{msgs_schema.LQR_GAIN},{msgs_schema.GAIT_PHASE}"]
+    assert spin_until(executor, lambda: bridge._cmd_pub.get_subscription_count() >= 1, 10.0)
+    proc = subprocess.Popen(argv, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    next_pub = time.monotonic()
+
+    def publish() -> None:
+        nonlocal next_pub
+        if time.monotonic() >= next_pub:
+            robot.publish_state()
+            next_pub += 0.005
+
+    try:
+        spin_until(executor, lambda: proc.poll() is not None, 60.0, each=publish)
+        spin_until(executor, lambda: False, 0.3)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown()
+        bridge.destroy_node()
+        robot.node.destroy_node()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    moving = [t.linear.x for t in robot.twists if t.linear.x != 0.0]
+    print(f"operator sent {summary['commands_sent']}, ROS received {len(robot.twists)}; rates "
+          + ", ".join(f"{k} {v['rate_hz']} Hz" for k, v in summary["received"].items()))
+    assert moving and set(moving) == {0.5} and robot.twists[-1].linear.x == 0.0
+    assert len(robot.twists) == summary["commands_sent"], bridge.inbound.counters
+    assert 0.8 * 10 * duration <= len(moving) <= 10 * duration + 2
+    odom_key = bridge.config.key(msgs_schema.ODOM)
+    assert abs(summary["received"][odom_key]["rate_hz"] - 50.0) < 6.0
+    assert abs(summary["received"][bridge.config.key(msgs_schema.LQR_GAIN)]["rate_hz"] - 10.0) < 1.5
+    mcap_files = list(bag.glob("*.mcap"))
+    assert len(mcap_files) == 1
+    odom_in_bag = 0
+    with mcap_files[0].open("rb") as f:
+        for _schema, channel, _message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == msgs_schema.ODOM:
+                odom_in_bag += 1
+                key = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
+                assert decoded.twist.twist.linear.x == robot.sent_odom[key].twist.twist.linear.x
+    assert odom_in_bag == summary["received"][odom_key]["count"] > 0
+    assert summary["recorded_messages"] == sum(v["count"] for v in summary["received"].values())
+
+
+def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -> None:
+    """The ACL's ingress rules on their own: with the bridge's catch-all subscription announced to the client (an
+    extra egress rule, so the client's publishers really send), 10 puts on each of 3 forbidden keys never reach
+    the bridge's session, while 10 cmd_vel and 10 gait puts all do."""
+    import zenoh
+
+    port = free_port()
+    cfg = remote.BridgeConfig(listen_endpoint=f"tcp/127.0.0.1:{port}", auth_dictionary_file=str(users_file),
+                              acl_enabled=True)
+    settings = remote.bridge_session_settings(cfg)
+    acl = settings["access_control"]
+    acl["rules"].append({"id": "announce_all", "permission": "allow", "flows": ["egress"],
+                         "messages": ["declare_subscriber"], "key_exprs": ["**"]})
+    acl["policies"][0]["rules"].append("announce_all")
+    bridge = remote.open_session(settings)
+    seen: list[str] = []
+    sub = bridge.declare_subscriber("**", lambda s: seen.append(str(s.key_expr)), allowed_origin=zenoh.Locality.REMOTE)
+    session = client(port, remote.Credentials(USER, PASSWORD))
+    forbidden = [cfg.key(msgs_schema.PUSH), cfg.key(msgs_schema.JOINT_COMMAND), "elsewhere/cmd_vel"]
+    try:
+        time.sleep(0.3)
+        pubs = {k: block_publisher(session, k) for k in [cfg.cmd_vel_key, cfg.gait_key, *forbidden]}
+        for _ in range(10):
+            for key, pub in pubs.items():
+                pub.put(remote.encode_gait(remote.GaitName.TROT) if key == cfg.gait_key
+                        else remote.encode_twist(VelocityCommand(0.2)))
+        deadline = time.monotonic() + 5.0
+        while len(seen) < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
+    finally:
+        sub.undeclare()
+        session.close()
+        bridge.close()
+    print(f"ACL ingress: 30 forbidden puts sent, {sum(k in forbidden for k in seen)} arrived; "
+          f"{seen.count(cfg.cmd_vel_key)} of 10 cmd_vel, {seen.count(cfg.gait_key)} of 10 gait")
+    assert sorted(set(seen)) == sorted([cfg.cmd_vel_key, cfg.gait_key])
+    assert seen.count(cfg.cmd_vel_key) == 10 and seen.count(cfg.gait_key) == 10
