@@ -71,36 +71,85 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     limits = CommandLimits()
     forwardable = [t.name for t in msgs_schema.load().subscribed_by("bridge")]
     default_topics = ",".join(f.topic for f in remote.DEFAULT_FORWARD)
-    parser.add_argument("--connect", required=True, metavar="tcp/HOST:PORT",
-                        help="the bridge's zenoh endpoint (its listen_endpoint parameter)")
-    parser.add_argument("--namespace", default=remote.DEFAULT_NAMESPACE,
-                        help="zenoh key prefix, the bridge's namespace parameter (default: %(default)s)")
-    parser.add_argument("--user", default=None,
-                        help=f"zenoh user name for authentication; the password comes from --password-file or "
-                             f"${PASSWORD_ENV}")
-    parser.add_argument("--password-file", type=Path, default=None, metavar="PATH",
-                        help="file whose first line is the password (keeps it out of the process list)")
-    parser.add_argument("--vx", type=float, default=None, help=f"fixed forward velocity [m/s], |vx| <= {limits.max_vx_mps}")
-    parser.add_argument("--vy", type=float, default=None, help=f"fixed leftward velocity [m/s], |vy| <= {limits.max_vy_mps}")
-    parser.add_argument("--yaw-rate", type=float, default=None,
-                        help=f"fixed yaw rate [rad/s], |yaw rate| <= {limits.max_yaw_rate_radps}")
-    parser.add_argument("--gait", choices=[g.value for g in GaitName], default=None,
-                        help="send this gait once connected")
-    parser.add_argument("--rate-hz", type=float, default=10.0,
-                        help="command rate [Hz]; the robot drops a command older than 0.5 s (default: 10)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after this many seconds of wall time (default: run until x or Ctrl-C)")
-    parser.add_argument("--topics", default=default_topics,
-                        help=f"comma-separated telemetry topics to subscribe to, of {forwardable} "
-                             "(default: the bridge's default forward_topics)")
-    parser.add_argument("--record", type=Path, default=None, metavar="DIR",
-                        help="record every received payload to this new ROS 2 bag directory (MCAP)")
-    parser.add_argument("--summary", type=Path, default=None, metavar="PATH",
-                        help="also write the JSON summary here")
-    parser.add_argument("--no-tui", action="store_true",
-                        help="no live table: a status line on stderr every 2 s (also when stderr is no terminal)")
-    parser.add_argument("--connect-timeout-s", type=float, default=30.0,
-                        help="keep trying to connect this long [s] (default: 30)")
+    parser.add_argument(
+        "--connect",
+        required=True,
+        metavar="tcp/HOST:PORT",
+        help="the bridge's zenoh endpoint (its listen_endpoint parameter)",
+    )
+    parser.add_argument(
+        "--namespace",
+        default=remote.DEFAULT_NAMESPACE,
+        help="zenoh key prefix, the bridge's namespace parameter (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--user",
+        default=None,
+        help=f"zenoh user name for authentication; the password comes from --password-file or "
+        f"${PASSWORD_ENV}",
+    )
+    parser.add_argument(
+        "--password-file",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="file whose first line is the password (keeps it out of the process list)",
+    )
+    parser.add_argument(
+        "--vx", type=float, default=None, help=f"fixed forward velocity [m/s], |vx| <= {limits.max_vx_mps}"
+    )
+    parser.add_argument(
+        "--vy", type=float, default=None, help=f"fixed leftward velocity [m/s], |vy| <= {limits.max_vy_mps}"
+    )
+    parser.add_argument(
+        "--yaw-rate",
+        type=float,
+        default=None,
+        help=f"fixed yaw rate [rad/s], |yaw rate| <= {limits.max_yaw_rate_radps}",
+    )
+    parser.add_argument(
+        "--gait", choices=[g.value for g in GaitName], default=None, help="send this gait once connected"
+    )
+    parser.add_argument(
+        "--rate-hz",
+        type=float,
+        default=10.0,
+        help="command rate [Hz]; the robot drops a command older than 0.5 s (default: 10)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after this many seconds of wall time (default: run until x or Ctrl-C)",
+    )
+    parser.add_argument(
+        "--topics",
+        default=default_topics,
+        help=f"comma-separated telemetry topics to subscribe to, of {forwardable} "
+        "(default: the bridge's default forward_topics)",
+    )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="record every received payload to this new ROS 2 bag directory (MCAP)",
+    )
+    parser.add_argument(
+        "--summary", type=Path, default=None, metavar="PATH", help="also write the JSON summary here"
+    )
+    parser.add_argument(
+        "--no-tui",
+        action="store_true",
+        help="no live table: a status line on stderr every 2 s (also when stderr is no terminal)",
+    )
+    parser.add_argument(
+        "--connect-timeout-s",
+        type=float,
+        default=30.0,
+        help="keep trying to connect this long [s] (default: 30)",
+    )
 
 
 def _password(args: argparse.Namespace) -> str:
@@ -134,9 +183,13 @@ def config_from_args(args: argparse.Namespace) -> OperatorConfig:
         try:
             CommandLimits().check(command)
         except ConfigError as exc:
-            raise OperatorError("--" + str(exc).removeprefix("command.").replace("yaw_rate", "yaw-rate", 1)) from None
-    for option, value, high in (("--rate-hz", args.rate_hz, 100.0), ("--connect-timeout-s", args.connect_timeout_s,
-                                                                      3600.0)):
+            raise OperatorError(
+                "--" + str(exc).removeprefix("command.").replace("yaw_rate", "yaw-rate", 1)
+            ) from None
+    for option, value, high in (
+        ("--rate-hz", args.rate_hz, 100.0),
+        ("--connect-timeout-s", args.connect_timeout_s, 3600.0),
+    ):
         if not (math.isfinite(value) and 0.0 < value <= high):
             raise OperatorError(f"{option}={value} must be in (0, {high:g}]")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
@@ -149,10 +202,18 @@ def config_from_args(args: argparse.Namespace) -> OperatorConfig:
     if args.record is not None and args.record.exists():
         raise OperatorError(f"--record {args.record} already exists; give a new directory")
     return OperatorConfig(
-        connect=connect, namespace=namespace, credentials=credentials, command=command,
-        gait=GaitName.parse(args.gait) if args.gait else None, rate_hz=float(args.rate_hz),
-        duration_s=args.duration, topics=topics, record_path=args.record, summary_path=args.summary,
-        tui=not args.no_tui and sys.stderr.isatty(), connect_timeout_s=float(args.connect_timeout_s),
+        connect=connect,
+        namespace=namespace,
+        credentials=credentials,
+        command=command,
+        gait=GaitName.parse(args.gait) if args.gait else None,
+        rate_hz=float(args.rate_hz),
+        duration_s=args.duration,
+        topics=topics,
+        record_path=args.record,
+        summary_path=args.summary,
+        tui=not args.no_tui and sys.stderr.isatty(),
+        connect_timeout_s=float(args.connect_timeout_s),
     )
 
 
@@ -254,7 +315,9 @@ class BagRecorder:
 
     def write(self, topic: str, msgtype: str, payload: bytes, stamp_ns: int) -> None:
         if topic not in self._connections:
-            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=remote.typestore())
+            self._connections[topic] = self._writer.add_connection(
+                topic, msgtype, typestore=remote.typestore()
+            )
         self._writer.write(self._connections[topic], stamp_ns, payload)
         self.messages += 1
 
@@ -282,10 +345,12 @@ class OperatorLink:
         self.last_command_wall_s = -math.inf
         self.gaits_sent = 0
         self._subs = [session.declare_subscriber(key, self._on_sample) for key in self._topic_of]
-        self._cmd_pub = session.declare_publisher(remote.topic_key(config.namespace, msgs_schema.CMD_VEL),
-                                                  encoding=zenoh.Encoding.APPLICATION_CDR)
-        self._gait_pub = session.declare_publisher(remote.topic_key(config.namespace, msgs_schema.GAIT),
-                                                   encoding=zenoh.Encoding.APPLICATION_CDR)
+        self._cmd_pub = session.declare_publisher(
+            remote.topic_key(config.namespace, msgs_schema.CMD_VEL), encoding=zenoh.Encoding.APPLICATION_CDR
+        )
+        self._gait_pub = session.declare_publisher(
+            remote.topic_key(config.namespace, msgs_schema.GAIT), encoding=zenoh.Encoding.APPLICATION_CDR
+        )
 
     def _on_sample(self, sample: Any) -> None:
         """zenoh thread: count, decode, record; a bad payload is counted and logged at most every 5 s."""
@@ -304,7 +369,10 @@ class OperatorLink:
             except (remote.PayloadError, AttributeError, TypeError, IndexError) as exc:
                 stats.decode_errors += 1
                 if self._log.due(key, now):
-                    print(f"{PROG}: {key}: undecodable payload ({stats.decode_errors} so far): {exc}", file=sys.stderr)
+                    print(
+                        f"{PROG}: {key}: undecodable payload ({stats.decode_errors} so far): {exc}",
+                        file=sys.stderr,
+                    )
                 return
             if self.recorder is not None:
                 self.recorder.write(topic, msgtype, payload, time.time_ns())
@@ -331,8 +399,12 @@ class OperatorLink:
     def summary(self, wall_s: float) -> dict[str, Any]:
         with self.lock:
             received = {
-                key: {"count": s.count, "rate_hz": None if math.isnan(s.rate_hz) else round(s.rate_hz, 3),
-                      "bytes": s.bytes, "decode_errors": s.decode_errors}
+                key: {
+                    "count": s.count,
+                    "rate_hz": None if math.isnan(s.rate_hz) else round(s.rate_hz, 3),
+                    "bytes": s.bytes,
+                    "decode_errors": s.decode_errors,
+                }
                 for key, s in self.stats.items()
             }
             t = self.telemetry
@@ -387,30 +459,56 @@ def render(link: OperatorLink, state: KeyState, note: str) -> Any:
         emulator = dict(t.diagnostics.get("emulator", {}))
         footholds = list(t.footholds_world_m)
         v, stance = t.base_velocity_base_mps, t.stance
-        height, yaw_rate, sim_time, used, gain = t.base_height_m, t.yaw_rate_radps, t.sim_time_s, t.command_used, t.gain_max_abs
+        height, yaw_rate, sim_time, used, gain = (
+            t.base_height_m,
+            t.yaw_rate_radps,
+            t.sim_time_s,
+            t.command_used,
+            t.gain_max_abs,
+        )
     table = Table(title=f"anymal_lqr over zenoh {link.config.connect}", show_header=False, expand=False)
     table.add_column("what", style="bold")
     table.add_column("value")
-    table.add_row("sim time", f"{sim_time:.2f} s   real-time factor {emulator.get('real_time_factor', math.nan):.2f}")
-    table.add_row("base velocity (base)", f"vx {v[0]:+.3f}  vy {v[1]:+.3f}  vz {v[2]:+.3f} m/s   yaw rate {yaw_rate:+.3f} rad/s")
+    table.add_row(
+        "sim time", f"{sim_time:.2f} s   real-time factor {emulator.get('real_time_factor', math.nan):.2f}"
+    )
+    table.add_row(
+        "base velocity (base)",
+        f"vx {v[0]:+.3f}  vy {v[1]:+.3f}  vz {v[2]:+.3f} m/s   yaw rate {yaw_rate:+.3f} rad/s",
+    )
     table.add_row("base height", f"{height:.3f} m")
     table.add_row("support", support_pattern(stance) if stance else "-")
     for leg, p in zip(LEGS, footholds, strict=False):
         table.add_row(f"foothold {leg} (odom)", f"x {p[0]:+.3f}  y {p[1]:+.3f}  z {p[2]:+.3f} m")
     if used is not None:
-        table.add_row("command used by the MPC", f"vx {used.vx:+.2f} vy {used.vy:+.2f} m/s yaw {used.yaw_rate:+.2f} rad/s")
-    table.add_row("controller cycle", f"median {controller.get('cycle_ms_median', math.nan):.2f} ms  "
-                                      f"p99 {controller.get('cycle_ms_p99', math.nan):.2f} ms")
+        table.add_row(
+            "command used by the MPC",
+            f"vx {used.vx:+.2f} vy {used.vy:+.2f} m/s yaw {used.yaw_rate:+.2f} rad/s",
+        )
+    table.add_row(
+        "controller cycle",
+        f"median {controller.get('cycle_ms_median', math.nan):.2f} ms  "
+        f"p99 {controller.get('cycle_ms_p99', math.nan):.2f} ms",
+    )
     stages = [k.removesuffix("_median") for k in controller if k.endswith("_us_median")]
     if stages:
-        table.add_row("controller stages (median)", "  ".join(f"{s.removesuffix('_us')} {controller[s + '_median']:.0f} us"
-                                                             for s in stages))
+        table.add_row(
+            "controller stages (median)",
+            "  ".join(f"{s.removesuffix('_us')} {controller[s + '_median']:.0f} us" for s in stages),
+        )
     table.add_row("max |K|", f"{gain:.1f}")
     c = link.config.command or state.command
-    table.add_row("sending", f"vx {c.vx:+.2f} vy {c.vy:+.2f} m/s yaw {c.yaw_rate:+.2f} rad/s at {link.config.rate_hz:g} Hz"
-                             f" ({link.commands_sent} sent)  gait {state.gait or (link.config.gait.value if link.config.gait else '-')}")
-    table.add_row("received", "  ".join(f"{k.removeprefix(link.config.namespace + '/')} {n} ({r:.1f} Hz)"
-                                        for k, (n, r) in stats.items()))
+    table.add_row(
+        "sending",
+        f"vx {c.vx:+.2f} vy {c.vy:+.2f} m/s yaw {c.yaw_rate:+.2f} rad/s at {link.config.rate_hz:g} Hz"
+        f" ({link.commands_sent} sent)  gait {state.gait or (link.config.gait.value if link.config.gait else '-')}",
+    )
+    table.add_row(
+        "received",
+        "  ".join(
+            f"{k.removeprefix(link.config.namespace + '/')} {n} ({r:.1f} Hz)" for k, (n, r) in stats.items()
+        ),
+    )
     if note:
         table.add_row("", note)
     return table
@@ -419,9 +517,13 @@ def render(link: OperatorLink, state: KeyState, note: str) -> Any:
 def status_line(link: OperatorLink) -> str:
     with link.lock:
         t = link.telemetry
-        received = " ".join(f"{k.removeprefix(link.config.namespace + '/')}={s.count}" for k, s in link.stats.items())
-        return (f"{PROG}: t={t.sim_time_s:.2f} s vx={t.base_velocity_base_mps[0]:+.3f} m/s "
-                f"height={t.base_height_m:.3f} m sent={link.commands_sent} received {received}")
+        received = " ".join(
+            f"{k.removeprefix(link.config.namespace + '/')}={s.count}" for k, s in link.stats.items()
+        )
+        return (
+            f"{PROG}: t={t.sim_time_s:.2f} s vx={t.base_velocity_base_mps[0]:+.3f} m/s "
+            f"height={t.base_height_m:.3f} m sent={link.commands_sent} received {received}"
+        )
 
 
 # ---------------------------------------------------------------------------------------------- main loop
@@ -447,8 +549,11 @@ def run(config: OperatorConfig) -> int:
     code = EXIT_OK
     try:
         if not link.wait_for_bridge(BRIDGE_MATCH_WAIT_S):
-            print(f"{PROG}: connected, but no bridge subscribes to {config.namespace}/cmd_vel yet (another "
-                  "namespace, or an ACL that does not list this user?); sending anyway", file=sys.stderr)
+            print(
+                f"{PROG}: connected, but no bridge subscribes to {config.namespace}/cmd_vel yet (another "
+                "namespace, or an ACL that does not list this user?); sending anyway",
+                file=sys.stderr,
+            )
         if config.gait is not None:
             link.send_gait(config.gait)
         if keyboard:
@@ -477,17 +582,23 @@ def run(config: OperatorConfig) -> int:
     return code
 
 
-def _loop(config: OperatorConfig, link: OperatorLink, started: float, stop: threading.Event, keyboard: bool) -> None:
+def _loop(
+    config: OperatorConfig, link: OperatorLink, started: float, stop: threading.Event, keyboard: bool
+) -> None:
     limits = CommandLimits()
     state = KeyState()
     period = 1.0 / config.rate_hz
-    note = f"keys: {KEYS_HELP}" if keyboard else ("fixed command" if config.command else "watching (no command)")
+    note = (
+        f"keys: {KEYS_HELP}" if keyboard else ("fixed command" if config.command else "watching (no command)")
+    )
     live = None
     if config.tui:
         from rich.console import Console
         from rich.live import Live
 
-        live = Live(render(link, state, note), console=Console(stderr=True), auto_refresh=False, transient=False)
+        live = Live(
+            render(link, state, note), console=Console(stderr=True), auto_refresh=False, transient=False
+        )
         live.start()
     next_tick = next_display = next_status = time.monotonic()
     try:

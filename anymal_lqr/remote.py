@@ -150,7 +150,9 @@ def decode_cdr(payload: bytes, msgtype: str) -> Any:
     try:
         return typestore().deserialize_cdr(bytes(payload), msgtype)
     except Exception as exc:  # rosbags raises SerdeError, struct.error, UnicodeDecodeError, ... on bad bytes
-        raise PayloadError("malformed", f"payload of {len(payload)} bytes is not a CDR {msgtype}: {exc}") from None
+        raise PayloadError(
+            "malformed", f"payload of {len(payload)} bytes is not a CDR {msgtype}: {exc}"
+        ) from None
 
 
 def encode_twist(command: VelocityCommand) -> bytes:
@@ -284,8 +286,16 @@ class BridgeConfig:
 
 
 BRIDGE_PARAMETER_NAMES = (
-    "namespace", "listen_endpoint", "forward_topics", "forward_rates_hz", "cmd_vel_max_rate_hz",
-    "gait_max_rate_hz", "max_payload_bytes", "auth_dictionary_file", "acl_enabled", "acl_users",
+    "namespace",
+    "listen_endpoint",
+    "forward_topics",
+    "forward_rates_hz",
+    "cmd_vel_max_rate_hz",
+    "gait_max_rate_hz",
+    "max_payload_bytes",
+    "auth_dictionary_file",
+    "acl_enabled",
+    "acl_users",
 )
 
 
@@ -333,19 +343,48 @@ def access_control_rules(config: BridgeConfig) -> dict[str, Any]:
         "enabled": True,
         "default_permission": "deny",
         "rules": [
-            {"id": "operator_commands", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": [config.cmd_vel_key, config.gait_key]},
-            {"id": "telemetry_subscriptions", "permission": "allow", "flows": ["ingress"],
-             "messages": ["declare_subscriber"], "key_exprs": telemetry},
-            {"id": "telemetry_data", "permission": "allow", "flows": ["egress"], "messages": ["put"],
-             "key_exprs": telemetry},
+            {
+                "id": "operator_commands",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": [config.cmd_vel_key, config.gait_key],
+            },
+            {
+                "id": "telemetry_subscriptions",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": telemetry,
+            },
+            {
+                "id": "telemetry_data",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["put"],
+                "key_exprs": telemetry,
+            },
             # Publishers send only to subscribers they know of: the operator must learn of the bridge's two.
-            {"id": "command_subscriptions", "permission": "allow", "flows": ["egress"],
-             "messages": ["declare_subscriber"], "key_exprs": [config.cmd_vel_key, config.gait_key]},
+            {
+                "id": "command_subscriptions",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": [config.cmd_vel_key, config.gait_key],
+            },
         ],
         "subjects": [{"id": "operators", "usernames": list(config.acl_users)}],
-        "policies": [{"rules": ["operator_commands", "telemetry_subscriptions", "telemetry_data",
-                                "command_subscriptions"], "subjects": ["operators"]}],
+        "policies": [
+            {
+                "rules": [
+                    "operator_commands",
+                    "telemetry_subscriptions",
+                    "telemetry_data",
+                    "command_subscriptions",
+                ],
+                "subjects": ["operators"],
+            }
+        ],
     }
 
 
@@ -359,13 +398,17 @@ def bridge_session_settings(config: BridgeConfig) -> dict[str, Any]:
         "scouting/gossip/enabled": False,
     }
     if config.auth_dictionary_file:
-        settings["transport/auth/usrpwd"] = {"dictionary_file": str(Path(config.auth_dictionary_file).resolve())}
+        settings["transport/auth/usrpwd"] = {
+            "dictionary_file": str(Path(config.auth_dictionary_file).resolve())
+        }
     if config.acl_enabled:
         settings["access_control"] = access_control_rules(config)
     return settings
 
 
-def operator_session_settings(connect_endpoint: str, credentials: Credentials | None = None) -> dict[str, Any]:
+def operator_session_settings(
+    connect_endpoint: str, credentials: Credentials | None = None
+) -> dict[str, Any]:
     """A zenoh client that connects to ``connect_endpoint`` only (no scouting)."""
     settings: dict[str, Any] = {
         "mode": "client",
@@ -455,11 +498,16 @@ class InboundFilter:
 
     def _check(self, key: str, payload: bytes, now_s: float) -> AcceptedCommand:
         if key not in self._rates:
-            raise PayloadError("refused_key", f"key {key[:120]!r} is not accepted from the remote side "
-                                              f"(only {self.config.cmd_vel_key}, {self.config.gait_key})")
+            raise PayloadError(
+                "refused_key",
+                f"key {key[:120]!r} is not accepted from the remote side "
+                f"(only {self.config.cmd_vel_key}, {self.config.gait_key})",
+            )
         if len(payload) > self.config.max_payload_bytes:
-            raise PayloadError("oversize", f"{key}: {len(payload)} bytes exceed max_payload_bytes="
-                                           f"{self.config.max_payload_bytes}")
+            raise PayloadError(
+                "oversize",
+                f"{key}: {len(payload)} bytes exceed max_payload_bytes={self.config.max_payload_bytes}",
+            )
         if key == self.config.cmd_vel_key:
             command = decode_twist(payload)
             clamped = self.limits.clamp(command)

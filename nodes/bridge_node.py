@@ -68,7 +68,8 @@ class BridgeNode(GraphNode):
 
         self._zenoh_pubs = {
             f.topic: self.session.declare_publisher(
-                cfg.key(f.topic), encoding=zenoh.Encoding.APPLICATION_CDR,
+                cfg.key(f.topic),
+                encoding=zenoh.Encoding.APPLICATION_CDR,
                 congestion_control=zenoh.CongestionControl.DROP,  # never block the robot for a slow link
             )
             for f in cfg.forward
@@ -79,10 +80,17 @@ class BridgeNode(GraphNode):
         command_keys = (cfg.cmd_vel_key, cfg.gait_key)
         # Exact subscribers for the two command keys (a publisher sends only where it knows a matching subscriber,
         # and the ACL lets operators learn of exactly these); "**" sees everything else, to count and refuse it.
-        self._remote_subs = [self.session.declare_subscriber(key, self._on_remote, allowed_origin=remote_only)
-                             for key in command_keys]
-        self._remote_subs.append(self.session.declare_subscriber(
-            "**", lambda s: None if str(s.key_expr) in command_keys else self._on_remote(s), allowed_origin=remote_only))
+        self._remote_subs = [
+            self.session.declare_subscriber(key, self._on_remote, allowed_origin=remote_only)
+            for key in command_keys
+        ]
+        self._remote_subs.append(
+            self.session.declare_subscriber(
+                "**",
+                lambda s: None if str(s.key_expr) in command_keys else self._on_remote(s),
+                allowed_origin=remote_only,
+            )
+        )
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(DRAIN_PERIOD_S, self._drain, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics, clock=steady)
@@ -115,7 +123,9 @@ class BridgeNode(GraphNode):
             except remote.PayloadError as exc:
                 if self._log.due(exc.reason, now):
                     count = getattr(self.inbound.counters, exc.reason)
-                    self.get_logger().warning(f"dropped a remote message ({exc.reason}, {count} so far): {exc}")
+                    self.get_logger().warning(
+                        f"dropped a remote message ({exc.reason}, {count} so far): {exc}"
+                    )
                 return
             if accepted.clamped and self._log.due("clamped", now):
                 self.get_logger().warning(f"remote cmd_vel clamped to the command limits: {accepted.command}")
@@ -139,7 +149,9 @@ class BridgeNode(GraphNode):
     # --------------------------------------------------------------------------- diagnostics and teardown
     def diagnostic_values(self) -> dict[str, float]:
         with self._lock:
-            values: dict[str, float] = {f"inbound_{k}": float(v) for k, v in self.inbound.counters.as_dict().items()}
+            values: dict[str, float] = {
+                f"inbound_{k}": float(v) for k, v in self.inbound.counters.as_dict().items()
+            }
         values["inbound_queue_overflow"] = float(self.queue_overflow)
         for topic in self.forwarded:
             values[f"forwarded:{topic}"] = float(self.forwarded[topic])

@@ -42,7 +42,9 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float, each: Callable[[], None] | None = None) -> bool:
+def spin_until(
+    executor: Any, done: Callable[[], bool], timeout_s: float, each: Callable[[], None] | None = None
+) -> bool:
     deadline = time.monotonic() + timeout_s
     while not done() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.005)
@@ -56,14 +58,24 @@ class Robot:
 
     def __init__(self, context: Any) -> None:
         self.node = rclpy.create_node("test_robot", context=context, start_parameter_services=False)
-        self.pubs = {t: self.node.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos())
-                     for t in (msgs_schema.ODOM, msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE)}
+        self.pubs = {
+            t: self.node.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos())
+            for t in (msgs_schema.ODOM, msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE)
+        }
         self.twists: list[Any] = []
         self.gaits: list[str] = []
-        self.node.create_subscription(SCHEMA[msgs_schema.CMD_VEL].msg_class, msgs_schema.CMD_VEL,
-                                      self.twists.append, SCHEMA[msgs_schema.CMD_VEL].qos())
-        self.node.create_subscription(SCHEMA[msgs_schema.GAIT].msg_class, msgs_schema.GAIT,
-                                      lambda m: self.gaits.append(m.data), SCHEMA[msgs_schema.GAIT].qos())
+        self.node.create_subscription(
+            SCHEMA[msgs_schema.CMD_VEL].msg_class,
+            msgs_schema.CMD_VEL,
+            self.twists.append,
+            SCHEMA[msgs_schema.CMD_VEL].qos(),
+        )
+        self.node.create_subscription(
+            SCHEMA[msgs_schema.GAIT].msg_class,
+            msgs_schema.GAIT,
+            lambda m: self.gaits.append(m.data),
+            SCHEMA[msgs_schema.GAIT].qos(),
+        )
         self.sent_odom: dict[int, Any] = {}
         self.n = 0
 
@@ -79,7 +91,9 @@ class Robot:
         self.pubs[msgs_schema.ODOM].publish(odom)
         gain = SCHEMA[msgs_schema.LQR_GAIN].msg_class(data=[self.n * 0.0025] + [float(self.n)] * 216)
         self.pubs[msgs_schema.LQR_GAIN].publish(gain)
-        phase = SCHEMA[msgs_schema.GAIT_PHASE].msg_class(data=[self.n * 0.0025, 1, 0, 0, 1, 1, 0.1, 0.1, 1, math.nan, 0.3])
+        phase = SCHEMA[msgs_schema.GAIT_PHASE].msg_class(
+            data=[self.n * 0.0025, 1, 0, 0, 1, 1, 0.1, 0.1, 1, math.nan, 0.3]
+        )
         self.pubs[msgs_schema.GAIT_PHASE].publish(phase)
 
 
@@ -128,10 +142,17 @@ def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) ->
     executor.add_node(bridge)
     executor.add_node(robot.node)
     cfg = bridge.config
-    received: dict[str, list[tuple[float, bytes]]] = {cfg.key(msgs_schema.ODOM): [], cfg.key(msgs_schema.LQR_GAIN): []}
+    received: dict[str, list[tuple[float, bytes]]] = {
+        cfg.key(msgs_schema.ODOM): [],
+        cfg.key(msgs_schema.LQR_GAIN): [],
+    }
     session = client(port)
-    subs = [session.declare_subscriber(k, lambda s, k=k: received[k].append((time.monotonic(), s.payload.to_bytes())))
-            for k in received]
+    subs = [
+        session.declare_subscriber(
+            k, lambda s, k=k: received[k].append((time.monotonic(), s.payload.to_bytes()))
+        )
+        for k in received
+    ]
     observer = rclpy.create_node("test_observer", context=context)
     try:
         ignored = {"/rosout", "/parameter_events"}
@@ -139,11 +160,16 @@ def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) ->
         def endpoints() -> tuple[dict[str, str], dict[str, str]]:
             return tuple(  # type: ignore[return-value]
                 {t: types[0] for t, types in getter("bridge", "/") if t not in ignored}
-                for getter in (observer.get_publisher_names_and_types_by_node,
-                               observer.get_subscriber_names_and_types_by_node))
+                for getter in (
+                    observer.get_publisher_names_and_types_by_node,
+                    observer.get_subscriber_names_and_types_by_node,
+                )
+            )
 
-        expected = ({t.name: t.type for t in SCHEMA.published_by("bridge")},
-                    {t.name: t.type for t in SCHEMA.subscribed_by("bridge")})
+        expected = (
+            {t.name: t.type for t in SCHEMA.published_by("bridge")},
+            {t.name: t.type for t in SCHEMA.subscribed_by("bridge")},
+        )
 
         def endpoints_match() -> bool:
             return endpoints() == expected
@@ -233,11 +259,22 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
     session = client(port, remote.Credentials(USER, PASSWORD))
     telemetry: list[bytes] = []
     wildcard_seen: list[str] = []
-    subs = [session.declare_subscriber(cfg.key(msgs_schema.ODOM), lambda s: telemetry.append(s.payload.to_bytes())),
-            session.declare_subscriber(f"{cfg.namespace}/**", lambda s: wildcard_seen.append(str(s.key_expr)),
-                                       allowed_origin=zenoh.Locality.REMOTE)]
-    forbidden_keys = [cfg.key(msgs_schema.PUSH), cfg.key(msgs_schema.JOINT_COMMAND), cfg.key(msgs_schema.ODOM),
-                      "elsewhere/cmd_vel"]
+    subs = [
+        session.declare_subscriber(
+            cfg.key(msgs_schema.ODOM), lambda s: telemetry.append(s.payload.to_bytes())
+        ),
+        session.declare_subscriber(
+            f"{cfg.namespace}/**",
+            lambda s: wildcard_seen.append(str(s.key_expr)),
+            allowed_origin=zenoh.Locality.REMOTE,
+        ),
+    ]
+    forbidden_keys = [
+        cfg.key(msgs_schema.PUSH),
+        cfg.key(msgs_schema.JOINT_COMMAND),
+        cfg.key(msgs_schema.ODOM),
+        "elsewhere/cmd_vel",
+    ]
     try:
         assert spin_until(executor, lambda: robot.pubs[msgs_schema.ODOM].get_subscription_count() >= 1, 10.0)
         time.sleep(0.3)
@@ -255,7 +292,12 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
             robot.publish_state()
             spin_until(executor, lambda: False, 0.03)
         assert spin_until(executor, lambda: len(robot.twists) >= 5 and robot.gaits, 5.0), (
-            robot.twists, robot.gaits, bridge.inbound.counters, len(telemetry), wildcard_seen)
+            robot.twists,
+            robot.gaits,
+            bridge.inbound.counters,
+            len(telemetry),
+            wildcard_seen,
+        )
         spin_until(executor, lambda: False, 0.3)
     finally:
         for s in subs:
@@ -265,8 +307,10 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
         bridge.destroy_node()
         robot.node.destroy_node()
     counters = bridge.inbound.counters
-    print(f"ACL: accepted cmd_vel {counters.accepted_cmd_vel}/5, gait {counters.accepted_gait}/1, "
-          f"forbidden puts sent 30, seen by the bridge {counters.refused_key}; telemetry received {len(telemetry)}")
+    print(
+        f"ACL: accepted cmd_vel {counters.accepted_cmd_vel}/5, gait {counters.accepted_gait}/1, "
+        f"forbidden puts sent 30, seen by the bridge {counters.refused_key}; telemetry received {len(telemetry)}"
+    )
     assert [t.linear.x for t in robot.twists] == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5])
     assert robot.gaits == ["pace"]
     assert counters.accepted_cmd_vel == 5 and counters.accepted_gait == 1
@@ -275,7 +319,9 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
     assert wildcard_seen and set(wildcard_seen) <= set(cfg.telemetry_keys)
 
 
-def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_valid_command(context: Any) -> None:
+def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_valid_command(
+    context: Any,
+) -> None:
     """Without ACL (application-level filter only): 20 malformed, 5 oversize, 15 invalid (NaN Twists, unknown
     gait) and 10 wrong-key messages are each counted as sent; a flood of 400 valid Twists is cut to the 50 Hz
     limit; ROS receives exactly the accepted commands; footstep_mpc keeps the last valid (clamped) command and
@@ -294,7 +340,10 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
     sent = {"malformed": 0, "oversize": 0, "invalid": 0, "refused_key": 0, "cmd_vel": 0, "gait": 0}
     cmd = block_publisher(session, cfg.cmd_vel_key)
     gait = block_publisher(session, cfg.gait_key)
-    wrong = [block_publisher(session, cfg.key(msgs_schema.PUSH)), block_publisher(session, "anymal/controller/joint_command")]
+    wrong = [
+        block_publisher(session, cfg.key(msgs_schema.PUSH)),
+        block_publisher(session, "anymal/controller/joint_command"),
+    ]
 
     def total_seen() -> int:
         c = bridge.inbound.counters
@@ -312,8 +361,13 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
             cmd.put(raw_twist(0.1, value, 0.0))
             sent["invalid"] += 1
         for name in ("gallop", "TROT", ""):
-            gait.put(bytes(remote.typestore().serialize_cdr(
-                remote.typestore().types["std_msgs/msg/String"](data=name), "std_msgs/msg/String")))
+            gait.put(
+                bytes(
+                    remote.typestore().serialize_cdr(
+                        remote.typestore().types["std_msgs/msg/String"](data=name), "std_msgs/msg/String"
+                    )
+                )
+            )
             sent["invalid"] += 1
         for i in range(10):
             wrong[i % 2].put(remote.encode_twist(VelocityCommand(1.0)))
@@ -333,7 +387,9 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
         sent["cmd_vel"] += 1
         last_valid = VelocityCommand(CommandLimits().max_vx_mps, 0.0, 0.0)
         c = bridge.inbound.counters
-        assert spin_until(executor, lambda: mpc._twist == last_valid and len(robot.twists) == c.accepted_cmd_vel, 5.0)
+        assert spin_until(
+            executor, lambda: mpc._twist == last_valid and len(robot.twists) == c.accepted_cmd_vel, 5.0
+        )
         for _ in range(5):  # garbage after the last valid command changes nothing
             cmd.put(b"\x00\x01\x00\x00" + b"\xff" * 47)  # one byte short of a Twist
             sent["malformed"] += 1
@@ -352,9 +408,15 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
     c = bridge.inbound.counters
     print("sent", sent, "counted", c.as_dict(), f"flood {400 / flood_s:.0f} msg/s")
     assert (c.malformed, c.oversize, c.invalid, c.refused_key) == (
-        sent["malformed"], sent["oversize"], sent["invalid"], sent["refused_key"])
+        sent["malformed"],
+        sent["oversize"],
+        sent["invalid"],
+        sent["refused_key"],
+    )
     assert c.accepted_cmd_vel + c.rate_limited == sent["cmd_vel"] and c.rate_limited > 0
-    assert c.accepted_cmd_vel <= 50.0 * (flood_s + 0.1) + remote.INBOUND_BURST + 1  # the flood + the clamped one
+    assert (
+        c.accepted_cmd_vel <= 50.0 * (flood_s + 0.1) + remote.INBOUND_BURST + 1
+    )  # the flood + the clamped one
     assert c.clamped_cmd_vel == 1 and c.accepted_gait == 1
     assert len(robot.twists) == c.accepted_cmd_vel
     assert all(t.linear.x in (0.3, 0.301, last_valid.vx) and math.isfinite(t.linear.y) for t in robot.twists)
@@ -365,7 +427,9 @@ def raw_twist(vx: float, vy: float, yaw_rate: float) -> bytes:
     """Twist CDR straight from rosbags (no VelocityCommand validation, so NaN can be sent)."""
     ts = remote.typestore()
     vec = ts.types["geometry_msgs/msg/Vector3"]
-    msg = ts.types["geometry_msgs/msg/Twist"](linear=vec(x=vx, y=vy, z=0.0), angular=vec(x=0.0, y=0.0, z=yaw_rate))
+    msg = ts.types["geometry_msgs/msg/Twist"](
+        linear=vec(x=vx, y=vy, z=0.0), angular=vec(x=0.0, y=0.0, z=yaw_rate)
+    )
     return bytes(ts.serialize_cdr(msg, "geometry_msgs/msg/Twist"))
 
 
@@ -383,18 +447,42 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     executor.add_node(bridge)
     executor.add_node(robot.node)
     bag, summary_path = tmp_path / "bag", tmp_path / "summary.json"
-    guard = ("import sys; sys.modules['rclpy'] = None\n"
-             "from anymal_lqr import cli\n"
-             "rc = cli.main(sys.argv[1:])\n"
-             "assert not [m for m, v in sys.modules.items() if m.startswith('rclpy') and v is not None]\n"
-             "sys.exit(rc)\n")
+    guard = (
+        "import sys; sys.modules['rclpy'] = None\n"
+        "from anymal_lqr import cli\n"
+        "rc = cli.main(sys.argv[1:])\n"
+        "assert not [m for m, v in sys.modules.items() if m.startswith('rclpy') and v is not None]\n"
+        "sys.exit(rc)\n"
+    )
     duration = 4.0
-    argv = [sys.executable, "-c", guard, "operator", "--connect", f"tcp/127.0.0.1:{port}", "--vx", "0.5",
-            "--duration", str(duration), "--no-tui", "--record", str(bag), "--summary", str(summary_path),
-            "--topics", f"{msgs_schema.ODOM},{msgs_schema.LQR_GAIN},{msgs_schema.GAIT_PHASE}"]
+    argv = [
+        sys.executable,
+        "-c",
+        guard,
+        "operator",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--vx",
+        "0.5",
+        "--duration",
+        str(duration),
+        "--no-tui",
+        "--record",
+        str(bag),
+        "--summary",
+        str(summary_path),
+        "--topics",
+        f"{msgs_schema.ODOM},{msgs_schema.LQR_GAIN},{msgs_schema.GAIT_PHASE}",
+    ]
     assert spin_until(executor, lambda: bridge._cmd_pub.get_subscription_count() >= 1, 10.0)
-    proc = subprocess.Popen(argv, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        argv,
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     next_pub = time.monotonic()
 
     def publish() -> None:
@@ -416,8 +504,10 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     assert proc.returncode == 0, err
     summary = json.loads(out)
     moving = [t.linear.x for t in robot.twists if t.linear.x != 0.0]
-    print(f"operator sent {summary['commands_sent']}, ROS received {len(robot.twists)}; rates "
-          + ", ".join(f"{k} {v['rate_hz']} Hz" for k, v in summary["received"].items()))
+    print(
+        f"operator sent {summary['commands_sent']}, ROS received {len(robot.twists)}; rates "
+        + ", ".join(f"{k} {v['rate_hz']} Hz" for k, v in summary["received"].items())
+    )
     assert moving and set(moving) == {0.5} and robot.twists[-1].linear.x == 0.0
     assert len(robot.twists) == summary["commands_sent"], bridge.inbound.counters
     assert 0.8 * 10 * duration <= len(moving) <= 10 * duration + 2
@@ -428,7 +518,9 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     assert len(mcap_files) == 1
     odom_in_bag = 0
     with mcap_files[0].open("rb") as f:
-        for _schema, channel, _message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        for _schema, channel, _message, decoded in make_reader(
+            f, decoder_factories=[DecoderFactory()]
+        ).iter_decoded_messages():
             if channel.topic == msgs_schema.ODOM:
                 odom_in_bag += 1
                 key = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
@@ -444,16 +536,26 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
     import zenoh
 
     port = free_port()
-    cfg = remote.BridgeConfig(listen_endpoint=f"tcp/127.0.0.1:{port}", auth_dictionary_file=str(users_file),
-                              acl_enabled=True)
+    cfg = remote.BridgeConfig(
+        listen_endpoint=f"tcp/127.0.0.1:{port}", auth_dictionary_file=str(users_file), acl_enabled=True
+    )
     settings = remote.bridge_session_settings(cfg)
     acl = settings["access_control"]
-    acl["rules"].append({"id": "announce_all", "permission": "allow", "flows": ["egress"],
-                         "messages": ["declare_subscriber"], "key_exprs": ["**"]})
+    acl["rules"].append(
+        {
+            "id": "announce_all",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["declare_subscriber"],
+            "key_exprs": ["**"],
+        }
+    )
     acl["policies"][0]["rules"].append("announce_all")
     bridge = remote.open_session(settings)
     seen: list[str] = []
-    sub = bridge.declare_subscriber("**", lambda s: seen.append(str(s.key_expr)), allowed_origin=zenoh.Locality.REMOTE)
+    sub = bridge.declare_subscriber(
+        "**", lambda s: seen.append(str(s.key_expr)), allowed_origin=zenoh.Locality.REMOTE
+    )
     session = client(port, remote.Credentials(USER, PASSWORD))
     forbidden = [cfg.key(msgs_schema.PUSH), cfg.key(msgs_schema.JOINT_COMMAND), "elsewhere/cmd_vel"]
     try:
@@ -461,8 +563,11 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
         pubs = {k: block_publisher(session, k) for k in [cfg.cmd_vel_key, cfg.gait_key, *forbidden]}
         for _ in range(10):
             for key, pub in pubs.items():
-                pub.put(remote.encode_gait(remote.GaitName.TROT) if key == cfg.gait_key
-                        else remote.encode_twist(VelocityCommand(0.2)))
+                pub.put(
+                    remote.encode_gait(remote.GaitName.TROT)
+                    if key == cfg.gait_key
+                    else remote.encode_twist(VelocityCommand(0.2))
+                )
         deadline = time.monotonic() + 5.0
         while len(seen) < 20 and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -471,7 +576,9 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
         sub.undeclare()
         session.close()
         bridge.close()
-    print(f"ACL ingress: 30 forbidden puts sent, {sum(k in forbidden for k in seen)} arrived; "
-          f"{seen.count(cfg.cmd_vel_key)} of 10 cmd_vel, {seen.count(cfg.gait_key)} of 10 gait")
+    print(
+        f"ACL ingress: 30 forbidden puts sent, {sum(k in forbidden for k in seen)} arrived; "
+        f"{seen.count(cfg.cmd_vel_key)} of 10 cmd_vel, {seen.count(cfg.gait_key)} of 10 gait"
+    )
     assert sorted(set(seen)) == sorted([cfg.cmd_vel_key, cfg.gait_key])
     assert seen.count(cfg.cmd_vel_key) == 10 and seen.count(cfg.gait_key) == 10

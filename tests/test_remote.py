@@ -104,10 +104,17 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
         (CONFIG.cmd_vel_key, _ros_twist_bytes(math.nan, 0, 0), "invalid"),
         (CONFIG.cmd_vel_key, _ros_twist_bytes(0, math.inf, 0), "invalid"),
         (CONFIG.gait_key, remote.encode_twist(VelocityCommand()), "malformed"),
-        (CONFIG.gait_key, remote.typestore().serialize_cdr(
-            remote.typestore().types["std_msgs/msg/String"](data="gallop"), "std_msgs/msg/String").tobytes(), "invalid"),
+        (
+            CONFIG.gait_key,
+            remote.typestore()
+            .serialize_cdr(
+                remote.typestore().types["std_msgs/msg/String"](data="gallop"), "std_msgs/msg/String"
+            )
+            .tobytes(),
+            "invalid",
+        ),
     ]
-    for key, payload, reason in sends:
+    for key, payload, _reason in sends:
         t += 1.0
         with pytest.raises(remote.PayloadError) as err:
             gate.accept(key, payload, t)
@@ -116,7 +123,9 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
     t += 1.0
     accepted = gate.accept(CONFIG.cmd_vel_key, _ros_twist_bytes(5.0, -3.0, 0.2), t)
     limits = CommandLimits()
-    assert accepted.command == VelocityCommand(limits.max_vx_mps, -limits.max_vy_mps, 0.2) and accepted.clamped
+    assert (
+        accepted.command == VelocityCommand(limits.max_vx_mps, -limits.max_vy_mps, 0.2) and accepted.clamped
+    )
     for i in range(1, remote.INBOUND_BURST):  # a short burst passes, then the limit bites
         gate.accept(CONFIG.cmd_vel_key, _ros_twist_bytes(0.1, 0, 0), t + 0.001 * i)
     with pytest.raises(remote.PayloadError, match="rate"):
@@ -124,7 +133,12 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
     assert gate.accept(CONFIG.gait_key, remote.encode_gait(GaitName.TROT), t).gait is GaitName.TROT
     c = gate.counters
     assert (c.refused_key, c.malformed, c.oversize, c.invalid, c.rate_limited) == (2, 3, 1, 3, 1)
-    assert (c.accepted_cmd_vel, c.clamped_cmd_vel, c.accepted_gait, c.dropped) == (remote.INBOUND_BURST, 1, 1, 10)
+    assert (c.accepted_cmd_vel, c.clamped_cmd_vel, c.accepted_gait, c.dropped) == (
+        remote.INBOUND_BURST,
+        1,
+        1,
+        10,
+    )
 
 
 @settings(max_examples=300, deadline=None)
@@ -180,18 +194,30 @@ def test_access_control_allows_only_commands_in_and_telemetry_out(tmp_path) -> N
     users.write_text("operator:secret\n")
     cfg = remote.BridgeConfig(auth_dictionary_file=str(users), acl_enabled=True, acl_users=("alice",))
     settings_ = remote.bridge_session_settings(cfg)
-    assert settings_["listen/endpoints"] == ["tcp/127.0.0.1:7447"] and not settings_["scouting/multicast/enabled"]
+    assert (
+        settings_["listen/endpoints"] == ["tcp/127.0.0.1:7447"]
+        and not settings_["scouting/multicast/enabled"]
+    )
     acl = settings_["access_control"]
     assert acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
-    ingress_puts = [k for r in rules.values() if "ingress" in r["flows"] and "put" in r["messages"]
-                    for k in r["key_exprs"]]
+    ingress_puts = [
+        k
+        for r in rules.values()
+        if "ingress" in r["flows"] and "put" in r["messages"]
+        for k in r["key_exprs"]
+    ]
     assert sorted(ingress_puts) == ["anymal/cmd_vel", "anymal/gait"]
-    egress_puts = [k for r in rules.values() if "egress" in r["flows"] and "put" in r["messages"]
-                   for k in r["key_exprs"]]
+    egress_puts = [
+        k for r in rules.values() if "egress" in r["flows"] and "put" in r["messages"] for k in r["key_exprs"]
+    ]
     assert sorted(egress_puts) == sorted(cfg.telemetry_keys)
-    subscriptions_out = [k for r in rules.values() if "egress" in r["flows"] and "declare_subscriber" in r["messages"]
-                         for k in r["key_exprs"]]
+    subscriptions_out = [
+        k
+        for r in rules.values()
+        if "egress" in r["flows"] and "declare_subscriber" in r["messages"]
+        for k in r["key_exprs"]
+    ]
     assert sorted(subscriptions_out) == ["anymal/cmd_vel", "anymal/gait"]
     assert acl["subjects"] == [{"id": "operators", "usernames": ["alice"]}]
 
@@ -221,7 +247,11 @@ def test_telemetry_reads_rclpy_messages_decoded_by_rosbags() -> None:
         pose.position.x = 0.1 * i
     telemetry = Telemetry()
     schema = msgs_schema.load()
-    for topic, msg in ((msgs_schema.ODOM, odom), (msgs_schema.GAIT_PHASE, phase), (msgs_schema.FOOTHOLDS, feet)):
+    for topic, msg in (
+        (msgs_schema.ODOM, odom),
+        (msgs_schema.GAIT_PHASE, phase),
+        (msgs_schema.FOOTHOLDS, feet),
+    ):
         telemetry.update(topic, remote.decode_cdr(bytes(serialize_message(msg)), schema[topic].type))
     assert telemetry.sim_time_s == 3.25 and telemetry.base_height_m == 0.43
     assert telemetry.base_velocity_base_mps[:2] == (0.48, -0.01) and telemetry.yaw_rate_radps == 0.05
