@@ -423,6 +423,12 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
     assert kept == last_valid and stale == VelocityCommand()
 
 
+def json_document(stdout: str) -> Any:
+    """The JSON document a tool printed, skipping lines Fast DDS may print to stdout before it (SHM warnings)."""
+    start = 0 if stdout.startswith("{") else stdout.index("\n{") + 1
+    return json.loads(stdout[start:])
+
+
 def raw_twist(vx: float, vy: float, yaw_rate: float) -> bytes:
     """Twist CDR straight from rosbags (no VelocityCommand validation, so NaN can be sent)."""
     ts = remote.typestore()
@@ -502,7 +508,7 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
         bridge.destroy_node()
         robot.node.destroy_node()
     assert proc.returncode == 0, err
-    summary = json.loads(out)
+    summary = json_document(out)
     moving = [t.linear.x for t in robot.twists if t.linear.x != 0.0]
     print(
         f"operator sent {summary['commands_sent']}, ROS received {len(robot.twists)}; rates "
@@ -582,3 +588,41 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
     )
     assert sorted(set(seen)) == sorted([cfg.cmd_vel_key, cfg.gait_key])
     assert seen.count(cfg.cmd_vel_key) == 10 and seen.count(cfg.gait_key) == 10
+
+
+def test_launcher_with_bridge_is_driven_by_the_operator(tmp_path: Path) -> None:
+    """`anymal-lqr-launch --bridge` (lockstep, 1.5 s) with the operator sending vx = 0.5 from a process without
+    rclpy: the bridge is part of the report, it accepted the operator's Twists and dropped nothing, the emulator's
+    start gate let every state be recorded, and the robot moved forward although the launcher's own command is 0."""
+    port = free_port()
+    with domain_coordinator.domain_id() as domain:
+        launcher = subprocess.Popen(
+            [sys.executable, "-m", "nodes.launch", "--domain-id", str(domain), "--duration", "1.5", "--quiet",
+             "--bridge-param", f"listen_endpoint:=tcp/127.0.0.1:{port}", "--timeout-s", "90"],
+            cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        guard = "import sys; sys.modules['rclpy'] = None\nfrom anymal_lqr import cli\nsys.exit(cli.main(sys.argv[1:]))"
+        operator = subprocess.Popen(
+            [sys.executable, "-c", guard, "operator", "--connect", f"tcp/127.0.0.1:{port}", "--vx", "0.5",
+             "--no-tui", "--connect-timeout-s", "120", "--duration", "170"],
+            cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            out, err = launcher.communicate(timeout=160)
+        finally:
+            operator.terminate()
+            op_out, op_err = operator.communicate(timeout=20)
+            if launcher.poll() is None:
+                launcher.kill()
+    assert launcher.returncode == 0, err[-3000:]
+    assert operator.returncode == 143, op_err[-3000:]  # SIGTERM: it still stops cleanly and prints its summary
+    report, summary = json_document(out), json_document(op_out)
+    bridge = report["bridge"]
+    print(f"bridge accepted {bridge['inbound_accepted_cmd_vel']:.0f} Twists (operator sent "
+          f"{summary['commands_sent']}, some after the graph stopped); mean_vx {report['mean_vx']:.3f}")
+    assert "bridge" in report["node_cycle_ms"] and report["states_recorded"] == report["cycles"] == 600
+    assert bridge["inbound_dropped"] == 0 and bridge["forwarded:/odom"] > 0
+    assert 10 <= bridge["inbound_accepted_cmd_vel"] <= summary["commands_sent"]
+    assert summary["received"]["anymal/odom"]["count"] > 0
+    # the state was moving forward: mean_vx of the second half is positive, far from the standing value
+    assert report["mean_vx"] > 0.05
