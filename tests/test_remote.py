@@ -267,3 +267,48 @@ def test_key_stats_rate_is_samples_over_the_span() -> None:
         stats.add(10, 2.0 + i * 0.1)
     assert stats.rate_hz == pytest.approx(10.0) and stats.bytes == 110
     assert math.isnan(KeyStats().rate_hz)
+
+
+def test_live_table_shows_the_decoded_telemetry() -> None:
+    """The operator's rich table, rendered to text, shows the values decoded from rclpy-serialised messages
+    (base velocity, height, support pattern, footholds, controller timing and received counts)."""
+    import argparse
+
+    from geometry_msgs.msg import Pose, PoseArray
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    from rich.console import Console
+
+    import msgs_schema
+    from anymal_lqr import operator
+    from anymal_lqr.keyboard import KeyState
+
+    parser = argparse.ArgumentParser()
+    operator.add_arguments(parser)
+    config = operator.config_from_args(parser.parse_args(["--connect", "tcp/127.0.0.1:9", "--vx", "0.4"]))
+    session = remote.open_session({"mode": "peer", "scouting/multicast/enabled": False, "listen/endpoints": []})
+    try:
+        link = operator.OperatorLink(config, session, recorder=None)
+        odom = Odometry()
+        odom.pose.pose.position.z = 0.437
+        odom.twist.twist.linear.x = 0.481
+        feet = PoseArray(poses=[Pose() for _ in range(4)])
+        feet.poses[2].position.y = -0.123
+
+        class Sample:
+            def __init__(self, topic: str, msg: object) -> None:
+                self.key_expr = config.key(topic)
+                self.payload = type("P", (), {"to_bytes": lambda _self: bytes(serialize_message(msg))})()
+
+        link._on_sample(Sample(msgs_schema.ODOM, odom))
+        link._on_sample(Sample(msgs_schema.FOOTHOLDS, feet))
+        link.telemetry.diagnostics["controller"] = {"cycle_ms_median": 1.25, "cycle_ms_p99": 2.5, "riccati_us_median": 180.0}
+        console = Console(record=True, width=200)
+        console.print(operator.render(link, KeyState(), "note"))
+        text = console.export_text()
+    finally:
+        session.close()
+    assert "vx +0.481" in text and "0.437 m" in text
+    assert "foothold LH (odom)" in text and "y -0.123" in text
+    assert "median 1.25 ms" in text and "riccati 180 us" in text
+    assert "odom 1 (nan Hz)" in text and "vx +0.40" in text
