@@ -482,8 +482,12 @@ class InboundFilter:
             config.gait_key: RateLimiter(config.gait_max_rate_hz, INBOUND_BURST),
         }
 
-    def accept(self, key: str, payload: bytes, now_s: float) -> AcceptedCommand:
-        """The accepted command; raises ``PayloadError`` (and counts it) otherwise. ``now_s``: wall time [s]."""
+    def accept(self, key: str, payload: bytes | Any, now_s: float) -> AcceptedCommand:
+        """The accepted command; raises ``PayloadError`` (and counts it) otherwise.
+
+        ``payload``: bytes, or any object with ``len()`` and ``bytes()`` (zenoh's ZBytes: an oversize payload is
+        never copied); ``now_s``: wall time [s].
+        """
         try:
             accepted = self._check(key, payload, now_s)
         except PayloadError as exc:

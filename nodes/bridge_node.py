@@ -115,7 +115,7 @@ class BridgeNode(GraphNode):
     def _on_remote(self, sample: Any) -> None:
         """zenoh thread: validate, count, queue; never raises into zenoh."""
         key = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
+        payload = sample.payload  # ZBytes: the filter checks len() before it copies anything
         now = time.monotonic()
         with self._lock:
             try:

@@ -322,7 +322,7 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
 def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_valid_command(
     context: Any,
 ) -> None:
-    """Without ACL (application-level filter only): 20 malformed, 5 oversize, 15 invalid (NaN Twists, unknown
+    """Without ACL (application-level filter only): 20 malformed, 5 oversize (2 kB to 5 MB), 15 invalid (NaN Twists, unknown
     gait) and 10 wrong-key messages are each counted as sent; a flood of 400 valid Twists is cut to the 50 Hz
     limit; ROS receives exactly the accepted commands; footstep_mpc keeps the last valid (clamped) command and
     ramps to zero once it is older than cmd_timeout_s; the bridge still accepts a gait afterwards."""
@@ -354,8 +354,8 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
         for i in range(20):
             cmd.put(bytes([0, 1, 0, 0]) + os.urandom(i))
             sent["malformed"] += 1
-        for _ in range(5):
-            cmd.put(remote.encode_twist(VelocityCommand(0.2)) + b"\x00" * 2000)
+        for size in (2000, 2000, 60_000, 1_000_000, 5_000_000):
+            cmd.put(remote.encode_twist(VelocityCommand(0.2)) + b"\x00" * size)
             sent["oversize"] += 1
         for value in (math.nan, math.inf, -math.inf) * 4:
             cmd.put(raw_twist(0.1, value, 0.0))
