@@ -501,7 +501,9 @@ def render(link: OperatorLink, state: KeyState, note: str) -> Any:
     table.add_row(
         "sending",
         f"vx {c.vx:+.2f} vy {c.vy:+.2f} m/s yaw {c.yaw_rate:+.2f} rad/s at {link.config.rate_hz:g} Hz"
-        f" ({link.commands_sent} sent)  gait {state.gait or (link.config.gait.value if link.config.gait else '-')}",
+        f" ({link.commands_sent} sent)  gait {state.gait or (link.config.gait.value if link.config.gait else '-')}"
+        if link.commands_sent or link.gaits_sent
+        else "nothing",
     )
     table.add_row(
         "received",

@@ -302,6 +302,7 @@ def test_live_table_shows_the_decoded_telemetry() -> None:
 
         link._on_sample(Sample(msgs_schema.ODOM, odom))
         link._on_sample(Sample(msgs_schema.FOOTHOLDS, feet))
+        link.send_command(config.command)  # nobody listens: the put goes nowhere, the count is what matters
         link.telemetry.diagnostics["controller"] = {"cycle_ms_median": 1.25, "cycle_ms_p99": 2.5, "riccati_us_median": 180.0}
         console = Console(record=True, width=200)
         console.print(operator.render(link, KeyState(), "note"))
@@ -311,4 +312,4 @@ def test_live_table_shows_the_decoded_telemetry() -> None:
     assert "vx +0.481" in text and "0.437 m" in text
     assert "foothold LH (odom)" in text and "y -0.123" in text
     assert "median 1.25 ms" in text and "riccati 180 us" in text
-    assert "odom 1 (nan Hz)" in text and "vx +0.40" in text
+    assert "odom 1 (nan Hz)" in text and "vx +0.40" in text and "(1 sent)" in text
