@@ -313,3 +313,24 @@ def test_live_table_shows_the_decoded_telemetry() -> None:
     assert "foothold LH (odom)" in text and "y -0.123" in text
     assert "median 1.25 ms" in text and "riccati 180 us" in text
     assert "odom 1 (nan Hz)" in text and "vx +0.40" in text and "(1 sent)" in text
+
+
+def test_keys_step_clamp_and_select_gaits() -> None:
+    """The shared key map: 15 x 'w' saturates at the vx limit, 'd' steps vy down, space stops, '2' selects pace,
+    'p' asks for a push (the operator refuses it), 'x' quits."""
+    from anymal_lqr.keyboard import KEY_LINEAR_STEP_MPS, KeyState, apply_key
+
+    limits = CommandLimits()
+    state = KeyState()
+    for _ in range(15):
+        state, action = apply_key(state, "w", limits)
+        assert action is None
+    assert state.command.vx == limits.max_vx_mps
+    state, _ = apply_key(state, "d", limits)
+    assert state.command.vy == -KEY_LINEAR_STEP_MPS
+    state, _ = apply_key(state, " ", limits)
+    assert state.command == VelocityCommand()
+    state, action = apply_key(state, "2", limits)
+    assert (state.gait, action) == ("pace", "gait")
+    assert apply_key(state, "p", limits)[1] == "push"
+    assert apply_key(state, "x", limits)[0].quit
