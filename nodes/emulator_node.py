@@ -4,7 +4,8 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
 
 * lockstep: publishes the state of step k, waits for the command stamped k, then advances one
   control period. Deterministic; sim time only advances with commands.
-* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware.
+* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware
+  (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss.
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
@@ -14,6 +15,7 @@ and lets simulated time run), the joints are switched to damping (tau = -d qd).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -26,7 +28,7 @@ from anymal_lqr.emulator import MujocoEmulator
 from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
-from nodes.base import GraphNode
+from nodes.base import GraphNode, NodeStartupError
 
 
 LOCKSTEP_TIMER_S = 0.02
@@ -46,11 +48,16 @@ class EmulatorNode(GraphNode):
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
                 "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
                                              "(the 3 graph nodes; the launcher adds its recorder)"),
+                "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
+                                          "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
                 "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
                                             " the launcher adds the bridge, which reads /odom only)"),
             },
             **kwargs,
         )
+        rtf = float(self.extra["real_time_factor"])
+        if not (math.isfinite(rtf) and 0.01 <= rtf <= 1.0):
+            raise NodeStartupError(f"node emulator: parameter real_time_factor={rtf} must be in [0.01, 1]")
         self.robot = RobotModel()
         self.sim = MujocoEmulator(self.params.emulator, self.robot)
         self.dt = self.params.emulator.control_period_s
@@ -82,7 +89,7 @@ class EmulatorNode(GraphNode):
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
         # Realtime: the 400 Hz physics clock. Lockstep: only start-up and the no-command fault path.
-        period = self.dt if self.mode == "realtime" else LOCKSTEP_TIMER_S
+        period = self.dt / rtf if self.mode == "realtime" else LOCKSTEP_TIMER_S
         # Steady clock: under use_sim_time the node clock would wait for the /clock this timer publishes.
         self._timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 

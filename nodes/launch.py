@@ -209,6 +209,7 @@ class LaunchConfig:
     startup_timeout_s: float
     quiet: bool
     control_period_s: float
+    real_time_factor: float = 1.0
 
     @property
     def total_cycles(self) -> int:
@@ -283,6 +284,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_LAUNCH_FILE,
         metavar="PATH",
         help="launch description: the nodes, their start order and extra ROS args",
+    )
+    parser.add_argument(
+        "--real-time-factor",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="realtime mode: simulated seconds per wall second of the emulator's physics clock, in [0.01, 1] "
+        "(1 = hardware speed; e.g. 0.25 leaves CPU headroom on a loaded machine)",
     )
     parser.add_argument(
         "--respawn",
@@ -366,6 +375,10 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
     if not (math.isfinite(args.duration) and 0.0 < args.duration <= 3600.0):
         raise LaunchError(f"--duration={args.duration} must be in (0, 3600] s")
     command = parse_command(args.cmd)
+    if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1.0):
+        raise LaunchError(f"--real-time-factor={args.real_time_factor} must be in [0.01, 1]")
+    if args.real_time_factor != 1.0 and args.mode != "realtime":
+        raise LaunchError("--real-time-factor applies to --mode realtime only (lockstep runs as fast as it can)")
     if args.seed < 0:
         raise LaunchError(f"--seed={args.seed} must be >= 0")
     if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
@@ -406,6 +419,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         startup_timeout_s=args.startup_timeout_s,
         quiet=args.quiet,
         control_period_s=params.emulator.control_period_s,
+        real_time_factor=float(args.real_time_factor),
     )
 
 
@@ -444,6 +458,7 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
 
         argv += [
             "-p", f"seed:={config.seed}",
+            "-p", f"real_time_factor:={_float_param(config.real_time_factor)}",
             "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
             "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
         ]
