@@ -30,7 +30,6 @@ from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
 from nodes.base import GraphNode, NodeStartupError
 
-
 LOCKSTEP_TIMER_S = 0.02
 
 
