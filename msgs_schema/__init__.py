@@ -121,11 +121,13 @@ BASE_REFERENCE = "/trajectory_generator/base_reference"
 BASE_ACCELERATION = "/trajectory_generator/base_acceleration"
 JOINT_COMMAND = "/controller/joint_command"
 LQR_GAIN = "/controller/lqr_gain"
+CONTACT_FORCES = "/controller/contact_forces"
 DIAGNOSTICS = "/diagnostics"
 
 _missing = {
     n for n in (CLOCK, JOINT_STATES, IMU, ODOM, CMD_VEL, GAIT, PUSH, GAIT_PHASE, MPC_COMMAND, ZMP_PLAN, FOOTHOLDS,
-                SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, DIAGNOSTICS)
+                SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, CONTACT_FORCES,
+              DIAGNOSTICS)
 } - set(load().topics)
 if _missing:
     raise RuntimeError(f"msgs_schema/topics.yaml lacks topics {sorted(_missing)}")

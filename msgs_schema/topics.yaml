@@ -182,6 +182,18 @@ topics:
       wx wy wz, then joint_order", layout.dim[1] cols=12 label "state: x y z roll pitch yaw vx vy vz wx wy wz";
       layout.data_offset = 1.
 
+  - name: /controller/contact_forces
+    type: std_msgs/msg/Float64MultiArray
+    qos: state
+    rate_hz: 400
+    publisher: controller
+    subscribers: []
+    semantics: >-
+      Stance contact forces the constraint QP plans at the commanded torques (lambda(tau), Eq. (12)), the
+      ground's force on each foot in odom axes [N]: [stamp_s, friction_coefficient (mu of the controller's
+      cones)] followed by 4x3 row-major, layout.dim[0] rows=4 label "leg: LF RF LH RH", layout.dim[1] cols=3
+      label "force_odom: fx fy fz [N]"; NaN rows for swing legs; layout.data_offset = 2.
+
   - name: /diagnostics
     type: diagnostic_msgs/msg/DiagnosticArray
     qos: state

@@ -23,6 +23,7 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
+from nodes.bag_recorder import PUBLISHED_PREFIX  # noqa: F401  (re-exported for nodes.main)
 
 SCHEMA = msgs_schema.load()
 MODES = ("lockstep", "realtime")
@@ -73,6 +74,23 @@ def cycle_key(msg: Any) -> int:
     return stamp_key(time_to_msg(data[0])) if data is not None and len(data) else -1
 
 
+class CountingPublisher:
+    """An rclpy Publisher that counts its ``publish`` calls into ``counts[topic]``."""
+
+    def __init__(self, publisher: Any, counts: dict[str, int]) -> None:
+        self._publisher = publisher
+        self._counts = counts
+        self.topic = publisher.topic_name
+        counts.setdefault(self.topic, 0)
+
+    def publish(self, msg: Any) -> None:
+        self._publisher.publish(msg)
+        self._counts[self.topic] += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._publisher, name)
+
+
 class GraphNode(Node):
     """Base of the four nodes: declares the node's parameters and builds the core configs once."""
 
@@ -100,8 +118,12 @@ class GraphNode(Node):
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
-        self._diag_pub = self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS,
-                                               SCHEMA[msgs_schema.DIAGNOSTICS].qos())
+        self.published: dict[str, int] = {}
+        """Messages published so far per topic (every schema publisher of this node, diagnostics included)."""
+        self._diag_pub = CountingPublisher(
+            self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS, SCHEMA[msgs_schema.DIAGNOSTICS].qos()),
+            self.published,
+        )
 
     def _declare(self, pname: str, default: Any, description: str, low: float | None = None,
                  high: float | None = None) -> Any:
@@ -122,7 +144,7 @@ class GraphNode(Node):
         spec = SCHEMA[topic]
         if self.graph_name not in spec.publishers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
-        return self.create_publisher(spec.msg_class, topic, spec.qos())
+        return CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos()), self.published)
 
     def subscription(self, topic: str, callback: Callable[[Any], None]) -> Any:
         spec = SCHEMA[topic]

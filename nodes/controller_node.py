@@ -35,6 +35,7 @@ class ControllerNode(GraphNode):
         self.max_friction_ratio = 0.0
         self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
         self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
+        self._forces_pub = self.publisher(msgs_schema.CONTACT_FORCES)
         self.subscribe_cycle(INPUTS, self._control)
 
     def _control(self, msgs: dict[str, Any]) -> None:
@@ -69,6 +70,8 @@ class ControllerNode(GraphNode):
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
         self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))
         self._gain_pub.publish(cv.gain_to_msg(out.gain, stamp_s))
+        self._forces_pub.publish(cv.contact_forces_to_msg(
+            out.qp.contact_forces, phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
 
     def diagnostic_values(self) -> dict[str, float]:
         return {"qp_failures": float(self.qp_failures), "lqr_failures": float(self.controller.lqr_failures),

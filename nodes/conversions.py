@@ -231,6 +231,18 @@ def gain_from_msg(msg: Float64MultiArray) -> tuple[float, FloatArray]:
     return float(d[0]), d[1:].reshape(GAIN_ROWS, GAIN_COLS)
 
 
+def contact_forces_to_msg(forces: FloatArray, stance: NDArray[np.bool_], friction_coefficient: float,
+                          stamp_s: float) -> Float64MultiArray:
+    """Stance forces (k, 3) in leg order of the stance legs -> the 4x3 /controller/contact_forces layout
+    (NaN rows for swing legs, mu at element 1)."""
+    per_leg = np.full((len(LEGS), 3), np.nan)
+    per_leg[np.asarray(stance, dtype=bool)] = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
+    msg = _labelled_array(stamp_s, np.r_[friction_coefficient, per_leg.ravel()],
+                          [("leg: LF RF LH RH", len(LEGS), 3 * len(LEGS)), ("force_odom: fx fy fz [N]", 3, 3)])
+    msg.layout.data_offset = 2
+    return msg
+
+
 # ---------------------------------------------------------------------------------------------- plans
 def _points_to_pose_array(points: FloatArray, stamp: Time) -> PoseArray:
     msg = PoseArray()

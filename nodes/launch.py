@@ -16,6 +16,12 @@ It stops once the state of ``--duration`` arrived (or the robot fell), waits at 
 diagnostics message of every node, stops the graph, prints the JSON report to stdout and, with
 ``--report``, writes it to a file. Everything else (progress bar, node output, notes) goes to stderr.
 
+With ``--record DIR`` a second launcher node (``nodes.bag_recorder``) writes the schema topics to a
+rosbag2 bag (MCAP by default) from before the emulator's first state until every node has stopped,
+then closes it, also on SIGINT/SIGTERM. Each node prints its publisher-side message counts when it
+stops; the report's ``recording`` section compares them with the recorded counts per topic
+(``lost`` = published - recorded: 0 in lockstep, counted drops in realtime).
+
 Exit codes: 0 the run completed, 1 the robot fell, 2 bad usage, 3 a node died while the graph
 should run, 4 the graph did not come up or the run exceeded ``--timeout-s``, 130 SIGINT, 143 SIGTERM.
 """
@@ -47,6 +53,7 @@ from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import CommandLimits
+from nodes.bag_recorder import PUBLISHED_PREFIX, BagRecorder, RecordConfig
 from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-launch"
@@ -69,6 +76,8 @@ LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
 RECORDER_QUEUE_DEPTH = 1000
+BAG_DRAIN_QUIET_S = 0.3  # after the nodes stopped: record until no message arrived for this long
+BAG_DRAIN_MAX_S = 3.0
 
 # Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
@@ -182,6 +191,7 @@ class LaunchConfig:
     startup_timeout_s: float
     quiet: bool
     control_period_s: float
+    record: RecordConfig | None = None  # --record: the bag to write
 
     @property
     def total_cycles(self) -> int:
@@ -292,6 +302,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--quiet", action="store_true", help="no progress bar and no launcher notes on stderr"
     )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="record the run into a new ROS 2 bag directory DIR (inspect it with `anymal-lqr bag info DIR`)",
+    )
+    parser.add_argument(
+        "--record-storage",
+        choices=("mcap", "sqlite3"),
+        default="mcap",
+        help="bag storage format of --record",
+    )
+    parser.add_argument(
+        "--record-topics",
+        default=None,
+        metavar="TOPIC[,TOPIC]",
+        help="topics --record writes (default: every topic of msgs_schema/topics.yaml)",
+    )
     return parser
 
 
@@ -313,6 +342,16 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--params {args.params} is not a file")
     params = locomotion_parameters(load_parameter_file(params_path), args.gait)
     launch = LaunchDescription.load(args.launch_file)
+    record = None
+    if args.record is not None:
+        from anymal_lqr.bags import BagError
+
+        try:
+            record = RecordConfig.parse(args.record, args.record_storage, args.record_topics)
+        except BagError as exc:
+            raise LaunchError(f"--record: {exc}") from None
+    elif args.record_topics is not None:
+        raise LaunchError("--record-topics needs --record DIR")
     return LaunchConfig(
         mode=args.mode,
         duration_s=float(args.duration),
@@ -328,6 +367,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         startup_timeout_s=args.startup_timeout_s,
         quiet=args.quiet,
         control_period_s=params.emulator.control_period_s,
+        record=record,
     )
 
 
@@ -358,8 +398,12 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
     if entry.name == "emulator":
-        # The launcher's recorder subscribes to the state too: start only once it and the 3 nodes listen.
-        argv += ["-p", f"seed:={config.seed}", "-p", "min_state_subscribers:=4"]
+        # The launcher's recorder subscribes to the state too: start only once it and the 3 nodes listen,
+        # and the bag recorder as well when it records both state topics.
+        subscribers = 4
+        if config.record is not None and {msgs_schema.JOINT_STATES, msgs_schema.ODOM} <= set(config.record.topics):
+            subscribers += 1
+        argv += ["-p", f"seed:={config.seed}", "-p", f"min_state_subscribers:={subscribers}"]
     return argv
 
 
@@ -443,6 +487,7 @@ class NodeProcess:
         self.name = entry.name
         self.argv = argv
         self.clock_source = not entry.use_sim_time
+        self.published: dict[str, int] | None = None  # the node's own counts, printed when it stops
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
             stdin=subprocess.DEVNULL,
@@ -472,7 +517,12 @@ class NodeProcess:
             return
         with contextlib.suppress(ValueError, OSError):
             for line in stream:
-                console.line(f"[{self.name}] {line.rstrip()}")
+                text = line.rstrip()
+                _, marker, counts = text.partition(PUBLISHED_PREFIX)
+                if marker:
+                    with contextlib.suppress(ValueError):
+                        self.published = {str(k): int(v) for k, v in json.loads(counts).items()}
+                console.line(f"[{self.name}] {text}")
 
     def poll(self) -> int | None:
         return self.popen.poll()
@@ -488,14 +538,21 @@ class NodeProcess:
             thread.join(max(0.0, deadline - time.monotonic()))
 
 
-def stop_processes(processes: list[NodeProcess], console: Console, interrupted: Callable[[], bool]) -> None:
+def stop_processes(
+    processes: list[NodeProcess],
+    console: Console,
+    interrupted: Callable[[], bool],
+    idle: Callable[[float], None] | None = None,
+) -> None:
     """SIGINT, up to ``SIGINT_GRACE_S``; then SIGTERM, up to ``SIGTERM_GRACE_S``; then SIGKILL.
 
     The ``use_sim_time`` nodes get SIGINT first and the clock source (the emulator) once they exited,
     or after half the grace: while it runs, its messages keep the others' executors waking up, so
     they see the signal even if their spin loop has no timeout. ``interrupted()`` true (a second
-    Ctrl-C) skips straight to SIGKILL.
+    Ctrl-C) skips straight to SIGKILL. ``idle(seconds)`` (default: sleep) runs while waiting, e.g. to
+    keep a recorder's executor spinning.
     """
+    pause = idle or time.sleep
     alive = [p for p in processes if p.poll() is None]
     if not alive:
         return
@@ -509,7 +566,7 @@ def stop_processes(processes: list[NodeProcess], console: Console, interrupted: 
                 return True
             if interrupted():
                 return False
-            time.sleep(0.02)
+            pause(0.02)
         return all(p.poll() is not None for p in group)
 
     for p in consumers:
@@ -769,6 +826,7 @@ class Launcher:
         self._signals_seen = 0
         self._started_wall = time.monotonic()
         self._last_supervise = 0.0
+        self.bag: BagRecorder | None = None
 
     # -------------------------------------------------------------------- signals
     @contextlib.contextmanager
@@ -803,8 +861,18 @@ class Launcher:
             )
             recorder = RunRecorder(context, cfg)
             self.recorder = recorder
+            if cfg.record is not None:
+                try:
+                    self.bag = BagRecorder(context, cfg.record)
+                except AnymalLqrError as exc:
+                    recorder.node.destroy_node()
+                    context.try_shutdown()
+                    self.console.error(f"--record: {exc}")
+                    return EXIT_USAGE, None
             self.executor = SingleThreadedExecutor(context=context)
             self.executor.add_node(recorder.node)
+            if self.bag is not None:
+                self.executor.add_node(self.bag.node)
             try:
                 try:
                     self.console.note(
@@ -821,12 +889,64 @@ class Launcher:
                     code = stop.exit_code
                 finally:
                     self.console.close_bar()
-                    stop_processes(self.processes, self.console, lambda: self._signals_seen > 1)
+                    stop_processes(self.processes, self.console, lambda: self._signals_seen > 1,
+                                   idle=self._spin_for if self.bag is not None else None)
+                    if self.bag is not None:
+                        recording = self._close_bag()
+                        if report is not None:
+                            report["recording"] = recording
             finally:
+                if self.bag is not None:
+                    self.bag.close()  # idempotent; closes the bag if stopping failed half-way
                 self.executor.shutdown(timeout_sec=1.0)
                 recorder.node.destroy_node()
                 context.try_shutdown()
         return code, report
+
+    # -------------------------------------------------------------------- bag
+    def _spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self.executor.spin_once(timeout_sec=remaining)
+
+    def _close_bag(self) -> dict[str, Any]:
+        """Drain what is still queued (until ``BAG_DRAIN_QUIET_S`` without a message), close the bag, and
+        compare its counts with the nodes' own (None where a node did not report, e.g. it was killed)."""
+        assert self.bag is not None
+        start = time.monotonic()
+        last_count, last_change = -1, start
+        while time.monotonic() - start < BAG_DRAIN_MAX_S and time.monotonic() - last_change < BAG_DRAIN_QUIET_S:
+            self._spin_for(0.02)
+            if self.bag.received != last_count:
+                last_count, last_change = self.bag.received, time.monotonic()
+        self.bag.close()
+        recorded = self.bag.counts
+        schema = msgs_schema.load()
+        topics: dict[str, dict[str, int | None]] = {}
+        for name, count in recorded.items():
+            publishers = [p for p in self.processes if p.name in schema[name].publishers]
+            published: int | None = None
+            if publishers and all(p.published is not None for p in publishers):
+                published = sum((p.published or {}).get(name, 0) for p in publishers)
+            elif not publishers:
+                published = 0 if count == 0 else None  # e.g. /cmd_vel from a teleop outside the launch
+            topics[name] = {
+                "published": published,
+                "recorded": count,
+                "lost": None if published is None else published - count,
+            }
+        lost = [t["lost"] for t in topics.values()]
+        total_lost = None if any(v is None for v in lost) else sum(v for v in lost if v is not None)
+        cfg = self.bag.config
+        self.console.note(
+            f"recorded {sum(recorded.values())} messages on {len(recorded)} topics to {cfg.path} ({cfg.storage}); "
+            + (f"lost {total_lost} (published - recorded)" if total_lost is not None
+               else "published counts incomplete (a node did not report them)")
+        )
+        return {"path": str(cfg.path), "storage": cfg.storage, "topics": topics, "lost_total": total_lost}
 
     # -------------------------------------------------------------------- phases
     def _tick(self, timeout_s: float = 0.02) -> None:

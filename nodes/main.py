@@ -7,6 +7,7 @@ shutdown (Ctrl-C, SIGTERM), 2 for bad usage or an invalid parameter (the message
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import threading
@@ -24,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from nodes.base import NodeStartupError
+    from nodes.base import PUBLISHED_PREFIX, NodeStartupError
     from nodes.graph import NODE_CLASSES
 
     if name not in NODE_CLASSES:
@@ -51,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # The publisher-side counts, once no callback can publish any more (the launcher's recorder checks
+        # its bag against them).
+        print(f"anymal-lqr-node: {PUBLISHED_PREFIX}{json.dumps(node.published, sort_keys=True)}", flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
