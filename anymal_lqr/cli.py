@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-from dataclasses import replace
-from pathlib import Path
+import os
 
-from anymal_lqr.errors import AnymalLqrError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits, Push, SimulationConfig
+# Headless offscreen rendering (``bag video``) needs the GL backend chosen before MuJoCo is imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from anymal_lqr.errors import AnymalLqrError  # noqa: E402
+from anymal_lqr.gait import GaitName  # noqa: E402
+from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction  # noqa: E402
+from anymal_lqr.planner import VelocityCommand  # noqa: E402
+from anymal_lqr.simulation import CommandLimits, Push, SimulationConfig  # noqa: E402
 
 PROGRESS_MIN_DURATION_S = 3.0
 
@@ -105,7 +110,56 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--only", default=None, metavar="NAME[,NAME]",
                      help="re-run only these scenarios and take the others from out/scenarios/*.json")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_bag_parser(sub)
     return parser
+
+
+def add_bag_parser(sub: argparse._SubParsersAction) -> None:
+    """``anymal-lqr bag info|plot|export|video BAG``: inspect a bag recorded with ``anymal-lqr-launch --record``."""
+    bag = sub.add_parser(
+        "bag",
+        help="inspect a recorded ROS 2 bag: info, plot, export, video",
+        description="Inspect a ROS 2 bag recorded with `anymal-lqr-launch --record DIR` (MCAP or sqlite3; read with "
+        "rosbags, no ROS install needed). BAG is the bag directory. A bag the recorder did not close (crash, "
+        "SIGKILL) is reported as truncated (exit 3) and not read.",
+        epilog="Exit codes: 0 done, 2 bad usage or unreadable bag, 3 truncated bag.",
+    )
+    tools = bag.add_subparsers(dest="bag_command", required=True)
+    info = tools.add_parser("info", help="topics, types, counts, rates and duration",
+                            description="Print the bag's topics with type, message count and mean rate "
+                            "(log time = simulated time), and its duration.")
+    info.add_argument("bag", type=Path, metavar="BAG", help="bag directory")
+    info.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    plot = tools.add_parser(
+        "plot", help="the paper-style figures (Figs. 4, 5, 7, 8, 9) as PNG",
+        description="Write five PNG figures: velocity command against measured velocity (paper Fig. 4), top view "
+        "of footholds, ZMPs and swing trajectories (Fig. 5), base state during pushes (Fig. 7), the LQR gain K "
+        "heatmap (Fig. 8) and planned contact forces against the friction cones (Fig. 9).")
+    plot.add_argument("bag", type=Path, metavar="BAG", help="bag directory")
+    plot.add_argument("--output-dir", type=Path, default=None, metavar="DIR",
+                      help="where the PNGs go (default: BAG_plots next to the bag)")
+    plot.add_argument("--quiet", action="store_true", help="no progress bar; print only the paths")
+    export = tools.add_parser("export", help="one CSV file per topic",
+                              description="Write DIR/<topic>.csv per topic (slashes as __): log_time_ns, then every "
+                              "message field flattened (a.b.c, arrays as a[i]).")
+    export.add_argument("bag", type=Path, metavar="BAG", help="bag directory")
+    export.add_argument("--output-dir", type=Path, default=None, metavar="DIR",
+                        help="where the CSVs go (default: BAG_csv next to the bag)")
+    export.add_argument("--topics", default=None, metavar="TOPIC[,TOPIC]", help="only these topics (default: all)")
+    video = tools.add_parser(
+        "video", help="replay the states through MuJoCo's offscreen renderer into MP4 or GIF",
+        description="Render the bag's states (/odom + /joint_states) with MuJoCo offscreen (MUJOCO_GL=egl by default) "
+        "into an MP4 (bundled ffmpeg) or GIF, with the commanded and measured velocity and the footholds overlaid.")
+    video.add_argument("bag", type=Path, metavar="BAG", help="bag directory")
+    video.add_argument("--output", type=Path, default=None, metavar="PATH",
+                       help="video file, .mp4 or .gif (default: BAG.mp4 next to the bag)")
+    video.add_argument("--fps", type=float, default=25.0, help="frames per second (default: 25)")
+    video.add_argument("--speed", type=float, default=1.0, help="playback speed, 1 = real time (default: 1)")
+    video.add_argument("--width", type=int, default=640, help="frame width [px], multiple of 16 (default: 640)")
+    video.add_argument("--height", type=int, default=480, help="frame height [px], multiple of 16 (default: 480)")
+    video.add_argument("--start", type=float, default=None, metavar="T", help="first simulated time [s] (default: bag start)")
+    video.add_argument("--end", type=float, default=None, metavar="T", help="last simulated time [s] (default: bag end)")
+    video.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def config_from_args(args: argparse.Namespace) -> SimulationConfig:
@@ -136,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         return perf_main(args)
     if args.command in ("scenario", "report"):
         return scenario_main(args)
+    if args.command == "bag":
+        return bag_main(args)
     try:
         config = config_from_args(args)
         from anymal_lqr.simulation import run_simulation
@@ -204,6 +260,74 @@ def scenario_main(args: argparse.Namespace) -> int:
         return 2
     print(json.dumps([{"scenario": r.name, "claims": r.claims} for r in results], indent=2))
     return 0
+
+
+EXIT_TRUNCATED_BAG = 3
+
+
+def bag_main(args: argparse.Namespace) -> int:
+    """``anymal-lqr bag ...``; exit 3 for a truncated bag, 2 for any other unusable input."""
+    from anymal_lqr.bags import TruncatedBagError, bag_directory
+
+    try:
+        bag = bag_directory(args.bag)
+        sibling = bag.parent / bag.name
+        if args.bag_command == "info":
+            _bag_info(bag, args.json)
+        elif args.bag_command == "plot":
+            from anymal_lqr.bag_data import load_run
+            from anymal_lqr.bag_plots import plot_all
+
+            figures = plot_all(load_run(bag, progress=not args.quiet),
+                               args.output_dir or sibling.with_name(f"{bag.name}_plots"))
+            for p in figures.paths():
+                print(p)
+        elif args.bag_command == "export":
+            from anymal_lqr.bags import export_csv
+
+            topics = None if args.topics is None else [t.strip() for t in args.topics.split(",") if t.strip()]
+            result = export_csv(bag, args.output_dir or sibling.with_name(f"{bag.name}_csv"), topics)
+            if topics is not None and set(topics) - set(result.files):
+                print(f"anymal-lqr: warning: no messages on {sorted(set(topics) - set(result.files))}", file=sys.stderr)
+            for topic, path in result.files.items():
+                print(f"{path}  ({result.rows[topic]} rows, {topic})")
+        else:
+            from anymal_lqr.bag_data import load_run
+            from anymal_lqr.bag_video import VideoConfig, render_video
+
+            config = VideoConfig(fps=args.fps, speed=args.speed, width=args.width, height=args.height,
+                                 start_s=args.start, end_s=args.end)
+            output = args.output or sibling.with_name(f"{bag.name}.mp4")
+            result = render_video(load_run(bag, progress=not args.quiet), output, config, progress=not args.quiet)
+            print(f"{result.path}  ({result.frames} frames, t = {result.first_time_s:.3f}..{result.last_time_s:.3f} s, "
+                  f"{result.path.stat().st_size} bytes)")
+    except TruncatedBagError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return EXIT_TRUNCATED_BAG
+    except AnymalLqrError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _bag_info(bag: Path, as_json: bool) -> None:
+    from anymal_lqr.bags import summarize
+
+    summary = summarize(bag)
+    if as_json:
+        print(json.dumps(summary.to_dict(), indent=2))
+        return
+    print(f"bag:       {summary.path}")
+    print(f"storage:   {summary.storage} (complete: metadata and footer present)")
+    print(f"duration:  {summary.duration_s:.4f} s  ({summary.start_ns / 1e9:.4f} .. {summary.end_ns / 1e9:.4f} s, "
+          "log time = simulated time)")
+    print(f"messages:  {summary.message_count}")
+    width = max(len(t.name) for t in summary.topics) if summary.topics else 5
+    type_width = max(len(t.msgtype) for t in summary.topics) if summary.topics else 4
+    print(f"{'topic':<{width}}  {'type':<{type_width}}  {'count':>7}  {'rate [Hz]':>9}")
+    for t in summary.topics:
+        rate = "-" if t.rate_hz != t.rate_hz else f"{t.rate_hz:.1f}"
+        print(f"{t.name:<{width}}  {t.msgtype:<{type_width}}  {t.count:>7}  {rate:>9}")
 
 
 def perf_main(args: argparse.Namespace) -> int:
