@@ -166,8 +166,8 @@ def fig9_contact_forces(run: BagRun, path: Path) -> Path:
         ax.set_ylabel(f"{leg.name} [N]")
         ax.legend(fontsize=7, loc="upper right", ncol=3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"Planned contact forces and friction cones, mu = {mu:.2f} (cf. paper Fig. 9); "
-                 f"max |f_t|/(mu f_n) = {worst:.3f}")
+    fig.suptitle(f"Planned contact forces and friction cones (cf. paper Fig. 9)\n"
+                 f"mu = {mu:.2f}, max |f_t| / (mu f_n) = {worst:.3f}")
     return _save(fig, path)
 
 

@@ -130,13 +130,18 @@ class _Overlay:
                         np.asarray(rotation).ravel(), np.asarray(rgba, dtype=np.float32))
 
 
-def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfig(), progress: bool = True) -> VideoResult:
-    """Render the states of ``run`` into ``path`` (.mp4 via the bundled ffmpeg, or .gif)."""
+def validate_video_path(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix.lower() not in VIDEO_FORMATS:
         raise BagError(f"video path {path} must end with one of {VIDEO_FORMATS}")
     if not path.parent.is_dir():
         raise BagError(f"video path {path}: directory {path.parent} does not exist")
+    return path
+
+
+def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfig(), progress: bool = True) -> VideoResult:
+    """Render the states of ``run`` into ``path`` (.mp4 via the bundled ffmpeg, or .gif)."""
+    path = validate_video_path(path)
     import mujoco
 
     from anymal_lqr.emulator import BASE_BODY_NAME, MujocoEmulator

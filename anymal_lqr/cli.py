@@ -293,11 +293,11 @@ def bag_main(args: argparse.Namespace) -> int:
                 print(f"{path}  ({result.rows[topic]} rows, {topic})")
         else:
             from anymal_lqr.bag_data import load_run
-            from anymal_lqr.bag_video import VideoConfig, render_video
+            from anymal_lqr.bag_video import VideoConfig, render_video, validate_video_path
 
             config = VideoConfig(fps=args.fps, speed=args.speed, width=args.width, height=args.height,
                                  start_s=args.start, end_s=args.end)
-            output = args.output or sibling.with_name(f"{bag.name}.mp4")
+            output = validate_video_path(args.output or sibling.with_name(f"{bag.name}.mp4"))
             result = render_video(load_run(bag, progress=not args.quiet), output, config, progress=not args.quiet)
             print(f"{result.path}  ({result.frames} frames, t = {result.first_time_s:.3f}..{result.last_time_s:.3f} s, "
                   f"{result.path.stat().st_size} bytes)")

@@ -1,0 +1,423 @@
+"""Recording and inspection (issue 6): bags from ``anymal-lqr-launch --record`` checked against readers this
+project did not write (``mcap`` + ``mcap-ros2-support``, Python's ``sqlite3``) and against the publishers'
+own counts, then the ``anymal-lqr bag`` inspector on the same bag.
+
+One 2 s lockstep trot is recorded once per module and shared by the tests. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import domain_coordinator
+import numpy as np
+import pytest
+
+import msgs_schema
+from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+ENV = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL="egl")
+PUBLISHED = re.compile(r"^\[(\w+)\] anymal-lqr-node: published messages per topic: (\{.*\})$")
+RUN_S = 2.0
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    bag: Path
+    report: dict[str, Any]
+    published: dict[str, int]
+    """Per topic, summed over the node processes' own shutdown counts (the publisher-side oracle)."""
+    stderr: str
+
+
+def published_counts(stderr: str) -> tuple[dict[str, int], set[str]]:
+    """(counts per topic summed over nodes, names of the nodes that reported) from the nodes' shutdown lines."""
+    total: Counter[str] = Counter()
+    nodes = set()
+    for line in stderr.splitlines():
+        if m := PUBLISHED.match(line):
+            nodes.add(m.group(1))
+            total.update(json.loads(m.group(2)))
+    return dict(total), nodes
+
+
+def mcap_counts_and_types(bag: Path) -> tuple[Counter[str], dict[str, str]]:
+    """Messages per topic and schema name per topic, by decoding every message with mcap-ros2-support."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    counts: Counter[str] = Counter()
+    types: dict[str, str] = {}
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for channel in reader.get_summary().channels.values():
+            counts[channel.topic] += 0
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] += 1
+            types[channel.topic] = schema.name
+            assert decoded is not None
+    return counts, types
+
+
+def first_decoded(bag: Path, topic: str) -> Any:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _s, _c, _m, decoded in reader.iter_decoded_messages(topics=[topic]):
+            return decoded
+    raise AssertionError(f"no message on {topic}")
+
+
+def cli(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([PY, "-m", "anymal_lqr.cli", *args], capture_output=True, text=True, cwd=ROOT, env=ENV,
+                          timeout=timeout_s)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> RecordedRun:
+    """A 2 s lockstep trot at 0.5 m/s recorded to MCAP with every schema topic."""
+    out = tmp_path_factory.mktemp("recorded")
+    bag = out / "trot"
+    with domain_coordinator.domain_id() as domain:
+        proc = subprocess.run(
+            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--mode", "lockstep", "--duration", str(RUN_S),
+             "--cmd", "0.5,0,0", "--record", str(bag), "--report", str(out / "report.json"), "--quiet",
+             "--timeout-s", "150"],
+            capture_output=True, text=True, timeout=180, cwd=ROOT, env=ENV,
+        )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    counts, nodes = published_counts(proc.stderr)
+    assert nodes == set(msgs_schema.NODE_NAMES), proc.stderr[-3000:]
+    # The report file, not stdout: Fast DDS may log transport warnings to stdout.
+    return RecordedRun(bag, json.loads((out / "report.json").read_text()), counts, proc.stderr)
+
+
+# ---------------------------------------------------------------------------------------------- recording
+@pytest.mark.slow
+def test_lockstep_bag_holds_every_published_message(recorded: RecordedRun) -> None:
+    """Lockstep: per topic, the messages mcap-ros2-support decodes from the bag equal the count the publishing
+    nodes report at shutdown, and the launcher's report says 0 lost; every schema topic has a channel."""
+    counts, _ = mcap_counts_and_types(recorded.bag)
+    schema = msgs_schema.load()
+    assert set(counts) == set(schema.topics)
+    for topic in schema.topics:
+        assert counts[topic] == recorded.published.get(topic, 0), topic
+    period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
+    assert counts[msgs_schema.ODOM] >= RUN_S / period_s  # the whole run, not an empty bag matching empty counts
+    assert counts[msgs_schema.CONTACT_FORCES] == counts[msgs_schema.JOINT_COMMAND] > 0
+    recording = recorded.report["recording"]
+    assert recording["lost_total"] == 0
+    for topic, entry in recording["topics"].items():
+        assert entry["recorded"] == counts[topic] and entry["published"] == recorded.published.get(topic, 0), topic
+
+
+@pytest.mark.slow
+def test_rosbags_and_mcap_reader_agree_on_counts_types_and_content(recorded: RecordedRun) -> None:
+    """rosbags (which wrote the bag) and mcap-ros2-support read the same counts and types, and decode the
+    same first /odom, /joint_states and /controller/lqr_gain."""
+    from rosbags.rosbag2 import Reader
+
+    from anymal_lqr.bags import read_messages
+
+    mcap_counts, mcap_types = mcap_counts_and_types(recorded.bag)
+    with Reader(recorded.bag) as reader:
+        rb_counts = {c.topic: c.msgcount for c in reader.connections}
+        rb_types = {c.topic: c.msgtype for c in reader.connections}
+    assert rb_counts == dict(mcap_counts)
+    assert {t: rb_types[t] for t in mcap_types} == mcap_types
+    assert rb_types == {t.name: t.type for t in msgs_schema.load().topics.values()}
+
+    firsts: dict[str, Any] = {}
+    for m in read_messages(recorded.bag, [msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.LQR_GAIN]):
+        firsts.setdefault(m.topic, m.msg)
+    odom = first_decoded(recorded.bag, msgs_schema.ODOM)
+    ours = firsts[msgs_schema.ODOM]
+    assert (odom.header.stamp.sec, odom.header.stamp.nanosec) == (ours.header.stamp.sec, ours.header.stamp.nanosec)
+    assert odom.child_frame_id == ours.child_frame_id == msgs_schema.load().base_frame
+    for axis in "xyz":
+        assert getattr(odom.pose.pose.position, axis) == getattr(ours.pose.pose.position, axis)
+    joints = first_decoded(recorded.bag, msgs_schema.JOINT_STATES)
+    assert list(joints.name) == list(firsts[msgs_schema.JOINT_STATES].name) == list(msgs_schema.load().joint_order)
+    assert np.array_equal(np.asarray(joints.position), firsts[msgs_schema.JOINT_STATES].position)
+    gain = first_decoded(recorded.bag, msgs_schema.LQR_GAIN)
+    assert np.array_equal(np.asarray(gain.data), firsts[msgs_schema.LQR_GAIN].data)
+    assert [d.size for d in gain.layout.dim] == [18, 12]
+
+
+def test_sqlite3_bag_is_readable_by_sqlite_itself(tmp_path: Path) -> None:
+    """--record-storage sqlite3: the .db3 holds exactly the written CDR blobs (read with Python's sqlite3),
+    and rosbags deserialises them back to the messages written."""
+    from anymal_lqr.bags import BagTopic, BagWriter, read_messages, summarize, typestore
+
+    store = typestore()
+    clock_t, time_t = store.types["rosgraph_msgs/msg/Clock"], store.types["builtin_interfaces/msg/Time"]
+    blobs = [store.serialize_cdr(clock_t(clock=time_t(sec=k, nanosec=2_500_000 * k)), "rosgraph_msgs/msg/Clock")
+             for k in range(7)]
+    bag = tmp_path / "clock"
+    with BagWriter(bag, [BagTopic(msgs_schema.CLOCK, "rosgraph_msgs/msg/Clock")], "sqlite3") as writer:
+        for k, blob in enumerate(blobs):
+            writer.write(msgs_schema.CLOCK, k * 10**9, blob)
+    (db,) = bag.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        rows = con.execute("SELECT t.name, m.timestamp, m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+                           "ORDER BY m.timestamp").fetchall()
+    assert [(r[0], r[1], bytes(r[2])) for r in rows] == [(msgs_schema.CLOCK, k * 10**9, bytes(b))
+                                                          for k, b in enumerate(blobs)]
+    decoded = [m.msg.clock.nanosec for m in read_messages(bag)]
+    assert decoded == [2_500_000 * k for k in range(7)]
+    assert summarize(bag).storage == "sqlite3"
+
+
+# ---------------------------------------------------------------------------------------------- truncation
+def _info_exit(bag: Path) -> subprocess.CompletedProcess[str]:
+    return cli("bag", "info", str(bag), timeout_s=60)
+
+
+@pytest.mark.slow
+def test_cut_bag_is_reported_truncated(recorded: RecordedRun, tmp_path: Path) -> None:
+    """A copy of the bag cut in half, with and without its metadata.yaml: `bag info` exits 3 and says truncated,
+    while the intact bag exits 0."""
+    assert _info_exit(recorded.bag).returncode == 0
+    for keep_metadata in (True, False):
+        copy = tmp_path / f"cut_{keep_metadata}"
+        shutil.copytree(recorded.bag, copy)
+        (mcap,) = copy.glob("*.mcap")
+        with mcap.open("r+b") as fh:
+            fh.truncate(mcap.stat().st_size // 2)
+        if not keep_metadata:
+            (copy / "metadata.yaml").unlink()
+        proc = _info_exit(copy)
+        assert proc.returncode == 3, proc.stderr
+        assert "truncated" in proc.stderr, proc.stderr
+
+
+def test_killed_recorder_leaves_a_bag_reported_truncated(tmp_path: Path) -> None:
+    """SIGKILL of a process writing a bag (BagWriter, 1 MiB chunks) mid-recording: `bag info` exits 3 naming
+    the missing metadata, `bag plot` refuses it the same way."""
+    bag = tmp_path / "killed"
+    script = textwrap.dedent(f"""
+        from anymal_lqr.bags import BagTopic, BagWriter, typestore
+        store = typestore()
+        clock_t, time_t = store.types["rosgraph_msgs/msg/Clock"], store.types["builtin_interfaces/msg/Time"]
+        writer = BagWriter({str(bag)!r}, [BagTopic("/clock", "rosgraph_msgs/msg/Clock")])
+        k = 0
+        while True:
+            writer.write("/clock", k, store.serialize_cdr(clock_t(clock=time_t(sec=k, nanosec=0)),
+                                                         "rosgraph_msgs/msg/Clock"))
+            k += 1
+            if k == 200000:
+                print("written", flush=True)
+    """)
+    proc = subprocess.Popen([PY, "-c", script], stdout=subprocess.PIPE, text=True, cwd=ROOT, env=ENV)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "written"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    (mcap,) = bag.glob("*.mcap")
+    assert mcap.stat().st_size > 2**20  # chunks were flushed: there is data to be read silently
+    for command in ("info", "plot"):
+        result = cli("bag", command, str(bag), "--quiet" if command == "plot" else "--json", timeout_s=60)
+        assert result.returncode == 3, result.stderr
+        assert "truncated" in result.stderr and "metadata.yaml" in result.stderr
+
+
+# ---------------------------------------------------------------------------------------------- signals
+@pytest.mark.slow
+def test_sigterm_closes_the_bag_with_every_message(tmp_path: Path) -> None:
+    """SIGTERM to a recording launcher mid-run: exit 143, and the bag is complete (metadata, MCAP footer) with
+    per-topic counts equal to what the nodes published."""
+    bag = tmp_path / "sigterm"
+    with domain_coordinator.domain_id() as domain:
+        proc = subprocess.Popen(
+            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--duration", "600", "--record", str(bag)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV, start_new_session=True,
+        )
+        try:
+            # Mid-run: the first 1 MiB chunk of messages has reached the file (about 1 s of simulated time).
+            deadline = time.monotonic() + 150
+            while time.monotonic() < deadline and proc.poll() is None:
+                files = list(bag.glob("*.mcap"))
+                if files and files[0].stat().st_size > 2**20:
+                    break
+                time.sleep(0.2)
+            assert proc.poll() is None and list(bag.glob("*.mcap"))[0].stat().st_size > 2**20
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
+    assert proc.returncode == 143, err[-3000:]
+    published, nodes = published_counts(err)
+    assert nodes == set(msgs_schema.NODE_NAMES)
+    counts, _ = mcap_counts_and_types(bag)
+    for topic in msgs_schema.load().topics:
+        assert counts[topic] == published.get(topic, 0), topic
+    assert (bag / "metadata.yaml").is_file()
+
+
+# ---------------------------------------------------------------------------------------------- inspector
+@pytest.mark.slow
+def test_bag_info_lists_counts_rates_and_duration(recorded: RecordedRun) -> None:
+    """`bag info --json`: counts equal mcap-ros2-support's, 400 Hz state topics (1 / control period, as log
+    time is simulated time), and a duration spanning the run."""
+    proc = cli("bag", "info", str(recorded.bag), "--json", timeout_s=60)
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    counts, _ = mcap_counts_and_types(recorded.bag)
+    assert {t["name"]: t["count"] for t in info["topics"]} == dict(counts)
+    assert {t["name"]: t["type"] for t in info["topics"]} == {t.name: t.type for t in msgs_schema.load().topics.values()}
+    period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
+    rates = {t["name"]: t["rate_hz"] for t in info["topics"]}
+    for topic in (msgs_schema.CLOCK, msgs_schema.ODOM, msgs_schema.FOOTHOLDS):
+        assert rates[topic] == pytest.approx(1.0 / period_s, rel=0.01), topic
+    assert rates[msgs_schema.CMD_VEL] is None  # no message: no rate
+    assert RUN_S <= info["duration_s"] < RUN_S + 2.0
+    table = cli("bag", "info", str(recorded.bag), timeout_s=60)
+    assert table.returncode == 0 and msgs_schema.CONTACT_FORCES in table.stdout
+
+
+@pytest.mark.slow
+def test_bag_plot_writes_the_five_figures_from_the_recorded_data(recorded: RecordedRun, tmp_path: Path) -> None:
+    """`bag plot` writes five PNGs; the data behind them matches the mcap reader: the last K is the last
+    /controller/lqr_gain, and planned contact forces exist exactly for the stance legs of the gait phase."""
+    from PIL import Image
+
+    from anymal_lqr.bag_data import load_run
+
+    proc = cli("bag", "plot", str(recorded.bag), "--output-dir", str(tmp_path / "plots"), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    paths = [Path(p) for p in proc.stdout.split()]
+    assert [p.name for p in paths] == ["fig4_velocity_tracking.png", "fig5_top_view.png", "fig7_push_response.png",
+                                       "fig8_gain_heatmap.png", "fig9_contact_forces.png"]
+    for p in paths:
+        with Image.open(p) as image:
+            assert image.format == "PNG" and image.width > 300 and image.height > 300
+            assert np.asarray(image.convert("L")).std() > 5  # not a blank canvas
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    run = load_run(recorded.bag)
+    (mcap,) = recorded.bag.glob("*.mcap")
+    stance_by_stamp: dict[int, np.ndarray] = {}
+    last_gain = None
+    forces: list[tuple[int, np.ndarray]] = []
+    with mcap.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _s, channel, _m, msg in reader.iter_decoded_messages(
+                topics=[msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES]):
+            data = np.asarray(msg.data)
+            if channel.topic == msgs_schema.LQR_GAIN:
+                last_gain = data[1:].reshape(18, 12)
+            elif channel.topic == msgs_schema.GAIT_PHASE:
+                stance_by_stamp[round(data[0] * 1e9)] = data[1:5] > 0.5
+            else:
+                forces.append((round(data[0] * 1e9), data[2:].reshape(4, 3)))
+    assert last_gain is not None and np.array_equal(run.last_gain, last_gain)
+    assert len(forces) == len(run.force_time_s) > 0
+    for stamp, f in forces:
+        assert np.array_equal(np.isfinite(f).all(axis=1), stance_by_stamp[stamp]), stamp / 1e9
+    assert np.all(run.contact_forces_world_n[:, :, 2][np.isfinite(run.contact_forces_world_n[:, :, 2])] > 0)
+    assert set(np.round(run.command_time_s * 1e9)) <= set(np.round(run.states.time_s * 1e9))
+
+
+@pytest.mark.slow
+def test_bag_export_writes_one_csv_per_topic_with_every_message(recorded: RecordedRun, tmp_path: Path) -> None:
+    """`bag export`: one CSV per non-empty topic, rows = mcap count, and /odom's x and the gain's K[0, 0] in
+    the CSV equal the mcap-decoded values."""
+    from anymal_lqr.bags import csv_file_name
+
+    out = tmp_path / "csv"
+    proc = cli("bag", "export", str(recorded.bag), "--output-dir", str(out))
+    assert proc.returncode == 0, proc.stderr
+    counts, _ = mcap_counts_and_types(recorded.bag)
+    for topic, n in counts.items():
+        path = out / csv_file_name(topic)
+        assert path.exists() == (n > 0), topic
+        if n:
+            with path.open() as fh:
+                assert sum(1 for _ in csv.DictReader(fh)) == n, topic
+    with (out / csv_file_name(msgs_schema.ODOM)).open() as fh:
+        row = next(csv.DictReader(fh))
+    assert float(row["pose.pose.position.x"]) == first_decoded(recorded.bag, msgs_schema.ODOM).pose.pose.position.x
+    with (out / csv_file_name(msgs_schema.LQR_GAIN)).open() as fh:
+        row = next(csv.DictReader(fh))
+    assert float(row["data[1]"]) == first_decoded(recorded.bag, msgs_schema.LQR_GAIN).data[1]
+
+
+@pytest.mark.slow
+def test_bag_video_renders_the_recorded_motion(recorded: RecordedRun, tmp_path: Path) -> None:
+    """`bag video` of 0.4 s at 10 fps: a GIF of 5 frames (0.4 s * 10 + 1) of the requested size whose frames
+    differ (the robot walks), and an MP4 that ffmpeg decodes."""
+    import imageio.v3 as iio
+
+    gif = tmp_path / "trot.gif"
+    proc = cli("bag", "video", str(recorded.bag), "--output", str(gif), "--fps", "10", "--start", "1.0",
+               "--end", "1.4", "--width", "320", "--height", "240", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    frames = iio.imread(gif, index=None)
+    assert frames.shape[0] == 5 and frames.shape[1:3] == (240, 320)
+    assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 0.5
+    mp4 = tmp_path / "trot.mp4"
+    proc = cli("bag", "video", str(recorded.bag), "--output", str(mp4), "--fps", "10", "--start", "1.0",
+               "--end", "1.2", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    video = iio.imread(mp4, index=None, plugin="pyav") if _has_pyav() else _ffmpeg_frames(mp4)
+    assert len(video) == 3 and video[0].shape[:2] == (480, 640)
+
+
+def _has_pyav() -> bool:
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _ffmpeg_frames(path: Path) -> list[np.ndarray]:
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(path, format="FFMPEG") as reader:
+        return [frame for frame in reader]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["info", "/nonexistent/bag"], "does not exist"),
+        (["video", "{bag}", "--output", "/tmp/x.avi"], "must end with"),
+        (["video", "{bag}", "--width", "100"], "multiple of 16"),
+        (["video", "{bag}", "--fps", "nan"], "positive"),
+    ],
+)
+def test_bag_cli_rejects_bad_input_naming_it(args: list[str], needle: str, tmp_path: Path) -> None:
+    """Bad paths and options exit 2 with a message that says what to fix (checked before any rendering)."""
+    from anymal_lqr.bags import BagTopic, BagWriter
+
+    bag = tmp_path / "empty"
+    BagWriter(bag, [BagTopic(msgs_schema.CLOCK, "rosgraph_msgs/msg/Clock")]).close()
+    proc = cli("bag", *[a.format(bag=bag) for a in args], timeout_s=60)
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr, proc.stderr
