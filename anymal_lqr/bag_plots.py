@@ -115,8 +115,9 @@ def fig7_push_response(run: BagRun, path: Path) -> Path:
             ax.axvspan(tp, tp + PUSH_WINDOW_S, color="C3", alpha=0.25)
         ax.legend(fontsize=7, loc="upper right", ncol=3)
     for tp, force in zip(run.push_time_s, run.push_force_world_n):
-        axes[0].annotate(f"push {np.linalg.norm(force):.0f} N", (tp, axes[0].get_ylim()[1]), fontsize=7,
-                         color="C3", va="top")
+        low, high = axes[0].get_ylim()
+        axes[0].annotate(f"push {np.linalg.norm(force):.0f} N ", (tp, low + 0.9 * (high - low)), fontsize=7,
+                         color="C3", va="top", ha="right")
     axes[-1].set_xlabel("time [s]")
     pushes = len(run.push_time_s)
     fig.suptitle(f"Base state during pushes (cf. paper Fig. 7): {pushes} push(es) on /emulator/push"

@@ -244,10 +244,11 @@ def test_killed_recorder_leaves_a_bag_reported_truncated(tmp_path: Path) -> None
 
 # ---------------------------------------------------------------------------------------------- signals
 @pytest.mark.slow
-def test_sigterm_closes_the_bag_with_every_message(tmp_path: Path) -> None:
-    """SIGTERM to a recording launcher mid-run: exit 143, and the bag is complete (metadata, MCAP footer) with
-    per-topic counts equal to what the nodes published."""
-    bag = tmp_path / "sigterm"
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_closes_the_bag_with_every_message(sig: int, code: int, tmp_path: Path) -> None:
+    """Ctrl-C (SIGINT) or SIGTERM to a recording launcher mid-run: exit 128 + signal, and the bag is complete
+    (metadata, MCAP footer) with per-topic counts equal to what the nodes published."""
+    bag = tmp_path / "signalled"
     with domain_coordinator.domain_id() as domain:
         proc = subprocess.Popen(
             [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--duration", "600", "--record", str(bag)],
@@ -262,19 +263,48 @@ def test_sigterm_closes_the_bag_with_every_message(tmp_path: Path) -> None:
                     break
                 time.sleep(0.2)
             assert proc.poll() is None and list(bag.glob("*.mcap"))[0].stat().st_size > 2**20
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(sig)
             _, err = proc.communicate(timeout=60)
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
-    assert proc.returncode == 143, err[-3000:]
+    assert proc.returncode == code, err[-3000:]
     published, nodes = published_counts(err)
     assert nodes == set(msgs_schema.NODE_NAMES)
     counts, _ = mcap_counts_and_types(bag)
-    for topic in msgs_schema.load().topics:
-        assert counts[topic] == published.get(topic, 0), topic
+    mismatched = {t: (published.get(t, 0), counts[t]) for t in msgs_schema.load().topics
+                  if counts[t] != published.get(t, 0)}
+    assert not mismatched, f"(published, recorded): {mismatched}\n{err[-3000:]}"
     assert (bag / "metadata.yaml").is_file()
+
+
+@pytest.mark.slow
+def test_realtime_drops_are_counted_as_published_minus_recorded(tmp_path: Path) -> None:
+    """Realtime: the report's ``lost`` per topic is the nodes' published count minus the messages
+    mcap-ros2-support reads from the bag (>= 0), so drops are counted, not hidden."""
+    bag = tmp_path / "realtime"
+    report_path = tmp_path / "report.json"
+    with domain_coordinator.domain_id() as domain:
+        proc = subprocess.run(
+            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--mode", "realtime", "--duration", "2",
+             "--cmd", "0.3,0,0", "--record", str(bag), "--report", str(report_path), "--quiet", "--timeout-s", "120"],
+            capture_output=True, text=True, timeout=150, cwd=ROOT, env=ENV,
+        )
+    assert proc.returncode in (0, 1), proc.stderr[-4000:]  # 1: fell (realtime on a loaded machine)
+    published, nodes = published_counts(proc.stderr)
+    assert nodes == set(msgs_schema.NODE_NAMES)
+    counts, _ = mcap_counts_and_types(bag)
+    recording = json.loads(report_path.read_text())["recording"]
+    total = 0
+    for topic in msgs_schema.load().topics:
+        entry = recording["topics"][topic]
+        assert entry["published"] == published.get(topic, 0), topic
+        assert entry["recorded"] == counts[topic], topic
+        assert entry["lost"] == published.get(topic, 0) - counts[topic] >= 0, topic
+        total += entry["lost"]
+    assert recording["lost_total"] == total
+    assert counts[msgs_schema.CLOCK] > 0
 
 
 # ---------------------------------------------------------------------------------------------- inspector
