@@ -110,8 +110,10 @@ def _joint_values(names: list[str], values: object, field_name: str, stamp_s: fl
     index = {n: i for i, n in enumerate(names)}
     missing = [n for n in JOINT_NAMES if n not in index]
     if missing or arr.shape != (len(names),):
-        raise BagError(f"/joint_states at t={stamp_s:.4f} s: {field_name} does not cover {JOINT_NAMES} "
-                       f"(names {names}, {arr.size} values)")
+        raise BagError(
+            f"/joint_states at t={stamp_s:.4f} s: {field_name} does not cover {JOINT_NAMES} "
+            f"(names {names}, {arr.size} values)"
+        )
     return arr[[index[n] for n in JOINT_NAMES]]
 
 
@@ -120,9 +122,30 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
     no state (/odom and /joint_states of the same stamp). ``progress``: a tqdm bar on stderr."""
     odom: dict[int, tuple[list[float], ...]] = {}
     joints: dict[int, tuple[FloatArray, FloatArray]] = {}
-    cols: dict[str, list] = {k: [] for k in (
-        "cmd_t", "cmd", "cmdvel_t", "cmdvel", "push_t", "push", "phase_t", "stance", "fh_t", "fh", "zmp_t", "zmp",
-        "plans", "sw_t", "sw_leg", "sw_pos", "k_t", "f_t", "f")}
+    cols: dict[str, list] = {
+        k: []
+        for k in (
+            "cmd_t",
+            "cmd",
+            "cmdvel_t",
+            "cmdvel",
+            "push_t",
+            "push",
+            "phase_t",
+            "stance",
+            "fh_t",
+            "fh",
+            "zmp_t",
+            "zmp",
+            "plans",
+            "sw_t",
+            "sw_leg",
+            "sw_pos",
+            "k_t",
+            "f_t",
+            "f",
+        )
+    }
     last_gain = None
     mu = math.nan
     messages = read_messages(path)
@@ -133,20 +156,32 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
 
         from anymal_lqr.bags import summarize
 
-        messages = tqdm(messages, total=summarize(path).message_count, desc="reading bag", unit="msg",
-                        file=sys.stderr, leave=False)
+        messages = tqdm(
+            messages,
+            total=summarize(path).message_count,
+            desc="reading bag",
+            unit="msg",
+            file=sys.stderr,
+            leave=False,
+        )
     for m in messages:
         msg, topic = m.msg, m.topic
         if topic == msgs_schema.ODOM:
             p = msg.pose.pose
             key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            odom[key] = (_xyz(p.position), [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
-                         _xyz(msg.twist.twist.linear), _xyz(msg.twist.twist.angular))
+            odom[key] = (
+                _xyz(p.position),
+                [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
+                _xyz(msg.twist.twist.linear),
+                _xyz(msg.twist.twist.angular),
+            )
         elif topic == msgs_schema.JOINT_STATES:
             key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             t = key / 1e9
-            joints[key] = (_joint_values(list(msg.name), msg.position, "position", t),
-                           _joint_values(list(msg.name), msg.velocity, "velocity", t))
+            joints[key] = (
+                _joint_values(list(msg.name), msg.position, "position", t),
+                _joint_values(list(msg.name), msg.velocity, "velocity", t),
+            )
         elif topic == msgs_schema.MPC_COMMAND:
             cols["cmd_t"].append(_stamp_s(msg.header.stamp))
             cols["cmd"].append([msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z])
@@ -170,7 +205,13 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
             cols["plans"].append(pts[1:])
         elif topic == msgs_schema.SWING_REFERENCES:
             t = _stamp_s(msg.header.stamp)
-            for name, transform in zip(msg.joint_names, msg.points[0].transforms if msg.points else []):
+            transforms = msg.points[0].transforms if msg.points else []
+            if len(transforms) != len(msg.joint_names):
+                raise BagError(
+                    f"/trajectory_generator/swing_references at t={t:.4f} s has "
+                    f"{len(msg.joint_names)} feet but {len(transforms)} transforms"
+                )
+            for name, transform in zip(msg.joint_names, transforms, strict=True):
                 cols["sw_t"].append(t)
                 cols["sw_leg"].append(FOOT_FRAME_NAMES.index(name))
                 cols["sw_pos"].append(_xyz(transform.translation))
@@ -179,16 +220,20 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
             cols["k_t"].append(float(d[0]))
             rows, cols_k = (dim.size for dim in msg.layout.dim)
             if (rows, cols_k) != GAIN_SHAPE or d.size != msg.layout.data_offset + rows * cols_k:
-                raise BagError(f"/controller/lqr_gain at t={d[0]:.4f} s has layout {rows}x{cols_k}, expected {GAIN_SHAPE}")
-            last_gain = d[msg.layout.data_offset:].reshape(GAIN_SHAPE)
+                raise BagError(
+                    f"/controller/lqr_gain at t={d[0]:.4f} s has layout {rows}x{cols_k}, expected {GAIN_SHAPE}"
+                )
+            last_gain = d[msg.layout.data_offset :].reshape(GAIN_SHAPE)
         elif topic == msgs_schema.CONTACT_FORCES:
             d = np.asarray(msg.data)
             cols["f_t"].append(float(d[0]))
             mu = float(d[1])
-            cols["f"].append(d[msg.layout.data_offset:].reshape(4, 3))
+            cols["f"].append(d[msg.layout.data_offset :].reshape(4, 3))
     keys = sorted(set(odom) & set(joints))
     if not keys:
-        raise BagError(f"bag {path} has no state: it needs /odom and /joint_states messages with the same stamps")
+        raise BagError(
+            f"bag {path} has no state: it needs /odom and /joint_states messages with the same stamps"
+        )
     states = StateSeries(
         time_s=np.array(keys, dtype=np.float64) / 1e9,
         base_position_world=np.array([odom[k][0] for k in keys]),
@@ -207,22 +252,39 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
         for n in (t_name, *names):
             cols[n] = [cols[n][i] for i in order]
 
-    for group in (("cmd_t", "cmd"), ("phase_t", "stance"), ("fh_t", "fh"), ("zmp_t", "zmp", "plans"),
-                  ("sw_t", "sw_leg", "sw_pos"), ("f_t", "f")):
+    for group in (
+        ("cmd_t", "cmd"),
+        ("phase_t", "stance"),
+        ("fh_t", "fh"),
+        ("zmp_t", "zmp", "plans"),
+        ("sw_t", "sw_leg", "sw_pos"),
+        ("f_t", "f"),
+    ):
         sort_by(*group)
     return BagRun(
         path=Path(path),
         states=states,
-        command_time_s=arr("cmd_t", ()), command=arr("cmd", (3,)),
-        cmd_vel_time_s=arr("cmdvel_t", ()), cmd_vel=arr("cmdvel", (3,)),
-        push_time_s=arr("push_t", ()), push_force_world_n=arr("push", (3,)),
-        phase_time_s=arr("phase_t", ()), stance=np.array(cols["stance"], dtype=bool).reshape(-1, 4),
-        foothold_time_s=arr("fh_t", ()), footholds_world=arr("fh", (4, 3)),
-        zmp_time_s=arr("zmp_t", ()), current_zmp_world=arr("zmp", (2,)), zmp_plans_world=cols["plans"],
-        swing_time_s=arr("sw_t", ()), swing_leg=np.array(cols["sw_leg"], dtype=np.int64),
+        command_time_s=arr("cmd_t", ()),
+        command=arr("cmd", (3,)),
+        cmd_vel_time_s=arr("cmdvel_t", ()),
+        cmd_vel=arr("cmdvel", (3,)),
+        push_time_s=arr("push_t", ()),
+        push_force_world_n=arr("push", (3,)),
+        phase_time_s=arr("phase_t", ()),
+        stance=np.array(cols["stance"], dtype=bool).reshape(-1, 4),
+        foothold_time_s=arr("fh_t", ()),
+        footholds_world=arr("fh", (4, 3)),
+        zmp_time_s=arr("zmp_t", ()),
+        current_zmp_world=arr("zmp", (2,)),
+        zmp_plans_world=cols["plans"],
+        swing_time_s=arr("sw_t", ()),
+        swing_leg=np.array(cols["sw_leg"], dtype=np.int64),
         swing_position_world=arr("sw_pos", (3,)),
-        gain_time_s=arr("k_t", ()), last_gain=last_gain,
-        force_time_s=arr("f_t", ()), contact_forces_world_n=arr("f", (4, 3)), friction_coefficient=mu,
+        gain_time_s=arr("k_t", ()),
+        last_gain=last_gain,
+        force_time_s=arr("f_t", ()),
+        contact_forces_world_n=arr("f", (4, 3)),
+        friction_coefficient=mu,
     )
 
 

@@ -15,8 +15,15 @@ from anymal_lqr.model import LEGS
 
 LEG_COLORS = ("C0", "C1", "C2", "C3")
 STATE_LABELS = ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "wx", "wy", "wz")
-FORCE_LABELS = ("base x", "base y", "base z", "base wx", "base wy", "base wz",
-                *(f"{leg.name} {j}" for leg in LEGS for j in ("HAA", "HFE", "KFE")))
+FORCE_LABELS = (
+    "base x",
+    "base y",
+    "base z",
+    "base wx",
+    "base wy",
+    "base wz",
+    *(f"{leg.name} {j}" for leg in LEGS for j in ("HAA", "HFE", "KFE")),
+)
 PUSH_WINDOW_S = 0.1
 """Shaded span after each push: the emulator's default push_duration_s."""
 
@@ -47,7 +54,9 @@ def fig4_velocity_tracking(run: BagRun, path: Path) -> Path:
     t = run.states.time_s
     measured = run.states.heading_velocity()
     fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for k, (ax, label) in enumerate(zip(axes, ("$v_x$ [m/s]", "$v_y$ [m/s]", "yaw rate [rad/s]"))):
+    for k, (ax, label) in enumerate(
+        zip(axes, ("$v_x$ [m/s]", "$v_y$ [m/s]", "yaw rate [rad/s]"), strict=True)
+    ):
         ax.plot(t, measured[:, k], "k", lw=0.8, label="measured (/odom)")
         if len(run.command_time_s):
             ax.plot(run.command_time_s, run.command[:, k], "C3--", lw=1.5, label="command used by the MPC")
@@ -67,16 +76,29 @@ def fig5_top_view(run: BagRun, path: Path) -> Path:
     base = run.states.base_position_world
     ax.plot(base[:, 0], base[:, 1], "k", lw=1, label="base")
     if len(run.current_zmp_world):
-        ax.plot(run.current_zmp_world[:, 0], run.current_zmp_world[:, 1], ".", color="0.5", ms=1.5,
-                label="current ZMP $p_0$")
+        ax.plot(
+            run.current_zmp_world[:, 0],
+            run.current_zmp_world[:, 1],
+            ".",
+            color="0.5",
+            ms=1.5,
+            label="current ZMP $p_0$",
+        )
     # The plan of the first cycle of each step (every touchdown), so the figure stays readable.
     plans_drawn = False
     if len(run.zmp_time_s):
         starts = {round(t * 1e9) for _, t, _ in touchdowns(run)}
-        for t, plan in zip(run.zmp_time_s, run.zmp_plans_world):
+        for t, plan in zip(run.zmp_time_s, run.zmp_plans_world, strict=True):
             if round(t * 1e9) in starts and len(plan):
-                ax.plot(plan[:, 0], plan[:, 1], "x-", color="C4", ms=4, lw=0.5,
-                        label=None if plans_drawn else "planned ZMPs $p_1..p_N$ (at touchdown)")
+                ax.plot(
+                    plan[:, 0],
+                    plan[:, 1],
+                    "x-",
+                    color="C4",
+                    ms=4,
+                    lw=0.5,
+                    label=None if plans_drawn else "planned ZMPs $p_1..p_N$ (at touchdown)",
+                )
                 plans_drawn = True
     for leg in LEGS:
         sel = run.swing_leg == int(leg)
@@ -84,8 +106,15 @@ def fig5_top_view(run: BagRun, path: Path) -> Path:
             pts = run.swing_position_world[sel]
             ax.plot(pts[:, 0], pts[:, 1], ".", ms=0.8, color=LEG_COLORS[leg], alpha=0.6)
         holds = np.array([p for k, _, p in touchdowns(run) if k == int(leg)]).reshape(-1, 3)
-        ax.plot(holds[:, 0], holds[:, 1], "o", mfc="none", color=LEG_COLORS[leg], ms=6,
-                label=f"{leg.name} footholds (dots: swing)")
+        ax.plot(
+            holds[:, 0],
+            holds[:, 1],
+            "o",
+            mfc="none",
+            color=LEG_COLORS[leg],
+            ms=6,
+            label=f"{leg.name} footholds (dots: swing)",
+        )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (odom) [m]")
     ax.set_ylabel("y (odom) [m]")
@@ -111,17 +140,26 @@ def fig7_push_response(run: BagRun, path: Path) -> Path:
     axes[2].plot(t, s.base_position_world[:, 2], "k", lw=0.8, label="base height")
     axes[2].set_ylabel("z [m]")
     for ax in axes:
-        for tp, force in zip(run.push_time_s, run.push_force_world_n):
+        for tp in run.push_time_s:
             ax.axvspan(tp, tp + PUSH_WINDOW_S, color="C3", alpha=0.25)
         ax.legend(fontsize=7, loc="upper right", ncol=3)
-    for tp, force in zip(run.push_time_s, run.push_force_world_n):
+    for tp, force in zip(run.push_time_s, run.push_force_world_n, strict=True):
         low, high = axes[0].get_ylim()
-        axes[0].annotate(f"push {np.linalg.norm(force):.0f} N ", (tp, low + 0.9 * (high - low)), fontsize=7,
-                         color="C3", va="top", ha="right")
+        axes[0].annotate(
+            f"push {np.linalg.norm(force):.0f} N ",
+            (tp, low + 0.9 * (high - low)),
+            fontsize=7,
+            color="C3",
+            va="top",
+            ha="right",
+        )
     axes[-1].set_xlabel("time [s]")
     pushes = len(run.push_time_s)
-    fig.suptitle(f"Base state during pushes (cf. paper Fig. 7): {pushes} push(es) on /emulator/push"
-                 if pushes else "Base state (cf. paper Fig. 7): no push on /emulator/push in this bag")
+    fig.suptitle(
+        f"Base state during pushes (cf. paper Fig. 7): {pushes} push(es) on /emulator/push"
+        if pushes
+        else "Base state (cf. paper Fig. 7): no push on /emulator/push in this bag"
+    )
     return _save(fig, path)
 
 
@@ -153,7 +191,7 @@ def fig9_contact_forces(run: BagRun, path: Path) -> Path:
     f = run.contact_forces_world_n
     t = run.force_time_s
     worst = 0.0
-    for leg, ax in zip(LEGS, axes):
+    for leg, ax in zip(LEGS, axes, strict=True):
         if len(t):
             tangential = np.linalg.norm(f[:, leg, :2], axis=1)
             normal = f[:, leg, 2]
@@ -167,8 +205,10 @@ def fig9_contact_forces(run: BagRun, path: Path) -> Path:
         ax.set_ylabel(f"{leg.name} [N]")
         ax.legend(fontsize=7, loc="upper right", ncol=3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"Planned contact forces and friction cones (cf. paper Fig. 9)\n"
-                 f"mu = {mu:.2f}, max |f_t| / (mu f_n) = {worst:.3f}")
+    fig.suptitle(
+        f"Planned contact forces and friction cones (cf. paper Fig. 9)\n"
+        f"mu = {mu:.2f}, max |f_t| / (mu f_n) = {worst:.3f}"
+    )
     return _save(fig, path)
 
 
@@ -181,7 +221,13 @@ class Figures:
     contact_forces: Path
 
     def paths(self) -> list[Path]:
-        return [self.velocity_tracking, self.top_view, self.push_response, self.gain_heatmap, self.contact_forces]
+        return [
+            self.velocity_tracking,
+            self.top_view,
+            self.push_response,
+            self.gain_heatmap,
+            self.contact_forces,
+        ]
 
 
 def plot_all(run: BagRun, out_dir: str | Path) -> Figures:

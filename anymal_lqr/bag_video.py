@@ -76,8 +76,10 @@ def frame_indices(time_s: NDArray[np.float64], config: VideoConfig) -> NDArray[n
     start = time_s[0] if config.start_s is None else max(config.start_s, time_s[0])
     end = time_s[-1] if config.end_s is None else min(config.end_s, time_s[-1])
     if end < start:
-        raise BagError(f"time window [{config.start_s}, {config.end_s}] s has no state; the bag spans "
-                       f"[{time_s[0]:.3f}, {time_s[-1]:.3f}] s")
+        raise BagError(
+            f"time window [{config.start_s}, {config.end_s}] s has no state; the bag spans "
+            f"[{time_s[0]:.3f}, {time_s[-1]:.3f}] s"
+        )
     step = config.speed / config.fps
     targets = np.arange(start, end + 1e-9, step)
     idx = np.clip(np.searchsorted(time_s, targets), 0, len(time_s) - 1)
@@ -111,23 +113,50 @@ class _Overlay:
         scene.ngeom += 1  # type: ignore[attr-defined]
         return geom
 
-    def connector(self, kind: int, width: float, start: NDArray[np.float64], end: NDArray[np.float64],
-                  rgba: tuple[float, ...]) -> None:
+    def connector(
+        self,
+        kind: int,
+        width: float,
+        start: NDArray[np.float64],
+        end: NDArray[np.float64],
+        rgba: tuple[float, ...],
+    ) -> None:
         mj = self.mujoco
         geom = self._next()
-        mj.mjv_initGeom(geom, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32))
-        mj.mjv_connector(geom, kind, width, np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64))
+        mj.mjv_initGeom(
+            geom, kind, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32)
+        )
+        mj.mjv_connector(
+            geom, kind, width, np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+        )
 
     def sphere(self, center: NDArray[np.float64], radius: float, rgba: tuple[float, ...]) -> None:
         mj = self.mujoco
-        mj.mjv_initGeom(self._next(), mj.mjtGeom.mjGEOM_SPHERE, np.array([radius, 0, 0]), np.asarray(center),
-                        np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32))
+        mj.mjv_initGeom(
+            self._next(),
+            mj.mjtGeom.mjGEOM_SPHERE,
+            np.array([radius, 0, 0]),
+            np.asarray(center),
+            np.eye(3).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
 
-    def box(self, center: NDArray[np.float64], half_size: NDArray[np.float64], rotation: NDArray[np.float64],
-            rgba: tuple[float, ...]) -> None:
+    def box(
+        self,
+        center: NDArray[np.float64],
+        half_size: NDArray[np.float64],
+        rotation: NDArray[np.float64],
+        rgba: tuple[float, ...],
+    ) -> None:
         mj = self.mujoco
-        mj.mjv_initGeom(self._next(), mj.mjtGeom.mjGEOM_BOX, np.asarray(half_size), np.asarray(center),
-                        np.asarray(rotation).ravel(), np.asarray(rgba, dtype=np.float32))
+        mj.mjv_initGeom(
+            self._next(),
+            mj.mjtGeom.mjGEOM_BOX,
+            np.asarray(half_size),
+            np.asarray(center),
+            np.asarray(rotation).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
 
 
 def validate_video_path(path: str | Path) -> Path:
@@ -139,7 +168,9 @@ def validate_video_path(path: str | Path) -> Path:
     return path
 
 
-def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfig(), progress: bool = True) -> VideoResult:
+def render_video(
+    run: BagRun, path: str | Path, config: VideoConfig = VideoConfig(), progress: bool = True
+) -> VideoResult:
     """Render the states of ``run`` into ``path`` (.mp4 via the bundled ffmpeg, or .gif)."""
     path = validate_video_path(path)
     import mujoco
@@ -153,10 +184,17 @@ def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfi
     try:
         renderer = mujoco.Renderer(model, config.height, config.width, max_geom=2000)
     except Exception as exc:  # noqa: BLE001 - the GL backend raises several types
-        raise BagError(f"MuJoCo offscreen rendering is unavailable ({exc}); set MUJOCO_GL=egl (or osmesa) "
-                       "before starting Python") from None
-    body = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in
-            [BASE_BODY_NAME, *(f"{leg.name}_{part}" for leg in LEGS for part in ("HIP", "THIGH", "SHANK"))]}
+        raise BagError(
+            f"MuJoCo offscreen rendering is unavailable ({exc}); set MUJOCO_GL=egl (or osmesa) "
+            "before starting Python"
+        ) from None
+    body = {
+        n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)
+        for n in [
+            BASE_BODY_NAME,
+            *(f"{leg.name}_{part}" for leg in LEGS for part in ("HIP", "THIGH", "SHANK")),
+        ]
+    }
     foot_geoms = sim.foot_geom_ids
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
@@ -165,8 +203,9 @@ def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfi
     # Base box spanning the hips in the base frame (a schematic; the URDF has no visual geoms here).
     sim.reset(run.states.robot_state(0))
     base_rot0 = data.xmat[body[BASE_BODY_NAME]].reshape(3, 3)
-    hips = np.array([base_rot0.T @ (data.xpos[body[f"{leg.name}_HIP"]] - data.xpos[body[BASE_BODY_NAME]])
-                     for leg in LEGS])
+    hips = np.array(
+        [base_rot0.T @ (data.xpos[body[f"{leg.name}_HIP"]] - data.xpos[body[BASE_BODY_NAME]]) for leg in LEGS]
+    )
     base_half = np.array([np.abs(hips[:, 0]).max() + 0.05, np.abs(hips[:, 1]).max(), 0.08])
     heading = run.states.heading_velocity()
 
@@ -186,19 +225,29 @@ def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfi
             base_pos = data.xpos[body[BASE_BODY_NAME]].copy()
             base_rot = data.xmat[body[BASE_BODY_NAME]].reshape(3, 3)
             # Ground grid around the base.
-            cx, cy = (np.round(base_pos[:2] / GRID_SPACING_M) * GRID_SPACING_M)
+            cx, cy = np.round(base_pos[:2] / GRID_SPACING_M) * GRID_SPACING_M
             ticks = np.arange(-GRID_HALF_EXTENT_M, GRID_HALF_EXTENT_M + 1e-9, GRID_SPACING_M)
             for d in ticks:
-                overlay.connector(mujoco.mjtGeom.mjGEOM_LINE, 1.5, np.array([cx + d, cy - GRID_HALF_EXTENT_M, 0.001]),
-                                  np.array([cx + d, cy + GRID_HALF_EXTENT_M, 0.001]), (0.2, 0.2, 0.2, 1.0))
-                overlay.connector(mujoco.mjtGeom.mjGEOM_LINE, 1.5, np.array([cx - GRID_HALF_EXTENT_M, cy + d, 0.001]),
-                                  np.array([cx + GRID_HALF_EXTENT_M, cy + d, 0.001]), (0.2, 0.2, 0.2, 1.0))
+                overlay.connector(
+                    mujoco.mjtGeom.mjGEOM_LINE,
+                    1.5,
+                    np.array([cx + d, cy - GRID_HALF_EXTENT_M, 0.001]),
+                    np.array([cx + d, cy + GRID_HALF_EXTENT_M, 0.001]),
+                    (0.2, 0.2, 0.2, 1.0),
+                )
+                overlay.connector(
+                    mujoco.mjtGeom.mjGEOM_LINE,
+                    1.5,
+                    np.array([cx - GRID_HALF_EXTENT_M, cy + d, 0.001]),
+                    np.array([cx + GRID_HALF_EXTENT_M, cy + d, 0.001]),
+                    (0.2, 0.2, 0.2, 1.0),
+                )
             # Robot schematic.
             overlay.box(base_pos, base_half, base_rot, ROBOT_RGBA)
             for k, leg in enumerate(LEGS):
                 chain = [data.xpos[body[f"{leg.name}_{p}"]] for p in ("HIP", "THIGH", "SHANK")]
                 chain.append(data.geom_xpos[foot_geoms[k]])
-                for a, b in zip(chain[:-1], chain[1:]):
+                for a, b in zip(chain[:-1], chain[1:], strict=True):
                     overlay.connector(mujoco.mjtGeom.mjGEOM_CAPSULE, 0.025, a, b, LEG_RGBA[k])
             # Footholds (Eq. 10) of the latest /footstep_mpc/footholds.
             j = _latest(run.foothold_time_s, t)
@@ -219,9 +268,14 @@ def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfi
                 if np.linalg.norm(tip - top) > 1e-3:
                     overlay.connector(mujoco.mjtGeom.mjGEOM_ARROW, 0.02, top, tip, rgba)
             frame = renderer.render().copy()
-            frames.append(_caption(frame, f"t = {t:6.3f} s   command vx {cmd[0]:+.2f} vy {cmd[1]:+.2f} m/s  "
-                                          f"wz {cmd[2]:+.2f} rad/s   measured vx {heading[i][0]:+.2f} vy "
-                                          f"{heading[i][1]:+.2f}"))
+            frames.append(
+                _caption(
+                    frame,
+                    f"t = {t:6.3f} s   command vx {cmd[0]:+.2f} vy {cmd[1]:+.2f} m/s  "
+                    f"wz {cmd[2]:+.2f} rad/s   measured vx {heading[i][0]:+.2f} vy "
+                    f"{heading[i][1]:+.2f}",
+                )
+            )
             if bar is not None:
                 bar.update(1)
     finally:
@@ -229,8 +283,9 @@ def render_video(run: BagRun, path: str | Path, config: VideoConfig = VideoConfi
             bar.close()
         renderer.close()
     _write(path, frames, config.fps)
-    return VideoResult(path, len(frames), float(run.states.time_s[frames_idx[0]]),
-                       float(run.states.time_s[frames_idx[-1]]))
+    return VideoResult(
+        path, len(frames), float(run.states.time_s[frames_idx[0]]), float(run.states.time_s[frames_idx[-1]])
+    )
 
 
 def _caption(frame: NDArray[np.uint8], text: str) -> NDArray[np.uint8]:
@@ -240,8 +295,11 @@ def _caption(frame: NDArray[np.uint8], text: str) -> NDArray[np.uint8]:
     draw = ImageDraw.Draw(image)
     draw.rectangle([0, 0, image.width, 18], fill=(0, 0, 0))
     draw.text((6, 3), text, fill=(255, 255, 255))
-    draw.text((6, image.height - 16), "green: command   blue: measured   spheres: footholds (Eq. 10)",
-              fill=(255, 255, 255))
+    draw.text(
+        (6, image.height - 16),
+        "green: command   blue: measured   spheres: footholds (Eq. 10)",
+        fill=(255, 255, 255),
+    )
     return np.asarray(image)
 
 
@@ -251,7 +309,8 @@ def _write(path: Path, frames: list[NDArray[np.uint8]], fps: float) -> None:
     if path.suffix.lower() == ".gif":
         imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
         return
-    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p",
-                            macro_block_size=16) as writer:
+    with imageio.get_writer(
+        path, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p", macro_block_size=16
+    ) as writer:
         for frame in frames:
             writer.append_data(frame)

@@ -58,7 +58,9 @@ def stamp_ns_from_cdr(data: bytes | memoryview) -> int:
     or any message starting with a ``std_msgs/Header``), read without deserialising the rest."""
     raw = bytes(data[:12])
     if len(raw) < 12 or raw[:2] != _CDR_LE:
-        raise BagError(f"not a little-endian CDR message with a leading stamp ({len(data)} bytes, header {raw[:4]!r})")
+        raise BagError(
+            f"not a little-endian CDR message with a leading stamp ({len(data)} bytes, header {raw[:4]!r})"
+        )
     sec, nanosec = struct.unpack_from("<iI", raw, 4)
     return sec * 1_000_000_000 + nanosec
 
@@ -100,8 +102,12 @@ class BagWriter:
         for topic in topics:
             if topic.msgtype not in store.types:
                 self._writer.close()
-                raise BagError(f"topic {topic.name}: type {topic.msgtype} is not in the ROS 2 Jazzy typestore")
-            self._connections[topic.name] = self._writer.add_connection(topic.name, topic.msgtype, typestore=store)
+                raise BagError(
+                    f"topic {topic.name}: type {topic.msgtype} is not in the ROS 2 Jazzy typestore"
+                )
+            self._connections[topic.name] = self._writer.add_connection(
+                topic.name, topic.msgtype, typestore=store
+            )
         self.counts: dict[str, int] = {t.name: 0 for t in topics}
         self.closed = False
 
@@ -224,8 +230,12 @@ class BagSummary:
             "end_s": self.end_ns / 1e9,
             "messages": self.message_count,
             "topics": [
-                {"name": t.name, "type": t.msgtype, "count": t.count,
-                 "rate_hz": None if math.isnan(t.rate_hz) else t.rate_hz}
+                {
+                    "name": t.name,
+                    "type": t.msgtype,
+                    "count": t.count,
+                    "rate_hz": None if math.isnan(t.rate_hz) else t.rate_hz,
+                }
                 for t in self.topics
             ],
         }
@@ -263,10 +273,17 @@ def summarize(path: str | Path) -> BagSummary:
                     f"bag {bag} is inconsistent: metadata says {conn.msgcount} messages on {conn.topic}, "
                     f"the storage holds {n}"
                 )
-            topics.append(TopicSummary(conn.topic, conn.msgtype, n, first.get(conn.id, 0), last.get(conn.id, 0)))
+            topics.append(
+                TopicSummary(conn.topic, conn.msgtype, n, first.get(conn.id, 0), last.get(conn.id, 0))
+            )
         storage = "mcap" if storage_files(bag)[0].suffix == ".mcap" else "sqlite3"
-        return BagSummary(bag, storage, tuple(sorted(topics, key=lambda t: t.name)),
-                          min(first.values(), default=0), max(last.values(), default=0))
+        return BagSummary(
+            bag,
+            storage,
+            tuple(sorted(topics, key=lambda t: t.name)),
+            min(first.values(), default=0),
+            max(last.values(), default=0),
+        )
     finally:
         reader.close()
 

@@ -53,7 +53,9 @@ class RecordConfig:
         validate_new_bag_path(self.path)
 
     @classmethod
-    def parse(cls, path: str | Path, storage: str = "mcap", topics: str | Sequence[str] | None = None) -> RecordConfig:
+    def parse(
+        cls, path: str | Path, storage: str = "mcap", topics: str | Sequence[str] | None = None
+    ) -> RecordConfig:
         """From CLI values: ``topics`` None/empty records every schema topic; a string is comma-separated."""
         if isinstance(topics, str):
             names = tuple(t.strip() for t in topics.split(",") if t.strip())
@@ -70,7 +72,9 @@ class BagRecorder:
 
         self.config = config
         schema = msgs_schema.load()
-        self.writer = BagWriter(config.path, [BagTopic(t, schema[t].type) for t in config.topics], config.storage)
+        self.writer = BagWriter(
+            config.path, [BagTopic(t, schema[t].type) for t in config.topics], config.storage
+        )
         self.node = Node("bag_recorder", context=context, start_parameter_services=False)
         self.clock_ns = 0
         self.received = 0
@@ -80,8 +84,9 @@ class BagRecorder:
             spec = schema[name]
             qos = spec.qos()
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
-            self.node.create_subscription(spec.msg_class, name, lambda data, t=name: self._on_message(t, data), qos,
-                                          raw=True)
+            self.node.create_subscription(
+                spec.msg_class, name, lambda data, t=name: self._on_message(t, data), qos, raw=True
+            )
 
     @property
     def counts(self) -> dict[str, int]:

@@ -89,8 +89,14 @@ def first_decoded(bag: Path, topic: str) -> Any:
 
 
 def cli(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([PY, "-m", "anymal_lqr.cli", *args], capture_output=True, text=True, cwd=ROOT, env=ENV,
-                          timeout=timeout_s)
+    return subprocess.run(
+        [PY, "-m", "anymal_lqr.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=ENV,
+        timeout=timeout_s,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -100,10 +106,31 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> RecordedRun:
     bag = out / "trot"
     with domain_coordinator.domain_id() as domain:
         proc = subprocess.run(
-            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--mode", "lockstep", "--duration", str(RUN_S),
-             "--cmd", "0.5,0,0", "--record", str(bag), "--report", str(out / "report.json"), "--quiet",
-             "--timeout-s", "150"],
-            capture_output=True, text=True, timeout=180, cwd=ROOT, env=ENV,
+            [
+                PY,
+                "-m",
+                "nodes.launch",
+                "--domain-id",
+                str(domain),
+                "--mode",
+                "lockstep",
+                "--duration",
+                str(RUN_S),
+                "--cmd",
+                "0.5,0,0",
+                "--record",
+                str(bag),
+                "--report",
+                str(out / "report.json"),
+                "--quiet",
+                "--timeout-s",
+                "150",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=180,
+            cwd=ROOT,
+            env=ENV,
         )
     assert proc.returncode == 0, proc.stderr[-4000:]
     counts, nodes = published_counts(proc.stderr)
@@ -123,12 +150,16 @@ def test_lockstep_bag_holds_every_published_message(recorded: RecordedRun) -> No
     for topic in schema.topics:
         assert counts[topic] == recorded.published.get(topic, 0), topic
     period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
-    assert counts[msgs_schema.ODOM] >= RUN_S / period_s  # the whole run, not an empty bag matching empty counts
+    assert (
+        counts[msgs_schema.ODOM] >= RUN_S / period_s
+    )  # the whole run, not an empty bag matching empty counts
     assert counts[msgs_schema.CONTACT_FORCES] == counts[msgs_schema.JOINT_COMMAND] > 0
     recording = recorded.report["recording"]
     assert recording["lost_total"] == 0
     for topic, entry in recording["topics"].items():
-        assert entry["recorded"] == counts[topic] and entry["published"] == recorded.published.get(topic, 0), topic
+        assert entry["recorded"] == counts[topic] and entry["published"] == recorded.published.get(
+            topic, 0
+        ), topic
 
 
 @pytest.mark.slow
@@ -152,12 +183,19 @@ def test_rosbags_and_mcap_reader_agree_on_counts_types_and_content(recorded: Rec
         firsts.setdefault(m.topic, m.msg)
     odom = first_decoded(recorded.bag, msgs_schema.ODOM)
     ours = firsts[msgs_schema.ODOM]
-    assert (odom.header.stamp.sec, odom.header.stamp.nanosec) == (ours.header.stamp.sec, ours.header.stamp.nanosec)
+    assert (odom.header.stamp.sec, odom.header.stamp.nanosec) == (
+        ours.header.stamp.sec,
+        ours.header.stamp.nanosec,
+    )
     assert odom.child_frame_id == ours.child_frame_id == msgs_schema.load().base_frame
     for axis in "xyz":
         assert getattr(odom.pose.pose.position, axis) == getattr(ours.pose.pose.position, axis)
     joints = first_decoded(recorded.bag, msgs_schema.JOINT_STATES)
-    assert list(joints.name) == list(firsts[msgs_schema.JOINT_STATES].name) == list(msgs_schema.load().joint_order)
+    assert (
+        list(joints.name)
+        == list(firsts[msgs_schema.JOINT_STATES].name)
+        == list(msgs_schema.load().joint_order)
+    )
     assert np.array_equal(np.asarray(joints.position), firsts[msgs_schema.JOINT_STATES].position)
     gain = first_decoded(recorded.bag, msgs_schema.LQR_GAIN)
     assert np.array_equal(np.asarray(gain.data), firsts[msgs_schema.LQR_GAIN].data)
@@ -171,18 +209,23 @@ def test_sqlite3_bag_is_readable_by_sqlite_itself(tmp_path: Path) -> None:
 
     store = typestore()
     clock_t, time_t = store.types["rosgraph_msgs/msg/Clock"], store.types["builtin_interfaces/msg/Time"]
-    blobs = [store.serialize_cdr(clock_t(clock=time_t(sec=k, nanosec=2_500_000 * k)), "rosgraph_msgs/msg/Clock")
-             for k in range(7)]
+    blobs = [
+        store.serialize_cdr(clock_t(clock=time_t(sec=k, nanosec=2_500_000 * k)), "rosgraph_msgs/msg/Clock")
+        for k in range(7)
+    ]
     bag = tmp_path / "clock"
     with BagWriter(bag, [BagTopic(msgs_schema.CLOCK, "rosgraph_msgs/msg/Clock")], "sqlite3") as writer:
         for k, blob in enumerate(blobs):
             writer.write(msgs_schema.CLOCK, k * 10**9, blob)
     (db,) = bag.glob("*.db3")
     with sqlite3.connect(db) as con:
-        rows = con.execute("SELECT t.name, m.timestamp, m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
-                           "ORDER BY m.timestamp").fetchall()
-    assert [(r[0], r[1], bytes(r[2])) for r in rows] == [(msgs_schema.CLOCK, k * 10**9, bytes(b))
-                                                          for k, b in enumerate(blobs)]
+        rows = con.execute(
+            "SELECT t.name, m.timestamp, m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+            "ORDER BY m.timestamp"
+        ).fetchall()
+    assert [(r[0], r[1], bytes(r[2])) for r in rows] == [
+        (msgs_schema.CLOCK, k * 10**9, bytes(b)) for k, b in enumerate(blobs)
+    ]
     decoded = [m.msg.clock.nanosec for m in read_messages(bag)]
     assert decoded == [2_500_000 * k for k in range(7)]
     assert summarize(bag).storage == "sqlite3"
@@ -252,7 +295,12 @@ def test_signal_closes_the_bag_with_every_message(sig: int, code: int, tmp_path:
     with domain_coordinator.domain_id() as domain:
         proc = subprocess.Popen(
             [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--duration", "600", "--record", str(bag)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=ENV, start_new_session=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=ENV,
+            start_new_session=True,
         )
         try:
             # Mid-run: the first 1 MiB chunk of messages has reached the file (about 1 s of simulated time).
@@ -273,8 +321,11 @@ def test_signal_closes_the_bag_with_every_message(sig: int, code: int, tmp_path:
     published, nodes = published_counts(err)
     assert nodes == set(msgs_schema.NODE_NAMES)
     counts, _ = mcap_counts_and_types(bag)
-    mismatched = {t: (published.get(t, 0), counts[t]) for t in msgs_schema.load().topics
-                  if counts[t] != published.get(t, 0)}
+    mismatched = {
+        t: (published.get(t, 0), counts[t])
+        for t in msgs_schema.load().topics
+        if counts[t] != published.get(t, 0)
+    }
     assert not mismatched, f"(published, recorded): {mismatched}\n{err[-3000:]}"
     assert (bag / "metadata.yaml").is_file()
 
@@ -287,9 +338,31 @@ def test_realtime_drops_are_counted_as_published_minus_recorded(tmp_path: Path) 
     report_path = tmp_path / "report.json"
     with domain_coordinator.domain_id() as domain:
         proc = subprocess.run(
-            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--mode", "realtime", "--duration", "2",
-             "--cmd", "0.3,0,0", "--record", str(bag), "--report", str(report_path), "--quiet", "--timeout-s", "120"],
-            capture_output=True, text=True, timeout=150, cwd=ROOT, env=ENV,
+            [
+                PY,
+                "-m",
+                "nodes.launch",
+                "--domain-id",
+                str(domain),
+                "--mode",
+                "realtime",
+                "--duration",
+                "2",
+                "--cmd",
+                "0.3,0,0",
+                "--record",
+                str(bag),
+                "--report",
+                str(report_path),
+                "--quiet",
+                "--timeout-s",
+                "120",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=150,
+            cwd=ROOT,
+            env=ENV,
         )
     assert proc.returncode in (0, 1), proc.stderr[-4000:]  # 1: fell (realtime on a loaded machine)
     published, nodes = published_counts(proc.stderr)
@@ -317,7 +390,9 @@ def test_bag_info_lists_counts_rates_and_duration(recorded: RecordedRun) -> None
     info = json.loads(proc.stdout)
     counts, _ = mcap_counts_and_types(recorded.bag)
     assert {t["name"]: t["count"] for t in info["topics"]} == dict(counts)
-    assert {t["name"]: t["type"] for t in info["topics"]} == {t.name: t.type for t in msgs_schema.load().topics.values()}
+    assert {t["name"]: t["type"] for t in info["topics"]} == {
+        t.name: t.type for t in msgs_schema.load().topics.values()
+    }
     period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
     rates = {t["name"]: t["rate_hz"] for t in info["topics"]}
     for topic in (msgs_schema.CLOCK, msgs_schema.ODOM, msgs_schema.FOOTHOLDS):
@@ -329,7 +404,9 @@ def test_bag_info_lists_counts_rates_and_duration(recorded: RecordedRun) -> None
 
 
 @pytest.mark.slow
-def test_bag_plot_writes_the_five_figures_from_the_recorded_data(recorded: RecordedRun, tmp_path: Path) -> None:
+def test_bag_plot_writes_the_five_figures_from_the_recorded_data(
+    recorded: RecordedRun, tmp_path: Path
+) -> None:
     """`bag plot` writes five PNGs; the data behind them matches the mcap reader: the last K is the last
     /controller/lqr_gain, and planned contact forces exist exactly for the stance legs of the gait phase."""
     from PIL import Image
@@ -339,8 +416,13 @@ def test_bag_plot_writes_the_five_figures_from_the_recorded_data(recorded: Recor
     proc = cli("bag", "plot", str(recorded.bag), "--output-dir", str(tmp_path / "plots"), "--quiet")
     assert proc.returncode == 0, proc.stderr
     paths = [Path(p) for p in proc.stdout.split()]
-    assert [p.name for p in paths] == ["fig4_velocity_tracking.png", "fig5_top_view.png", "fig7_push_response.png",
-                                       "fig8_gain_heatmap.png", "fig9_contact_forces.png"]
+    assert [p.name for p in paths] == [
+        "fig4_velocity_tracking.png",
+        "fig5_top_view.png",
+        "fig7_push_response.png",
+        "fig8_gain_heatmap.png",
+        "fig9_contact_forces.png",
+    ]
     for p in paths:
         with Image.open(p) as image:
             assert image.format == "PNG" and image.width > 300 and image.height > 300
@@ -357,7 +439,8 @@ def test_bag_plot_writes_the_five_figures_from_the_recorded_data(recorded: Recor
     with mcap.open("rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         for _s, channel, _m, msg in reader.iter_decoded_messages(
-                topics=[msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES]):
+            topics=[msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES]
+        ):
             data = np.asarray(msg.data)
             if channel.topic == msgs_schema.LQR_GAIN:
                 last_gain = data[1:].reshape(18, 12)
@@ -374,7 +457,9 @@ def test_bag_plot_writes_the_five_figures_from_the_recorded_data(recorded: Recor
 
 
 @pytest.mark.slow
-def test_bag_export_writes_one_csv_per_topic_with_every_message(recorded: RecordedRun, tmp_path: Path) -> None:
+def test_bag_export_writes_one_csv_per_topic_with_every_message(
+    recorded: RecordedRun, tmp_path: Path
+) -> None:
     """`bag export`: one CSV per non-empty topic, rows = mcap count, and /odom's x and the gain's K[0, 0] in
     the CSV equal the mcap-decoded values."""
     from anymal_lqr.bags import csv_file_name
@@ -391,7 +476,10 @@ def test_bag_export_writes_one_csv_per_topic_with_every_message(recorded: Record
                 assert sum(1 for _ in csv.DictReader(fh)) == n, topic
     with (out / csv_file_name(msgs_schema.ODOM)).open() as fh:
         row = next(csv.DictReader(fh))
-    assert float(row["pose.pose.position.x"]) == first_decoded(recorded.bag, msgs_schema.ODOM).pose.pose.position.x
+    assert (
+        float(row["pose.pose.position.x"])
+        == first_decoded(recorded.bag, msgs_schema.ODOM).pose.pose.position.x
+    )
     with (out / csv_file_name(msgs_schema.LQR_GAIN)).open() as fh:
         row = next(csv.DictReader(fh))
     assert float(row["data[1]"]) == first_decoded(recorded.bag, msgs_schema.LQR_GAIN).data[1]
@@ -404,15 +492,43 @@ def test_bag_video_renders_the_recorded_motion(recorded: RecordedRun, tmp_path: 
     import imageio.v3 as iio
 
     gif = tmp_path / "trot.gif"
-    proc = cli("bag", "video", str(recorded.bag), "--output", str(gif), "--fps", "10", "--start", "1.0",
-               "--end", "1.4", "--width", "320", "--height", "240", "--quiet")
+    proc = cli(
+        "bag",
+        "video",
+        str(recorded.bag),
+        "--output",
+        str(gif),
+        "--fps",
+        "10",
+        "--start",
+        "1.0",
+        "--end",
+        "1.4",
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     frames = iio.imread(gif, index=None)
     assert frames.shape[0] == 5 and frames.shape[1:3] == (240, 320)
     assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 0.5
     mp4 = tmp_path / "trot.mp4"
-    proc = cli("bag", "video", str(recorded.bag), "--output", str(mp4), "--fps", "10", "--start", "1.0",
-               "--end", "1.2", "--quiet")
+    proc = cli(
+        "bag",
+        "video",
+        str(recorded.bag),
+        "--output",
+        str(mp4),
+        "--fps",
+        "10",
+        "--start",
+        "1.0",
+        "--end",
+        "1.2",
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     video = iio.imread(mp4, index=None, plugin="pyav") if _has_pyav() else _ffmpeg_frames(mp4)
     assert len(video) == 3 and video[0].shape[:2] == (480, 640)
