@@ -1,10 +1,13 @@
 """The bag recorder node: raw (CDR) subscriptions to schema topics, written unchanged to a rosbags bag.
 
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
-spun by the launcher's executor). Messages are never deserialised: ``create_subscription(raw=True)``
-hands over the CDR bytes and ``anymal_lqr.bags.BagWriter`` appends them. Each message is logged at
-the latest ``/clock`` received (simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is
-always subscribed for that, and recorded only if selected.
+spun by the launcher's executor), or alone as ``python -m nodes.bag_recorder DIR`` (``anymal-lqr-record``).
+Messages are never deserialised: ``create_subscription(raw=True)`` hands over the CDR bytes and
+``anymal_lqr.bags.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
+(simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
+recorded only if selected. The executor takes ready messages topic by topic, not in arrival order, so
+a message of cycle k may be logged at k + 1 when the recorder lags; the stamps inside the messages are
+exact, and the inspector plots those.
 
 Queues keep the last ``RECORDER_QUEUE_DEPTH`` messages per topic, so nothing is lost while the
 recorder keeps up; what it could not keep up with shows as published minus recorded in the
@@ -13,6 +16,8 @@ launcher's report (``recording.topics[*].lost``).
 
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +27,8 @@ import msgs_schema
 from anymal_lqr.bags import STORAGES, BagError, BagTopic, BagWriter, stamp_ns_from_cdr, validate_new_bag_path
 
 RECORDER_QUEUE_DEPTH = 1000
+DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long
+DRAIN_MAX_S = 3.0
 PUBLISHED_PREFIX = "published messages per topic: "
 """Start of the line ``anymal-lqr-node`` prints at shutdown with ``GraphNode.published`` as JSON: the
 publisher-side counts the launcher compares the bag with."""
@@ -104,9 +111,99 @@ class BagRecorder:
         self.received += 1
         self.writer.write(topic, self.clock_ns, data)
 
+    def drain(self, spin_once: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
+        """Take what is still queued: call ``spin_once(timeout_s)`` until no message came for ``quiet_s``
+        (at most ``max_s``). Messages DDS already acknowledged wait in the reader's queue until taken."""
+        start = time.monotonic()
+        last_count, last_change = -1, start
+        while time.monotonic() - start < max_s and time.monotonic() - last_change < quiet_s:
+            spin_once(0.02)
+            if self.received != last_count:
+                last_count, last_change = self.received, time.monotonic()
+
     def close(self) -> None:
         """Close the bag (metadata, MCAP footer) and destroy the node. Idempotent."""
         self.writer.close()
         if self.node is not None:
             self.node.destroy_node()
             self.node = None
+
+
+# ---------------------------------------------------------------------------------------------- standalone
+def build_parser() -> Any:
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="anymal-lqr-record",
+        description="Record schema topics of a running anymal_lqr graph into a new ROS 2 bag (the node "
+        "`bag_recorder`, as `ros2 bag record` would). Stops on Ctrl-C or SIGTERM and closes the bag. "
+        "A graph started before the recorder is matched late, so its first messages may be missing; "
+        "`anymal-lqr-launch --record DIR` records from the first state and checks the counts.",
+        epilog="Exit codes: 0 bag closed, 2 bad usage.",
+    )
+    parser.add_argument("bag", type=Path, metavar="DIR", help="new bag directory")
+    parser.add_argument("--storage", choices=STORAGES, default="mcap", help="bag storage (default: mcap)")
+    parser.add_argument(
+        "--topics",
+        default=None,
+        metavar="TOPIC[,TOPIC]",
+        help="topics to record (default: every schema topic)",
+    )
+    parser.add_argument(
+        "--domain-id",
+        type=int,
+        default=None,
+        metavar="N",
+        help="ROS domain id (default: $ROS_DOMAIN_ID, else 0)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    import os
+    import signal
+    import sys
+    import threading
+
+    args = build_parser().parse_args(argv)
+    try:
+        config = RecordConfig.parse(args.bag, args.storage, args.topics)
+        domain = (
+            args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+        )
+    except (BagError, ValueError) as exc:
+        print(f"anymal-lqr-record: error: {exc}", file=sys.stderr)
+        return 2
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    context = Context()
+    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    recorder = BagRecorder(context, config)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder.node)
+    print(
+        f"anymal-lqr-record: recording {len(config.topics)} topics to {config.path}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        recorder.drain(lambda timeout_s: executor.spin_once(timeout_sec=timeout_s))
+        counts = recorder.counts
+        executor.shutdown(timeout_sec=1.0)
+        recorder.close()
+        context.try_shutdown()
+    print(json.dumps({"path": str(config.path), "storage": config.storage, "recorded": counts}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

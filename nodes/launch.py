@@ -76,8 +76,6 @@ LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
 RECORDER_QUEUE_DEPTH = 1000
-BAG_DRAIN_QUIET_S = 0.3  # after the nodes stopped: record until no message arrived for this long
-BAG_DRAIN_MAX_S = 3.0
 
 # Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
@@ -913,15 +911,10 @@ class Launcher:
             self.executor.spin_once(timeout_sec=remaining)
 
     def _close_bag(self) -> dict[str, Any]:
-        """Drain what is still queued (until ``BAG_DRAIN_QUIET_S`` without a message), close the bag, and
-        compare its counts with the nodes' own (None where a node did not report, e.g. it was killed)."""
+        """Drain what is still queued (``BagRecorder.drain``), close the bag, and compare its counts with
+        the nodes' own (None where a node did not report, e.g. it was killed)."""
         assert self.bag is not None
-        start = time.monotonic()
-        last_count, last_change = -1, start
-        while time.monotonic() - start < BAG_DRAIN_MAX_S and time.monotonic() - last_change < BAG_DRAIN_QUIET_S:
-            self._spin_for(0.02)
-            if self.bag.received != last_count:
-                last_count, last_change = self.bag.received, time.monotonic()
+        self.bag.drain(self._spin_for)
         self.bag.close()
         recorded = self.bag.counts
         schema = msgs_schema.load()

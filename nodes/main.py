@@ -11,9 +11,7 @@ import json
 import signal
 import sys
 import threading
-import time
 
-SHUTDOWN_ACK_WAIT_S = 0.5
 USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller} [--ros-args ...]"
 
 
@@ -25,7 +23,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     name, ros_args = argv[0], argv[1:]
     import rclpy
-    from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from nodes.base import PUBLISHED_PREFIX, NodeStartupError
@@ -55,11 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        # A message published just before exit may still wait for its acknowledgement (a reliable reader
-        # that missed the first send needs the writer alive to get it again): let them be delivered.
-        deadline = time.monotonic() + SHUTDOWN_ACK_WAIT_S
-        for publisher in node.publishers:
-            publisher.wait_for_all_acked(Duration(seconds=max(deadline - time.monotonic(), 0.0)))
         # The publisher-side counts, once no callback can publish any more (the launcher's recorder checks
         # its bag against them).
         print(f"anymal-lqr-node: {PUBLISHED_PREFIX}{json.dumps(node.published, sort_keys=True)}", flush=True)

@@ -567,3 +567,86 @@ def test_bag_cli_rejects_bad_input_naming_it(args: list[str], needle: str, tmp_p
     proc = cli("bag", *[a.format(bag=bag) for a in args], timeout_s=60)
     assert proc.returncode == 2, proc.stderr
     assert needle in proc.stderr, proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------- standalone recorder
+def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) -> None:
+    """`anymal-lqr-record` (python -m nodes.bag_recorder) in its own process: after its subscriptions match,
+    every /clock and /odom the test publishes (reliable, acknowledged) is in the bag, in order, each /odom
+    logged at a /clock stamp that was published (non-decreasing); SIGINT closes the bag and exits 0."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.duration import Duration
+    from rosgraph_msgs.msg import Clock
+
+    from anymal_lqr.bags import read_messages
+
+    bag = tmp_path / "standalone"
+    schema = msgs_schema.load()
+    n = 50
+    with domain_coordinator.domain_id() as domain:
+        proc = subprocess.Popen(
+            [
+                PY,
+                "-m",
+                "nodes.bag_recorder",
+                str(bag),
+                "--topics",
+                f"{msgs_schema.CLOCK},{msgs_schema.ODOM}",
+                "--domain-id",
+                str(domain),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=ENV,
+        )
+        context = Context()
+        rclpy.init(context=context, domain_id=domain)
+        node = rclpy.create_node("recorder_test", context=context)
+        try:
+            # History for every sample: the writer can match the recorder before the recorder matches it,
+            # and then repairs what the recorder dropped from history; with depth 10 it could not.
+            qos = schema[msgs_schema.CLOCK].qos()
+            qos.depth = 2 * n
+            clock_pub = node.create_publisher(Clock, msgs_schema.CLOCK, qos)
+            odom_pub = node.create_publisher(Odometry, msgs_schema.ODOM, qos)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not (
+                clock_pub.get_subscription_count() and odom_pub.get_subscription_count()
+            ):
+                time.sleep(0.05)
+            assert clock_pub.get_subscription_count() and odom_pub.get_subscription_count(), (
+                "recorder never matched"
+            )
+            for k in range(n):
+                stamp_ns = (k + 1) * 2_500_000
+                clock = Clock()
+                clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+                clock_pub.publish(clock)
+                odom = Odometry()
+                odom.header.stamp = clock.clock
+                odom.pose.pose.position.x = float(k)
+                odom_pub.publish(odom)
+            # Acknowledgements come with the writer's heartbeat (every 3 s in Fast DDS).
+            assert clock_pub.wait_for_all_acked(Duration(seconds=10.0))
+            assert odom_pub.wait_for_all_acked(Duration(seconds=10.0))
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            node.destroy_node()
+            context.try_shutdown()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+    assert proc.returncode == 0, err
+    assert json.loads(out.splitlines()[-1])["recorded"] == {msgs_schema.CLOCK: n, msgs_schema.ODOM: n}
+    counts, _ = mcap_counts_and_types(bag)
+    assert counts == Counter({msgs_schema.CLOCK: n, msgs_schema.ODOM: n})
+    odoms = [m for m in read_messages(bag, [msgs_schema.ODOM])]
+    assert [m.msg.pose.pose.position.x for m in odoms] == [float(k) for k in range(n)]
+    log_times = [m.log_time_ns for m in odoms]
+    assert log_times == sorted(log_times)
+    assert set(log_times) <= {(k + 1) * 2_500_000 for k in range(n)}
