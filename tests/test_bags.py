@@ -573,7 +573,8 @@ def test_bag_cli_rejects_bad_input_naming_it(args: list[str], needle: str, tmp_p
 def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) -> None:
     """`anymal-lqr-record` (python -m nodes.bag_recorder) in its own process: after its subscriptions match,
     every /clock and /odom the test publishes (reliable, acknowledged) is in the bag, in order, each /odom
-    logged at a /clock stamp that was published (non-decreasing); SIGINT closes the bag and exits 0."""
+    logged at a /clock stamp that was published, or 0 before the first (non-decreasing); SIGINT closes the
+    bag and exits 0."""
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
@@ -649,4 +650,4 @@ def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) ->
     assert [m.msg.pose.pose.position.x for m in odoms] == [float(k) for k in range(n)]
     log_times = [m.log_time_ns for m in odoms]
     assert log_times == sorted(log_times)
-    assert set(log_times) <= {(k + 1) * 2_500_000 for k in range(n)}
+    assert set(log_times) <= {0} | {(k + 1) * 2_500_000 for k in range(n)}  # 0: taken before any /clock
