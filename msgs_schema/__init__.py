@@ -127,7 +127,7 @@ DIAGNOSTICS = "/diagnostics"
 _missing = {
     n for n in (CLOCK, JOINT_STATES, IMU, ODOM, CMD_VEL, GAIT, PUSH, GAIT_PHASE, MPC_COMMAND, ZMP_PLAN, FOOTHOLDS,
                 SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, CONTACT_FORCES,
-              DIAGNOSTICS)
+                DIAGNOSTICS)
 } - set(load().topics)
 if _missing:
     raise RuntimeError(f"msgs_schema/topics.yaml lacks topics {sorted(_missing)}")

@@ -23,7 +23,6 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
-from nodes.bag_recorder import PUBLISHED_PREFIX  # noqa: F401  (re-exported for nodes.main)
 
 SCHEMA = msgs_schema.load()
 MODES = ("lockstep", "realtime")

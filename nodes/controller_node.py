@@ -2,8 +2,9 @@
 (anymal_lqr.controller.WholeBodyController) as a node.
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, swing references, base reference,
-base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K and
-diagnostics (timing, QP and LQR failures, max planned friction ratio).
+base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K, the
+contact forces the constraint QP plans, and diagnostics (timing, QP and LQR failures, max planned friction
+ratio).
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from nodes.base import PUBLISHED_PREFIX, NodeStartupError
+    from nodes.bag_recorder import PUBLISHED_PREFIX
+    from nodes.base import NodeStartupError
     from nodes.graph import NODE_CLASSES
 
     if name not in NODE_CLASSES:
