@@ -11,7 +11,9 @@ import json
 import signal
 import sys
 import threading
+import time
 
+SHUTDOWN_FLUSH_S = 0.1
 USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller} [--ros-args ...]"
 
 
@@ -23,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     name, ros_args = argv[0], argv[1:]
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from nodes.bag_recorder import PUBLISHED_PREFIX
@@ -53,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # rmw_fastrtps publishes asynchronously: give its sender thread a moment to put the last messages on
+        # the wire before the writers are destroyed (returns early once every reader acknowledged them).
+        deadline = time.monotonic() + SHUTDOWN_FLUSH_S
+        for publisher in node.publishers:
+            publisher.wait_for_all_acked(Duration(nanoseconds=max(int((deadline - time.monotonic()) * 1e9), 0)))
         # The publisher-side counts, once no callback can publish any more (the launcher's recorder checks
         # its bag against them).
         print(f"anymal-lqr-node: {PUBLISHED_PREFIX}{json.dumps(node.published, sort_keys=True)}", flush=True)
