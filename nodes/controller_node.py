@@ -3,7 +3,8 @@
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, swing references, base reference,
 base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K and
-diagnostics (timing, QP and LQR failures, max planned friction ratio, safe mode).
+the contact forces the constraint QP plans, and diagnostics (timing, QP and LQR failures, max planned
+friction ratio, safe mode).
 
 * lockstep: one control step per cycle, once the state and all four references of that stamp are in.
 * realtime: one control step per new state, with the newest complete set of references carried
@@ -87,6 +88,7 @@ class ControllerNode(GraphNode):
         """The newest state not controlled yet (lockstep: waiting for its references; realtime: start-up)."""
         self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
         self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
+        self._forces_pub = self.publisher(msgs_schema.CONTACT_FORCES)
         self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
         self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         if self.mode == "lockstep":
@@ -223,7 +225,10 @@ class ControllerNode(GraphNode):
         self.qp_failures += int(not out.qp.ok)
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
         self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))
-        self._gain_pub.publish(cv.gain_to_msg(out.gain, cv.time_from_msg(stamp)))
+        stamp_s = cv.time_from_msg(stamp)
+        self._gain_pub.publish(cv.gain_to_msg(out.gain, stamp_s))
+        self._forces_pub.publish(cv.contact_forces_to_msg(
+            out.qp.contact_forces, reference.phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
 
     def diagnostic_level(self) -> bytes:
         return DiagnosticStatus.WARN if self.safe.active else super().diagnostic_level()
