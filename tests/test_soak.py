@@ -27,10 +27,13 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
          "4", "--sample-every", "1", "--report", str(report_path), "--plot", str(tmp_path / "soak.png"), "--quiet"],
         capture_output=True, text=True, timeout=400, cwd=ROOT,
     )
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert report_path.is_file(), proc.stderr[-4000:]
     report = json.loads(report_path.read_text())
+    assert proc.returncode == 0, (proc.returncode, {k: (report.get("launch") or {}).get(k) for k in ("fell", "sim_time_s")})
     launch = report["launch"]
-    assert launch["fell"] is False and launch["sim_time_s"] == pytest.approx(20.0, abs=1e-9)
+    summary = {k: launch.get(k) for k in ("fell", "sim_time_s", "deadline_miss_rate", "watchdog_engaged_at_s",
+                                          "real_time_factor", "node_cycle_ms")}
+    assert launch["fell"] is False and launch["sim_time_s"] == pytest.approx(20.0, abs=1e-9), summary
     assert 0.0 <= launch["deadline_miss_rate"] <= 1.0
     assert set(report["memory_mb"]) == set(msgs_schema.NODE_NAMES)
     for name, mem in report["memory_mb"].items():
