@@ -127,7 +127,13 @@ def urdf_path() -> str:
     """Path of ANYmal B's URDF inside the installed example-robot-data package (never copied here)."""
     import os
 
-    import example_robot_data
+    try:
+        import example_robot_data
+    except ImportError as exc:
+        raise ModelError(
+            f"the ANYmal B model needs the Python package example-robot-data-loaders (module example_robot_data), "
+            f"which cannot be imported ({exc}); install it with: pip install example-robot-data-loaders"
+        ) from exc
 
     path = os.path.join(
         example_robot_data.getModelPath("anymal_b_simple_description/robots/anymal.urdf"),

@@ -29,6 +29,44 @@ MODES = ("lockstep", "realtime")
 DIAGNOSTICS_EVERY_CYCLES = 40  # 10 Hz at 400 Hz
 RECENT_SAMPLES = 4000
 """Timing percentiles in diagnostics cover the last 10 s at 400 Hz (bounded memory)."""
+REJECTION_LOG_PERIOD_S = 1.0
+"""At most one log line per kind of rejected input per second of wall time (the rest are counted)."""
+FUTURE_STAMP_TOLERANCE_S = 0.1
+"""A cycle message stamped later than the node's clock plus this is rejected (``rejected_future_stamp``):
+40 control periods, far more than the /clock-to-state delivery jitter, far less than a stamp error."""
+ALWAYS_KNOWN_PARAMETERS = ("use_sim_time", "mode")
+
+
+class RejectionLog:
+    """Counts rejected inputs per kind and logs each kind at most every ``period_s`` (wall time).
+
+    A suppressed line is counted and summarised in the next line of its kind. ``counts`` go to the
+    node's /diagnostics as ``rejected_<kind>``.
+    """
+
+    def __init__(self, log: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._log = log
+        self._period_s = period_s
+        self._clock = clock
+        self._last_logged: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def reject(self, kind: str, text: str) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = self._clock()
+        last = self._last_logged.get(kind)
+        if last is not None and now - last < self._period_s:
+            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+            return
+        self._last_logged[kind] = now
+        suppressed = self._suppressed.pop(kind, 0)
+        more = f" ({suppressed} more since the last report)" if suppressed else ""
+        self._log(f"rejected {kind} (total {self.counts[kind]}){more}: {text}")
+
+    def diagnostic_values(self) -> dict[str, float]:
+        return {f"rejected_{kind}": float(n) for kind, n in self.counts.items()}
 
 
 class NodeStartupError(AnymalLqrError):
@@ -43,13 +81,17 @@ class CycleSync:
     again (so a re-sent state cannot advance a node twice).
     """
 
-    def __init__(self, topics: tuple[str, ...]) -> None:
+    def __init__(self, topics: tuple[str, ...], on_stale: Callable[[str, int, int], None] | None = None) -> None:
         self.topics = topics
         self._pending: dict[int, dict[str, Any]] = {}
         self.last_done = -1
+        self._on_stale = on_stale
+        """Called with (topic, key, last_done) for a stamp older than the last processed one."""
 
     def add(self, topic: str, key: int, msg: Any) -> dict[str, Any] | None:
         if key <= self.last_done:
+            if key < self.last_done and self._on_stale is not None:
+                self._on_stale(topic, key, self.last_done)
             return None
         bucket = self._pending.setdefault(key, {})
         bucket[topic] = msg
@@ -97,11 +139,31 @@ class GraphNode(Node):
         except (ConfigError, InvalidParameterValueException, ParameterException) as exc:
             raise NodeStartupError(f"node {name}: {exc}") from exc
         self.mode: str = values["mode"]
+        self._check_unknown_parameters()
+        self.rejections = RejectionLog(lambda text: self.get_logger().warning(text))
+        self._sim_time = self._uses_sim_time()
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
         self._diag_pub = self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS,
                                                SCHEMA[msgs_schema.DIAGNOSTICS].qos())
+
+    def _check_unknown_parameters(self) -> None:
+        """Refuse parameters given for this node (its section, ``/**`` or ``-p``) that no node declares.
+
+        ROS silently ignores an undeclared parameter, so a typo would leave the default in force. A key
+        of ``/**`` is accepted if any node of the graph declares it (that section is shared).
+        """
+        known = set(ALWAYS_KNOWN_PARAMETERS) | {s.name for specs in PARAMETER_SPECS.values() for s in specs}
+        known |= set(self._parameters)
+        unknown = sorted(set(self._parameter_overrides) - known)
+        if unknown:
+            raise NodeStartupError(f"node {self.graph_name}: unknown parameter(s) {unknown}; declared: "
+                                   f"{sorted(self._parameters)}")
+
+    def reject(self, kind: str, text: str) -> None:
+        """Count a rejected input of ``kind`` and log it (rate-limited); the caller applies the safe behaviour."""
+        self.rejections.reject(kind, text)
 
     def _declare(self, pname: str, default: Any, description: str, low: float | None = None,
                  high: float | None = None) -> Any:
@@ -140,10 +202,18 @@ class GraphNode(Node):
 
         Messages are matched by stamp (header.stamp, or element 0 of a Float64MultiArray, see the schema).
         """
-        sync = CycleSync(topics)
+        sync = CycleSync(topics, on_stale=lambda topic, key, last: self.reject(
+            "stale_stamp", f"{topic} stamped {key * 1e-9:.4f} s, older than the last processed cycle "
+                           f"{last * 1e-9:.4f} s: dropped"))
 
         def on_message(topic: str, msg: Any) -> None:
-            complete = sync.add(topic, cycle_key(msg), msg)
+            key = cycle_key(msg)
+            clock_ns = self.get_clock().now().nanoseconds
+            if self._sim_time and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
+                self.reject("future_stamp", f"{topic} stamped {key * 1e-9:.4f} s, later than the clock "
+                                            f"{clock_ns * 1e-9:.4f} s + {FUTURE_STAMP_TOLERANCE_S} s: dropped")
+                return
+            complete = sync.add(topic, key, msg)
             if complete is not None:
                 if timed:
                     self.timed(lambda: handler(complete))
@@ -153,6 +223,10 @@ class GraphNode(Node):
         for topic in topics:
             self.subscription(topic, lambda m, t=topic: on_message(t, m))
         return sync
+
+    def _uses_sim_time(self) -> bool:
+        """Stamps are simulated time; they can only be compared with the node clock under use_sim_time."""
+        return bool(self.get_parameter("use_sim_time").value)
 
     # --------------------------------------------------------------------------- timing and diagnostics
     def timed(self, work: Callable[[], None]) -> None:
@@ -180,6 +254,7 @@ class GraphNode(Node):
             "cycle_ms_median": float(np.median(recent)),
             "cycle_ms_p99": float(np.percentile(recent, 99)),
             **self.diagnostic_values(),
+            **self.rejections.diagnostic_values(),
         }
         for name, samples in self._stage_us.items():
             arr = np.asarray(samples)

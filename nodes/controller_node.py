@@ -61,11 +61,11 @@ class ControllerNode(GraphNode):
             x_d, acc_d = cv.base_reference_from_msgs(msgs[msgs_schema.BASE_REFERENCE],
                                                      msgs[msgs_schema.BASE_ACCELERATION])
         except cv.MessageError as exc:
-            self.get_logger().error(f"skipping references: {exc}")
+            self.reject("reference", f"skipping references: {exc}")
             return None
         missing = [leg.name for leg in phase.swing_legs if leg not in swing]
         if missing:
-            self.get_logger().error(f"skipping references: no swing reference for swing legs {missing}")
+            self.reject("reference", f"skipping references: no swing reference for swing legs {missing}")
             return None
         # The controller reads phase, X_d, feed-forward and swing references; the plan fields are not used.
         return stamp_s, LocomotionReference(phase, x_d, acc_d, swing, np.zeros((4, 3)), np.zeros((0, 2)),
@@ -75,7 +75,7 @@ class ControllerNode(GraphNode):
         try:
             return cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
         except cv.MessageError as exc:
-            self.get_logger().error(f"skipping cycle: {exc}")
+            self.reject("state", f"skipping cycle (no command for this state): {exc}")
             return None
 
     def _control_cycle(self, msgs: dict[str, Any]) -> None:
@@ -132,7 +132,10 @@ class ControllerNode(GraphNode):
 
     def diagnostic_values(self) -> dict[str, float]:
         values = {"qp_failures": float(self.qp_failures), "lqr_failures": float(self.controller.lqr_failures),
-                  "max_friction_ratio": self.max_friction_ratio}
+                  "max_friction_ratio": self.max_friction_ratio,
+                  "non_finite_torques": float(self.controller.non_finite_torques),
+                  "clipped_torques": float(self.controller.clipped_torques),
+                  "damped_leg_jacobians": float(self.controller.damped_leg_jacobians)}
         if self.mode == "realtime":
             ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
             values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)),

@@ -19,6 +19,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 import msgs_schema
+from anymal_lqr.emulator import ImuReading
 from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, LEGS, Leg, RobotModel, RobotState
@@ -32,6 +33,10 @@ BASE = SCHEMA.base_frame
 GAIT_PHASE_SIZE = 12
 GAIT_CODES = tuple(GaitName)
 GAIN_ROWS, GAIN_COLS = 18, 12
+QUATERNION_NORM_TOLERANCE = 1e-4
+"""|‖q‖ - 1| above this rejects an orientation (Odometry, Imu). float32 round-off of a unit quaternion is
+~1e-7; 1e-4 changes a rotation matrix by at most 2e-4 (the quaternion is used as sent, not renormalised,
+so a float64 unit quaternion reaches the core bit-exactly)."""
 
 
 class MessageError(AnymalLqrError, ValueError):
@@ -59,6 +64,14 @@ def _finite(name: str, values: FloatArray) -> FloatArray:
     if not np.all(np.isfinite(values)):
         raise MessageError(f"{name} contains non-finite values {values}")
     return values
+
+
+def _unit_quaternion(name: str, quat_xyzw: FloatArray) -> FloatArray:
+    _finite(name, quat_xyzw)
+    norm = float(np.linalg.norm(quat_xyzw))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise MessageError(f"{name} has norm {norm:.6g}, not 1 within {QUATERNION_NORM_TOLERANCE}")
+    return quat_xyzw
 
 
 def _vec(v: Vector3) -> FloatArray:
@@ -110,7 +123,7 @@ def state_from_msgs(joints: JointState, odom: Odometry) -> RobotState:
     """(/joint_states, /odom) -> ``RobotState``."""
     p = odom.pose.pose
     quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
-    _finite("Odometry.pose.pose.orientation", quat)
+    _unit_quaternion("Odometry.pose.pose.orientation", quat)
     rotation = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).normalized().toRotationMatrix()
     lin_body = _finite("Odometry.twist.twist.linear", _vec(odom.twist.twist.linear))
     try:
@@ -148,6 +161,16 @@ def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray
     _set_vec(msg.angular_velocity, gyro)
     _set_vec(msg.linear_acceleration, accel)
     return msg
+
+
+def imu_from_msg(msg: Imu) -> ImuReading:
+    """/imu/data -> ``ImuReading``; a non-finite field or a non-unit orientation raises MessageError."""
+    quat = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w])
+    return ImuReading(
+        orientation_xyzw=_unit_quaternion("Imu.orientation", quat),
+        angular_velocity_body=_finite("Imu.angular_velocity", _vec(msg.angular_velocity)),
+        linear_acceleration_body=_finite("Imu.linear_acceleration", _vec(msg.linear_acceleration)),
+    )
 
 
 def torque_to_msg(torque: FloatArray, stamp: Time) -> JointState:

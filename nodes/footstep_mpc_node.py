@@ -82,7 +82,7 @@ class FootstepMpcNode(GraphNode):
         try:
             command = cv.command_from_twist(msg)
         except cv.MessageError as exc:
-            self._warn_once("nonfinite", f"rejected /cmd_vel: {exc}")
+            self.reject("cmd_vel", f"/cmd_vel ignored, the previous command stays in force: {exc}")
             return
         clamped = self.limits.clamp(command)
         if clamped != command:
@@ -94,7 +94,7 @@ class FootstepMpcNode(GraphNode):
         try:
             gait = GaitName.parse(msg.data)
         except ConfigError as exc:
-            self.get_logger().warning(f"ignoring /gait: {exc}")
+            self.reject("gait", f"/gait ignored, gait stays {self.planner.requested_gait.value}: {exc}")
             return
         if gait is not self.planner.requested_gait:
             self.get_logger().info(f"/gait: switching to {gait.value} at the next support-phase boundary")
@@ -113,7 +113,7 @@ class FootstepMpcNode(GraphNode):
         try:
             q, v = cv.pinocchio_from_msgs(self.robot, joints, odom)
         except cv.MessageError as exc:
-            self.get_logger().error(f"skipping cycle: {exc}")
+            self.reject("state", f"skipping cycle (no plan for this state): {exc}")
             return
         stamp = odom.header.stamp
         time_s = cv.time_from_msg(stamp)
@@ -140,4 +140,5 @@ class FootstepMpcNode(GraphNode):
 
     def diagnostic_values(self) -> dict[str, float]:
         return {"mpc_solve_us_last": getattr(self, "last_mpc_us", float("nan")),
+                "mpc_failures": float(self.planner.mpc_failures),
                 "cmd_vx": self.command.vx, "cmd_vy": self.command.vy, "cmd_yaw_rate": self.command.yaw_rate}

@@ -2,7 +2,7 @@
 
 NAME is one of emulator, footstep_mpc, trajectory_generator, controller. Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
-shutdown (Ctrl-C, SIGTERM), 2 for bad usage or an invalid parameter (the message names it).
+shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (the message names it) or a missing robot model.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from nodes.base import NodeStartupError
+    from anymal_lqr.errors import AnymalLqrError
     from nodes.graph import NODE_CLASSES
 
     if name not in NODE_CLASSES:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         node = NODE_CLASSES[name]()
-    except NodeStartupError as exc:
+    except AnymalLqrError as exc:  # NodeStartupError (a parameter), ModelError (the robot model), ...
         print(f"anymal-lqr-node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2

@@ -45,7 +45,7 @@ class TrajectoryGeneratorNode(GraphNode):
             footholds = cv.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
             command = cv.command_from_stamped(msgs[msgs_schema.MPC_COMMAND])
         except cv.MessageError as exc:
-            self.get_logger().error(f"skipping cycle: {exc}")
+            self.reject("cycle_input", f"skipping cycle (no references for this stamp): {exc}")
             return
         stamp = msgs[msgs_schema.ODOM].header.stamp
         time_s = cv.time_from_msg(stamp)
