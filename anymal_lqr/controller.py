@@ -54,6 +54,12 @@ IMPEDANCE_DAMPING = 10.0
 """eps of the baseline's damped pseudo-inverse [(m/s^2)^2 scale of B_2 W B_2^T]. The roll about a trot
 support line is nearly unactuated; with eps <= 0.1 the baseline demands it anyway and falls within
 2.5 s of trotting, with 10 it trots at 0.5 m/s for 10 s (measured)."""
+LEG_JACOBIAN_MIN_SINGULAR_VALUE = 0.02
+"""[m/rad] A leg's 3x3 foot Jacobian with a smaller singular value (knee near full stretch) is inverted by
+damped least squares with this damping instead of exactly. ANYmal B's legs in a normal stance have
+smallest singular values of about 0.1-0.3 m/rad; at full stretch it goes to 0."""
+SAFE_DAMPING_NMS = 5.0
+"""[N m s/rad] tau = -d qd, the safe torque if the final command is not finite (the emulator watchdog's d)."""
 
 
 class BaseControllerKind(str, enum.Enum):
@@ -148,6 +154,7 @@ class ControllerOutput:
     qp: constraint QP result (forces in stance-leg order).
     lqr_ok: False when the Riccati solve failed this cycle and the previous K was reused.
     lqr_time_us / linearization_time_us: wall time of those stages.
+    guard: what the final torque guard did this cycle (``TorqueGuard``).
     """
 
     joint_torque: FloatArray
@@ -159,6 +166,22 @@ class ControllerOutput:
     lqr_ok: bool
     linearization_time_us: float
     lqr_time_us: float
+    guard: TorqueGuard = field(default_factory=lambda: TorqueGuard(False, 0, 0))
+
+
+@dataclass(frozen=True)
+class TorqueGuard:
+    """The final guard on the joint torque command.
+
+    Attributes:
+        non_finite: the command had NaN/inf entries and was replaced by the safe damping tau = -d qd.
+        clipped_joints: entries that exceeded the torque limit and were clipped to it.
+        damped_legs: legs whose foot Jacobian was ill-conditioned and inverted by damped least squares.
+    """
+
+    non_finite: bool
+    clipped_joints: int
+    damped_legs: int
 
 
 class WholeBodyController:
@@ -185,6 +208,13 @@ class WholeBodyController:
         # Row permutation: canonical-order gain rows from Pinocchio-order rows.
         self._canonical_rows = np.r_[np.arange(6), 6 + robot.pin_joint_index]
         self.lqr_failures = 0
+        self.non_finite_torques = 0
+        """Cycles whose command was not finite and was replaced by the safe damping torque."""
+        self.clipped_torques = 0
+        """Cycles with at least one torque beyond the limit (clipped)."""
+        self.damped_leg_jacobians = 0
+        """Leg Jacobian inversions done by damped least squares (ill-conditioned, near full stretch)."""
+        self._damped_legs_this_cycle = 0
 
     def torque_weight(self, stance: NDArray[np.bool_]) -> FloatArray:
         """R of Eq. (22): r_stance on base and stance legs, r_swing_factor times more on swing legs.
@@ -227,9 +257,50 @@ class WholeBodyController:
                 + cfg.swing_kd * (ref.velocity - jacobians[i] @ v)
             )
         rhs = foot_acc - terms.foot_drifts - jacobians[:, :, 0:6] @ qdd[0:6]
-        solution = np.linalg.solve(jacobians[self._leg_rows, self._leg_axes, self._leg_cols], rhs[:, :, None])[:, :, 0]
-        qdd[self._leg_index] = solution
+        qdd[self._leg_index] = self.solve_leg_jacobians(jacobians[self._leg_rows, self._leg_axes, self._leg_cols], rhs)
         return qdd
+
+    def solve_leg_jacobians(self, leg_jacobians: FloatArray, rhs: FloatArray) -> FloatArray:
+        """Joint accelerations (4, 3) with J_leg x = rhs per leg; exact where J_leg is well conditioned.
+
+        A leg whose smallest singular value is below ``LEG_JACOBIAN_MIN_SINGULAR_VALUE`` (near full
+        stretch) uses damped least squares x = J^T (J J^T + lambda^2 I)^-1 rhs, lambda that value: the
+        bounded acceleration closest to the demand, instead of an unbounded (or singular) exact inverse.
+        Counted in ``damped_leg_jacobians``.
+        """
+        sigma_min = np.linalg.svd(leg_jacobians, compute_uv=False)[:, -1]
+        ill = ~(sigma_min >= LEG_JACOBIAN_MIN_SINGULAR_VALUE)
+        self._damped_legs_this_cycle = int(np.count_nonzero(ill))
+        if not self._damped_legs_this_cycle:
+            return np.linalg.solve(leg_jacobians, rhs[:, :, None])[:, :, 0]
+        self.damped_leg_jacobians += self._damped_legs_this_cycle
+        out = np.empty((4, 3))
+        damping = LEG_JACOBIAN_MIN_SINGULAR_VALUE**2 * np.eye(3)
+        for leg in range(4):
+            j = leg_jacobians[leg]
+            if ill[leg]:
+                out[leg] = j.T @ np.linalg.solve(j @ j.T + damping, rhs[leg])
+            else:
+                out[leg] = np.linalg.solve(j, rhs[leg])
+        return out
+
+    def guard_torque(self, joint_torque: FloatArray, joint_velocity: FloatArray) -> tuple[FloatArray, TorqueGuard]:
+        """The last line before the actuators (canonical order): never NaN, never beyond the limit.
+
+        A non-finite command becomes the safe damping tau = -d qd (``SAFE_DAMPING_NMS``); entries beyond
+        +-torque_limit_nm are clipped. Both are counted.
+        """
+        limit = self.config.qp.torque_limit_nm
+        non_finite = not bool(np.all(np.isfinite(joint_torque)))
+        if non_finite:
+            self.non_finite_torques += 1
+            qd = np.where(np.isfinite(joint_velocity), joint_velocity, 0.0)
+            joint_torque = -SAFE_DAMPING_NMS * qd
+        over = int(np.count_nonzero(np.abs(joint_torque) > limit))
+        if over:
+            self.clipped_torques += 1
+            joint_torque = np.clip(joint_torque, -limit, limit)
+        return joint_torque, TorqueGuard(non_finite, over, self._damped_legs_this_cycle)
 
     def step(
         self, q: FloatArray, v: FloatArray, reference: LocomotionReference, terms: ContactTerms | None = None
@@ -277,8 +348,10 @@ class WholeBodyController:
         motion_pin = tau_m[6:]
         qp_result = self.qp.solve(terms, motion_pin)
         gain = self._gain_pin[self._canonical_rows] if cfg.kind is BaseControllerKind.LQR else np.zeros((NV, STATE_DIM))
+        joint_torque, guard = self.guard_torque(self.robot.joints_from_pinocchio(qp_result.joint_torque),
+                                                self.robot.joints_from_pinocchio(v[6:]))
         return ControllerOutput(
-            joint_torque=self.robot.joints_from_pinocchio(qp_result.joint_torque),
+            joint_torque=joint_torque,
             motion_torque=self.robot.joints_from_pinocchio(motion_pin) if np.all(np.isfinite(motion_pin))
             else np.zeros(NUM_JOINTS),
             gain=gain,
@@ -288,4 +361,5 @@ class WholeBodyController:
             lqr_ok=lqr_ok,
             linearization_time_us=lin_us,
             lqr_time_us=lqr_us,
+            guard=guard,
         )

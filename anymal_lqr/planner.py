@@ -189,6 +189,9 @@ class FootstepPlan:
         ground_height_m: mean height of the stance FOOT frames.
         command: the (ramped) velocity command this plan used.
         mpc: the MPC solution (None while standing).
+        mpc_failed: the MPC did not solve this cycle: either a QP was not solved (``mpc.status_ok`` False,
+            the plan is the MPC's bound-feasible fallback) or it refused its input (the plan is the last
+            solved one, ``mpc`` is that solution). Counted in ``FootstepPlanner.mpc_failures``.
     """
 
     phase: GaitPhase
@@ -198,6 +201,7 @@ class FootstepPlan:
     ground_height_m: float
     command: VelocityCommand
     mpc: FootstepMpcSolution | None
+    mpc_failed: bool = False
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,9 @@ class FootstepPlanner:
         self._widening: tuple[float, int] | None = None
         """After pace -> trot: (start angle, steps) over which theta_0 widens back to the trot's."""
         self._last_phase_time_s: float | None = None
+        self.mpc_failures = 0
+        """Cycles whose MPC did not solve (``FootstepPlan.mpc_failed``)."""
+        self._last_solution: FootstepMpcSolution | None = None
 
     @property
     def mpc(self) -> FootstepMpc:
@@ -322,14 +329,26 @@ class FootstepPlanner:
                 angle = (1 - widen) * start_angle + widen * angle
                 if widen >= 1.0:
                     self._widening = None
-            mpc_solution = mpc.solve(
-                np.zeros(2),
-                heading.T @ com.velocity[:2],
-                heading.T @ (zmp_now - com.position[:2]),
-                phase.remaining_swing_s,
-                desired_vel_heading,
-                phase.support_sign,
-            )
+            zmp_now_heading = heading.T @ (zmp_now - com.position[:2])
+            try:
+                mpc_solution = mpc.solve(
+                    np.zeros(2),
+                    heading.T @ com.velocity[:2],
+                    zmp_now_heading,
+                    phase.remaining_swing_s,
+                    desired_vel_heading,
+                    phase.support_sign,
+                )
+                mpc_failed = not mpc_solution.status_ok
+            except ConfigError:
+                # Non-finite CoM state or command: keep the last solved ZMPs (heading-frame offsets from
+                # the CoM); before any solve, step in place (every ZMP at p0).
+                mpc_solution = self._last_solution or _step_in_place(zmp_now_heading, mpc.config.horizon_steps)
+                mpc_failed = True
+            if mpc_failed:
+                self.mpc_failures += 1
+            else:
+                self._last_solution = mpc_solution
             zmp_plan = com.position[:2] + mpc_solution.zmp_plan_xy @ heading.T
             p1_heading = mpc_solution.next_zmp_xy
             delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * phase.swing_duration_s)
@@ -337,7 +356,16 @@ class FootstepPlanner:
             for leg in phase.swing_legs:
                 footholds[leg, :2] = com.position[:2] + heading @ (p1_heading + offsets[leg])
                 footholds[leg, 2] = ground_z
+            return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution, mpc_failed)
         return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution)
+
+
+def _step_in_place(zmp_xy: FloatArray, horizon_steps: int) -> FootstepMpcSolution:
+    """The MPC's safe plan before it ever solved: every future ZMP at the current one."""
+    plan = np.tile(zmp_xy, (horizon_steps, 1))
+    return FootstepMpcSolution(zmp_plan_xy=plan, next_zmp_xy=plan[0].copy(),
+                               predicted_com_velocity_xy=np.zeros((horizon_steps, 2)), solve_time_us=0.0,
+                               iterations=0, status_ok=False)
 
 
 class ReferenceGenerator:
