@@ -9,7 +9,7 @@ error, so a typo cannot silently fall back to a default.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from anymal_lqr.constraint_qp import ConstraintQpConfig
 from anymal_lqr.controller import ControllerConfig
 from anymal_lqr.emulator import EmulatorConfig
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.faults import FaultConfig
 from anymal_lqr.footstep_mpc import FootstepMpcConfig
 from anymal_lqr.gait import GaitConfig, GaitName
 from anymal_lqr.planner import FootholdConfig, PlannerConfig
@@ -128,6 +129,8 @@ class LocomotionParameters:
     planner: PlannerConfig
     controller: ControllerConfig
     emulator: EmulatorConfig
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    """Faults the emulator injects (``fault_*`` parameters of the emulator; off by default)."""
 
 
 def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = None) -> LocomotionParameters:
@@ -196,9 +199,11 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         ground_friction=emu_r.get("ground_friction", e.ground_friction),
         torque_limit_nm=emu_r.get("torque_limit_nm", e.torque_limit_nm),
     )
+    f = FaultConfig()
+    faults = FaultConfig(**{k.name: emu_r.get(f"fault_{k.name}", getattr(f, k.name)) for k in fields(FaultConfig)})
     for r in readers.values():
         r.check_unused()
-    return LocomotionParameters(planner, controller, emulator)
+    return LocomotionParameters(planner, controller, emulator, faults)
 
 
 _CONTROLLER_FLOATS = (
@@ -277,6 +282,20 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("substeps", "MuJoCo steps per control period", 1, 100),
         ParameterSpec("ground_friction", "MuJoCo ground/foot friction", 1e-3, 5.0),
         ParameterSpec("torque_limit_nm", "actuator clamp [N m]", 1e-3, 1e3),
+        ParameterSpec("fault_seed", "fault injection: seed of the drop and noise streams", 0, 2**31 - 1),
+        ParameterSpec("fault_state_drop_probability", "fault injection: probability a state is lost", 0.0, 0.99),
+        ParameterSpec("fault_command_delay_cycles", "fault injection: apply the command this many cycles late",
+                      0, 10),
+        *(ParameterSpec(f"fault_{name}", f"fault injection: noise std on {what}", 0.0, limit)
+          for name, what, limit in (
+              ("joint_position_noise_rad", "joint positions [rad]", 0.5),
+              ("joint_velocity_noise_radps", "joint velocities [rad/s]", 10.0),
+              ("base_position_noise_m", "/odom position [m]", 1.0),
+              ("base_orientation_noise_rad", "/odom and /imu/data orientation [rad]", 0.5),
+              ("base_linear_velocity_noise_mps", "/odom linear velocity [m/s]", 10.0),
+              ("base_angular_velocity_noise_radps", "/odom and /imu/data angular velocity [rad/s]", 10.0),
+              ("accelerometer_noise_mps2", "/imu/data linear acceleration [m/s^2]", 50.0),
+          )),
     ),
 }
 

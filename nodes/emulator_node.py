@@ -10,6 +10,11 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
 no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
 and lets simulated time run), the joints are switched to damping (tau = -d qd).
+
+Fault injection (``fault_*`` parameters, ``anymal_lqr.faults``; off by default): a lost state is not
+published and the emulator applies the last command and advances (lockstep: at once, since it knows the
+state was lost); a delayed controller has its command applied ``fault_command_delay_cycles`` late;
+sensor noise is added to the published /joint_states, /odom and /imu/data (never to the physics).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msgs_schema
 from anymal_lqr.emulator import MujocoEmulator
+from anymal_lqr.faults import FaultInjector
 from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
@@ -57,6 +63,7 @@ class EmulatorNode(GraphNode):
             initial_state(self.robot, int(self.extra["seed"]), float(self.extra["initial_joint_noise_rad"]))
         )
         self.slip = SlipMeter(self.sim)
+        self.faults = FaultInjector(self.params.faults)
         self.stance = np.ones(4, dtype=bool)
         self.command = np.zeros(NUM_JOINTS)
         self.command_time_s = 0.0
@@ -95,9 +102,18 @@ class EmulatorNode(GraphNode):
         try:
             torque = cv.joints_from_msg(msg, "effort")
         except cv.MessageError as exc:
-            self.get_logger().error(f"ignoring joint command: {exc}")
+            self.reject("joint_command", f"joint command ignored, the last valid one stays in force: {exc}")
             return
-        self.command = torque
+        now_key = self.step_index * self.period_ns
+        if key > now_key:
+            self.reject("future_stamp", f"joint command stamped {key * 1e-9:.4f} s is later than the newest state "
+                                        f"{now_key * 1e-9:.4f} s: ignored")
+            return
+        if self._received_any and key < cv.stamp_key(cv.time_to_msg(self.command_time_s)):
+            self.reject("stale_stamp", f"joint command stamped {key * 1e-9:.4f} s is older than the one in force "
+                                       f"({self.command_time_s:.4f} s): ignored")
+            return
+        self.command = self.faults.delayed_command(torque)
         self._received_any = True
         self.command_time_s = cv.time_from_msg(msg.header.stamp)
         if self.mode == "lockstep" and key == self.step_index * self.period_ns:
@@ -107,7 +123,7 @@ class EmulatorNode(GraphNode):
     def _on_push(self, msg: Any) -> None:
         force = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
         if not np.all(np.isfinite(force)):
-            self.get_logger().warning(f"ignoring push with non-finite force {force}")
+            self.reject("push", f"push ignored: non-finite force {force}")
             return
         self.sim.schedule_push(self.now_s, force, float(self.extra["push_duration_s"]))
         self.get_logger().info(f"push {force.tolist()} N at t={self.now_s:.3f} s")
@@ -170,19 +186,25 @@ class EmulatorNode(GraphNode):
 
     def _advance(self) -> None:
         def work() -> None:
-            self.applied = np.clip(self._torque(), -self.params.emulator.torque_limit_nm,
-                                   self.params.emulator.torque_limit_nm)
-            self.state = self.sim.step(self.applied)
-            self.slip.update(self.stance, self.dt)
-            self.step_index += 1
-            self._publish_state()
+            while True:
+                self.applied = np.clip(self._torque(), -self.params.emulator.torque_limit_nm,
+                                       self.params.emulator.torque_limit_nm)
+                self.state = self.sim.step(self.applied)
+                self.slip.update(self.stance, self.dt)
+                self.step_index += 1
+                if not self.faults.drop_state():
+                    self._publish_state()
+                    return
+                if self.mode == "realtime":
+                    return  # the next timer tick steps with the last command
+                # Lockstep: the state is lost and no command can come for it; step again with the last one.
 
         self.timed(work)
 
     def _publish_state(self) -> None:
         t = self.now_s
-        joints, odom = cv.state_to_msgs(self.state, t, self.applied)
-        imu = self.sim.imu()
+        joints, odom = cv.state_to_msgs(self.faults.measured_state(self.state), t, self.applied)
+        imu = self.faults.measured_imu(self.sim.imu())
         self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
         self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
                                             imu.linear_acceleration_body, t))
@@ -202,4 +224,5 @@ class EmulatorNode(GraphNode):
             "watchdog_active": float(self.watchdog_active),
             "watchdog_engaged_at_s": float("nan") if self.watchdog_engaged_at_s is None else self.watchdog_engaged_at_s,
             "max_stance_slip_m": self.slip.max_slip_m,
+            "dropped_states": float(self.faults.dropped_states),
         }

@@ -63,3 +63,15 @@ emulator:
     substeps: 5                     # ours: 0.5 ms physics steps
     ground_friction: 0.8            # ours: MuJoCo ground/foot friction
     torque_limit_nm: 40.0
+    # Fault injection (issue 7, docs/reliability.md); these defaults disable every fault. Seeded and
+    # deterministic (anymal_lqr/faults.py, which also gives the ANYmal-typical noise levels and sources).
+    fault_seed: 0                               # seed of the drop and noise streams
+    fault_state_drop_probability: 0.0           # a lost state: the last command is applied and time advances
+    fault_command_delay_cycles: 0               # apply the command received this many cycles earlier
+    fault_joint_position_noise_rad: 0.0         # std of white noise on /joint_states position [rad]
+    fault_joint_velocity_noise_radps: 0.0       # ... velocity [rad/s]
+    fault_base_position_noise_m: 0.0            # std on /odom position [m] (state-estimation error)
+    fault_base_orientation_noise_rad: 0.0       # std per axis of a random rotation of /odom, /imu/data [rad]
+    fault_base_linear_velocity_noise_mps: 0.0   # std on /odom linear velocity [m/s]
+    fault_base_angular_velocity_noise_radps: 0.0  # std on /odom and /imu/data angular velocity [rad/s]
+    fault_accelerometer_noise_mps2: 0.0         # std on /imu/data linear acceleration [m/s^2]
