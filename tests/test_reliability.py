@@ -467,3 +467,44 @@ def test_missing_robot_model_names_the_package_to_install(tmp_path: Path) -> Non
     result = _run_node(["controller"], extra_path=str(tmp_path))
     assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
     assert "example-robot-data-loaders" in result.stderr and "pip install" in result.stderr
+
+
+def test_controller_rejects_bad_states_in_realtime_mode(context, robot: RobotModel) -> None:
+    """In realtime mode the controller reads every new state on its own: a JointState of the wrong length, one
+    with a reordered-but-incomplete name list, an /odom quaternion of norm 1.001 and a NaN velocity are each
+    rejected and counted (``rejected_state``), each with a log line (the first) or a summary (rate limit)."""
+    from nodes.controller_node import ControllerNode
+
+    node, executor, sender = _single(context, ControllerNode, mode="realtime")
+    joint_pub = _publisher(sender, msgs_schema.JOINT_STATES)
+    odom_pub = _publisher(sender, msgs_schema.ODOM)
+    state = initial_state(robot, 0, 0.0)
+
+    def wrong_length(j, o):
+        j.position = j.position[:11]
+
+    def incomplete_names(j, o):
+        j.name, j.position, j.velocity, j.effort = j.name[:11][::-1], j.position[:11][::-1], \
+            j.velocity[:11][::-1], j.effort[:11][::-1]
+
+    def non_unit(j, o):
+        q = o.pose.pose.orientation
+        q.x, q.y, q.z, q.w = q.x * 1.001, q.y * 1.001, q.z * 1.001, q.w * 1.001
+
+    def nan_velocity(j, o):
+        o.twist.twist.linear.x = math.nan
+
+    try:
+        assert spin_until(executor, lambda: joint_pub.get_subscription_count() > 0
+                          and odom_pub.get_subscription_count() > 0, 10.0)
+        for k, corrupt in enumerate((wrong_length, incomplete_names, non_unit, nan_velocity), start=1):
+            joints, odom = cv.state_to_msgs(state, k * 0.0025, np.zeros(NUM_JOINTS))
+            corrupt(joints, odom)
+            odom_pub.publish(odom)
+            joint_pub.publish(joints)
+            assert spin_until(executor, lambda k=k: node.rejections.counts.get("state", 0) == k, 10.0), k
+        assert node.diagnostic_snapshot()["rejected_state"] == 4.0
+    finally:
+        sender.destroy_node()
+        executor.shutdown()
+        node.destroy_node()
