@@ -209,7 +209,8 @@ class GraphNode(Node):
         def on_message(topic: str, msg: Any) -> None:
             key = cycle_key(msg)
             clock_ns = self.get_clock().now().nanoseconds
-            if self._sim_time and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
+            # Before the first /clock the sim clock reads 0 (e.g. a node respawned mid-run): nothing to compare.
+            if self._sim_time and clock_ns > 0 and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
                 self.reject("future_stamp", f"{topic} stamped {key * 1e-9:.4f} s, later than the clock "
                                             f"{clock_ns * 1e-9:.4f} s + {FUTURE_STAMP_TOLERANCE_S} s: dropped")
                 return
