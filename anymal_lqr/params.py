@@ -255,7 +255,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
           for g in ("trot", "pace")),
     ),
     "trajectory_generator": _SHARED_SPECS + (
-        ParameterSpec("apex_height_m", "swing apex above lift-off [m]", 0.0, 0.3),
+        ParameterSpec("apex_height_m", "swing apex above lift-off [m]", 1e-3, 0.3),
         ParameterSpec("freeze_before_touchdown_s", "foothold frozen this long before touchdown [s]", 0.0, 1.0),
         ParameterSpec("touchdown_depth_m", "swing spline ends this far below the ground [m]", 0.0, 0.1),
         ParameterSpec("base_height_m", "base height above the stance feet [m]", 0.25, 0.6),

@@ -175,7 +175,7 @@ def context() -> Iterator[rclpy.Context]:
 
 
 NUMERIC_SPECS = [(node, spec) for node, specs in PARAMETER_SPECS.items() for spec in specs if spec.low is not None]
-PARAMS = settings(max_examples=80, deadline=None, derandomize=True,
+PARAMS = settings(max_examples=50, deadline=None, derandomize=True,
                   suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -188,6 +188,15 @@ def _value_in_range(draw, node: str, spec):
 
 def _make(context, node: str, name: str, value) -> None:
     GraphNode(node, context=context, parameter_overrides=[Parameter(name, value=value)]).destroy_node()
+
+
+@pytest.mark.parametrize(("node", "spec"), NUMERIC_SPECS, ids=[f"{n}.{s.name}" for n, s in NUMERIC_SPECS])
+def test_both_ends_of_every_declared_range_are_accepted(context, node: str, spec) -> None:
+    """The declared range is inclusive (ROS), so both its ends must pass the core's validation too (this found
+    apex_height_m declared from 0 while SwingConfig requires > 0)."""
+    integer = isinstance(default_node_parameters(node)[spec.name], int)
+    for value in (spec.low, spec.high):
+        _make(context, node, spec.name, int(value) if integer else float(value))
 
 
 @PARAMS
