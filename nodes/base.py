@@ -115,8 +115,25 @@ def cycle_key(msg: Any) -> int:
     return stamp_key(time_to_msg(data[0])) if data is not None and len(data) else -1
 
 
+class CountingPublisher:
+    """An rclpy Publisher that counts its ``publish`` calls into ``counts[topic]``."""
+
+    def __init__(self, publisher: Any, counts: dict[str, int]) -> None:
+        self._publisher = publisher
+        self._counts = counts
+        self.topic = publisher.topic_name
+        counts.setdefault(self.topic, 0)
+
+    def publish(self, msg: Any) -> None:
+        self._publisher.publish(msg)
+        self._counts[self.topic] += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._publisher, name)
+
+
 class GraphNode(Node):
-    """Base of the four nodes: declares the node's parameters and builds the core configs once."""
+    """Base of the graph's nodes: declares the node's parameters and builds the core configs once."""
 
     def __init__(self, name: str, extra_parameters: dict[str, tuple[Any, str]] | None = None, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -145,8 +162,12 @@ class GraphNode(Node):
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
-        self._diag_pub = self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS,
-                                               SCHEMA[msgs_schema.DIAGNOSTICS].qos())
+        self.published: dict[str, int] = {}
+        """Messages published so far per topic (every schema publisher of this node, diagnostics included)."""
+        self._diag_pub = CountingPublisher(
+            self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS, SCHEMA[msgs_schema.DIAGNOSTICS].qos()),
+            self.published,
+        )
 
     def _check_unknown_parameters(self) -> None:
         """Refuse parameters given for this node (its section, ``/**`` or ``-p``) that no node declares.
@@ -184,16 +205,17 @@ class GraphNode(Node):
         spec = SCHEMA[topic]
         if self.graph_name not in spec.publishers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
-        return self.create_publisher(spec.msg_class, topic, spec.qos())
+        return CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos()), self.published)
 
-    def subscription(self, topic: str, callback: Callable[[Any], None]) -> Any:
+    def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
+        """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message."""
         spec = SCHEMA[topic]
         if self.graph_name not in spec.subscribers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as subscriber of {topic}")
         qos = spec.qos()
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
             qos.depth = 1  # realtime: always work on the newest data
-        return self.create_subscription(spec.msg_class, topic, callback, qos)
+        return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw)
 
     def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None],
                         timed: bool = True) -> CycleSync:
@@ -247,6 +269,10 @@ class GraphNode(Node):
         """Node-specific values; subclasses extend."""
         return {}
 
+    def diagnostic_level(self) -> bytes:
+        """DiagnosticStatus level of this node's status (OK; subclasses raise it in a degraded mode)."""
+        return DiagnosticStatus.OK
+
     def diagnostic_snapshot(self) -> dict[str, float]:
         """The key/value pairs of this node's next DiagnosticStatus."""
         recent = np.asarray(self._cycle_ms) if self._cycle_ms else np.zeros(1)
@@ -265,7 +291,7 @@ class GraphNode(Node):
 
     def publish_diagnostics(self) -> None:
         values = self.diagnostic_snapshot()
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=self.graph_name, message=self.mode,
+        status = DiagnosticStatus(level=self.diagnostic_level(), name=self.graph_name, message=self.mode,
                                   hardware_id="anymal_b_sim")
         status.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]
         msg = DiagnosticArray()

@@ -4,7 +4,8 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
 
 * lockstep: publishes the state of step k, waits for the command stamped k, then advances one
   control period. Deterministic; sim time only advances with commands.
-* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware.
+* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware
+  (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss.
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
@@ -19,6 +20,7 @@ sensor noise is added to the published /joint_states, /odom and /imu/data (never
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -32,8 +34,7 @@ from anymal_lqr.faults import FaultInjector
 from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
-from nodes.base import GraphNode
-
+from nodes.base import GraphNode, NodeStartupError
 
 LOCKSTEP_TIMER_S = 0.02
 
@@ -52,9 +53,16 @@ class EmulatorNode(GraphNode):
                 "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
                 "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
                                              "(the 3 graph nodes; the launcher adds its recorder)"),
+                "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
+                                          "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
+                "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
+                                            " the launcher adds the bridge, which reads /odom only)"),
             },
             **kwargs,
         )
+        rtf = float(self.extra["real_time_factor"])
+        if not (math.isfinite(rtf) and 0.01 <= rtf <= 1.0):
+            raise NodeStartupError(f"node emulator: parameter real_time_factor={rtf} must be in [0.01, 1]")
         self.robot = RobotModel()
         self.sim = MujocoEmulator(self.params.emulator, self.robot)
         self.dt = self.params.emulator.control_period_s
@@ -87,7 +95,7 @@ class EmulatorNode(GraphNode):
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
         # Realtime: the 400 Hz physics clock. Lockstep: only start-up and the no-command fault path.
-        period = self.dt if self.mode == "realtime" else LOCKSTEP_TIMER_S
+        period = self.dt / rtf if self.mode == "realtime" else LOCKSTEP_TIMER_S
         # Steady clock: under use_sim_time the node clock would wait for the /clock this timer publishes.
         self._timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -137,8 +145,11 @@ class EmulatorNode(GraphNode):
 
     # --------------------------------------------------------------------------- stepping
     def _graph_ready(self) -> bool:
-        for topic in (msgs_schema.JOINT_STATES, msgs_schema.ODOM):
-            if self.count_subscribers(topic) < int(self.extra["min_state_subscribers"]):
+        min_state = int(self.extra["min_state_subscribers"])
+        min_odom = int(self.extra["min_odom_subscribers"])
+        for topic, needed in ((msgs_schema.JOINT_STATES, min_state), (msgs_schema.ODOM, min_odom if min_odom >= 0
+                                                                          else min_state)):
+            if self.count_subscribers(topic) < needed:
                 return False
         return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
 

@@ -16,6 +16,16 @@ It stops once the state of ``--duration`` arrived (or the robot fell), waits at 
 diagnostics message of every node, stops the graph, prints the JSON report to stdout and, with
 ``--report``, writes it to a file. Everything else (progress bar, node output, notes) goes to stderr.
 
+A node that dies stops the graph (fail-fast), unless its launch entry says ``respawn: true`` (or
+``--respawn NAME``): then it is restarted with the same command line, up to ``respawn_max`` times,
+and ``respawns`` in the report counts the restarts. The emulator cannot respawn.
+
+With ``--record DIR`` a second launcher node (``nodes.bag_recorder``) writes the schema topics to a
+rosbag2 bag (MCAP by default) from before the emulator's first state until every node has stopped,
+then closes it, also on SIGINT/SIGTERM. Each node prints its publisher-side message counts when it
+stops; the report's ``recording`` section compares them with the recorded counts per topic
+(``lost`` = published - recorded: 0 in lockstep, counted drops in realtime).
+
 Exit codes: 0 the run completed, 1 the robot fell, 2 bad usage, 3 a node died while the graph
 should run, 4 the graph did not come up or the run exceeded ``--timeout-s``, 130 SIGINT, 143 SIGTERM.
 """
@@ -47,12 +57,14 @@ from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.simulation import CommandLimits
+from nodes.bag_recorder import PUBLISHED_PREFIX, BagRecorder, RecordConfig
 from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-launch"
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
 MODES = ("lockstep", "realtime")
 MAX_DOMAIN_ID = 232  # Fast DDS port mapping limit
+LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES
 
 EXIT_OK = 0
 EXIT_FELL = 1
@@ -94,16 +106,21 @@ class NodeEntry:
     """One node process of the launch description.
 
     Attributes:
-        name: graph node name (``msgs_schema.NODE_NAMES``).
+        name: graph node name (``msgs_schema.NODE_NAMES``, or ``OPTIONAL_NODE_NAMES``: bridge).
         ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
         use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source, whose timers need wall time).
         wait_for_previous: start only once every node listed before it publishes all its schema topics.
+        respawn: restart the node when it dies, up to ``respawn_max`` times (like ``ros2 launch``'s
+            ``respawn=True``); otherwise (the default) a dying node stops the graph (fail-fast).
+        respawn_max: how many restarts ``respawn`` allows before the graph is stopped.
     """
 
     name: str
     ros_args: tuple[str, ...] = ()
     use_sim_time: bool = True
     wait_for_previous: bool = False
+    respawn: bool = False
+    respawn_max: int = 3
 
 
 @dataclass(frozen=True)
@@ -113,6 +130,18 @@ class LaunchDescription:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
+
+    def with_bridge(self, ros_args: tuple[str, ...] = ()) -> LaunchDescription:
+        """This description with the bridge started just before the emulator (kept if already listed; the
+        ``ros_args`` are appended to its entry)."""
+        if "bridge" in self.names:
+            return LaunchDescription(tuple(
+                NodeEntry(e.name, e.ros_args + ros_args, e.use_sim_time, e.wait_for_previous) if e.name == "bridge"
+                else e for e in self.nodes))
+        entries = list(self.nodes)
+        at = self.names.index("emulator") if "emulator" in self.names else len(entries)
+        entries.insert(at, NodeEntry("bridge", ros_args))
+        return LaunchDescription(tuple(entries))
 
     @classmethod
     def load(cls, path: str | Path) -> LaunchDescription:
@@ -131,23 +160,28 @@ class LaunchDescription:
             where = f"--launch-file {path}: nodes[{i}]"
             if not isinstance(item, dict) or "name" not in item:
                 raise LaunchError(f"{where} must be a mapping with a 'name'")
-            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous"}
+            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous", "respawn", "respawn_max"}
             if unknown:
                 raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
             name = item["name"]
-            if name not in msgs_schema.NODE_NAMES:
-                raise LaunchError(f"{where}.name={name!r} is not one of {msgs_schema.NODE_NAMES}")
+            if name not in LAUNCHABLE_NODES:
+                raise LaunchError(f"{where}.name={name!r} is not one of {LAUNCHABLE_NODES}")
             if name in (e.name for e in entries):
                 raise LaunchError(f"{where}.name={name!r} is listed twice")
             ros_args = item.get("ros_args") or []
             if not isinstance(ros_args, list) or not all(isinstance(a, str | int | float) for a in ros_args):
                 raise LaunchError(f"{where}.ros_args={ros_args!r} must be a list of strings")
             flags = {}
-            for key, default in (("use_sim_time", True), ("wait_for_previous", False)):
+            for key, default in (("use_sim_time", True), ("wait_for_previous", False), ("respawn", False)):
                 flags[key] = item.get(key, default)
                 if not isinstance(flags[key], bool):
                     raise LaunchError(f"{where}.{key}={flags[key]!r} must be true or false")
-            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), **flags))
+            respawn_max = item.get("respawn_max", 3)
+            if isinstance(respawn_max, bool) or not isinstance(respawn_max, int) or not 0 <= respawn_max <= 100:
+                raise LaunchError(f"{where}.respawn_max={respawn_max!r} must be an integer in 0..100")
+            if flags["respawn"] and name == "emulator":
+                raise LaunchError(f"{where}: the emulator cannot respawn (a new one would restart the simulation)")
+            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), respawn_max=respawn_max, **flags))
         return cls(tuple(entries))
 
 
@@ -182,6 +216,8 @@ class LaunchConfig:
     startup_timeout_s: float
     quiet: bool
     control_period_s: float
+    real_time_factor: float = 1.0
+    record: RecordConfig | None = None  # --record: the bag to write
 
     @property
     def total_cycles(self) -> int:
@@ -258,6 +294,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="launch description: the nodes, their start order and extra ROS args",
     )
     parser.add_argument(
+        "--real-time-factor",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="realtime mode: simulated seconds per wall second of the emulator's physics clock, in [0.01, 1] "
+        "(1 = hardware speed; e.g. 0.25 leaves CPU headroom on a loaded machine)",
+    )
+    parser.add_argument(
+        "--respawn",
+        default="",
+        metavar="NODE[,NODE]",
+        help="restart these nodes when they die (as the launch file's respawn: true); the emulator "
+        "cannot respawn (default: none, a dying node stops the graph)",
+    )
+    parser.add_argument(
         "--seed",
         type=int,
         default=0,
@@ -292,7 +343,58 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--quiet", action="store_true", help="no progress bar and no launcher notes on stderr"
     )
+    parser.add_argument(
+        "--bridge",
+        action="store_true",
+        help="also run the zenoh bridge node (parameters: the 'bridge' section of --params), for "
+        "`anymal-lqr operator --connect ...`; it listens on 127.0.0.1:7447 unless --bridge-param changes it",
+    )
+    parser.add_argument(
+        "--bridge-param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="override a bridge parameter, e.g. listen_endpoint:=tcp/127.0.0.1:7450 (repeatable; implies --bridge)",
+    )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="record the run into a new ROS 2 bag directory DIR (inspect it with `anymal-lqr bag info DIR`)",
+    )
+    parser.add_argument(
+        "--record-storage",
+        choices=("mcap", "sqlite3"),
+        default="mcap",
+        help="bag storage format of --record",
+    )
+    parser.add_argument(
+        "--record-topics",
+        default=None,
+        metavar="TOPIC[,TOPIC]",
+        help="topics --record writes (default: every topic of msgs_schema/topics.yaml)",
+    )
     return parser
+
+
+def parse_bridge_params(items: list[str]) -> tuple[str, ...]:
+    """``NAME:=VALUE`` items -> ROS args; the name must be a declared bridge parameter."""
+    from anymal_lqr.params import PARAMETER_SPECS
+
+    names = [spec.name for spec in PARAMETER_SPECS["bridge"]]
+    args: list[str] = []
+    for item in items:
+        name, sep, value = item.partition(":=")
+        if not sep or name not in names:
+            raise LaunchError(f"--bridge-param {item!r} must be NAME:=VALUE with NAME one of {names}")
+        if name == "listen_endpoint":
+            from anymal_lqr.remote import check_endpoint
+
+            check_endpoint(value, "--bridge-param listen_endpoint")
+        # node-qualified: a plain -p does not override a value set in the file's bridge section
+        args += ["-p", f"bridge:{name}:={value}"]
+    return tuple(args)
 
 
 def config_from_args(args: argparse.Namespace) -> LaunchConfig:
@@ -300,6 +402,10 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
     if not (math.isfinite(args.duration) and 0.0 < args.duration <= 3600.0):
         raise LaunchError(f"--duration={args.duration} must be in (0, 3600] s")
     command = parse_command(args.cmd)
+    if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1.0):
+        raise LaunchError(f"--real-time-factor={args.real_time_factor} must be in [0.01, 1]")
+    if args.real_time_factor != 1.0 and args.mode != "realtime":
+        raise LaunchError("--real-time-factor applies to --mode realtime only (lockstep runs as fast as it can)")
     if args.seed < 0:
         raise LaunchError(f"--seed={args.seed} must be >= 0")
     if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
@@ -313,6 +419,28 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--params {args.params} is not a file")
     params = locomotion_parameters(load_parameter_file(params_path), args.gait)
     launch = LaunchDescription.load(args.launch_file)
+    if args.bridge or args.bridge_param:
+        launch = launch.with_bridge(parse_bridge_params(args.bridge_param))
+    respawn = [n.strip() for n in args.respawn.split(",") if n.strip()]
+    for name in respawn:
+        if name not in launch.names:
+            raise LaunchError(f"--respawn {name!r} is not a node of the launch description {launch.names}")
+        if name == "emulator":
+            raise LaunchError("--respawn emulator: the emulator cannot respawn (a new one would restart the simulation)")
+    if respawn:
+        from dataclasses import replace
+
+        launch = LaunchDescription(tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
+    record = None
+    if args.record is not None:
+        from anymal_lqr.bags import BagError
+
+        try:
+            record = RecordConfig.parse(args.record, args.record_storage, args.record_topics)
+        except BagError as exc:
+            raise LaunchError(f"--record: {exc}") from None
+    elif args.record_topics is not None:
+        raise LaunchError("--record-topics needs --record DIR")
     return LaunchConfig(
         mode=args.mode,
         duration_s=float(args.duration),
@@ -328,6 +456,8 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         startup_timeout_s=args.startup_timeout_s,
         quiet=args.quiet,
         control_period_s=params.emulator.control_period_s,
+        real_time_factor=float(args.real_time_factor),
+        record=record,
     )
 
 
@@ -358,8 +488,20 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
     if entry.name == "emulator":
-        # The launcher's recorder subscribes to the state too: start only once it and the 3 nodes listen.
-        argv += ["-p", f"seed:={config.seed}", "-p", "min_state_subscribers:=4"]
+        # Start only once the launched subscribers of the state (per the schema), the launcher's recorder
+        # and, when it records the topic, the bag recorder listen.
+        schema = msgs_schema.load()
+
+        def listeners(topic: str) -> int:
+            recorded = config.record is not None and topic in config.record.topics
+            return len(set(schema[topic].subscribers) & set(config.launch.names)) + 1 + int(recorded)
+
+        argv += [
+            "-p", f"seed:={config.seed}",
+            "-p", f"real_time_factor:={_float_param(config.real_time_factor)}",
+            "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
+            "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
+        ]
     return argv
 
 
@@ -443,6 +585,7 @@ class NodeProcess:
         self.name = entry.name
         self.argv = argv
         self.clock_source = not entry.use_sim_time
+        self.published: dict[str, int] | None = None  # the node's own counts, printed when it stops
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
             stdin=subprocess.DEVNULL,
@@ -472,7 +615,12 @@ class NodeProcess:
             return
         with contextlib.suppress(ValueError, OSError):
             for line in stream:
-                console.line(f"[{self.name}] {line.rstrip()}")
+                text = line.rstrip()
+                _, marker, counts = text.partition(PUBLISHED_PREFIX)
+                if marker:
+                    with contextlib.suppress(ValueError):
+                        self.published = {str(k): int(v) for k, v in json.loads(counts).items()}
+                console.line(f"[{self.name}] {text}")
 
     def poll(self) -> int | None:
         return self.popen.poll()
@@ -488,14 +636,21 @@ class NodeProcess:
             thread.join(max(0.0, deadline - time.monotonic()))
 
 
-def stop_processes(processes: list[NodeProcess], console: Console, interrupted: Callable[[], bool]) -> None:
+def stop_processes(
+    processes: list[NodeProcess],
+    console: Console,
+    interrupted: Callable[[], bool],
+    idle: Callable[[float], None] | None = None,
+) -> None:
     """SIGINT, up to ``SIGINT_GRACE_S``; then SIGTERM, up to ``SIGTERM_GRACE_S``; then SIGKILL.
 
     The ``use_sim_time`` nodes get SIGINT first and the clock source (the emulator) once they exited,
     or after half the grace: while it runs, its messages keep the others' executors waking up, so
     they see the signal even if their spin loop has no timeout. ``interrupted()`` true (a second
-    Ctrl-C) skips straight to SIGKILL.
+    Ctrl-C) skips straight to SIGKILL. ``idle(seconds)`` (default: sleep) runs while waiting, e.g. to
+    keep a recorder's executor spinning.
     """
+    pause = idle or time.sleep
     alive = [p for p in processes if p.poll() is None]
     if not alive:
         return
@@ -509,7 +664,7 @@ def stop_processes(processes: list[NodeProcess], console: Console, interrupted: 
                 return True
             if interrupted():
                 return False
-            time.sleep(0.02)
+            pause(0.02)
         return all(p.poll() is not None for p in group)
 
     for p in consumers:
@@ -716,6 +871,7 @@ class RunRecorder:
             "watchdog_engaged_at_s": watchdog,
             "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
             "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
+            "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
             "mode": cfg.mode,
             "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
             "gait": cfg.gait_resolved,
@@ -766,9 +922,12 @@ class Launcher:
         self.console = Console(config.quiet)
         self.processes: list[NodeProcess] = []
         self._signal: int | None = None
+        self.respawns: dict[str, int] = {}
+        """Restarts per node (launch description ``respawn``), reported as ``respawns``."""
         self._signals_seen = 0
         self._started_wall = time.monotonic()
         self._last_supervise = 0.0
+        self.bag: BagRecorder | None = None
 
     # -------------------------------------------------------------------- signals
     @contextlib.contextmanager
@@ -803,8 +962,18 @@ class Launcher:
             )
             recorder = RunRecorder(context, cfg)
             self.recorder = recorder
+            if cfg.record is not None:
+                try:
+                    self.bag = BagRecorder(context, cfg.record)
+                except AnymalLqrError as exc:
+                    recorder.node.destroy_node()
+                    context.try_shutdown()
+                    self.console.error(f"--record: {exc}")
+                    return EXIT_USAGE, None
             self.executor = SingleThreadedExecutor(context=context)
             self.executor.add_node(recorder.node)
+            if self.bag is not None:
+                self.executor.add_node(self.bag.node)
             try:
                 try:
                     self.console.note(
@@ -814,6 +983,7 @@ class Launcher:
                     self._start_graph()
                     self._record()
                     report = recorder.report(time.monotonic() - self._started_wall, self.domain_id)
+                    report["respawns"] = dict(self.respawns)
                     code = EXIT_FELL if recorder.metrics.fell else EXIT_OK
                 except GraphStopped as stop:
                     self.console.close_bar()
@@ -821,12 +991,59 @@ class Launcher:
                     code = stop.exit_code
                 finally:
                     self.console.close_bar()
-                    stop_processes(self.processes, self.console, lambda: self._signals_seen > 1)
+                    stop_processes(self.processes, self.console, lambda: self._signals_seen > 1,
+                                   idle=self._spin_for if self.bag is not None else None)
+                    if self.bag is not None:
+                        recording = self._close_bag()
+                        if report is not None:
+                            report["recording"] = recording
             finally:
+                if self.bag is not None:
+                    self.bag.close()  # idempotent; closes the bag if stopping failed half-way
                 self.executor.shutdown(timeout_sec=1.0)
                 recorder.node.destroy_node()
                 context.try_shutdown()
         return code, report
+
+    # -------------------------------------------------------------------- bag
+    def _spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self.executor.spin_once(timeout_sec=remaining)
+
+    def _close_bag(self) -> dict[str, Any]:
+        """Drain what is still queued (``BagRecorder.drain``), close the bag, and compare its counts with
+        the nodes' own (None where a node did not report, e.g. it was killed)."""
+        assert self.bag is not None
+        self.bag.drain(self._spin_for)
+        self.bag.close()
+        recorded = self.bag.counts
+        schema = msgs_schema.load()
+        topics: dict[str, dict[str, int | None]] = {}
+        for name, count in recorded.items():
+            publishers = [p for p in self.processes if p.name in schema[name].publishers]
+            published: int | None = None
+            if publishers and all(p.published is not None for p in publishers):
+                published = sum((p.published or {}).get(name, 0) for p in publishers)
+            elif not publishers:
+                published = 0 if count == 0 else None  # e.g. /cmd_vel from a teleop outside the launch
+            topics[name] = {
+                "published": published,
+                "recorded": count,
+                "lost": None if published is None else published - count,
+            }
+        lost = [t["lost"] for t in topics.values()]
+        total_lost = None if any(v is None for v in lost) else sum(v for v in lost if v is not None)
+        cfg = self.bag.config
+        self.console.note(
+            f"recorded {sum(recorded.values())} messages on {len(recorded)} topics to {cfg.path} ({cfg.storage}); "
+            + (f"lost {total_lost} (published - recorded)" if total_lost is not None
+               else "published counts incomplete (a node did not report them)")
+        )
+        return {"path": str(cfg.path), "storage": cfg.storage, "topics": topics, "lost_total": total_lost}
 
     # -------------------------------------------------------------------- phases
     def _tick(self, timeout_s: float = 0.02) -> None:
@@ -840,10 +1057,26 @@ class Launcher:
         if self._signal is not None:
             name = signal.Signals(self._signal).name
             raise GraphStopped(128 + self._signal, f"received {name}, stopping the graph")
-        for p in self.processes:
+        for i, p in enumerate(self.processes):
             code = p.poll()
-            if code is not None:
-                raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code})")
+            if code is None:
+                continue
+            entry = next(e for e in self.config.launch.nodes if e.name == p.name)
+            done = self.respawns.get(p.name, 0)
+            if not entry.respawn or done >= entry.respawn_max:
+                limit = f" after {done} respawns (respawn_max {entry.respawn_max})" if entry.respawn else ""
+                raise GraphStopped(EXIT_NODE_DIED, f"node {p.name} died (exit code {code}){limit}")
+            self.respawns[p.name] = done + 1
+            self.console.note(f"node {p.name} died (exit code {code}); respawning ({done + 1}/{entry.respawn_max})")
+            p.join_output(1.0)
+            env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
+            try:
+                process = NodeProcess(entry, p.argv, env, self.console)
+            except OSError as exc:
+                raise GraphStopped(EXIT_NODE_DIED, f"could not respawn node {p.name}: {exc}") from None
+            self.processes[i] = process
+            _LIVE.append(process)
+            self.console.note(f"started {entry.name} pid {process.pid} (respawn {done + 1})")
         elapsed = time.monotonic() - self._started_wall
         if elapsed > self.config.timeout_s:
             raise GraphStopped(

@@ -1,17 +1,21 @@
 """``anymal-lqr-node NAME [--ros-args ...]``: run one node of the graph, as ``ros2 run`` would.
 
-NAME is one of emulator, footstep_mpc, trajectory_generator, controller. Parameters come from
+NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
+``anymal-lqr operator``). Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
 shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (the message names it) or a missing robot model.
 """
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import threading
+import time
 
-USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller} [--ros-args ...]"
+SHUTDOWN_FLUSH_S = 0.1
+USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge} [--ros-args ...]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,12 +26,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     name, ros_args = argv[0], argv[1:]
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from anymal_lqr.errors import AnymalLqrError
-    from nodes.graph import NODE_CLASSES
+    from nodes.bag_recorder import PUBLISHED_PREFIX
+    from nodes.graph import NODE_CLASSES, OPTIONAL_NODE_CLASSES
 
-    if name not in NODE_CLASSES:
+    classes = {**NODE_CLASSES, **OPTIONAL_NODE_CLASSES}
+    if name not in classes:
         print(f"anymal-lqr-node: unknown node {name!r}\n{USAGE}", file=sys.stderr)
         return 2
     rclpy.init(args=["anymal-lqr-node", *ros_args], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -38,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        node = NODE_CLASSES[name]()
+        node = classes[name]()
     except AnymalLqrError as exc:  # NodeStartupError (a parameter), ModelError (the robot model), ...
         print(f"anymal-lqr-node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -51,6 +58,14 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # rmw_fastrtps publishes asynchronously: give its sender thread a moment to put the last messages on
+        # the wire before the writers are destroyed (returns early once every reader acknowledged them).
+        deadline = time.monotonic() + SHUTDOWN_FLUSH_S
+        for publisher in node.publishers:
+            publisher.wait_for_all_acked(Duration(nanoseconds=max(int((deadline - time.monotonic()) * 1e9), 0)))
+        # The publisher-side counts, once no callback can publish any more (the launcher's recorder checks
+        # its bag against them).
+        print(f"anymal-lqr-node: {PUBLISHED_PREFIX}{json.dumps(node.published, sort_keys=True)}", flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -175,7 +175,7 @@ def test_corrupted_states_are_rejected_counted_and_the_robot_keeps_trotting(cont
     1.01, NaN position), plus states sent with an old stamp and with a stamp 10 s in the future: each node
     that reads the state rejects exactly those (counted per kind in its /diagnostics), no command is sent for
     a corrupted state (the emulator holds the last one for that step), and the robot keeps trotting.
-    footstep_mpc, the first reader, counts 5 ``rejected_state``; every reader counts one ``rejected_stale_stamp``
+    footstep_mpc and the controller count 5 ``rejected_state`` each; every reader counts one ``rejected_stale_stamp``
     and one ``rejected_future_stamp`` (under use_sim_time, as the launcher runs them)."""
     duration = 3.0
     sim_time = {"use_sim_time": True}
@@ -208,9 +208,10 @@ def test_corrupted_states_are_rejected_counted_and_the_robot_keeps_trotting(cont
         assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12 or rec.metrics.fell, 300.0,
                           each=inject)
         readers = [nodes[n] for n in ("footstep_mpc", "trajectory_generator", "controller")]
-        # In lockstep the trajectory generator and the controller never see a corrupted cycle complete: they
-        # also wait for footstep_mpc's outputs of that stamp, which footstep_mpc (rejecting it) did not send.
-        expected = {"footstep_mpc": {"state": 5}, "controller": {}, "trajectory_generator": {}}
+        # The trajectory generator never sees a corrupted cycle complete: it also waits for footstep_mpc's
+        # outputs of that stamp, which footstep_mpc (rejecting it) did not send. The controller reads the
+        # state on its own (its safe mode needs it), so it rejects it too.
+        expected = {"footstep_mpc": {"state": 5}, "controller": {"state": 5}, "trajectory_generator": {}}
         for node in readers:
             want = {**expected[node.graph_name], "stale_stamp": 1, "future_stamp": 1}
             assert spin_until(executor, lambda node=node, want=want: node.rejections.counts == want, 10.0), (
