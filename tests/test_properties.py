@@ -22,7 +22,12 @@ from anymal_lqr.emulator import ImuReading
 from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig
 from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import LEGS, RobotState
-from anymal_lqr.params import PARAMETER_SPECS, default_node_parameters, load_parameter_file, locomotion_parameters
+from anymal_lqr.params import (
+    PARAMETER_SPECS,
+    default_node_parameters,
+    load_parameter_file,
+    locomotion_parameters,
+)
 from anymal_lqr.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import CommandLimits, initial_state

@@ -24,10 +24,14 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
 import msgs_schema
-from anymal_lqr.controller import LEG_JACOBIAN_MIN_SINGULAR_VALUE, SAFE_DAMPING_NMS, ControllerConfig, WholeBodyController
 from anymal_lqr.control_cycle import ControlCycle
-from anymal_lqr.faults import FaultConfig, FaultInjector, TYPICAL_SENSOR_NOISE
-from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig
+from anymal_lqr.controller import (
+    LEG_JACOBIAN_MIN_SINGULAR_VALUE,
+    SAFE_DAMPING_NMS,
+    ControllerConfig,
+    WholeBodyController,
+)
+from anymal_lqr.faults import TYPICAL_SENSOR_NOISE, FaultConfig, FaultInjector
 from anymal_lqr.model import JOINT_NAMES, NUM_JOINTS, RobotModel
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.planner import FootstepPlanner, VelocityCommand, com_state, yaw_rotation
