@@ -17,8 +17,12 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from test_graph import _start, _stop, spin_until
-from test_graph import context  # noqa: F401  (a fixture; the tests below take it as an argument)
+from test_graph import (
+    _start,
+    _stop,
+    context,  # noqa: F401  (a fixture; the tests below take it as an argument)
+    spin_until,
+)
 
 import msgs_schema
 from anymal_lqr.faults import TYPICAL_SENSOR_NOISE
