@@ -3,7 +3,7 @@
 NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
 ``anymal-lqr operator``). Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
-shutdown (Ctrl-C, SIGTERM), 2 for bad usage or an invalid parameter (the message names it).
+shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (the message names it) or a missing robot model.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from anymal_lqr.errors import AnymalLqrError
     from nodes.bag_recorder import PUBLISHED_PREFIX
-    from nodes.base import NodeStartupError
     from nodes.graph import NODE_CLASSES, OPTIONAL_NODE_CLASSES
 
     classes = {**NODE_CLASSES, **OPTIONAL_NODE_CLASSES}
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         node = classes[name]()
-    except NodeStartupError as exc:
+    except AnymalLqrError as exc:  # NodeStartupError (a parameter), ModelError (the robot model), ...
         print(f"anymal-lqr-node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
