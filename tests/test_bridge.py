@@ -14,7 +14,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -97,15 +97,6 @@ class Robot:
         self.pubs[msgs_schema.GAIT_PHASE].publish(phase)
 
 
-@pytest.fixture
-def context() -> Iterator[Any]:
-    with domain_coordinator.domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture

@@ -7,9 +7,8 @@ state for the Twist-driven trot, the schema file for the graph introspection.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
-import domain_coordinator
 import numpy as np
 import pytest
 import rclpy
@@ -51,15 +50,6 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float, each: Calla
     return done()
 
 
-@pytest.fixture
-def context() -> Iterator[rclpy.Context]:
-    with domain_coordinator.domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
 
 
 def _start(context, executor_cls, overrides=None):

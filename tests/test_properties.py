@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
-import domain_coordinator
 import numpy as np
 import pytest
 import rclpy
+from conftest import isolated_ros_context
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
@@ -170,13 +170,9 @@ def test_base_reference_round_trips(position, rp, yaw, rest, acc) -> None:
 # ---------------------------------------------------------------------------------------------- parameters
 @pytest.fixture(scope="module")
 def context() -> Iterator[rclpy.Context]:
-    with domain_coordinator.domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
+    """One isolated Context for the module (hypothesis runs many examples against the same nodes)."""
+    with isolated_ros_context() as ctx:
+        yield ctx
 
 
 NUMERIC_SPECS = [(node, spec) for node, specs in PARAMETER_SPECS.items() for spec in specs if spec.low is not None]

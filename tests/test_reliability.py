@@ -12,7 +12,6 @@ import math
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import domain_coordinator
@@ -53,15 +52,6 @@ def spin_until(executor, done, timeout_s: float) -> bool:
     return done()
 
 
-@pytest.fixture
-def context() -> Iterator[rclpy.Context]:
-    with domain_coordinator.domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        try:
-            yield ctx
-        finally:
-            rclpy.try_shutdown(context=ctx)
 
 
 def _single(context, cls, **params):
