@@ -278,6 +278,7 @@ class FootstepPlanner:
         # A boundary passed since the previous call (one period every cycle; longer when the planner
         # runs less often, as in realtime mode).
         since_last = period if self._last_phase_time_s is None else max(period, time_s - self._last_phase_time_s)
+        since_last = min(since_last, 0.5 * phase.swing_duration_s)  # after a stall: still near the boundary
         self._last_phase_time_s = time_s
         if self.requested_gait is not self.active_gait:
             at_boundary = not phase.swing_legs or phase.swing_elapsed_s < since_last - 0.5 * period

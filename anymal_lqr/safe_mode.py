@@ -69,7 +69,7 @@ class SafeStand:
         self.config = config
         self.engaged_at_s: float | None = None
         self._ground_m = 0.0
-        self._height_m = 0.0
+        self._base_z_m = 0.0
         self._yaw = 0.0
         self._lowering: dict[Leg, _Lowering] = {}
         self._stance0 = np.ones(4, dtype=bool)
@@ -85,7 +85,7 @@ class SafeStand:
         stance = last.phase.stance
         self._stance0 = stance.copy()
         self._ground_m = float(np.mean(foot_positions_world[stance, 2])) if stance.any() else 0.0
-        self._height_m = float(last.base_state_desired[2]) - self._ground_m  # the planner's base height
+        self._base_z_m = float(last.base_state_desired[2])  # the planner's height above this ground
         self._yaw = float(last.base_state_desired[5])
         self._lowering = {}
         for leg in LEGS:
@@ -120,7 +120,7 @@ class SafeStand:
         support_middle = stance_feet[:, :2].mean(axis=0)
         x_d = np.zeros(STATE_DIM)
         x_d[0:2] = base_position_world[:2] + (support_middle - com_world[:2])
-        x_d[2] = self._ground_m + self._height_m
+        x_d[2] = self._base_z_m
         x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, self._yaw))
         swing_legs = tuple(leg for leg in LEGS if not stance[int(leg)])
         phase = GaitPhase(stance, swing_legs, 1, max(cfg.touchdown_time_s - elapsed, 0.0), max(elapsed, 0.0), -1,

@@ -78,21 +78,33 @@ class CycleSync:
 
     ``add`` returns the complete set the first time every required topic has a message with that
     stamp; older incomplete stamps are dropped, and a stamp already processed is never returned
-    again (so a re-sent state cannot advance a node twice).
+    again (so a re-sent state cannot advance a node twice). When the last processed stamp comes
+    complete a second time (the emulator re-sends its first state when no command came back, e.g.
+    a subscription downstream matched too late), ``on_repeat`` is called instead, so the node can
+    send its outputs of that cycle again.
     """
 
-    def __init__(self, topics: tuple[str, ...], on_stale: Callable[[str, int, int], None] | None = None) -> None:
+    def __init__(self, topics: tuple[str, ...], on_stale: Callable[[str, int, int], None] | None = None,
+                 on_repeat: Callable[[], None] | None = None) -> None:
         self.topics = topics
         self._pending: dict[int, dict[str, Any]] = {}
+        self._repeated: set[str] = set()
         self.last_done = -1
         self._on_stale = on_stale
         """Called with (topic, key, last_done) for a stamp older than the last processed one."""
+        self._on_repeat = on_repeat
 
     def add(self, topic: str, key: int, msg: Any) -> dict[str, Any] | None:
         if key <= self.last_done:
             if key < self.last_done and self._on_stale is not None:
                 self._on_stale(topic, key, self.last_done)
+            elif key == self.last_done and self._on_repeat is not None:
+                self._repeated.add(topic)
+                if len(self._repeated) == len(self.topics):
+                    self._repeated.clear()
+                    self._on_repeat()
             return None
+        self._repeated.clear()
         bucket = self._pending.setdefault(key, {})
         bucket[topic] = msg
         if len(bucket) < len(self.topics):
@@ -121,12 +133,14 @@ class CountingPublisher:
     def __init__(self, publisher: Any, counts: dict[str, int]) -> None:
         self._publisher = publisher
         self._counts = counts
+        self.last_msg: Any = None
         self.topic = publisher.topic_name
         counts.setdefault(self.topic, 0)
 
     def publish(self, msg: Any) -> None:
         self._publisher.publish(msg)
         self._counts[self.topic] += 1
+        self.last_msg = msg
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._publisher, name)
@@ -164,6 +178,8 @@ class GraphNode(Node):
         self.cycles = 0
         self.published: dict[str, int] = {}
         """Messages published so far per topic (every schema publisher of this node, diagnostics included)."""
+        self._schema_publishers: list[CountingPublisher] = []
+        """The per-cycle outputs (not diagnostics), re-sent by ``republish_last``."""
         self._diag_pub = CountingPublisher(
             self.create_publisher(DiagnosticArray, msgs_schema.DIAGNOSTICS, SCHEMA[msgs_schema.DIAGNOSTICS].qos()),
             self.published,
@@ -205,7 +221,9 @@ class GraphNode(Node):
         spec = SCHEMA[topic]
         if self.graph_name not in spec.publishers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
-        return CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos()), self.published)
+        publisher = CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos()), self.published)
+        self._schema_publishers.append(publisher)
+        return publisher
 
     def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
         """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message."""
@@ -226,7 +244,7 @@ class GraphNode(Node):
         """
         sync = CycleSync(topics, on_stale=lambda topic, key, last: self.reject(
             "stale_stamp", f"{topic} stamped {key * 1e-9:.4f} s, older than the last processed cycle "
-                           f"{last * 1e-9:.4f} s: dropped"))
+                           f"{last * 1e-9:.4f} s: dropped"), on_repeat=self.republish_last)
 
         def on_message(topic: str, msg: Any) -> None:
             key = cycle_key(msg)
@@ -246,6 +264,12 @@ class GraphNode(Node):
         for topic in topics:
             self.subscription(topic, lambda m, t=topic: on_message(t, m))
         return sync
+
+    def republish_last(self) -> None:
+        """Send the newest message of every schema topic this node publishes again (a re-sent cycle)."""
+        for publisher in self._schema_publishers:
+            if getattr(publisher, "last_msg", None) is not None:
+                publisher.publish(publisher.last_msg)
 
     def _uses_sim_time(self) -> bool:
         """Stamps are simulated time; they can only be compared with the node clock under use_sim_time."""

@@ -22,6 +22,7 @@ WARN while active).
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import LocomotionReference, com_state, hold_reference
 from anymal_lqr.safe_mode import SafeStand, SafeStandConfig
 from nodes import conversions as cv
-from nodes.base import RECENT_SAMPLES, GraphNode, cycle_key
+from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError, cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 REFERENCE_INPUTS = (
@@ -70,6 +71,10 @@ class ControllerNode(GraphNode):
             },
             **kwargs,
         )
+        for pname, high in (("reference_timeout_s", 10.0), ("reference_wait_s", 600.0)):
+            value = float(self.extra[pname])
+            if not (math.isfinite(value) and 0.0 < value <= high):
+                raise NodeStartupError(f"node controller: parameter {pname}={value} must be in (0, {high:g}] s")
         self.robot = RobotModel()
         self.controller = WholeBodyController(self.params.controller, self.robot)
         self.safe = SafeStand(SafeStandConfig())
@@ -165,8 +170,8 @@ class ControllerNode(GraphNode):
     def _check_waiting(self) -> None:
         """Lockstep: a state whose references do not come is controlled in the safe stand."""
         state = self._pending
-        if state is None:
-            return
+        if state is None or self._latest is None:
+            return  # before the first references there is nothing to stand from: keep waiting for them
         if time.monotonic() - state.received_wall_s > float(self.extra["reference_wait_s"]):
             self._pending = None
             self.timed(lambda: self._control_safe(state, "no references for the state at "
@@ -240,9 +245,9 @@ class ControllerNode(GraphNode):
                   "safe_mode_cycles": float(self.safe_mode_cycles),
                   "non_finite_torques": float(self.controller.non_finite_torques),
                   "clipped_torques": float(self.controller.clipped_torques),
-                  "damped_leg_jacobians": float(self.controller.damped_leg_jacobians)}
+                  "damped_leg_jacobians": float(self.controller.damped_leg_jacobians),
+                  "cycles_without_reference": float(self.cycles_without_reference)}
         if self.mode == "realtime":
             ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
-            values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)),
-                          cycles_without_reference=float(self.cycles_without_reference))
+            values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)))
         return values

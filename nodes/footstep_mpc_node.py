@@ -69,7 +69,7 @@ class FootstepMpcNode(GraphNode):
         self._cmd_pub = self.publisher(msgs_schema.MPC_COMMAND)
         self._zmp_pub = self.publisher(msgs_schema.ZMP_PLAN)
         self._foothold_pub = self.publisher(msgs_schema.FOOTHOLDS)
-        self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._plan)
+        self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
         self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
         self.subscription(msgs_schema.GAIT, self._on_gait)
 
@@ -108,6 +108,13 @@ class FootstepMpcNode(GraphNode):
             return VelocityCommand()
         return self._twist
 
+    def _on_state(self, msgs: dict[str, Any]) -> None:
+        """Plan from this state (a timed cycle), unless realtime mode planned less than a plan period ago."""
+        time_s = cv.time_from_msg(msgs[msgs_schema.ODOM].header.stamp)
+        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - 1e-9:
+            return
+        self.timed(lambda: self._plan(msgs))
+
     def _plan(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
         try:
@@ -117,8 +124,6 @@ class FootstepMpcNode(GraphNode):
             return
         stamp = odom.header.stamp
         time_s = cv.time_from_msg(stamp)
-        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - 1e-9:
-            return
         # The command ramps over the simulated time since the last plan (one cycle in lockstep).
         elapsed_s = self.dt if self._last_plan_s is None or self.mode == "lockstep" else time_s - self._last_plan_s
         self._last_plan_s = time_s

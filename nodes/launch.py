@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -136,7 +136,7 @@ class LaunchDescription:
         ``ros_args`` are appended to its entry)."""
         if "bridge" in self.names:
             return LaunchDescription(tuple(
-                NodeEntry(e.name, e.ros_args + ros_args, e.use_sim_time, e.wait_for_previous) if e.name == "bridge"
+                replace(e, ros_args=e.ros_args + ros_args) if e.name == "bridge"
                 else e for e in self.nodes))
         entries = list(self.nodes)
         at = self.names.index("emulator") if "emulator" in self.names else len(entries)
@@ -428,8 +428,6 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         if name == "emulator":
             raise LaunchError("--respawn emulator: the emulator cannot respawn (a new one would restart the simulation)")
     if respawn:
-        from dataclasses import replace
-
         launch = LaunchDescription(tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
     record = None
     if args.record is not None:
@@ -586,6 +584,7 @@ class NodeProcess:
         self.argv = argv
         self.clock_source = not entry.use_sim_time
         self.published: dict[str, int] | None = None  # the node's own counts, printed when it stops
+        self.respawned = False  # a restart: its counts cover only its own life
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
             stdin=subprocess.DEVNULL,
@@ -1026,7 +1025,9 @@ class Launcher:
         for name, count in recorded.items():
             publishers = [p for p in self.processes if p.name in schema[name].publishers]
             published: int | None = None
-            if publishers and all(p.published is not None for p in publishers):
+            if any(p.respawned for p in publishers):
+                published = None  # the killed process's counts are unknown
+            elif publishers and all(p.published is not None for p in publishers):
                 published = sum((p.published or {}).get(name, 0) for p in publishers)
             elif not publishers:
                 published = 0 if count == 0 else None  # e.g. /cmd_vel from a teleop outside the launch
@@ -1074,6 +1075,7 @@ class Launcher:
                 process = NodeProcess(entry, p.argv, env, self.console)
             except OSError as exc:
                 raise GraphStopped(EXIT_NODE_DIED, f"could not respawn node {p.name}: {exc}") from None
+            process.respawned = True
             self.processes[i] = process
             _LIVE.append(process)
             self.console.note(f"started {entry.name} pid {process.pid} (respawn {done + 1})")

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 import msgs_schema
+from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.simulation import CommandLimits
 
 PROG = "anymal-lqr-soak"
@@ -130,14 +131,14 @@ def main(argv: list[str] | None = None) -> int:
         cmd_spec = msgs_schema.load()[msgs_schema.CMD_VEL]
         pub = node.create_publisher(cmd_spec.msg_class, cmd_spec.name, cmd_spec.qos())
         diag_spec = msgs_schema.load()[msgs_schema.DIAGNOSTICS]
-        misses: list[tuple[float, float, float]] = []  # (sim_time_s, deadline_misses, steps proxy)
+        misses: list[tuple[float, float]] = []  # (sim_time_s, cumulative deadline_misses) of the emulator
 
         def on_diagnostics(msg: Any) -> None:
             for status in msg.status:
                 if status.name == "emulator":
                     values = {kv.key: float(kv.value) for kv in status.values}
                     if "deadline_misses" in values and "sim_time_s" in values:
-                        misses.append((values["sim_time_s"], values["deadline_misses"], values.get("cycles", 0.0)))
+                        misses.append((values["sim_time_s"], values["deadline_misses"]))
 
         node.create_subscription(diag_spec.msg_class, diag_spec.name, on_diagnostics, diag_spec.qos())
         from rclpy.executors import SingleThreadedExecutor
@@ -178,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             context.try_shutdown()
         report: dict[str, Any] = {"exit_code": code, "wall_time_s": time.monotonic() - start}
         report["launch"] = json.loads(launch_report.read_text()) if launch_report.is_file() else None
+        launch_report.unlink(missing_ok=True)
         report["memory_mb"] = {
             name: {
                 "first": samples[0][1],
@@ -190,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         for entry in report["memory_mb"].values():
             entry["growth_after_warmup"] = entry["last"] - entry["after_warmup"]
-        report["deadline_miss_rate_windows"] = _miss_rate_windows(misses, 0.0025)
+        period_s = locomotion_parameters(load_parameter_file()).emulator.control_period_s
+        report["deadline_miss_rate_windows"] = _miss_rate_windows(misses, period_s)
         report["commands"] = [asdict(c) for c in sent]
         report["domain_id"] = domain_id
     text = json.dumps(report, indent=2)
@@ -202,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-def _miss_rate_windows(samples: list[tuple[float, float, float]], period_s: float,
+def _miss_rate_windows(samples: list[tuple[float, float]], period_s: float,
                        window_s: float = 10.0) -> list[dict[str, float]]:
     """Deadline-miss rate per ``window_s`` of simulated time, from cumulative emulator counters."""
     out: list[dict[str, float]] = []
@@ -210,7 +213,7 @@ def _miss_rate_windows(samples: list[tuple[float, float, float]], period_s: floa
         return out
     samples = sorted(samples)
     t0, m0 = samples[0][0], samples[0][1]
-    for t, m, _ in samples[1:]:
+    for t, m in samples[1:]:
         if t - t0 >= window_s:
             out.append({"end_sim_s": t, "rate": (m - m0) / max((t - t0) / period_s, 1.0)})
             t0, m0 = t, m

@@ -20,7 +20,6 @@ from rclpy.executors import SingleThreadedExecutor
 from test_graph import (
     _start,
     _stop,
-    context,  # noqa: F401  (a fixture; the tests below take it as an argument)
     spin_until,
 )
 
@@ -65,7 +64,7 @@ FAULTS = {
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
-def test_graph_keeps_trotting_under_injected_faults(context, fault: str) -> None:  # noqa: F811
+def test_graph_keeps_trotting_under_injected_faults(context, fault: str) -> None:
     """With 10 % of the states lost, the command applied one cycle late, or ANYmal-typical sensor noise, the
     lockstep graph still trots at 0.5 m/s for 3 s: MuJoCo's mean heading vx over the second half within 0.1
     of 0.5, no fall, every command finite and within +-40 N m, and no lockstep wait (the emulator knew)."""
@@ -103,7 +102,7 @@ def _permuted(msg, perm):
     return out
 
 
-def test_reordered_joint_names_give_the_in_process_torques(context) -> None:  # noqa: F811
+def test_reordered_joint_names_give_the_in_process_torques(context) -> None:
     """With every /joint_states message's joints in a shuffled order (names, positions, velocities, efforts
     permuted together), 1 s of the lockstep graph gives the torques and base positions of the in-process
     loop to 1e-9: JointState is matched by name."""
@@ -175,7 +174,7 @@ CORRUPTIONS = {  # emulator step -> (topic, corruption)
 }
 
 
-def test_corrupted_states_are_rejected_counted_and_the_robot_keeps_trotting(context) -> None:  # noqa: F811
+def test_corrupted_states_are_rejected_counted_and_the_robot_keeps_trotting(context) -> None:
     """Five states corrupted in transit (wrong length, unknown joint name, inf velocity, a quaternion of norm
     1.01, NaN position), plus states sent with an old stamp and with a stamp 10 s in the future: each node
     that reads the state rejects exactly those (counted per kind in its /diagnostics), no command is sent for
