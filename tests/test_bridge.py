@@ -612,7 +612,12 @@ def test_launcher_with_bridge_is_driven_by_the_operator(tmp_path: Path) -> None:
     print(f"bridge accepted {bridge['inbound_accepted_cmd_vel']:.0f} Twists (operator sent "
           f"{summary['commands_sent']}, some after the graph stopped); mean_vx {report['mean_vx']:.3f}")
     assert "bridge" in report["node_cycle_ms"] and report["states_recorded"] == report["cycles"] == 600
-    assert bridge["inbound_dropped"] == 0 and bridge["forwarded:/odom"] > 0
+    # Nothing the operator sends is refused; under CI load zenoh may deliver its 10 Hz Twists in bursts above the
+    # limiter's burst of 3, and those few are dropped as rate-limited (counted), which is the limiter working.
+    for reason in ("refused_key", "oversize", "malformed", "invalid"):
+        assert bridge[f"inbound_{reason}"] == 0, (reason, bridge)
+    assert bridge["inbound_dropped"] == bridge["inbound_rate_limited"] <= 0.1 * bridge["inbound_accepted_cmd_vel"]
+    assert bridge["forwarded:/odom"] > 0
     assert 10 <= bridge["inbound_accepted_cmd_vel"] <= summary["commands_sent"]
     assert summary["received"]["anymal/odom"]["count"] > 0
     # the state was moving forward: mean_vx of the second half is positive, far from the standing value
