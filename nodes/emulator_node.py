@@ -124,9 +124,17 @@ class EmulatorNode(GraphNode):
         self.command = self.faults.delayed_command(torque)
         self._received_any = True
         self.command_time_s = cv.time_from_msg(msg.header.stamp)
-        if self.mode == "lockstep" and key == self.step_index * self.period_ns:
+        if self.mode != "lockstep":
+            return
+        if key == now_key:
             self._missed = False
             self._advance()
+        elif self._missed:
+            # A command for an older state while free-running after a miss: the controller is back but one
+            # step behind. Resynchronise: wait (again up to lockstep_wait_s) for the command of the newest state
+            # instead of stepping on every tick, where a slow controller would never catch up.
+            self._missed = False
+            self._waiting_since = time.monotonic()
 
     def _on_push(self, msg: Any) -> None:
         force = np.array([msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z])
