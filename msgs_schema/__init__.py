@@ -21,6 +21,9 @@ class QosSpec:
     reliability: str
     durability: str
     depth: int
+    realtime_reliability: str | None = None
+    """Reliability in realtime mode if it differs (the 400 Hz sensor streams: best_effort, as sensor data
+    on a robot, with depth 1: a lost sample is replaced 2.5 ms later and costs no acknowledgements)."""
 
 
 @dataclass(frozen=True)
@@ -43,15 +46,21 @@ class Topic:
         package, _, name = self.type.split("/")
         return getattr(importlib.import_module(f"{package}.msg"), name)
 
-    def qos(self) -> Any:
-        """The rclpy QoSProfile of this topic."""
+    def qos(self, mode: str = "lockstep") -> Any:
+        """The rclpy QoSProfile of this topic in the graph's ``mode`` (lockstep or realtime).
+
+        Publishers and subscribers of one run must ask for the same mode: a reliable subscription does not
+        match a best-effort publisher.
+        """
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        spec = self.qos_spec
+        realtime = mode == "realtime" and spec.realtime_reliability is not None
+        reliability = spec.realtime_reliability if realtime else spec.reliability
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
-            depth=self.qos_spec.depth,
-            reliability=ReliabilityPolicy.RELIABLE if self.qos_spec.reliability == "reliable"
-            else ReliabilityPolicy.BEST_EFFORT,
+            depth=1 if realtime else spec.depth,
+            reliability=ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if self.qos_spec.durability == "transient_local"
             else DurabilityPolicy.VOLATILE,
         )

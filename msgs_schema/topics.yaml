@@ -9,7 +9,8 @@
 #   frames         odom (world, z up, REP-105), base (ANYmal's base link)
 #   stamps         header.stamp is the simulated time of the robot state a message was computed from;
 #                  Float64MultiArray messages carry it as element 0 ("stamp_s") because they have no header.
-#   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth.
+#   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth;
+#                  realtime_reliability: the reliability in realtime mode (depth 1 then) if it differs.
 
 frames:
   world: odom
@@ -18,6 +19,7 @@ leg_order: [LF, RF, LH, RH]
 joint_order: [LF_HAA, LF_HFE, LF_KFE, RF_HAA, RF_HFE, RF_KFE, LH_HAA, LH_HFE, LH_KFE, RH_HAA, RH_HFE, RH_KFE]
 
 qos_profiles:
+  sensor: {reliability: reliable, durability: volatile, depth: 10, realtime_reliability: best_effort}
   state: {reliability: reliable, durability: volatile, depth: 10}
   latched: {reliability: reliable, durability: transient_local, depth: 1}
   command: {reliability: reliable, durability: volatile, depth: 10}
@@ -25,15 +27,17 @@ qos_profiles:
 topics:
   - name: /clock
     type: rosgraph_msgs/msg/Clock
-    qos: state
+    qos: sensor
     rate_hz: 400
     publisher: emulator
     subscribers: []
-    semantics: Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
+    semantics: >-
+      Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
+      Realtime mode: published every realtime_clock_period_s of the emulator (default 20 ms, 50 Hz).
 
   - name: /joint_states
     type: sensor_msgs/msg/JointState
-    qos: state
+    qos: sensor
     rate_hz: 400
     publisher: emulator
     subscribers: [footstep_mpc, trajectory_generator, controller]
@@ -43,17 +47,18 @@ topics:
 
   - name: /imu/data
     type: sensor_msgs/msg/Imu
-    qos: state
+    qos: sensor
     rate_hz: 400
     publisher: emulator
     subscribers: []
     semantics: >-
       frame_id base. orientation base->odom; angular_velocity in base [rad/s]; linear_acceleration = proper
       acceleration in base [m/s^2] (+9.81 z at rest). Covariances unknown (-1 in element 0).
+      Realtime mode: published only while it has a subscriber.
 
   - name: /odom
     type: nav_msgs/msg/Odometry
-    qos: state
+    qos: sensor
     rate_hz: 400
     publisher: emulator
     subscribers: [footstep_mpc, trajectory_generator, controller, bridge]
@@ -182,7 +187,7 @@ topics:
     semantics: >-
       [stamp_s] followed by K (Eq. 23) row-major: layout.dim[0] rows=18 label "generalized_force: base x y z
       wx wy wz, then joint_order", layout.dim[1] cols=12 label "state: x y z roll pitch yaw vx vy vz wx wy wz";
-      layout.data_offset = 1.
+      layout.data_offset = 1. Realtime mode: every realtime_gain_period_s of the controller (default 25 ms).
 
   - name: /controller/contact_forces
     type: std_msgs/msg/Float64MultiArray
@@ -194,7 +199,8 @@ topics:
       Stance contact forces the constraint QP plans at the commanded torques (lambda(tau), Eq. (12)), the
       ground's force on each foot in odom axes [N]: [stamp_s, friction_coefficient (mu of the controller's
       cones)] followed by 4x3 row-major, layout.dim[0] rows=4 label "leg: LF RF LH RH", layout.dim[1] cols=3
-      label "force_odom: fx fy fz [N]"; NaN rows for swing legs; layout.data_offset = 2.
+      label "force_odom: fx fy fz [N]"; NaN rows for swing legs; layout.data_offset = 2. Realtime mode: every
+      realtime_gain_period_s of the controller (default 25 ms).
 
   - name: /diagnostics
     type: diagnostic_msgs/msg/DiagnosticArray

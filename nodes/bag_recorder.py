@@ -74,7 +74,8 @@ class RecordConfig:
 class BagRecorder:
     """Records ``config.topics`` of the graph into ``config.path`` from a node in ``context``."""
 
-    def __init__(self, context: Any, config: RecordConfig) -> None:
+    def __init__(self, context: Any, config: RecordConfig, mode: str = "lockstep") -> None:
+        """``mode``: the graph's (lockstep or realtime), whose QoS the subscriptions must match."""
         from rclpy.node import Node
 
         self.config = config
@@ -89,7 +90,7 @@ class BagRecorder:
         topics = set(config.topics) | {msgs_schema.CLOCK}
         for name in sorted(topics):
             spec = schema[name]
-            qos = spec.qos()
+            qos = spec.qos(mode)
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
             self.node.create_subscription(
                 spec.msg_class, name, lambda data, t=name: self._on_message(t, data), qos, raw=True
@@ -150,6 +151,13 @@ def build_parser() -> Any:
         help="topics to record (default: every schema topic)",
     )
     parser.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="the graph's timing mode (default lockstep); realtime subscribes to the sensor streams best-effort, "
+        "as the realtime graph publishes them (msgs_schema: realtime_reliability)",
+    )
+    parser.add_argument(
         "--domain-id",
         type=int,
         default=None,
@@ -184,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     context = Context()
     rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    recorder = BagRecorder(context, config)
+    recorder = BagRecorder(context, config, args.mode)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder.node)
     print(

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.node import Node
 
@@ -26,7 +27,8 @@ from anymal_lqr.runtime import limit_blas_threads
 
 SCHEMA = msgs_schema.load()
 MODES = ("lockstep", "realtime")
-DIAGNOSTICS_EVERY_CYCLES = 40  # 10 Hz at 400 Hz
+DIAGNOSTICS_EVERY_CYCLES = {"lockstep": 40, "realtime": 200}
+"""Cycles between /diagnostics: 10 Hz in lockstep; 2 Hz in realtime, where each message's CPU counts."""
 RECENT_SAMPLES = 4000
 """Timing percentiles in diagnostics cover the last 10 s at 400 Hz (bounded memory)."""
 REJECTION_LOG_PERIOD_S = 1.0
@@ -127,6 +129,50 @@ def cycle_key(msg: Any) -> int:
     return stamp_key(time_to_msg(data[0])) if data is not None and len(data) else -1
 
 
+class SampledCallbackGroup(CallbackGroup):
+    """A callback group no executor runs: its subscriptions are read by ``TopicSampler.take``.
+
+    ``Executor.can_execute`` is false for them, so the executor does not even wait on them; DDS keeps the
+    newest message (realtime QoS depth 1) until the node asks for it. A node that needs a 400 Hz topic
+    only every few cycles (or only when something else arrives) then pays for one take per use instead
+    of one executor dispatch per message, which costs some 0.3-0.6 ms of CPU each on this machine.
+    """
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class TopicSampler:
+    """The newest message of one subscription of a ``SampledCallbackGroup``, taken when asked."""
+
+    def __init__(self, subscription: Any) -> None:
+        self._subscription = subscription
+        self.latest: Any = None
+        """The newest message taken so far (None before the first)."""
+        self.taken = 0
+
+    def take(self) -> Any:
+        """Take every message waiting (depth 1 in realtime: at most one) and return the newest, or None."""
+        sub = self._subscription
+        newest = None
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                newest = taken[0]
+        if newest is not None:
+            self.latest = newest
+            self.taken += 1
+        return newest
+
+
 class CountingPublisher:
     """An rclpy Publisher that counts its ``publish`` calls into ``counts[topic]``."""
 
@@ -172,6 +218,9 @@ class GraphNode(Node):
         self.mode: str = values["mode"]
         self._check_unknown_parameters()
         self.rejections = RejectionLog(lambda text: self.get_logger().warning(text))
+        self._sampled_group: SampledCallbackGroup | None = None
+        self.unmatched_state_samples = 0
+        self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
@@ -221,19 +270,44 @@ class GraphNode(Node):
         spec = SCHEMA[topic]
         if self.graph_name not in spec.publishers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as publisher of {topic}")
-        publisher = CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos()), self.published)
+        publisher = CountingPublisher(self.create_publisher(spec.msg_class, topic, spec.qos(self.mode)),
+                                      self.published)
         self._schema_publishers.append(publisher)
         return publisher
 
-    def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False) -> Any:
+    def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False,
+                     callback_group: CallbackGroup | None = None) -> Any:
         """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message."""
         spec = SCHEMA[topic]
         if self.graph_name not in spec.subscribers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as subscriber of {topic}")
-        qos = spec.qos()
+        qos = spec.qos(self.mode)
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
             qos.depth = 1  # realtime: always work on the newest data
-        return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw)
+        return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw, callback_group=callback_group)
+
+    def sampler(self, topic: str) -> TopicSampler:
+        """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched."""
+        if self._sampled_group is None:
+            self._sampled_group = SampledCallbackGroup()
+        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group))
+
+    def sample_state(self, joints: TopicSampler, odom: TopicSampler) -> tuple[Any, Any] | None:
+        """Realtime: the newest (/joint_states, /odom) pair of one stamp, or None if there is none yet.
+
+        The emulator publishes /odom just before /joint_states, so the newest of each normally match; a
+        pair caught between the two is not mixed: the previous matching pair is returned
+        (``unmatched_state_samples`` counts those).
+        """
+        joints.take()
+        odom.take()
+        if joints.latest is None or odom.latest is None:
+            return None
+        if cycle_key(joints.latest) == cycle_key(odom.latest):
+            self._matched_state = (joints.latest, odom.latest)
+        else:
+            self.unmatched_state_samples += 1
+        return self._matched_state
 
     def subscribe_cycle(self, topics: tuple[str, ...], handler: Callable[[dict[str, Any]], None],
                         timed: bool = True) -> CycleSync:
@@ -248,11 +322,7 @@ class GraphNode(Node):
 
         def on_message(topic: str, msg: Any) -> None:
             key = cycle_key(msg)
-            clock_ns = self.get_clock().now().nanoseconds
-            # Before the first /clock the sim clock reads 0 (e.g. a node respawned mid-run): nothing to compare.
-            if self._sim_time and clock_ns > 0 and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
-                self.reject("future_stamp", f"{topic} stamped {key * 1e-9:.4f} s, later than the clock "
-                                            f"{clock_ns * 1e-9:.4f} s + {FUTURE_STAMP_TOLERANCE_S} s: dropped")
+            if self.reject_future_stamp(topic, key):
                 return
             complete = sync.add(topic, key, msg)
             if complete is not None:
@@ -264,6 +334,50 @@ class GraphNode(Node):
         for topic in topics:
             self.subscription(topic, lambda m, t=topic: on_message(t, m))
         return sync
+
+    def reject_future_stamp(self, topic: str, key: int) -> bool:
+        """True (and counted as ``rejected_future_stamp``) if a stamp is later than the node clock allows."""
+        clock_ns = self.get_clock().now().nanoseconds
+        # Before the first /clock the sim clock reads 0 (e.g. a node respawned mid-run): nothing to compare.
+        if self._sim_time and clock_ns > 0 and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
+            self.reject("future_stamp", f"{topic} stamped {key * 1e-9:.4f} s, later than the clock "
+                                        f"{clock_ns * 1e-9:.4f} s + {FUTURE_STAMP_TOLERANCE_S} s: dropped")
+            return True
+        return False
+
+    def subscribe_sampled_cycle(self, trigger: str, sampled: tuple[str, ...],
+                                handler: Callable[[dict[str, Any]], None]) -> None:
+        """Realtime: call ``handler`` with the messages of one stamp when ``trigger`` arrives, taking the
+        ``sampled`` topics (published just before it, by the same or an earlier stage) at that moment.
+
+        One executor dispatch per cycle instead of one per topic. A cycle whose sampled messages do not
+        all carry the trigger's stamp (its publisher already sent a newer one) is skipped and counted
+        (``rejected_unmatched_cycle``).
+        """
+        samplers = {topic: self.sampler(topic) for topic in sampled}
+        last = [-1]
+
+        def on_trigger(msg: Any) -> None:
+            key = cycle_key(msg)
+            if self.reject_future_stamp(trigger, key):
+                return
+            if key <= last[0]:
+                self.reject("stale_stamp", f"{trigger} stamped {key * 1e-9:.4f} s, not newer than the last cycle "
+                                           f"{last[0] * 1e-9:.4f} s: dropped")
+                return
+            msgs = {trigger: msg}
+            for topic, sampler in samplers.items():
+                sampler.take()
+                if sampler.latest is None or cycle_key(sampler.latest) != key:
+                    have = "none" if sampler.latest is None else f"{cycle_key(sampler.latest) * 1e-9:.4f} s"
+                    self.reject("unmatched_cycle", f"{trigger} stamped {key * 1e-9:.4f} s: newest {topic} is "
+                                                   f"{have}: cycle skipped")
+                    return
+                msgs[topic] = sampler.latest
+            last[0] = key
+            handler(msgs)
+
+        self.subscription(trigger, on_trigger)
 
     def republish_last(self) -> None:
         """Send the newest message of every schema topic this node publishes again (a re-sent cycle)."""
@@ -281,7 +395,7 @@ class GraphNode(Node):
         work()
         self._cycle_ms.append((time.perf_counter() - start) * 1e3)
         self.cycles += 1
-        if self.cycles % DIAGNOSTICS_EVERY_CYCLES == 0:
+        if self.cycles % DIAGNOSTICS_EVERY_CYCLES[self.mode] == 0:
             self.publish_diagnostics()
 
     def record_stages(self, stages_us: dict[str, float]) -> None:

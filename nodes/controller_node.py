@@ -10,6 +10,10 @@ friction ratio, safe mode).
 * realtime: one control step per new state, with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
+  Each /joint_states message starts a cycle and /odom (published just before it) is taken then
+  (``nodes.base.TopicSampler``); each base reference likewise brings in the other three reference
+  topics of its stamp. A cycle thus costs one executor dispatch, a plan one more. K and
+  the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
 Safe mode (``anymal_lqr.safe_mode.SafeStand``): when the references stop coming (the planner nodes
 died or hang) the controller lowers the swing feet and stands. It engages in realtime when the newest
@@ -68,13 +72,18 @@ class ControllerNode(GraphNode):
                                              "the safe stand [s]"),
                 "reference_wait_s": (1.0, "lockstep: a state whose references have not come within this "
                                           "wall time is controlled in the safe stand [s]"),
+                "realtime_gain_period_s": (0.025, "realtime: publish K and the contact forces at most this often "
+                                                  "(simulated time) [s]; lockstep publishes them every cycle"),
             },
             **kwargs,
         )
-        for pname, high in (("reference_timeout_s", 10.0), ("reference_wait_s", 600.0)):
+        for pname, high in (("reference_timeout_s", 10.0), ("reference_wait_s", 600.0),
+                            ("realtime_gain_period_s", 1.0)):
             value = float(self.extra[pname])
             if not (math.isfinite(value) and 0.0 < value <= high):
                 raise NodeStartupError(f"node controller: parameter {pname}={value} must be in (0, {high:g}] s")
+        self._gain_period_s = float(self.extra["realtime_gain_period_s"]) if self.mode == "realtime" else 0.0
+        self._last_gain_s = -math.inf
         self.robot = RobotModel()
         self.controller = WholeBodyController(self.params.controller, self.robot)
         self.safe = SafeStand(SafeStandConfig())
@@ -94,8 +103,18 @@ class ControllerNode(GraphNode):
         self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
         self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
         self._forces_pub = self.publisher(msgs_schema.CONTACT_FORCES)
-        self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
-        self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
+        if self.mode == "lockstep":
+            self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
+            self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
+        else:
+            self._odom = self.sampler(msgs_schema.ODOM)
+            # The trajectory generator publishes the base reference last: it starts a reference cycle.
+            self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
+                                         msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
+                                         self._on_reference)
+            self._last_state_key = -1
+            self.superseded_states = 0
+            self.subscription(msgs_schema.JOINT_STATES, self._on_joints_realtime)
         if self.mode == "lockstep":
             self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -133,6 +152,27 @@ class ControllerNode(GraphNode):
         elif self._pending is not None:  # realtime start-up: the first state came before any reference
             pending, self._pending = self._pending, None
             self.timed(lambda: self._control_held(pending))
+
+    def _on_joints_realtime(self, joints: Any) -> None:
+        """Realtime cycle: this /joint_states with its /odom (taken now)."""
+        key = cycle_key(joints)
+        if self.reject_future_stamp(msgs_schema.JOINT_STATES, key):
+            return
+        if key <= self._last_state_key:
+            self.reject("stale_stamp", f"{msgs_schema.JOINT_STATES} stamped {key * 1e-9:.4f} s, not newer than the "
+                                       f"last controlled state {self._last_state_key * 1e-9:.4f} s: dropped")
+            return
+        self._odom.take()
+        odom = self._odom.latest
+        if odom is not None and cycle_key(odom) > key:
+            self.superseded_states += 1  # behind: the next state is already half in; control that one
+            return
+        if odom is None or cycle_key(odom) != key:
+            self.reject("unmatched_state", f"no /odom of the /joint_states stamp {key * 1e-9:.4f} s: no command "
+                                           "for it")
+            return
+        self._last_state_key = key
+        self._on_state({msgs_schema.JOINT_STATES: joints, msgs_schema.ODOM: odom})
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
         try:
@@ -231,6 +271,9 @@ class ControllerNode(GraphNode):
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
         self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))
         stamp_s = cv.time_from_msg(stamp)
+        if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
+            return
+        self._last_gain_s = stamp_s
         self._gain_pub.publish(cv.gain_to_msg(out.gain, stamp_s))
         self._forces_pub.publish(cv.contact_forces_to_msg(
             out.qp.contact_forces, reference.phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
@@ -248,6 +291,7 @@ class ControllerNode(GraphNode):
                   "damped_leg_jacobians": float(self.controller.damped_leg_jacobians),
                   "cycles_without_reference": float(self.cycles_without_reference)}
         if self.mode == "realtime":
+            values["superseded_states"] = float(self.superseded_states)
             ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
             values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)))
         return values

@@ -6,7 +6,9 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
   control period. Deterministic; sim time only advances with commands.
 * realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware
   (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
-  A step whose command was not computed from the previous state is a deadline miss.
+  A step whose command was not computed from the previous state is a deadline miss. The command is
+  sampled at each step (``nodes.base.TopicSampler``, no dispatch per message) and /clock is published
+  every ``realtime_clock_period_s`` of simulated time (lockstep: every step).
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
 no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
@@ -55,6 +57,8 @@ class EmulatorNode(GraphNode):
                                              "(the 3 graph nodes; the launcher adds its recorder)"),
                 "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
                                           "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
+                "realtime_clock_period_s": (0.02, "realtime: publish /clock this often (simulated time) [s]; "
+                                                  "lockstep publishes it every step"),
                 "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
                                             " the launcher adds the bridge, which reads /odom only)"),
             },
@@ -63,6 +67,10 @@ class EmulatorNode(GraphNode):
         rtf = float(self.extra["real_time_factor"])
         if not (math.isfinite(rtf) and 0.01 <= rtf <= 1.0):
             raise NodeStartupError(f"node emulator: parameter real_time_factor={rtf} must be in [0.01, 1]")
+        clock_period = float(self.extra["realtime_clock_period_s"])
+        if not (math.isfinite(clock_period) and 0.0 <= clock_period <= 0.1):
+            raise NodeStartupError(f"node emulator: parameter realtime_clock_period_s={clock_period} must be in "
+                                   "[0, 0.1] s")
         self.robot = RobotModel()
         self.sim = MujocoEmulator(self.params.emulator, self.robot)
         self.dt = self.params.emulator.control_period_s
@@ -90,7 +98,12 @@ class EmulatorNode(GraphNode):
         self._joint_pub = self.publisher(msgs_schema.JOINT_STATES)
         self._imu_pub = self.publisher(msgs_schema.IMU)
         self._odom_pub = self.publisher(msgs_schema.ODOM)
-        self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
+        if self.mode == "lockstep":
+            self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
+            self._clock_every = 1
+        else:
+            self._command = self.sampler(msgs_schema.JOINT_COMMAND)
+            self._clock_every = max(1, int(round(clock_period / self.dt)))
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
@@ -169,12 +182,15 @@ class EmulatorNode(GraphNode):
                 self._wall_start = time.monotonic()
                 self._publish_state()
             return
+        if self.mode == "realtime" and not self._received_any:
+            self._take_command()
         if not self._received_any:
             # Nothing heard yet: late discovery may have lost the first state; send it again (the nodes
             # ignore a stamp they already processed), never advance without a first command.
             if time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
                 self._publish_state()
         elif self.mode == "realtime":
+            self._take_command()
             if self.command_time_s < self.now_s - self.dt - 1e-9:  # not computed from the previous state
                 self.deadline_misses += 1
             self._advance()
@@ -189,6 +205,11 @@ class EmulatorNode(GraphNode):
                 )
             self._missed = True
             self._advance()
+
+    def _take_command(self) -> None:
+        msg = self._command.take()
+        if msg is not None:
+            self._on_command(msg)
 
     def _torque(self) -> np.ndarray:
         age = self.now_s - self.command_time_s
@@ -224,9 +245,11 @@ class EmulatorNode(GraphNode):
         t = self.now_s
         joints, odom = cv.state_to_msgs(self.faults.measured_state(self.state), t, self.applied)
         imu = self.faults.measured_imu(self.sim.imu())
-        self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
-        self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
-                                            imu.linear_acceleration_body, t))
+        if self.step_index % self._clock_every == 0:
+            self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
+        if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read
+            self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
+                                                imu.linear_acceleration_body, t))
         self._odom_pub.publish(odom)
         self._joint_pub.publish(joints)
         self._waiting_since = time.monotonic()

@@ -8,8 +8,9 @@ limits (one warning per kind), ramped exactly as in ``anymal-lqr run``, and fall
 the last /cmd_vel is older than ``cmd_timeout_s``. The parameter ``command`` ([vx, vy, yaw_rate])
 gives a fixed command, as ``anymal-lqr run --vx ...`` does.
 
-In realtime mode the node plans from the newest state at most every ``realtime_plan_period_s`` of
-simulated time (the controller carries the references forward in between); lockstep plans every cycle.
+In realtime mode the node plans from the newest state every ``realtime_plan_period_s`` of simulated
+time (a timer on the node clock; the controller carries the references forward in between). The 400 Hz
+state is then sampled (``nodes.base.TopicSampler``), not dispatched per message. Lockstep plans every cycle.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from __future__ import annotations
 import math
 import time
 from typing import Any
+
+from rclpy.clock import Clock, ClockType
 
 import msgs_schema
 from anymal_lqr.errors import ConfigError
@@ -27,7 +30,7 @@ from anymal_lqr.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import CommandLimits
 from nodes import conversions as cv
-from nodes.base import GraphNode, NodeStartupError
+from nodes.base import GraphNode, NodeStartupError, cycle_key
 
 
 class FootstepMpcNode(GraphNode):
@@ -69,7 +72,16 @@ class FootstepMpcNode(GraphNode):
         self._cmd_pub = self.publisher(msgs_schema.MPC_COMMAND)
         self._zmp_pub = self.publisher(msgs_schema.ZMP_PLAN)
         self._foothold_pub = self.publisher(msgs_schema.FOOTHOLDS)
-        self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
+        if self.mode == "lockstep":
+            self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
+        else:
+            self._joints = self.sampler(msgs_schema.JOINT_STATES)
+            self._odom = self.sampler(msgs_schema.ODOM)
+            self._last_key = -1
+            # A wall timer: a sim-time one would wait for a /clock that only advances once the first plan
+            # got the first command out. Plans are spaced by the states' (simulated) stamps.
+            self.create_timer(max(self.plan_period_s, self.dt), self._on_plan_timer,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
         self.subscription(msgs_schema.GAIT, self._on_gait)
 
@@ -109,11 +121,21 @@ class FootstepMpcNode(GraphNode):
         return self._twist
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
-        """Plan from this state (a timed cycle), unless realtime mode planned less than a plan period ago."""
-        time_s = cv.time_from_msg(msgs[msgs_schema.ODOM].header.stamp)
-        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - 1e-9:
-            return
+        """Lockstep: plan from every state (a timed cycle)."""
         self.timed(lambda: self._plan(msgs))
+
+    def _on_plan_timer(self) -> None:
+        """Realtime: plan from the newest state, if one came since the last plan."""
+        pair = self.sample_state(self._joints, self._odom)
+        if pair is None or cycle_key(pair[1]) <= self._last_key:
+            return
+        time_s = cv.time_from_msg(pair[1].header.stamp)
+        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - self.dt + 1e-9:
+            # real_time_factor < 1: the wall timer ticks faster than the simulated plan period (a tick up to
+            # one control period early still plans, or wall-clock jitter would skip every other tick).
+            return
+        self._last_key = cycle_key(pair[1])
+        self.timed(lambda: self._plan({msgs_schema.JOINT_STATES: pair[0], msgs_schema.ODOM: pair[1]}))
 
     def _plan(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
@@ -146,4 +168,5 @@ class FootstepMpcNode(GraphNode):
     def diagnostic_values(self) -> dict[str, float]:
         return {"mpc_solve_us_last": getattr(self, "last_mpc_us", float("nan")),
                 "mpc_failures": float(self.planner.mpc_failures),
+                "unmatched_state_samples": float(self.unmatched_state_samples),
                 "cmd_vx": self.command.vx, "cmd_vy": self.command.vy, "cmd_yaw_rate": self.command.yaw_rate}

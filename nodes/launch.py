@@ -81,6 +81,8 @@ LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
 RECORDER_QUEUE_DEPTH = 1000
+REALTIME_SAMPLE_PERIOD_S = 0.01
+"""Realtime: the launcher's metrics sample the state and command at 100 Hz of wall time."""
 
 # Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
@@ -718,7 +720,7 @@ class RunRecorder:
         self.diagnostics: dict[str, dict[str, float]] = {}
         self.diagnostics_wall: dict[str, float] = {}
         self._pending: dict[int, dict[str, Any]] = {}
-        qos = {name: topic.qos() for name, topic in self.schema.topics.items()}
+        qos = {name: topic.qos(config.mode) for name, topic in self.schema.topics.items()}
         for profile in qos.values():
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
@@ -728,14 +730,32 @@ class RunRecorder:
             self._on_clock,
             qos[msgs_schema.CLOCK],
         )
-        for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
-            sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
-        sub(
-            self.schema[msgs_schema.JOINT_COMMAND].msg_class,
-            msgs_schema.JOINT_COMMAND,
-            self._on_command,
-            qos[msgs_schema.JOINT_COMMAND],
-        )
+        self._samplers: dict[str, Any] = {}
+        if config.mode == "lockstep":
+            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+                sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
+            sub(
+                self.schema[msgs_schema.JOINT_COMMAND].msg_class,
+                msgs_schema.JOINT_COMMAND,
+                self._on_command,
+                qos[msgs_schema.JOINT_COMMAND],
+            )
+        else:
+            # Realtime: the 400 Hz topics are sampled every REALTIME_SAMPLE_PERIOD_S of wall time (an
+            # executor dispatch per message would take CPU from the nodes being measured, see
+            # nodes.base.SampledCallbackGroup); the metrics then come from those states.
+            from rclpy.clock import Clock, ClockType
+
+            from nodes.base import SampledCallbackGroup, TopicSampler
+
+            group = SampledCallbackGroup()
+            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND):
+                latest = self.schema[topic].qos(config.mode)
+                latest.depth = 1
+                self._samplers[topic] = TopicSampler(
+                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group))
+            self.node.create_timer(REALTIME_SAMPLE_PERIOD_S, self._sample,
+                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
         sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
 
     # -------------------------------------------------------------------- graph readiness
@@ -753,6 +773,17 @@ class RunRecorder:
         self.sim_time_s = max(self.sim_time_s, self._cv.time_from_msg(msg.clock))
         if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
             self.clock_end_wall = time.monotonic()
+
+    def _sample(self) -> None:
+        """Realtime: the newest state and command (a state is complete once both of its messages are in)."""
+        for topic, sampler in self._samplers.items():
+            msg = sampler.take()
+            if msg is None:
+                continue
+            if topic == msgs_schema.JOINT_COMMAND:
+                self._on_command(msg)
+            else:
+                self._on_state(topic, msg)
 
     def _on_state(self, topic: str, msg: Any) -> None:
         key = self._cv.stamp_key(msg.header.stamp)
@@ -963,7 +994,7 @@ class Launcher:
             self.recorder = recorder
             if cfg.record is not None:
                 try:
-                    self.bag = BagRecorder(context, cfg.record)
+                    self.bag = BagRecorder(context, cfg.record, cfg.mode)
                 except AnymalLqrError as exc:
                     recorder.node.destroy_node()
                     context.try_shutdown()

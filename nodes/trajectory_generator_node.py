@@ -3,7 +3,9 @@
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP plan, footholds.
 Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
 In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
-commanded yaw rate over the simulated time since the previous plan.
+commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its four
+messages), the newest state is sampled when it comes (``nodes.base.TopicSampler``: no dispatch per 400 Hz
+state message), and the outputs carry the plan's stamp, whose gait phase they follow.
 """
 
 from __future__ import annotations
@@ -16,12 +18,12 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
-from nodes.base import GraphNode
+from nodes.base import GraphNode, cycle_key
 
-INPUTS = (
-    msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND,
-    msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
-)
+STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
+PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS)
+"""In footstep_mpc's publishing order."""
+INPUTS = STATE_INPUTS + PLAN_INPUTS
 
 
 class TrajectoryGeneratorNode(GraphNode):
@@ -35,7 +37,24 @@ class TrajectoryGeneratorNode(GraphNode):
         self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)
         self._acc_pub = self.publisher(msgs_schema.BASE_ACCELERATION)
         self._last_s: float | None = None
-        self.subscribe_cycle(INPUTS, self._generate)
+        if self.mode == "lockstep":
+            self.subscribe_cycle(INPUTS, self._generate)
+        else:
+            self._joints = self.sampler(msgs_schema.JOINT_STATES)
+            self._odom = self.sampler(msgs_schema.ODOM)
+            # footstep_mpc publishes the footholds last: they start the cycle, the other plan topics are taken.
+            self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan)
+
+    def _on_plan(self, msgs: dict[str, Any]) -> None:
+        """Realtime: one plan, with the newest state (not older than the plan)."""
+        pair = self.sample_state(self._joints, self._odom)
+        if pair is None or cycle_key(pair[1]) < cycle_key(msgs[msgs_schema.FOOTHOLDS]):
+            self.reject("state_sample", "no state as new as the plan yet: plan skipped")
+            return
+        self.timed(lambda: self._generate({**msgs, msgs_schema.JOINT_STATES: pair[0], msgs_schema.ODOM: pair[1]}))
+
+    def diagnostic_values(self) -> dict[str, float]:
+        return {"unmatched_state_samples": float(self.unmatched_state_samples)} if self.mode == "realtime" else {}
 
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
@@ -47,7 +66,8 @@ class TrajectoryGeneratorNode(GraphNode):
         except cv.MessageError as exc:
             self.reject("cycle_input", f"skipping cycle (no references for this stamp): {exc}")
             return
-        stamp = msgs[msgs_schema.ODOM].header.stamp
+        # Lockstep: the state's stamp (= the plan's); realtime: the plan's (its gait phase).
+        stamp = msgs[msgs_schema.FOOTHOLDS].header.stamp
         time_s = cv.time_from_msg(stamp)
         elapsed_s = None if self.mode == "lockstep" or self._last_s is None else time_s - self._last_s
         self._last_s = time_s
