@@ -33,7 +33,7 @@ topics:
     subscribers: []
     semantics: >-
       Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
-      Realtime mode: published every realtime_clock_period_s of the emulator (default 20 ms, 50 Hz).
+      Realtime mode: published every realtime_clock_period_s of the emulator (default 50 ms, 20 Hz).
 
   - name: /joint_states
     type: sensor_msgs/msg/JointState

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -151,11 +152,30 @@ class SampledCallbackGroup(CallbackGroup):
 class TopicSampler:
     """The newest message of one subscription of a ``SampledCallbackGroup``, taken when asked."""
 
-    def __init__(self, subscription: Any) -> None:
+    def __init__(self, subscription: Any, context: Any = None) -> None:
         self._subscription = subscription
+        self._context = context
+        self._wait_set: Any = None
         self.latest: Any = None
         """The newest message taken so far (None before the first)."""
         self.taken = 0
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a message is waiting (True) or ``timeout_s`` passed (False), without an executor.
+
+        A wait set on this one subscription, as ``rclpy.wait_for_message`` does: a node's realtime loop
+        (``GraphNode.start_realtime_loop``) then costs a third of an executor dispatch per message.
+        """
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        sub = self._subscription
+        if self._wait_set is None:
+            self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
+        with sub.handle:
+            self._wait_set.clear_entities()
+            self._wait_set.add_subscription(sub.handle)
+            self._wait_set.wait(int(timeout_s * 1e9))
+            return bool(self._wait_set.get_ready_entities("subscription"))
 
     def take(self) -> Any:
         """Take every message waiting (depth 1 in realtime: at most one) and return the newest, or None."""
@@ -219,6 +239,10 @@ class GraphNode(Node):
         self._check_unknown_parameters()
         self.rejections = RejectionLog(lambda text: self.get_logger().warning(text))
         self._sampled_group: SampledCallbackGroup | None = None
+        self.lock = threading.RLock()
+        """Held by realtime loops (``start_realtime_loop``) and by the callbacks that share their state."""
+        self._loops: list[threading.Thread] = []
+        self._loop_stop = threading.Event()
         self.unmatched_state_samples = 0
         self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
@@ -290,7 +314,42 @@ class GraphNode(Node):
         """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched."""
         if self._sampled_group is None:
             self._sampled_group = SampledCallbackGroup()
-        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group))
+        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group),
+                            self.context)
+
+    def start_realtime_loop(self, name: str, body: Callable[[threading.Event], None]) -> None:
+        """Run ``body(stop)`` in a thread of its own until the node is destroyed (realtime mode).
+
+        The node's executor keeps the rare callbacks (commands, gait, pushes, plans); the 400 Hz work runs
+        here without an executor dispatch per cycle. Both sides hold ``self.lock`` while they touch the
+        node's state. An exception in the loop is logged and ends the process with exit code 1 (the
+        launcher reports the node as dead), never a silently stopped loop.
+        """
+
+        def run() -> None:
+            try:
+                body(self._loop_stop)
+            except Exception as exc:  # noqa: BLE001 - reported, then the process ends
+                import os
+                import traceback
+
+                self.get_logger().fatal(f"realtime loop {name} failed: {exc!r}\n{traceback.format_exc()}")
+                os._exit(1)
+
+        thread = threading.Thread(target=run, name=f"{self.graph_name}.{name}", daemon=True)
+        self._loops.append(thread)
+        thread.start()
+
+    def stop_realtime_loops(self) -> None:
+        """Stop and join the realtime loops (idempotent): after this the node publishes nothing by itself."""
+        self._loop_stop.set()
+        for thread in self._loops:
+            if thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+
+    def destroy_node(self) -> None:
+        self.stop_realtime_loops()
+        super().destroy_node()
 
     def sample_state(self, joints: TopicSampler, odom: TopicSampler) -> tuple[Any, Any] | None:
         """Realtime: the newest (/joint_states, /odom) pair of one stamp, or None if there is none yet.
@@ -346,14 +405,15 @@ class GraphNode(Node):
         return False
 
     def subscribe_sampled_cycle(self, trigger: str, sampled: tuple[str, ...],
-                                handler: Callable[[dict[str, Any]], None]) -> None:
+                                handler: Callable[[dict[str, Any]], None], name: str) -> None:
         """Realtime: call ``handler`` with the messages of one stamp when ``trigger`` arrives, taking the
         ``sampled`` topics (published just before it, by the same or an earlier stage) at that moment.
 
-        One executor dispatch per cycle instead of one per topic. A cycle whose sampled messages do not
-        all carry the trigger's stamp (its publisher already sent a newer one) is skipped and counted
-        (``rejected_unmatched_cycle``).
+        A realtime loop (thread ``name``) waits on the trigger and calls ``handler`` under ``self.lock``:
+        no executor dispatch at all. A cycle whose sampled messages do not all carry the trigger's stamp
+        (their publisher already sent a newer one) is skipped and counted (``rejected_unmatched_cycle``).
         """
+        trigger_sampler = self.sampler(trigger)
         samplers = {topic: self.sampler(topic) for topic in sampled}
         last = [-1]
 
@@ -377,7 +437,32 @@ class GraphNode(Node):
             last[0] = key
             handler(msgs)
 
-        self.subscription(trigger, on_trigger)
+        self.start_realtime_loop(name, lambda stop: self.sampled_loop(trigger_sampler, on_trigger, stop))
+
+    def sampled_loop(self, sampler: TopicSampler, handler: Callable[[Any], None], stop: threading.Event) -> None:
+        """The body of a realtime loop: ``handler(msg)`` under ``self.lock`` for each message of ``sampler``."""
+        while not stop.is_set():
+            if not sampler.wait(0.1):
+                continue
+            msg = sampler.take()
+            if msg is not None:
+                with self.lock:
+                    handler(msg)
+
+    def periodic_loop(self, period_s: float, handler: Callable[[], None], stop: threading.Event) -> None:
+        """The body of a realtime loop: ``handler()`` under ``self.lock`` every ``period_s`` of wall time.
+        A tick more than a period late drops the missed ones (as a ROS timer does), no burst."""
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            if now < next_tick:
+                stop.wait(next_tick - now)
+                continue
+            next_tick += period_s
+            if next_tick < now:
+                next_tick = now + period_s
+            with self.lock:
+                handler()
 
     def republish_last(self) -> None:
         """Send the newest message of every schema topic this node publishes again (a re-sent cycle)."""

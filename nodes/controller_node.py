@@ -10,9 +10,9 @@ friction ratio, safe mode).
 * realtime: one control step per new state, with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
-  Each /joint_states message starts a cycle and /odom (published just before it) is taken then
-  (``nodes.base.TopicSampler``); each base reference likewise brings in the other three reference
-  topics of its stamp. A cycle thus costs one executor dispatch, a plan one more. K and
+  Each /joint_states message starts a cycle in the node's control thread (``start_realtime_loop``, no
+  executor dispatch) and /odom (published just before it) is taken then (``nodes.base.TopicSampler``);
+  each base reference likewise brings in the other three reference topics of its stamp (a second thread). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
 Safe mode (``anymal_lqr.safe_mode.SafeStand``): when the references stop coming (the planner nodes
@@ -111,10 +111,12 @@ class ControllerNode(GraphNode):
             # The trajectory generator publishes the base reference last: it starts a reference cycle.
             self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
                                          msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
-                                         self._on_reference)
+                                         self._on_reference, "references")
             self._last_state_key = -1
             self.superseded_states = 0
-            self.subscription(msgs_schema.JOINT_STATES, self._on_joints_realtime)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES)
+            self.start_realtime_loop("control", lambda stop: self.sampled_loop(self._joints, self._on_joints_realtime,
+                                                                              stop))
         if self.mode == "lockstep":
             self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
 

@@ -4,8 +4,8 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
 
 * lockstep: publishes the state of step k, waits for the command stamped k, then advances one
   control period. Deterministic; sim time only advances with commands.
-* realtime: a 400 Hz wall timer steps the physics with the newest command, like hardware
-  (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
+* realtime: a 400 Hz wall-clock loop (a thread of its own) steps the physics with the newest command,
+  like hardware (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss. The command is
   sampled at each step (``nodes.base.TopicSampler``, no dispatch per message) and /clock is published
   every ``realtime_clock_period_s`` of simulated time (lockstep: every step).
@@ -57,7 +57,7 @@ class EmulatorNode(GraphNode):
                                              "(the 3 graph nodes; the launcher adds its recorder)"),
                 "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
                                           "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
-                "realtime_clock_period_s": (0.02, "realtime: publish /clock this often (simulated time) [s]; "
+                "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
                                                   "lockstep publishes it every step"),
                 "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
                                             " the launcher adds the bridge, which reads /odom only)"),
@@ -107,10 +107,14 @@ class EmulatorNode(GraphNode):
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
-        # Realtime: the 400 Hz physics clock. Lockstep: only start-up and the no-command fault path.
-        period = self.dt / rtf if self.mode == "realtime" else LOCKSTEP_TIMER_S
-        # Steady clock: under use_sim_time the node clock would wait for the /clock this timer publishes.
-        self._timer = self.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.mode == "realtime":
+            # The 400 Hz physics clock: a thread of its own (no executor dispatch per step).
+            self.start_realtime_loop("physics", lambda stop: self.periodic_loop(self.dt / rtf, self._on_timer, stop))
+        else:
+            # Lockstep: a timer for start-up and the no-command fault path. Steady clock: under use_sim_time
+            # the node clock would wait for the /clock this timer publishes.
+            self._timer = self.create_timer(LOCKSTEP_TIMER_S, self._on_timer,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def now_s(self) -> float:
@@ -154,7 +158,8 @@ class EmulatorNode(GraphNode):
         if not np.all(np.isfinite(force)):
             self.reject("push", f"push ignored: non-finite force {force}")
             return
-        self.sim.schedule_push(self.now_s, force, float(self.extra["push_duration_s"]))
+        with self.lock:  # realtime: the physics thread steps the simulation
+            self.sim.schedule_push(self.now_s, force, float(self.extra["push_duration_s"]))
         self.get_logger().info(f"push {force.tolist()} N at t={self.now_s:.3f} s")
 
     def _on_phase(self, msg: Any) -> None:

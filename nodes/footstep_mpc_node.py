@@ -19,8 +19,6 @@ import math
 import time
 from typing import Any
 
-from rclpy.clock import Clock, ClockType
-
 import msgs_schema
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.gait import GaitName
@@ -40,7 +38,7 @@ class FootstepMpcNode(GraphNode):
             extra_parameters={
                 "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
                 "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
-                "realtime_plan_period_s": (0.01, "realtime mode: plan at most this often (simulated time) [s]; "
+                "realtime_plan_period_s": (0.02, "realtime mode: plan at most this often (simulated time) [s]; "
                                                  "lockstep plans every cycle"),
             },
             **kwargs,
@@ -78,10 +76,10 @@ class FootstepMpcNode(GraphNode):
             self._joints = self.sampler(msgs_schema.JOINT_STATES)
             self._odom = self.sampler(msgs_schema.ODOM)
             self._last_key = -1
-            # A wall timer: a sim-time one would wait for a /clock that only advances once the first plan
-            # got the first command out. Plans are spaced by the states' (simulated) stamps.
-            self.create_timer(max(self.plan_period_s, self.dt), self._on_plan_timer,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            # A wall-clock loop (a thread of its own): a sim-time timer would wait for a /clock that only
+            # advances once the first plan got the first command out. Plans are spaced by the states' stamps.
+            self.start_realtime_loop("plan", lambda stop: self.periodic_loop(max(self.plan_period_s, self.dt),
+                                                                            self._on_plan_timer, stop))
         self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
         self.subscription(msgs_schema.GAIT, self._on_gait)
 
@@ -91,6 +89,10 @@ class FootstepMpcNode(GraphNode):
             self.get_logger().warning(text)
 
     def _on_cmd_vel(self, msg: Any) -> None:
+        with self.lock:  # realtime: the plan thread reads the command
+            self._take_twist(msg)
+
+    def _take_twist(self, msg: Any) -> None:
         try:
             command = cv.command_from_twist(msg)
         except cv.MessageError as exc:
@@ -103,6 +105,10 @@ class FootstepMpcNode(GraphNode):
         self._twist_wall = time.monotonic()
 
     def _on_gait(self, msg: Any) -> None:
+        with self.lock:  # realtime: the plan thread reads the requested gait
+            self._take_gait(msg)
+
+    def _take_gait(self, msg: Any) -> None:
         try:
             gait = GaitName.parse(msg.data)
         except ConfigError as exc:

@@ -81,8 +81,8 @@ LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
 RECORDER_QUEUE_DEPTH = 1000
-REALTIME_SAMPLE_PERIOD_S = 0.01
-"""Realtime: the launcher's metrics sample the state and command at 100 Hz of wall time."""
+REALTIME_SAMPLE_PERIOD_S = 0.1
+"""Realtime: the launcher's metrics sample the state and command at 10 Hz of wall time."""
 
 # Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
@@ -706,7 +706,7 @@ class RunRecorder:
         self.schema = msgs_schema.load()
         self.end_key = config.total_cycles * config.period_ns
         self.metrics = LocomotionMetrics(config.total_cycles)
-        self.sim_time_s = 0.0  # from /clock
+        self.sim_time_s = 0.0  # from /clock (realtime: from the sampled states' stamps)
         self.clock_end_wall: float | None = None
         self.start_key: int | None = (
             None  # the state the run is timed from (first state, or its last re-send)
@@ -724,14 +724,14 @@ class RunRecorder:
         for profile in qos.values():
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
-        sub(
-            self.schema[msgs_schema.CLOCK].msg_class,
-            msgs_schema.CLOCK,
-            self._on_clock,
-            qos[msgs_schema.CLOCK],
-        )
         self._samplers: dict[str, Any] = {}
         if config.mode == "lockstep":
+            sub(
+                self.schema[msgs_schema.CLOCK].msg_class,
+                msgs_schema.CLOCK,
+                self._on_clock,
+                qos[msgs_schema.CLOCK],
+            )
             for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
                 sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
             sub(
@@ -743,7 +743,8 @@ class RunRecorder:
         else:
             # Realtime: the 400 Hz topics are sampled every REALTIME_SAMPLE_PERIOD_S of wall time (an
             # executor dispatch per message would take CPU from the nodes being measured, see
-            # nodes.base.SampledCallbackGroup); the metrics then come from those states.
+            # nodes.base.SampledCallbackGroup); the metrics then come from those states, and the
+            # simulated time from their stamps (no /clock subscription either).
             from rclpy.clock import Clock, ClockType
 
             from nodes.base import SampledCallbackGroup, TopicSampler
@@ -770,7 +771,10 @@ class RunRecorder:
 
     # -------------------------------------------------------------------- callbacks
     def _on_clock(self, msg: Any) -> None:
-        self.sim_time_s = max(self.sim_time_s, self._cv.time_from_msg(msg.clock))
+        self._sim_time_reached(self._cv.time_from_msg(msg.clock))
+
+    def _sim_time_reached(self, time_s: float) -> None:
+        self.sim_time_s = max(self.sim_time_s, time_s)
         if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
             self.clock_end_wall = time.monotonic()
 
@@ -783,6 +787,7 @@ class RunRecorder:
             if topic == msgs_schema.JOINT_COMMAND:
                 self._on_command(msg)
             else:
+                self._sim_time_reached(self._cv.time_from_msg(msg.header.stamp))
                 self._on_state(topic, msg)
 
     def _on_state(self, topic: str, msg: Any) -> None:
@@ -798,7 +803,10 @@ class RunRecorder:
         if self.last_key < 0 and (self.start_key is None or key <= self.start_key):
             # No step recorded yet: time the run from the newest (re-)send of the first state.
             self.start_key, self.start_wall = key, now
-        if key == 0 or key <= self.last_key or key > self.end_key or self.finished:
+        # Realtime samples the state (10 Hz): the first one at or past the end closes the run, so the
+        # reported sim_time_s is within one sample period past the duration there.
+        past_end = key > self.end_key and not (self._samplers and self.last_key < self.end_key)
+        if key == 0 or key <= self.last_key or past_end or self.finished:
             return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
         try:
             state = self._cv.state_from_msgs(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])

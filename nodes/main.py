@@ -8,6 +8,7 @@ shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (th
 
 from __future__ import annotations
 
+import gc
 import json
 import signal
 import sys
@@ -50,6 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anymal-lqr-node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    # The start-up objects (robot model, MuJoCo, Pinocchio, rclpy: some 60k) leave the cyclic GC: a full
+    # collection over them took 66 ms here, longer than the emulator's 50 ms watchdog, and came every few
+    # seconds in realtime mode. What the cycles allocate is still collected.
+    gc.collect()
+    gc.freeze()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
@@ -58,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        node.stop_realtime_loops()  # no publishing after the counts below
         # rmw_fastrtps publishes asynchronously: give its sender thread a moment to put the last messages on
         # the wire before the writers are destroyed (returns early once every reader acknowledged them).
         deadline = time.monotonic() + SHUTDOWN_FLUSH_S

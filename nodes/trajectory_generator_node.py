@@ -43,7 +43,7 @@ class TrajectoryGeneratorNode(GraphNode):
             self._joints = self.sampler(msgs_schema.JOINT_STATES)
             self._odom = self.sampler(msgs_schema.ODOM)
             # footstep_mpc publishes the footholds last: they start the cycle, the other plan topics are taken.
-            self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan)
+            self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan, "plans")
 
     def _on_plan(self, msgs: dict[str, Any]) -> None:
         """Realtime: one plan, with the newest state (not older than the plan)."""

@@ -193,12 +193,12 @@ def _late_reference_trot(duration_s: float, plan_every: int, plan_latency: int, 
 
 
 def test_realtime_conditions_late_references_held_still_trot() -> None:
-    """The realtime graph's worst case on this machine, replayed in-process: plans at 100 Hz arriving
-    10 ms late, torques 5 ms late. With the controller's hold (``hold_reference``) ANYmal still trots
-    at 0.5 m/s in MuJoCo, within the torque limit."""
-    _, metrics, ages = _late_reference_trot(5.0, plan_every=4, plan_latency=4, command_latency=2, hold=True)
+    """The realtime graph's worst case on this machine, replayed in-process: plans at 50 Hz (footstep_mpc's
+    realtime_plan_period_s) arriving 20 ms late, torques 5 ms late. With the controller's hold
+    (``hold_reference``) ANYmal still trots at 0.5 m/s in MuJoCo, within the torque limit."""
+    _, metrics, ages = _late_reference_trot(5.0, plan_every=8, plan_latency=8, command_latency=2, hold=True)
     assert not metrics.fell
-    assert max(ages) >= 7 * 0.0025  # the references really were late
+    assert max(ages) >= 14 * 0.0025  # the references really were late (up to 8 + 7 cycles)
     assert abs(metrics.mean_heading_velocity[0] - 0.5) <= 0.1
     assert metrics.max_abs_torque_nm <= TORQUE_LIMIT_NM
 

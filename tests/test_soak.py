@@ -33,7 +33,8 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
     launch = report["launch"]
     summary = {k: launch.get(k) for k in ("fell", "sim_time_s", "deadline_miss_rate", "watchdog_engaged_at_s",
                                           "real_time_factor", "node_cycle_ms")}
-    assert launch["fell"] is False and launch["sim_time_s"] == pytest.approx(20.0, abs=1e-9), summary
+    # Realtime: the launcher samples the state, so the run closes on the first sample at or past 20 s.
+    assert launch["fell"] is False and 20.0 - 1e-9 <= launch["sim_time_s"] <= 20.25, summary
     assert 0.0 <= launch["deadline_miss_rate"] <= 1.0
     assert set(report["memory_mb"]) == set(msgs_schema.NODE_NAMES)
     for name, mem in report["memory_mb"].items():
