@@ -39,6 +39,8 @@ from nodes import conversions as cv
 from nodes.base import GraphNode, NodeStartupError
 
 LOCKSTEP_TIMER_S = 0.02
+LOCKSTEP_TIMEOUTS_BEFORE_FREE_RUN = 2
+"""Lockstep: timed-out waits in a row after which the controller is taken as gone and the emulator free-runs."""
 
 
 class EmulatorNode(GraphNode):
@@ -92,7 +94,7 @@ class EmulatorNode(GraphNode):
         self._started = False
         self._wall_start = 0.0
         self._waiting_since = 0.0
-        self._missed = False
+        self._timeouts_in_a_row = 0
         self._received_any = False
         self._clock_pub = self.publisher(msgs_schema.CLOCK)
         self._joint_pub = self.publisher(msgs_schema.JOINT_STATES)
@@ -144,13 +146,13 @@ class EmulatorNode(GraphNode):
         if self.mode != "lockstep":
             return
         if key == now_key:
-            self._missed = False
+            self._timeouts_in_a_row = 0
             self._advance()
-        elif self._missed:
-            # A command for an older state while free-running after a miss: the controller is back but one
-            # step behind. Resynchronise: wait (again up to lockstep_wait_s) for the command of the newest state
-            # instead of stepping on every tick, where a slow controller would never catch up.
-            self._missed = False
+        elif self._timeouts_in_a_row:
+            # A command for an older state after a timeout: the controller is back but behind. Resynchronise:
+            # wait (again up to lockstep_wait_s) for the command of the newest state instead of free-running,
+            # where a slow controller would never catch up.
+            self._timeouts_in_a_row = 0
             self._waiting_since = time.monotonic()
 
     def _on_push(self, msg: Any) -> None:
@@ -199,16 +201,21 @@ class EmulatorNode(GraphNode):
             if self.command_time_s < self.now_s - self.dt - 1e-9:  # not computed from the previous state
                 self.deadline_misses += 1
             self._advance()
-        elif self._missed or time.monotonic() - self._waiting_since > float(self.extra["lockstep_wait_s"]):
-            # Lockstep and no command for this state: hold the last one (the watchdog decides) and go on,
-            # one step per timer tick until commands come back.
-            if not self._missed:
+        else:
+            # Lockstep and no command for this state within lockstep_wait_s: hold the last one (the watchdog
+            # decides) and go on. The next state is waited for again (a lost or rejected state costs one
+            # held step); after LOCKSTEP_TIMEOUTS_BEFORE_FREE_RUN timeouts in a row (the controller is gone)
+            # the emulator steps once per timer tick until commands come back.
+            free_running = self._timeouts_in_a_row >= LOCKSTEP_TIMEOUTS_BEFORE_FREE_RUN
+            if not free_running and time.monotonic() - self._waiting_since <= float(self.extra["lockstep_wait_s"]):
+                return
+            if not free_running:
                 self.lockstep_timeouts += 1
+                self._timeouts_in_a_row += 1
                 self.get_logger().warning(
                     f"lockstep: no command for the state at t={self.now_s:.4f} s within lockstep_wait_s; "
                     "holding the last command (the run is no longer deterministic)"
                 )
-            self._missed = True
             self._advance()
 
     def _take_command(self) -> None:
