@@ -419,11 +419,7 @@ class GraphNode(Node):
 
         def on_trigger(msg: Any) -> None:
             key = cycle_key(msg)
-            if self.reject_future_stamp(trigger, key):
-                return
-            if key <= last[0]:
-                self.reject("stale_stamp", f"{trigger} stamped {key * 1e-9:.4f} s, not newer than the last cycle "
-                                           f"{last[0] * 1e-9:.4f} s: dropped")
+            if not self.accept_newer(trigger, key, last[0]):
                 return
             msgs = {trigger: msg}
             for topic, sampler in samplers.items():
@@ -463,6 +459,16 @@ class GraphNode(Node):
                 next_tick = now + period_s
             with self.lock:
                 handler()
+
+    def accept_newer(self, topic: str, key: int, last_key: int) -> bool:
+        """Realtime inputs: False (counted) for a stamp from the future or not newer than ``last_key``."""
+        if self.reject_future_stamp(topic, key):
+            return False
+        if key <= last_key:
+            self.reject("stale_stamp", f"{topic} stamped {key * 1e-9:.4f} s, not newer than the last cycle "
+                                       f"{last_key * 1e-9:.4f} s: dropped")
+            return False
+        return True
 
     def republish_last(self) -> None:
         """Send the newest message of every schema topic this node publishes again (a re-sent cycle)."""

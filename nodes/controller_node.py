@@ -158,11 +158,7 @@ class ControllerNode(GraphNode):
     def _on_joints_realtime(self, joints: Any) -> None:
         """Realtime cycle: this /joint_states with its /odom (taken now)."""
         key = cycle_key(joints)
-        if self.reject_future_stamp(msgs_schema.JOINT_STATES, key):
-            return
-        if key <= self._last_state_key:
-            self.reject("stale_stamp", f"{msgs_schema.JOINT_STATES} stamped {key * 1e-9:.4f} s, not newer than the "
-                                       f"last controlled state {self._last_state_key * 1e-9:.4f} s: dropped")
+        if not self.accept_newer(msgs_schema.JOINT_STATES, key, self._last_state_key):
             return
         self._odom.take()
         odom = self._odom.latest

@@ -115,3 +115,15 @@ def test_realtime_qos_of_the_sensor_streams_is_best_effort_and_everything_else_u
             assert lockstep.reliability == ReliabilityPolicy.RELIABLE  # lockstep loses nothing
         else:
             assert (realtime.reliability, realtime.depth) == (lockstep.reliability, lockstep.depth)
+
+
+def test_realtime_inputs_must_be_newer_than_the_last_cycle(context) -> None:
+    node = GraphNode("controller", context=context,
+                     parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+    try:
+        assert node.accept_newer(msgs_schema.JOINT_STATES, 7_500_000, 5_000_000)
+        assert not node.accept_newer(msgs_schema.JOINT_STATES, 5_000_000, 5_000_000)  # the same stamp again
+        assert not node.accept_newer(msgs_schema.JOINT_STATES, 2_500_000, 5_000_000)  # older
+        assert node.rejections.counts == {"stale_stamp": 2}
+    finally:
+        node.destroy_node()
