@@ -124,7 +124,7 @@ def block_publisher(session: Any, key: str) -> Any:
 
 def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) -> None:
     """With /odom and the LQR gain published at 200 Hz for 2.5 s, the client receives the sent CDR (rosbags decodes
-    the sent values) at 50 Hz and 10 Hz (+-12 %), exactly as many as the bridge counts as forwarded; the bridge's
+    the sent values) at 50 Hz and 10 Hz (at most +12 %; at least 60 % of them under load), exactly as many as the bridge counts as forwarded; the bridge's
     ROS endpoints are the schema's."""
     port = free_port()
     bridge = start_bridge(context, port)
@@ -192,7 +192,10 @@ def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) ->
         samples = received[cfg.key(topic)]
         assert len(samples) == bridge.forwarded[topic] and bridge.skipped[topic] > 0
         measured = (len(samples) - 1) / (samples[-1][0] - samples[0][0])
-        assert abs(measured - rate) < 0.12 * rate, f"{topic}: {measured:.1f} Hz, limit {rate} Hz"
+        # The limit is never exceeded. Below it the rate depends on the machine: under CPU load the bridge's
+        # callbacks come in bursts and the limiter does not bank the slots lost in a gap (RateLimiter), so a
+        # loaded CI run measured 41 Hz of 50; 60 % still catches a wrong limit (the next one down is 10 Hz).
+        assert 0.6 * rate <= measured < 1.12 * rate, f"{topic}: {measured:.1f} Hz, limit {rate} Hz"
     for _, payload in received[cfg.key(msgs_schema.ODOM)]:
         msg = remote.decode_cdr(payload, SCHEMA[msgs_schema.ODOM].type)
         sent = robot.sent_odom[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec]
@@ -509,8 +512,9 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     assert len(robot.twists) == summary["commands_sent"], bridge.inbound.counters
     assert 0.8 * 10 * duration <= len(moving) <= 10 * duration + 2
     odom_key = bridge.config.key(msgs_schema.ODOM)
-    assert abs(summary["received"][odom_key]["rate_hz"] - 50.0) < 6.0
-    assert abs(summary["received"][bridge.config.key(msgs_schema.LQR_GAIN)]["rate_hz"] - 10.0) < 1.5
+    # At most the limits; below them under CPU load (see test_forwarded_topics_arrive_unchanged_at_their_rate_limits).
+    assert 30.0 <= summary["received"][odom_key]["rate_hz"] < 56.0
+    assert 6.0 <= summary["received"][bridge.config.key(msgs_schema.LQR_GAIN)]["rate_hz"] < 11.5
     mcap_files = list(bag.glob("*.mcap"))
     assert len(mcap_files) == 1
     odom_in_bag = 0
