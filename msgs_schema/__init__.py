@@ -14,6 +14,8 @@ from typing import Any
 import yaml
 
 SCHEMA_PATH = Path(__file__).with_name("topics.yaml")
+MODES = ("lockstep", "realtime")
+"""The graph's timing modes; a topic's QoS can depend on it (``realtime_reliability``)."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,8 @@ class Topic:
         """
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} must be one of {MODES}")
         spec = self.qos_spec
         realtime = mode == "realtime" and spec.realtime_reliability is not None
         reliability = spec.realtime_reliability if realtime else spec.reliability

@@ -152,7 +152,7 @@ def build_parser() -> Any:
     )
     parser.add_argument(
         "--mode",
-        choices=("lockstep", "realtime"),
+        choices=msgs_schema.MODES,
         default="lockstep",
         help="the graph's timing mode (default lockstep); realtime subscribes to the sensor streams best-effort, "
         "as the realtime graph publishes them (msgs_schema: realtime_reliability)",

@@ -27,7 +27,7 @@ from anymal_lqr.params import (
 from anymal_lqr.runtime import limit_blas_threads
 
 SCHEMA = msgs_schema.load()
-MODES = ("lockstep", "realtime")
+MODES = msgs_schema.MODES
 DIAGNOSTICS_EVERY_CYCLES = {"lockstep": 40, "realtime": 200}
 """Cycles between /diagnostics: 10 Hz in lockstep; 2 Hz in realtime, where each message's CPU counts."""
 RECENT_SAMPLES = 4000

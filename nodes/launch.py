@@ -62,7 +62,7 @@ from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-launch"
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
-MODES = ("lockstep", "realtime")
+MODES = msgs_schema.MODES
 MAX_DOMAIN_ID = 232  # Fast DDS port mapping limit
 LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES
 

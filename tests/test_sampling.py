@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
@@ -115,6 +116,8 @@ def test_realtime_qos_of_the_sensor_streams_is_best_effort_and_everything_else_u
             assert lockstep.reliability == ReliabilityPolicy.RELIABLE  # lockstep loses nothing
         else:
             assert (realtime.reliability, realtime.depth) == (lockstep.reliability, lockstep.depth)
+    with pytest.raises(ValueError, match="mode='real-time' must be one of"):
+        SCHEMA[msgs_schema.ODOM].qos("real-time")  # a typo would silently have been lockstep QoS
 
 
 def test_realtime_inputs_must_be_newer_than_the_last_cycle(context) -> None:
