@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"anymal-lqr-node: {PUBLISHED_PREFIX}{json.dumps(node.published, sort_keys=True)}", flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
+        gc.unfreeze()  # let the start-up objects go at exit (frozen, nanobind reported them as leaked)
     return 0
 
 

@@ -364,7 +364,8 @@ def test_realtime_drops_are_counted_as_published_minus_recorded(tmp_path: Path) 
             cwd=ROOT,
             env=ENV,
         )
-    assert proc.returncode in (0, 1), proc.stderr[-4000:]  # 1: fell (realtime on a loaded machine)
+    launcher_lines = "\n".join(line for line in proc.stderr.splitlines() if "anymal-lqr-launch" in line or "Error" in line)
+    assert proc.returncode in (0, 1), (proc.returncode, launcher_lines[-4000:])  # 1: fell (realtime, loaded machine)
     published, nodes = published_counts(proc.stderr)
     assert nodes == set(msgs_schema.NODE_NAMES)
     counts, _ = mcap_counts_and_types(bag)
