@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import threading
 import time
 from collections import deque
@@ -37,6 +39,15 @@ REJECTION_LOG_PERIOD_S = 1.0
 FUTURE_STAMP_TOLERANCE_S = 0.1
 """A cycle message stamped later than the node's clock plus this is rejected (``rejected_future_stamp``):
 40 control periods, far more than the /clock-to-state delivery jitter, far less than a stamp error."""
+SAMPLED_CYCLE_HISTORY = 3
+"""Messages kept per sampled topic of a realtime cycle (``subscribe_sampled_cycle``): the trigger's stamp is
+still found when its publisher already sent the next one or two (a plan every 20 ms, a consumer that late)."""
+STATE_SAMPLE_HISTORY = 2
+"""Realtime readers of /joint_states and /odom keep two: the pair of one stamp is found when a reader is
+caught between the emulator's two publishes (``GraphNode.sample_state``)."""
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
+is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
 ALWAYS_KNOWN_PARAMETERS = ("use_sim_time", "mode")
 
 
@@ -150,36 +161,26 @@ class SampledCallbackGroup(CallbackGroup):
 
 
 class TopicSampler:
-    """The newest message of one subscription of a ``SampledCallbackGroup``, taken when asked."""
+    """The newest messages of one subscription of a ``SampledCallbackGroup``, taken when asked.
 
-    def __init__(self, subscription: Any, context: Any = None) -> None:
-        self._subscription = subscription
-        self._context = context
-        self._wait_set: Any = None
-        self.latest: Any = None
-        """The newest message taken so far (None before the first)."""
+    ``recent`` keeps the last ``history`` messages taken (the subscription's realtime depth), so a node can
+    find the message of a given stamp after a newer one arrived (``with_key``): two topics published one
+    after the other by one node are then matched by stamp even when the reader is caught between them.
+    """
+
+    def __init__(self, subscription: Any, history: int = 1) -> None:
+        self.subscription = subscription
+        self.recent: deque[Any] = deque(maxlen=max(1, history))
         self.taken = 0
 
-    def wait(self, timeout_s: float) -> bool:
-        """Block until a message is waiting (True) or ``timeout_s`` passed (False), without an executor.
-
-        A wait set on this one subscription, as ``rclpy.wait_for_message`` does: a node's realtime loop
-        (``GraphNode.start_realtime_loop``) then costs a third of an executor dispatch per message.
-        """
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
-        sub = self._subscription
-        if self._wait_set is None:
-            self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self._context.handle)
-        with sub.handle:
-            self._wait_set.clear_entities()
-            self._wait_set.add_subscription(sub.handle)
-            self._wait_set.wait(int(timeout_s * 1e9))
-            return bool(self._wait_set.get_ready_entities("subscription"))
+    @property
+    def latest(self) -> Any:
+        """The newest message taken so far (None before the first)."""
+        return self.recent[-1] if self.recent else None
 
     def take(self) -> Any:
-        """Take every message waiting (depth 1 in realtime: at most one) and return the newest, or None."""
-        sub = self._subscription
+        """Take every message waiting (at most the reader's depth) and return the newest, or None."""
+        sub = self.subscription
         newest = None
         with sub.handle:
             while True:
@@ -187,10 +188,46 @@ class TopicSampler:
                 if taken is None:
                     break
                 newest = taken[0]
-        if newest is not None:
-            self.latest = newest
-            self.taken += 1
+                self.recent.append(newest)
+                self.taken += 1
         return newest
+
+    def with_key(self, key: int) -> Any:
+        """The kept message stamped ``key`` (``cycle_key``), or None."""
+        for msg in reversed(self.recent):
+            if cycle_key(msg) == key:
+                return msg
+        return None
+
+
+class SamplerWaitSet:
+    """One wait set over the subscriptions of several ``TopicSampler``: a node's realtime loop waits on all
+    its triggers in one thread, without an executor (as ``rclpy.wait_for_message`` waits on one).
+
+    One thread per node matters: two busy Python threads in one process hand the GIL over only every
+    ``sys.getswitchinterval()`` (5 ms by default), so a second loop thread waited up to 5 ms for every
+    message it touched while the first one computed.
+    """
+
+    def __init__(self, samplers: list[TopicSampler], context: Any) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self.samplers = list(samplers)
+        self._wait_set = _rclpy.WaitSet(len(self.samplers), 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, timeout_s: float) -> list[TopicSampler]:
+        """The samplers with a message waiting, in registration order; [] after ``timeout_s``."""
+        handles = [sampler.subscription.handle for sampler in self.samplers]
+        with contextlib.ExitStack() as held:  # the handles stay valid while rcl waits on them
+            for handle in handles:
+                held.enter_context(handle)
+            self._wait_set.clear_entities()
+            for handle in handles:
+                self._wait_set.add_subscription(handle)
+            self._wait_set.wait(int(timeout_s * 1e9))
+            ready = self._wait_set.get_ready_entities("subscription")
+            return [sampler for sampler, handle in zip(self.samplers, handles, strict=True)
+                    if handle.pointer in ready]
 
 
 class CountingPublisher:
@@ -242,6 +279,8 @@ class GraphNode(Node):
         self.lock = threading.RLock()
         """Held by realtime loops (``start_realtime_loop``) and by the callbacks that share their state."""
         self._loops: list[threading.Thread] = []
+        self._triggers: list[tuple[TopicSampler, Callable[[Any], None]]] = []
+        self._trigger_loop_started = False
         self._loop_stop = threading.Event()
         self.unmatched_state_samples = 0
         self._matched_state: tuple[Any, Any] | None = None
@@ -300,22 +339,47 @@ class GraphNode(Node):
         return publisher
 
     def subscription(self, topic: str, callback: Callable[[Any], None], raw: bool = False,
-                     callback_group: CallbackGroup | None = None) -> Any:
-        """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message."""
+                     callback_group: CallbackGroup | None = None, depth: int = 1) -> Any:
+        """A schema-checked subscription; ``raw``: the callback gets the CDR bytes, not a message;
+        ``depth``: the realtime reader depth of a volatile topic (newest data only)."""
         spec = SCHEMA[topic]
         if self.graph_name not in spec.subscribers:
             raise NodeStartupError(f"msgs_schema does not list {self.graph_name} as subscriber of {topic}")
         qos = spec.qos(self.mode)
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
-            qos.depth = 1  # realtime: always work on the newest data
+            qos.depth = depth  # realtime: always work on the newest data
         return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw, callback_group=callback_group)
 
-    def sampler(self, topic: str) -> TopicSampler:
-        """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched."""
+    def sampler(self, topic: str, history: int = 1) -> TopicSampler:
+        """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched;
+        realtime: its reader keeps the newest ``history`` messages, as the sampler does."""
         if self._sampled_group is None:
             self._sampled_group = SampledCallbackGroup()
-        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group),
-                            self.context)
+        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group,
+                                              depth=history), history)
+
+    def add_trigger(self, sampler: TopicSampler, handler: Callable[[Any], None]) -> None:
+        """Realtime: call ``handler(msg)`` (under ``self.lock``) for each message of ``sampler``, in the node's
+        one trigger thread (``start_trigger_loop``). Triggers ready together run in registration order."""
+        if self._trigger_loop_started:
+            raise RuntimeError("add_trigger after start_trigger_loop: register every trigger first")
+        self._triggers.append((sampler, handler))
+
+    def start_trigger_loop(self) -> None:
+        """Start the one thread that waits on every trigger of this node (``add_trigger``)."""
+        self._trigger_loop_started = True
+        handlers = {id(sampler): handler for sampler, handler in self._triggers}
+        wait_set = SamplerWaitSet([sampler for sampler, _ in self._triggers], self.context)
+
+        def loop(stop: threading.Event) -> None:
+            while not stop.is_set():
+                for sampler in wait_set.wait(0.1):
+                    msg = sampler.take()
+                    if msg is not None:
+                        with self.lock:
+                            handlers[id(sampler)](msg)
+
+        self.start_realtime_loop("triggers", loop)
 
     def start_realtime_loop(self, name: str, body: Callable[[threading.Event], None]) -> None:
         """Run ``body(stop)`` in a thread of its own until the node is destroyed (realtime mode).
@@ -325,6 +389,10 @@ class GraphNode(Node):
         node's state. An exception in the loop is logged and ends the process with exit code 1 (the
         launcher reports the node as dead), never a silently stopped loop.
         """
+
+        # Process-wide: a thread that becomes ready (a message in, a sleep over) gets the GIL within this
+        # time instead of the default 5 ms, while another thread of the node computes.
+        sys.setswitchinterval(min(sys.getswitchinterval(), REALTIME_SWITCH_INTERVAL_S))
 
         def run() -> None:
             try:
@@ -354,17 +422,19 @@ class GraphNode(Node):
     def sample_state(self, joints: TopicSampler, odom: TopicSampler) -> tuple[Any, Any] | None:
         """Realtime: the newest (/joint_states, /odom) pair of one stamp, or None if there is none yet.
 
-        The emulator publishes /odom just before /joint_states, so the newest of each normally match; a
-        pair caught between the two is not mixed: the previous matching pair is returned
-        (``unmatched_state_samples`` counts those).
+        The emulator publishes /odom just before /joint_states. A reader caught between the two has the
+        newest /odom without its /joint_states: the pair of the newest stamp both samplers kept is used
+        (samplers with ``history`` 2 keep the previous /odom), never a mixed one. If they share no stamp, the
+        previous pair is returned (``unmatched_state_samples`` counts those).
         """
         joints.take()
         odom.take()
-        if joints.latest is None or odom.latest is None:
-            return None
-        if cycle_key(joints.latest) == cycle_key(odom.latest):
-            self._matched_state = (joints.latest, odom.latest)
-        else:
+        for joint_msg in reversed(joints.recent):
+            odom_msg = odom.with_key(cycle_key(joint_msg))
+            if odom_msg is not None:
+                self._matched_state = (joint_msg, odom_msg)
+                return self._matched_state
+        if joints.latest is not None and odom.latest is not None:
             self.unmatched_state_samples += 1
         return self._matched_state
 
@@ -405,16 +475,16 @@ class GraphNode(Node):
         return False
 
     def subscribe_sampled_cycle(self, trigger: str, sampled: tuple[str, ...],
-                                handler: Callable[[dict[str, Any]], None], name: str) -> None:
+                                handler: Callable[[dict[str, Any]], None]) -> None:
         """Realtime: call ``handler`` with the messages of one stamp when ``trigger`` arrives, taking the
         ``sampled`` topics (published just before it, by the same or an earlier stage) at that moment.
 
-        A realtime loop (thread ``name``) waits on the trigger and calls ``handler`` under ``self.lock``:
-        no executor dispatch at all. A cycle whose sampled messages do not all carry the trigger's stamp
+        The trigger is one of the node's triggers (``add_trigger``; ``handler`` runs under ``self.lock`` in
+        the trigger thread): no executor dispatch at all. A cycle whose sampled messages do not all carry the trigger's stamp
         (their publisher already sent a newer one) is skipped and counted (``rejected_unmatched_cycle``).
         """
         trigger_sampler = self.sampler(trigger)
-        samplers = {topic: self.sampler(topic) for topic in sampled}
+        samplers = {topic: self.sampler(topic, SAMPLED_CYCLE_HISTORY) for topic in sampled}
         last = [-1]
 
         def on_trigger(msg: Any) -> None:
@@ -424,26 +494,17 @@ class GraphNode(Node):
             msgs = {trigger: msg}
             for topic, sampler in samplers.items():
                 sampler.take()
-                if sampler.latest is None or cycle_key(sampler.latest) != key:
-                    have = "none" if sampler.latest is None else f"{cycle_key(sampler.latest) * 1e-9:.4f} s"
-                    self.reject("unmatched_cycle", f"{trigger} stamped {key * 1e-9:.4f} s: newest {topic} is "
-                                                   f"{have}: cycle skipped")
+                match = sampler.with_key(key)
+                if match is None:
+                    have = ", ".join(f"{cycle_key(m) * 1e-9:.4f}" for m in sampler.recent) or "none"
+                    self.reject("unmatched_cycle", f"{trigger} stamped {key * 1e-9:.4f} s: no {topic} of that "
+                                                   f"stamp (kept: {have}): cycle skipped")
                     return
-                msgs[topic] = sampler.latest
+                msgs[topic] = match
             last[0] = key
             handler(msgs)
 
-        self.start_realtime_loop(name, lambda stop: self.sampled_loop(trigger_sampler, on_trigger, stop))
-
-    def sampled_loop(self, sampler: TopicSampler, handler: Callable[[Any], None], stop: threading.Event) -> None:
-        """The body of a realtime loop: ``handler(msg)`` under ``self.lock`` for each message of ``sampler``."""
-        while not stop.is_set():
-            if not sampler.wait(0.1):
-                continue
-            msg = sampler.take()
-            if msg is not None:
-                with self.lock:
-                    handler(msg)
+        self.add_trigger(trigger_sampler, on_trigger)
 
     def periodic_loop(self, period_s: float, handler: Callable[[], None], stop: threading.Event) -> None:
         """The body of a realtime loop: ``handler()`` under ``self.lock`` every ``period_s`` of wall time.

@@ -10,9 +10,10 @@ friction ratio, safe mode).
 * realtime: one control step per new state, with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
-  Each /joint_states message starts a cycle in the node's control thread (``start_realtime_loop``, no
-  executor dispatch) and /odom (published just before it) is taken then (``nodes.base.TopicSampler``);
-  each base reference likewise brings in the other three reference topics of its stamp (a second thread). K and
+  Each /joint_states message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
+  no executor dispatch) and /odom (published just before it) is taken then (``nodes.base.TopicSampler``);
+  each base reference likewise brings in the other three reference topics of its stamp (same thread,
+  handled before a state that waits with it). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
 Safe mode (``anymal_lqr.safe_mode.SafeStand``): when the references stop coming (the planner nodes
@@ -42,7 +43,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import LocomotionReference, com_state, hold_reference
 from anymal_lqr.safe_mode import SafeStand, SafeStandConfig
 from nodes import conversions as cv
-from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError, cycle_key
+from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 REFERENCE_INPUTS = (
@@ -107,16 +108,16 @@ class ControllerNode(GraphNode):
             self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
             self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         else:
-            self._odom = self.sampler(msgs_schema.ODOM)
+            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
             # The trajectory generator publishes the base reference last: it starts a reference cycle.
             self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
                                          msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
-                                         self._on_reference, "references")
+                                         self._on_reference)
             self._last_state_key = -1
             self.superseded_states = 0
-            self._joints = self.sampler(msgs_schema.JOINT_STATES)
-            self.start_realtime_loop("control", lambda stop: self.sampled_loop(self._joints, self._on_joints_realtime,
-                                                                              stop))
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
+            self.add_trigger(self._joints, self._on_joints_realtime)
+            self.start_trigger_loop()  # one thread: references first when both are waiting
         if self.mode == "lockstep":
             self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -161,11 +162,12 @@ class ControllerNode(GraphNode):
         if not self.accept_newer(msgs_schema.JOINT_STATES, key, self._last_state_key):
             return
         self._odom.take()
-        odom = self._odom.latest
-        if odom is not None and cycle_key(odom) > key:
+        newest = self._odom.latest
+        if newest is not None and cycle_key(newest) > key:
             self.superseded_states += 1  # behind: the next state is already half in; control that one
             return
-        if odom is None or cycle_key(odom) != key:
+        odom = self._odom.with_key(key)
+        if odom is None:
             self.reject("unmatched_state", f"no /odom of the /joint_states stamp {key * 1e-9:.4f} s: no command "
                                            "for it")
             return

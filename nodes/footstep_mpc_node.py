@@ -28,7 +28,7 @@ from anymal_lqr.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.simulation import CommandLimits
 from nodes import conversions as cv
-from nodes.base import GraphNode, NodeStartupError, cycle_key
+from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
 
 
 class FootstepMpcNode(GraphNode):
@@ -73,8 +73,8 @@ class FootstepMpcNode(GraphNode):
         if self.mode == "lockstep":
             self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
         else:
-            self._joints = self.sampler(msgs_schema.JOINT_STATES)
-            self._odom = self.sampler(msgs_schema.ODOM)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
+            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
             self._last_key = -1
             # A wall-clock loop (a thread of its own): a sim-time timer would wait for a /clock that only
             # advances once the first plan got the first command out. Plans are spaced by the states' stamps.

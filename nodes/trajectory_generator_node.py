@@ -18,7 +18,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
-from nodes.base import GraphNode, cycle_key
+from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS)
@@ -40,10 +40,11 @@ class TrajectoryGeneratorNode(GraphNode):
         if self.mode == "lockstep":
             self.subscribe_cycle(INPUTS, self._generate)
         else:
-            self._joints = self.sampler(msgs_schema.JOINT_STATES)
-            self._odom = self.sampler(msgs_schema.ODOM)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
+            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
             # footstep_mpc publishes the footholds last: they start the cycle, the other plan topics are taken.
-            self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan, "plans")
+            self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan)
+            self.start_trigger_loop()
 
     def _on_plan(self, msgs: dict[str, Any]) -> None:
         """Realtime: one plan, with the newest state (not older than the plan)."""

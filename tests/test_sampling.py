@@ -5,7 +5,6 @@ formed from /joint_states and /odom of one stamp. Checked against real DDS deliv
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,7 +16,7 @@ import msgs_schema
 from anymal_lqr.model import NUM_JOINTS
 from anymal_lqr.simulation import initial_state
 from nodes import conversions as cv
-from nodes.base import GraphNode, SampledCallbackGroup, TopicSampler, cycle_key
+from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, SampledCallbackGroup, TopicSampler, cycle_key
 
 SCHEMA = msgs_schema.load()
 
@@ -63,41 +62,50 @@ def test_sampled_subscription_is_never_dispatched_and_take_returns_the_newest(co
         node.destroy_node()
 
 
-@dataclass
-class _FakeSampler:
-    """A TopicSampler stand-in whose next ``take`` result the test sets (the pairing logic alone)."""
+class _FakeSampler(TopicSampler):
+    """A TopicSampler whose next ``take`` delivers the messages the test puts in ``next`` (the pairing logic
+    alone); it keeps its history as the real one does (``STATE_SAMPLE_HISTORY``)."""
 
-    latest: Any = None
-    next: Any = None
+    def __init__(self) -> None:
+        super().__init__(subscription=None, history=STATE_SAMPLE_HISTORY)
+        self.next: list[Any] = []
 
     def take(self) -> Any:
-        msg, self.next = self.next, None
-        if msg is not None:
-            self.latest = msg
-        return msg
+        msgs, self.next = self.next, []
+        self.recent.extend(msgs)
+        return msgs[-1] if msgs else None
 
 
 def test_sample_state_never_mixes_stamps(context, robot) -> None:
     node = GraphNode("trajectory_generator", context=context,
                      parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
     state = initial_state(robot, 0, 0.0)
-    msgs = {k: cv.state_to_msgs(state, k * 0.0025, np.zeros(NUM_JOINTS)) for k in (1, 2, 3)}
+    msgs = {k: cv.state_to_msgs(state, k * 0.0025, np.zeros(NUM_JOINTS)) for k in range(1, 6)}
     joints, odom = _FakeSampler(), _FakeSampler()
+
+    def stamps(pair: Any) -> tuple[int, int]:
+        assert pair is not None
+        return cycle_key(pair[0]), cycle_key(pair[1])
+
+    key = {k: cycle_key(msgs[k][0]) for k in msgs}
     try:
         assert node.sample_state(joints, odom) is None  # nothing yet
-        odom.next = msgs[1][1]
+        odom.next = [msgs[1][1]]
         assert node.sample_state(joints, odom) is None  # /odom alone is no state
-        joints.next = msgs[1][0]
-        pair = node.sample_state(joints, odom)
-        assert pair is not None and cycle_key(pair[0]) == cycle_key(pair[1]) == cycle_key(msgs[1][0])
-        # Caught between the two messages of stamp 2: the stamp-1 pair stays, counted as unmatched.
-        odom.next = msgs[2][1]
-        pair = node.sample_state(joints, odom)
-        assert pair is not None and cycle_key(pair[0]) == cycle_key(pair[1]) == cycle_key(msgs[1][0])
+        joints.next = [msgs[1][0]]
+        assert stamps(node.sample_state(joints, odom)) == (key[1], key[1])
+        # Caught between the two messages of stamp 2: the kept /odom of stamp 1 completes the pair.
+        odom.next = [msgs[2][1]]
+        assert stamps(node.sample_state(joints, odom)) == (key[1], key[1])
+        joints.next = [msgs[2][0]]
+        assert stamps(node.sample_state(joints, odom)) == (key[2], key[2])
+        assert node.unmatched_state_samples == 0
+        # /odom ran two stamps ahead of everything /joint_states kept: no common stamp, the last pair stays.
+        odom.next = [msgs[4][1], msgs[5][1]]
+        assert stamps(node.sample_state(joints, odom)) == (key[2], key[2])
         assert node.unmatched_state_samples == 1
-        joints.next = msgs[2][0]
-        pair = node.sample_state(joints, odom)
-        assert pair is not None and cycle_key(pair[0]) == cycle_key(pair[1]) == cycle_key(msgs[2][0])
+        joints.next = [msgs[3][0], msgs[4][0]]
+        assert stamps(node.sample_state(joints, odom)) == (key[4], key[4])  # the newest common stamp
         assert node.unmatched_state_samples == 1
     finally:
         node.destroy_node()
@@ -129,4 +137,48 @@ def test_realtime_inputs_must_be_newer_than_the_last_cycle(context) -> None:
         assert not node.accept_newer(msgs_schema.JOINT_STATES, 2_500_000, 5_000_000)  # older
         assert node.rejections.counts == {"stale_stamp": 2}
     finally:
+        node.destroy_node()
+
+
+def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context, robot) -> None:
+    """``SamplerWaitSet`` reports every sampler with a message waiting, in registration order, and the node's
+    trigger loop runs all handlers in one thread (two loop threads would hand the GIL over only every switch
+    interval while one of them computes)."""
+    import threading
+
+    from nodes.base import SamplerWaitSet
+
+    node = GraphNode("controller", context=context,
+                     parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+    sender = rclpy.create_node("trigger_sender", context=context)
+    topics = (msgs_schema.BASE_REFERENCE, msgs_schema.JOINT_STATES)
+    samplers = [node.sampler(topic) for topic in topics]
+    publishers = [sender.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos("realtime")) for t in topics]
+    state = initial_state(robot, 0, 0.0)
+    joints, odom = cv.state_to_msgs(state, 0.0025, np.zeros(NUM_JOINTS))
+    try:
+        deadline = time.monotonic() + 10.0
+        while any(p.get_subscription_count() < 1 for p in publishers) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        wait_set = SamplerWaitSet(samplers, node.context)
+        assert wait_set.wait(0.05) == []  # nothing sent yet: a timed-out wait
+        publishers[1].publish(joints)  # the later-registered one first
+        publishers[0].publish(odom)
+        ready: list[TopicSampler] = []
+        while len(ready) < 2 and time.monotonic() < deadline:
+            ready = wait_set.wait(0.5)
+        assert ready == samplers  # registration order, not arrival order
+        handled: list[tuple[str, int]] = []
+        for topic, sampler in zip(topics, samplers, strict=True):
+            node.add_trigger(sampler, lambda _msg, t=topic: handled.append((t, threading.get_ident())))
+        node.start_trigger_loop()
+        while len(handled) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sorted(t for t, _ in handled) == sorted(topics)
+        threads = {ident for _, ident in handled}
+        assert len(threads) == 1 and threading.get_ident() not in threads
+        with pytest.raises(RuntimeError, match="add_trigger after start_trigger_loop"):
+            node.add_trigger(samplers[0], lambda _msg: None)
+    finally:
+        sender.destroy_node()
         node.destroy_node()
