@@ -135,6 +135,10 @@ def cycle_key(msg: Any) -> int:
     """Integer-nanosecond stamp of a cycle's message (-1 if it has none)."""
     from nodes.conversions import stamp_key, time_to_msg
 
+    if isinstance(msg, bytes):  # a raw (serialised) header-first message
+        from nodes.conversions import raw_stamp_key
+
+        return raw_stamp_key(msg)
     if hasattr(msg, "header"):
         return stamp_key(msg.header.stamp)
     data = getattr(msg, "data", None)
@@ -350,12 +354,13 @@ class GraphNode(Node):
             qos.depth = depth  # realtime: always work on the newest data
         return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw, callback_group=callback_group)
 
-    def sampler(self, topic: str, history: int = 1) -> TopicSampler:
+    def sampler(self, topic: str, history: int = 1, raw: bool = False) -> TopicSampler:
         """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched;
-        realtime: its reader keeps the newest ``history`` messages, as the sampler does."""
+        realtime: its reader keeps the newest ``history`` messages, as the sampler does. ``raw``: it keeps
+        the CDR bytes (a take costs no deserialisation; ``cycle_key`` reads a header stamp from them)."""
         if self._sampled_group is None:
             self._sampled_group = SampledCallbackGroup()
-        return TopicSampler(self.subscription(topic, lambda _msg: None, callback_group=self._sampled_group,
+        return TopicSampler(self.subscription(topic, lambda _msg: None, raw=raw, callback_group=self._sampled_group,
                                               depth=history), history)
 
     def add_trigger(self, sampler: TopicSampler, handler: Callable[[Any], None]) -> None:

@@ -7,6 +7,7 @@ Layouts follow ``msgs_schema/topics.yaml``. Every ``*_from_msg`` validates what 
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pinocchio as pin
@@ -58,6 +59,20 @@ def time_from_msg(stamp: Time) -> float:
 def stamp_key(stamp: Time) -> int:
     """Integer nanoseconds, to match messages of one cycle exactly."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+CDR_HEADER_STAMP = struct.Struct("<iI")
+"""``header.stamp`` (int32 sec, uint32 nanosec) of a little-endian CDR message whose first field is a
+std_msgs/Header: bytes 4..12, after the 4-byte encapsulation header (00 01 00 00 = CDR_LE)."""
+
+
+def raw_stamp_key(data: bytes) -> int:
+    """``stamp_key`` of a serialised header-first message (JointState, Odometry, ...) without deserialising it."""
+    if len(data) < 4 + CDR_HEADER_STAMP.size or data[1] != 0x01:
+        raise MessageError(f"not a little-endian CDR message with a header ({len(data)} bytes, "
+                           f"encapsulation {bytes(data[:4]).hex()})")
+    sec, nanosec = CDR_HEADER_STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _finite(name: str, values: FloatArray) -> FloatArray:

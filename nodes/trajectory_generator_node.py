@@ -4,8 +4,12 @@ Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP
 Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
 In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
 commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its four
-messages), the newest state is sampled when it comes (``nodes.base.TopicSampler``: no dispatch per 400 Hz
-state message), and the outputs carry the plan's stamp, whose gait phase they follow.
+messages) with the state the plan was made from: the node keeps the last ``PLAN_STATE_HISTORY`` states as
+CDR bytes (``nodes.base.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
+deserialises the pair of the plan's stamp. The outputs carry that stamp, whose gait phase they follow.
+References computed from a newer state than the plan's but stamped with the plan's time were carried
+forward twice by the controller's hold (``hold_reference``): in-process replays of that lag ran away in
+speed (4 cycles: 0.68 m/s for a 0.5 command; 8 cycles: a fall).
 """
 
 from __future__ import annotations
@@ -13,17 +17,22 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from rclpy.serialization import deserialize_message
+
 import msgs_schema
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
-from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, cycle_key
+from nodes.base import GraphNode, cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS)
 """In footstep_mpc's publishing order."""
 INPUTS = STATE_INPUTS + PLAN_INPUTS
+PLAN_STATE_HISTORY = 32
+"""Realtime: states kept to find the one a plan was made from (80 ms at 400 Hz; the planner's p99 latency
+here is some 25 ms)."""
 
 
 class TrajectoryGeneratorNode(GraphNode):
@@ -40,22 +49,31 @@ class TrajectoryGeneratorNode(GraphNode):
         if self.mode == "lockstep":
             self.subscribe_cycle(INPUTS, self._generate)
         else:
-            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
-            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, PLAN_STATE_HISTORY, raw=True)
+            self._odom = self.sampler(msgs_schema.ODOM, PLAN_STATE_HISTORY, raw=True)
             # footstep_mpc publishes the footholds last: they start the cycle, the other plan topics are taken.
             self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan)
             self.start_trigger_loop()
 
     def _on_plan(self, msgs: dict[str, Any]) -> None:
-        """Realtime: one plan, with the newest state (not older than the plan)."""
-        pair = self.sample_state(self._joints, self._odom)
-        if pair is None or cycle_key(pair[1]) < cycle_key(msgs[msgs_schema.FOOTHOLDS]):
-            self.reject("state_sample", "no state as new as the plan yet: plan skipped")
+        """Realtime: one plan, with the state it was made from (the pair of its stamp)."""
+        key = cycle_key(msgs[msgs_schema.FOOTHOLDS])
+        self._joints.take()
+        self._odom.take()
+        joints, odom = self._joints.with_key(key), self._odom.with_key(key)
+        if joints is None or odom is None:
+            kept = [cycle_key(m) * 1e-9 for m in self._odom.recent]
+            span = f"{min(kept):.4f}..{max(kept):.4f} s" if kept else "none"
+            self.reject("plan_state", f"the state of the plan stamped {key * 1e-9:.4f} s is not among the kept "
+                                      f"ones ({span}): plan skipped")
+            return
+        try:
+            pair = (deserialize_message(joints, self._joints.subscription.msg_type),
+                    deserialize_message(odom, self._odom.subscription.msg_type))
+        except Exception as exc:  # noqa: BLE001 - a malformed message is an input error, never a crash
+            self.reject("plan_state", f"state of the plan stamped {key * 1e-9:.4f} s does not deserialise: {exc}")
             return
         self.timed(lambda: self._generate({**msgs, msgs_schema.JOINT_STATES: pair[0], msgs_schema.ODOM: pair[1]}))
-
-    def diagnostic_values(self) -> dict[str, float]:
-        return {"unmatched_state_samples": float(self.unmatched_state_samples)} if self.mode == "realtime" else {}
 
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:

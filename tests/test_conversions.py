@@ -65,6 +65,26 @@ def test_time_stamps_are_exact_for_control_cycles() -> None:
         assert cv.stamp_key(cv.time_to_msg(t)) == k * 2_500_000
 
 
+def test_raw_stamp_key_reads_the_header_stamp_of_serialised_messages(robot) -> None:
+    """Oracle: rclpy's own CDR serialisation. The stamp read from the bytes equals the message's, for
+    /joint_states and /odom at stamps whose sec and nanosec both matter; non-CDR bytes are refused."""
+    from rclpy.serialization import serialize_message
+
+    from nodes.base import cycle_key
+
+    state = _random_state(robot, 3)
+    for time_s in (0.0, 0.0025, 1.9975, 2147.4825):
+        joints, odom = cv.state_to_msgs(state, time_s, np.zeros(12))
+        for msg in (joints, odom):
+            data = serialize_message(msg)
+            assert cv.raw_stamp_key(data) == cv.stamp_key(msg.header.stamp) == cycle_key(msg)
+            assert cycle_key(data) == cycle_key(msg)
+    with pytest.raises(cv.MessageError, match="CDR"):
+        cv.raw_stamp_key(b"\x00\x00\x00")
+    with pytest.raises(cv.MessageError, match="CDR"):
+        cv.raw_stamp_key(b"\x00\x00\x00\x00" + bytes(8))  # big-endian encapsulation: not what ROS 2 sends
+
+
 def test_gait_phase_round_trip() -> None:
     """Every gait-phase field survives the Float64MultiArray layout, pace transition included."""
     scheduler = GaitScheduler(GaitConfig(gait="pace", swing_duration_s=0.22))

@@ -182,3 +182,72 @@ def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context
     finally:
         sender.destroy_node()
         node.destroy_node()
+
+
+def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(context, robot) -> None:
+    """Oracle: the core ``ReferenceGenerator`` on the plan's own state. A plan stamped k reaches the
+    trajectory generator after newer states; its base reference must come from state k (kept as CDR
+    bytes), not from the newest one, which the controller's hold would carry forward a second time."""
+    from rclpy.serialization import serialize_message
+
+    from anymal_lqr.planner import ReferenceGenerator, VelocityCommand
+    from anymal_lqr.projected_dynamics import ProjectedDynamics
+    from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+    from nodes.trajectory_generator_node import PLAN_STATE_HISTORY, TrajectoryGeneratorNode
+
+    loop = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0), seed=3), robot)
+    states = []
+    for _ in range(300):  # walking by then
+        states.append((loop.next_time_s(), loop.state))
+        loop.step()
+    lag = 6
+    (plan_s, plan_state), (_, newer_state) = states[-1 - lag], states[-1]
+    q, v = robot.to_pinocchio(plan_state)
+    dynamics = ProjectedDynamics(robot)
+    phase = loop.planner.footsteps.phase(plan_s)
+    plan = loop.planner.footsteps.plan(plan_s, q, v, dynamics.compute(q, v, phase.stance).foot_positions,
+                                       VelocityCommand(0.5, 0.0, 0.0))
+    stamp = cv.time_to_msg(plan_s)
+    plan_msgs = {
+        msgs_schema.GAIT_PHASE: cv.gait_phase_to_msg(plan.phase, plan_s),
+        msgs_schema.MPC_COMMAND: cv.command_to_msg(plan.command, stamp),
+        msgs_schema.ZMP_PLAN: cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world, plan.ground_height_m,
+                                                 stamp),
+        msgs_schema.FOOTHOLDS: cv.footholds_to_msg(plan.footholds_world, stamp),
+    }
+
+    def expected_x_d(state: Any) -> np.ndarray:
+        # The node's generator is fresh too: its first update, as this one.
+        q_s, v_s = robot.to_pinocchio(state)
+        feet = dynamics.compute(q_s, v_s, plan.phase.stance).foot_positions
+        return ReferenceGenerator(node.params.planner, robot).update(plan, q_s, v_s, feet, None).base_state_desired
+
+    node = TrajectoryGeneratorNode(context=context,
+                                   parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+    try:
+        assert node._joints.recent.maxlen == PLAN_STATE_HISTORY
+        joints_sampler, odom_sampler = _FakeSampler(), _FakeSampler()
+        joints_sampler.recent = node._joints.recent
+        odom_sampler.recent = node._odom.recent
+        joints_sampler.subscription = node._joints.subscription
+        odom_sampler.subscription = node._odom.subscription
+        for time_s, state in states[-1 - lag:]:  # the plan's state, then newer ones, as DDS kept them
+            joints, odom = cv.state_to_msgs(state, time_s, np.zeros(NUM_JOINTS))
+            joints_sampler.next.append(serialize_message(joints))
+            odom_sampler.next.append(serialize_message(odom))
+        node._joints, node._odom = joints_sampler, odom_sampler
+        node._on_plan(plan_msgs)
+        published = node._base_pub.last_msg
+        assert published is not None and cycle_key(published) == cycle_key(plan_msgs[msgs_schema.FOOTHOLDS])
+        x_d, _ = cv.base_reference_from_msgs(published, node._acc_pub.last_msg)
+        np.testing.assert_allclose(x_d, expected_x_d(plan_state), rtol=0, atol=1e-12)
+        assert np.abs(x_d - expected_x_d(newer_state)).max() > 1e-3  # the newest state gives another reference
+        # A plan whose state is no longer kept is skipped and counted, never planned from another state.
+        node._joints.recent.clear()
+        node._odom.recent.clear()
+        before = node._base_pub.last_msg
+        node._on_plan(plan_msgs)
+        assert node._base_pub.last_msg is before
+        assert node.rejections.counts.get("plan_state") == 1
+    finally:
+        node.destroy_node()
