@@ -209,7 +209,8 @@ topics:
     publisher: [emulator, footstep_mpc, trajectory_generator, controller, bridge]
     subscribers: [bridge]
     semantics: >-
-      One DiagnosticStatus per node (name = node name): cycle time median/p99 [ms], cycles, and node specifics
+      One DiagnosticStatus per node (name = node name): cycle wall time median/p99 [ms] (cycle_ms_*), the CPU time
+      of its thread in the cycle median/p99 [ms] (cycle_cpu_ms_*), cycles, and node specifics
       (controller: qp_failures, lqr_failures, max_friction_ratio; emulator: real_time_factor, deadline_misses,
       deadline_miss_rate, watchdog_active), plus <stage>_median and <stage>_p99 [us] over the last 10 s for the
       node's stages of anymal_lqr.control_cycle.StageTimes (footstep_mpc: footstep_plan_us, mpc_us;

@@ -290,6 +290,7 @@ class GraphNode(Node):
         self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
+        self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
         self.published: dict[str, int] = {}
@@ -548,9 +549,12 @@ class GraphNode(Node):
 
     # --------------------------------------------------------------------------- timing and diagnostics
     def timed(self, work: Callable[[], None]) -> None:
-        start = time.perf_counter()
+        """Run one cycle, timing its wall time and its thread's CPU time (wall well above CPU: the cycle
+        waited, for a core or for the GIL; the two equal: it computed all along)."""
+        start, start_cpu = time.perf_counter(), time.thread_time()
         work()
         self._cycle_ms.append((time.perf_counter() - start) * 1e3)
+        self._cycle_cpu_ms.append((time.thread_time() - start_cpu) * 1e3)
         self.cycles += 1
         if self.cycles % DIAGNOSTICS_EVERY_CYCLES[self.mode] == 0:
             self.publish_diagnostics()
@@ -571,10 +575,13 @@ class GraphNode(Node):
     def diagnostic_snapshot(self) -> dict[str, float]:
         """The key/value pairs of this node's next DiagnosticStatus."""
         recent = np.asarray(self._cycle_ms) if self._cycle_ms else np.zeros(1)
+        recent_cpu = np.asarray(self._cycle_cpu_ms) if self._cycle_cpu_ms else np.zeros(1)
         values = {
             "cycles": float(self.cycles),
             "cycle_ms_median": float(np.median(recent)),
             "cycle_ms_p99": float(np.percentile(recent, 99)),
+            "cycle_cpu_ms_median": float(np.median(recent_cpu)),
+            "cycle_cpu_ms_p99": float(np.percentile(recent_cpu, 99)),
             **self.diagnostic_values(),
             **self.rejections.diagnostic_values(),
         }

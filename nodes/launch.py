@@ -876,6 +876,8 @@ class RunRecorder:
             return {
                 "median": values.get("cycle_ms_median", math.nan),
                 "p99": values.get("cycle_ms_p99", math.nan),
+                "cpu_median": values.get("cycle_cpu_ms_median", math.nan),
+                "cpu_p99": values.get("cycle_cpu_ms_p99", math.nan),
             }
 
         def stages(values: dict[str, float]) -> dict[str, dict[str, float]]:

@@ -173,6 +173,8 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
     assert set(report["node_cycle_ms"]) == set(msgs_schema.NODE_NAMES)
     for node, cycle in report["node_cycle_ms"].items():
         assert cycle["median"] is not None and 0 < cycle["median"] <= cycle["p99"], (node, cycle)
+        assert 0 < cycle["cpu_median"] <= cycle["cpu_p99"], (node, cycle)
+        assert cycle["cpu_median"] <= cycle["median"] * 1.05, (node, cycle)  # a thread's CPU time within its wall time
     assert report["control_cycle_ms"] == report["node_cycle_ms"]["controller"]
     stages = report["node_stage_times_us"]
     assert set(stages["controller"]) == {
