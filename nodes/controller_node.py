@@ -108,14 +108,14 @@ class ControllerNode(GraphNode):
             self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
             self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         else:
-            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
+            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY, raw=True)
             # The trajectory generator publishes the base reference last: it starts a reference cycle.
             self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
                                          msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
                                          self._on_reference)
             self._last_state_key = -1
             self.superseded_states = 0
-            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY, raw=True)
             self.add_trigger(self._joints, self._on_joints_realtime)
             self.start_trigger_loop()  # one thread: references first when both are waiting
         if self.mode == "lockstep":
@@ -156,8 +156,8 @@ class ControllerNode(GraphNode):
             pending, self._pending = self._pending, None
             self.timed(lambda: self._control_held(pending))
 
-    def _on_joints_realtime(self, joints: Any) -> None:
-        """Realtime cycle: this /joint_states with its /odom (taken now)."""
+    def _on_joints_realtime(self, joints: bytes) -> None:
+        """Realtime cycle: this /joint_states with its /odom (taken now), both as CDR bytes (``nodes.cdr``)."""
         key = cycle_key(joints)
         if not self.accept_newer(msgs_schema.JOINT_STATES, key, self._last_state_key):
             return
@@ -175,12 +175,17 @@ class ControllerNode(GraphNode):
         self._on_state({msgs_schema.JOINT_STATES: joints, msgs_schema.ODOM: odom})
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
+        joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
         try:
-            q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
+            if isinstance(odom, bytes):  # realtime: taken raw
+                q, v = cv.pinocchio_from_cdr(self.robot, joints, odom)
+                stamp = cv.stamp_from_key(cv.raw_stamp_key(odom))
+            else:
+                q, v = cv.pinocchio_from_msgs(self.robot, joints, odom)
+                stamp = odom.header.stamp
         except cv.MessageError as exc:
             self.reject("state", f"skipping cycle (no command for this state): {exc}")
             return
-        stamp = msgs[msgs_schema.ODOM].header.stamp
         state = _State(q, v, stamp, cv.stamp_key(stamp), time.monotonic())
         self._newest_state_s = max(self._newest_state_s, cv.time_from_msg(stamp))
         if self.mode == "lockstep":
@@ -269,7 +274,7 @@ class ControllerNode(GraphNode):
         })
         self.qp_failures += int(not out.qp.ok)
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
-        self._torque_pub.publish(cv.torque_to_msg(out.joint_torque, stamp))
+        self._torque_pub.publish(cv.torque_to_cdr(out.joint_torque, stamp))  # serialised without rclpy
         stamp_s = cv.time_from_msg(stamp)
         if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
             return

@@ -7,7 +7,8 @@ Layouts follow ``msgs_schema/topics.yaml``. Every ``*_from_msg`` validates what 
 from __future__ import annotations
 
 import math
-import struct
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 import pinocchio as pin
@@ -26,6 +27,7 @@ from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, LEGS, Leg, RobotModel, RobotState
 from anymal_lqr.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.swing import FootReference
+from nodes import cdr
 
 FloatArray = NDArray[np.float64]
 SCHEMA = msgs_schema.load()
@@ -47,8 +49,7 @@ class MessageError(AnymalLqrError, ValueError):
 # ---------------------------------------------------------------------------------------------- time
 def time_to_msg(time_s: float) -> Time:
     """Simulated time -> stamp, exact for multiples of 2.5 ms below ~2^31 s (integer nanoseconds)."""
-    ns = int(round(time_s * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return stamp_from_key(int(round(time_s * 1e9)))
 
 
 def time_from_msg(stamp: Time) -> float:
@@ -56,23 +57,19 @@ def time_from_msg(stamp: Time) -> float:
     return stamp_key(stamp) / 1e9
 
 
+def stamp_from_key(key_ns: int) -> Time:
+    """Integer nanoseconds -> stamp (the inverse of ``stamp_key``)."""
+    return Time(sec=key_ns // 1_000_000_000, nanosec=key_ns % 1_000_000_000)
+
+
 def stamp_key(stamp: Time) -> int:
     """Integer nanoseconds, to match messages of one cycle exactly."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-CDR_HEADER_STAMP = struct.Struct("<iI")
-"""``header.stamp`` (int32 sec, uint32 nanosec) of a little-endian CDR message whose first field is a
-std_msgs/Header: bytes 4..12, after the 4-byte encapsulation header (00 01 00 00 = CDR_LE)."""
-
-
 def raw_stamp_key(data: bytes) -> int:
     """``stamp_key`` of a serialised header-first message (JointState, Odometry, ...) without deserialising it."""
-    if len(data) < 4 + CDR_HEADER_STAMP.size or data[1] != 0x01:
-        raise MessageError(f"not a little-endian CDR message with a header ({len(data)} bytes, "
-                           f"encapsulation {bytes(data[:4]).hex()})")
-    sec, nanosec = CDR_HEADER_STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return _decoded(cdr.header_stamp_ns, data)
 
 
 def _finite(name: str, values: FloatArray) -> FloatArray:
@@ -121,37 +118,57 @@ def state_to_msgs(state: RobotState, time_s: float, applied_torque: FloatArray) 
     return joints, odom
 
 
-def joints_from_msg(msg: JointState, field: str = "effort") -> FloatArray:
-    """Values of ``field`` (position, velocity or effort) in ``JOINT_NAMES`` order, matched by name."""
-    values = getattr(msg, field)
-    if len(msg.name) != len(values):
-        raise MessageError(f"JointState has {len(msg.name)} names but {len(values)} {field} values")
-    index = {name: i for i, name in enumerate(msg.name)}
+def _joint_values(names: list[str] | tuple[str, ...], values: object, field: str) -> FloatArray:
+    """``values`` (one per name) in ``JOINT_NAMES`` order, matched by name; validated."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(names) != len(values):
+        raise MessageError(f"JointState has {len(names)} names but {len(values)} {field} values")
+    index = {name: i for i, name in enumerate(names)}
     missing = [n for n in JOINT_NAMES if n not in index]
     if missing:
         raise MessageError(f"JointState.name lacks joints {missing}")
-    out = np.array([values[index[n]] for n in JOINT_NAMES], dtype=np.float64)
-    return _finite(f"JointState.{field}", out)
+    return _finite(f"JointState.{field}", values[[index[n] for n in JOINT_NAMES]])
+
+
+def joints_from_msg(msg: JointState, field: str = "effort") -> FloatArray:
+    """Values of ``field`` (position, velocity or effort) in ``JOINT_NAMES`` order, matched by name."""
+    return _joint_values(msg.name, getattr(msg, field), field)
+
+
+def _robot_state(names: list[str] | tuple[str, ...], joint_position: object, joint_velocity: object,
+                 position: FloatArray, quat: FloatArray, lin_body: FloatArray, ang_body: FloatArray) -> RobotState:
+    """The validated ``RobotState`` of (/joint_states, /odom) fields, however they were read."""
+    _unit_quaternion("Odometry.pose.pose.orientation", quat)
+    rotation = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).normalized().toRotationMatrix()
+    lin_body = _finite("Odometry.twist.twist.linear", lin_body)
+    try:
+        return RobotState(
+            base_position_world=_finite("Odometry.pose.pose.position", position),
+            base_quaternion_xyzw=quat,
+            base_linear_velocity_world=rotation @ lin_body,
+            base_angular_velocity_body=_finite("Odometry.twist.twist.angular", ang_body),
+            joint_position=_joint_values(names, joint_position, "position"),
+            joint_velocity=_joint_values(names, joint_velocity, "velocity"),
+        )
+    except AnymalLqrError as exc:
+        raise MessageError(str(exc)) from exc
 
 
 def state_from_msgs(joints: JointState, odom: Odometry) -> RobotState:
     """(/joint_states, /odom) -> ``RobotState``."""
     p = odom.pose.pose
-    quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
-    _unit_quaternion("Odometry.pose.pose.orientation", quat)
-    rotation = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).normalized().toRotationMatrix()
-    lin_body = _finite("Odometry.twist.twist.linear", _vec(odom.twist.twist.linear))
-    try:
-        return RobotState(
-            base_position_world=_finite("Odometry.pose.pose.position", np.array([p.position.x, p.position.y, p.position.z])),
-            base_quaternion_xyzw=quat,
-            base_linear_velocity_world=rotation @ lin_body,
-            base_angular_velocity_body=_finite("Odometry.twist.twist.angular", _vec(odom.twist.twist.angular)),
-            joint_position=joints_from_msg(joints, "position"),
-            joint_velocity=joints_from_msg(joints, "velocity"),
-        )
-    except AnymalLqrError as exc:
-        raise MessageError(str(exc)) from exc
+    return _robot_state(
+        joints.name, joints.position, joints.velocity, np.array([p.position.x, p.position.y, p.position.z]),
+        np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]),
+        _vec(odom.twist.twist.linear), _vec(odom.twist.twist.angular),
+    )
+
+
+def _pinocchio(robot: RobotModel, state: RobotState, lin_body: FloatArray) -> tuple[FloatArray, FloatArray]:
+    q, v = robot.to_pinocchio(state)
+    q[3:7] = state.base_quaternion_xyzw
+    v[0:3] = lin_body
+    return q, v
 
 
 def pinocchio_from_msgs(robot: RobotModel, joints: JointState, odom: Odometry) -> tuple[FloatArray, FloatArray]:
@@ -160,12 +177,52 @@ def pinocchio_from_msgs(robot: RobotModel, joints: JointState, odom: Odometry) -
     /odom carries the body-frame linear velocity R^T v_world that ``to_pinocchio`` computes, so no
     rotation is applied here (validated like ``state_from_msgs``).
     """
-    state = state_from_msgs(joints, odom)
-    q, v = robot.to_pinocchio(state)
-    q[3:7] = (odom.pose.pose.orientation.x, odom.pose.pose.orientation.y, odom.pose.pose.orientation.z,
-              odom.pose.pose.orientation.w)
-    v[0:3] = _vec(odom.twist.twist.linear)
-    return q, v
+    return _pinocchio(robot, state_from_msgs(joints, odom), _vec(odom.twist.twist.linear))
+
+
+# ---------------------------------------------------------------------------------------------- the 400 Hz streams as CDR bytes
+_STATE_JOINTS_CDR = cdr.JointStateEncoder(BASE, JOINT_NAMES, (len(JOINT_NAMES),) * 3)
+_TORQUE_CDR = cdr.JointStateEncoder(BASE, JOINT_NAMES, (0, 0, len(JOINT_NAMES)))
+_ODOM_CDR = cdr.OdometryEncoder(WORLD, BASE)
+
+
+def state_to_cdr(state: RobotState, time_s: float, applied_torque: FloatArray) -> tuple[bytes, bytes]:
+    """``state_to_msgs`` serialised (/joint_states, /odom): the same messages, written without rclpy."""
+    key = stamp_key(time_to_msg(time_s))
+    joints = _STATE_JOINTS_CDR.encode(key, state.joint_position, state.joint_velocity, applied_torque)
+    odom = _ODOM_CDR.encode(key, state.base_position_world, state.base_quaternion_xyzw,
+                            state.base_rotation.T @ state.base_linear_velocity_world, state.base_angular_velocity_body)
+    return joints, odom
+
+
+def torque_to_cdr(torque: FloatArray, stamp: Time) -> bytes:
+    """``torque_to_msg`` serialised."""
+    return _TORQUE_CDR.encode(stamp_key(stamp), (), (), torque)
+
+
+_Decoded = TypeVar("_Decoded")
+
+
+def _decoded(decode: Callable[[bytes], _Decoded], data: bytes) -> _Decoded:
+    """``decode(data)``, a malformed message raising MessageError (as every ``*_from_msg``)."""
+    try:
+        return decode(data)
+    except cdr.CdrError as exc:
+        raise MessageError(str(exc)) from exc
+
+
+def joints_from_cdr(data: bytes, field: str = "effort") -> tuple[int, FloatArray]:
+    """(stamp_key, values of ``field`` in ``JOINT_NAMES`` order) of a serialised JointState (``joints_from_msg``)."""
+    msg = _decoded(cdr.decode_joint_state, data)
+    return msg.stamp_ns, _joint_values(msg.names, getattr(msg, field), field)
+
+
+def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[FloatArray, FloatArray]:
+    """``pinocchio_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
+    j = _decoded(cdr.decode_joint_state, joints)
+    o = _decoded(cdr.decode_odometry, odom)
+    state = _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
+    return _pinocchio(robot, state, o.linear)
 
 
 def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> Imu:

@@ -104,7 +104,7 @@ class EmulatorNode(GraphNode):
             self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
             self._clock_every = 1
         else:
-            self._command = self.sampler(msgs_schema.JOINT_COMMAND)
+            self._command = self.sampler(msgs_schema.JOINT_COMMAND, raw=True)
             self._clock_every = max(1, int(round(clock_period / self.dt)))
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
@@ -125,9 +125,12 @@ class EmulatorNode(GraphNode):
 
     # --------------------------------------------------------------------------- inputs
     def _on_command(self, msg: Any) -> None:
-        key = cv.stamp_key(msg.header.stamp)
+        """A joint command: a message (lockstep subscription) or its CDR bytes (realtime sampler)."""
         try:
-            torque = cv.joints_from_msg(msg, "effort")
+            if isinstance(msg, bytes):
+                key, torque = cv.joints_from_cdr(msg, "effort")
+            else:
+                key, torque = cv.stamp_key(msg.header.stamp), cv.joints_from_msg(msg, "effort")
         except cv.MessageError as exc:
             self.reject("joint_command", f"joint command ignored, the last valid one stays in force: {exc}")
             return
@@ -142,7 +145,7 @@ class EmulatorNode(GraphNode):
             return
         self.command = self.faults.delayed_command(torque)
         self._received_any = True
-        self.command_time_s = cv.time_from_msg(msg.header.stamp)
+        self.command_time_s = key / 1e9
         if self.mode != "lockstep":
             return
         if key == now_key:
@@ -255,7 +258,8 @@ class EmulatorNode(GraphNode):
 
     def _publish_state(self) -> None:
         t = self.now_s
-        joints, odom = cv.state_to_msgs(self.faults.measured_state(self.state), t, self.applied)
+        # Serialised here (nodes.cdr): the same messages for every reader, without rclpy's conversion.
+        joints, odom = cv.state_to_cdr(self.faults.measured_state(self.state), t, self.applied)
         imu = self.faults.measured_imu(self.sim.imu())
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))

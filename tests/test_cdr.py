@@ -1,0 +1,97 @@
+"""nodes.cdr writes and reads the standard messages: rclpy's own serialisation is the oracle both ways.
+
+(rclpy's bytes cannot be compared with ours directly: it leaves alignment padding uninitialised.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+
+from anymal_lqr.model import JOINT_NAMES, RobotModel
+from nodes import cdr
+from nodes import conversions as cv
+
+
+def _random_state(robot: RobotModel, seed: int):
+    rng = np.random.default_rng(seed)
+    state = robot.standing_state()
+    quat = rng.normal(size=4)
+    state.base_quaternion_xyzw = quat / np.linalg.norm(quat)
+    state.base_position_world = rng.normal(size=3)
+    state.base_linear_velocity_world = rng.normal(size=3)
+    state.base_angular_velocity_body = rng.normal(size=3)
+    state.joint_position = state.joint_position + rng.normal(0, 0.3, 12)
+    state.joint_velocity = rng.normal(size=12)
+    return state, rng.normal(0, 20, 12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_encoded_state_and_torque_read_back_by_rclpy_equal_the_messages(robot, seed) -> None:
+    state, torque = _random_state(robot, seed)
+    for time_s in (0.0, 0.0025, 7.5, 1999.9975):
+        joints_msg, odom_msg = cv.state_to_msgs(state, time_s, torque)
+        joints, odom = cv.state_to_cdr(state, time_s, torque)
+        assert deserialize_message(joints, JointState) == joints_msg
+        assert deserialize_message(odom, Odometry) == odom_msg
+        stamp = cv.time_to_msg(time_s)
+        assert deserialize_message(cv.torque_to_cdr(torque, stamp), JointState) == cv.torque_to_msg(torque, stamp)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_decoding_rclpy_bytes_gives_what_the_message_path_gives(robot, seed) -> None:
+    state, torque = _random_state(robot, seed)
+    joints_msg, odom_msg = cv.state_to_msgs(state, 3.1425, torque)
+    # Another writer's joint order and an extra joint: matched by name, as joints_from_msg does.
+    order = np.random.default_rng(seed).permutation(12)
+    joints_msg.name = [JOINT_NAMES[i] for i in order] + ["extra_joint"]
+    for field in ("position", "velocity", "effort"):
+        values = list(getattr(joints_msg, field))
+        setattr(joints_msg, field, [values[i] for i in order] + [99.0])
+    joints, odom = serialize_message(joints_msg), serialize_message(odom_msg)
+    q_msg, v_msg = cv.pinocchio_from_msgs(robot, joints_msg, odom_msg)
+    q, v = cv.pinocchio_from_cdr(robot, joints, odom)
+    np.testing.assert_array_equal(q, q_msg)
+    np.testing.assert_array_equal(v, v_msg)
+    key, effort = cv.joints_from_cdr(joints, "effort")
+    assert key == cv.stamp_key(joints_msg.header.stamp) == cv.raw_stamp_key(odom)
+    np.testing.assert_array_equal(effort, cv.joints_from_msg(joints_msg, "effort"))
+    decoded = cdr.decode_odometry(odom)
+    assert (decoded.frame_id, decoded.child_frame_id) == (odom_msg.header.frame_id, odom_msg.child_frame_id)
+    # A command carries efforts only (empty position and velocity).
+    command = serialize_message(cv.torque_to_msg(torque, cv.time_to_msg(0.5)))
+    np.testing.assert_array_equal(cv.joints_from_cdr(command)[1], torque)
+    assert cdr.decode_joint_state(command).position.size == 0
+
+
+def test_malformed_bytes_are_rejected_naming_the_problem(robot) -> None:
+    state, torque = _random_state(robot, 0)
+    joints, odom = cv.state_to_cdr(state, 1.0, torque)
+    with pytest.raises(cv.MessageError, match="truncated"):
+        cv.pinocchio_from_cdr(robot, joints[:-8], odom)
+    with pytest.raises(cv.MessageError, match="truncated"):
+        cv.pinocchio_from_cdr(robot, joints, odom[:100])
+    with pytest.raises(cv.MessageError, match="not little-endian CDR"):
+        cv.joints_from_cdr(b"\x00\x00\x00\x00" + joints[4:])
+    huge = bytearray(joints)
+    name_count_at = 4 + 8 + 4 + len(cv.BASE) + 1
+    name_count_at += -(name_count_at - 4) % 4
+    huge[name_count_at:name_count_at + 4] = (10**9).to_bytes(4, "little")
+    with pytest.raises(cv.MessageError, match="more than the 64 allowed"):
+        cv.joints_from_cdr(bytes(huge))
+    bad = state.joint_velocity.copy()
+    bad[3] = np.nan
+    state.joint_velocity = bad
+    nan_joints, _ = cv.state_to_cdr(state, 1.0, torque)
+    with pytest.raises(cv.MessageError, match="JointState.velocity contains non-finite"):
+        cv.pinocchio_from_cdr(robot, nan_joints, odom)
+    state.joint_velocity = np.zeros(12)
+    state.base_quaternion_xyzw = np.array([0.0, 0.0, 0.0, 2.0])
+    _, long_quaternion = cv.state_to_cdr(state, 1.0, torque)
+    with pytest.raises(cv.MessageError, match="orientation has norm 2"):
+        cv.pinocchio_from_cdr(robot, joints, long_quaternion)
+    with pytest.raises(cdr.CdrError, match="built for 12"):
+        cdr.JointStateEncoder(cv.BASE, JOINT_NAMES, (12, 12, 12)).encode(0, np.zeros(11), np.zeros(12), np.zeros(12))
