@@ -512,9 +512,12 @@ class GraphNode(Node):
 
         self.add_trigger(trigger_sampler, on_trigger)
 
-    def periodic_loop(self, period_s: float, handler: Callable[[], None], stop: threading.Event) -> None:
+    def periodic_loop(self, period_s: float, handler: Callable[[], None], stop: threading.Event,
+                      max_catch_up_s: float = 0.0) -> None:
         """The body of a realtime loop: ``handler()`` under ``self.lock`` every ``period_s`` of wall time.
-        A tick more than a period late drops the missed ones (as a ROS timer does), no burst."""
+
+        A late tick drops the missed ones (as a ROS timer does), unless they are at most ``max_catch_up_s``
+        behind: those run back to back, so the ticks keep up with the wall clock on average."""
         next_tick = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
@@ -522,7 +525,7 @@ class GraphNode(Node):
                 stop.wait(next_tick - now)
                 continue
             next_tick += period_s
-            if next_tick < now:
+            if next_tick < now - max_catch_up_s:
                 next_tick = now + period_s
             with self.lock:
                 handler()

@@ -61,6 +61,10 @@ class EmulatorNode(GraphNode):
                                           "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
                 "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
                                                   "lockstep publishes it every step"),
+                "realtime_max_catch_up_s": (0.0, "realtime: a physics tick this much late or less runs the missed "
+                                                 "steps back to back, so simulated time keeps up with the wall "
+                                                 "clock as real hardware's does; 0 drops late ticks like a ROS "
+                                                 "timer (the simulation then runs slower than real_time_factor) [s]"),
                 "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
                                             " the launcher adds the bridge, which reads /odom only)"),
             },
@@ -69,6 +73,9 @@ class EmulatorNode(GraphNode):
         rtf = float(self.extra["real_time_factor"])
         if not (math.isfinite(rtf) and 0.01 <= rtf <= 1.0):
             raise NodeStartupError(f"node emulator: parameter real_time_factor={rtf} must be in [0.01, 1]")
+        catch_up = float(self.extra["realtime_max_catch_up_s"])
+        if not (math.isfinite(catch_up) and 0.0 <= catch_up <= 1.0):
+            raise NodeStartupError(f"node emulator: parameter realtime_max_catch_up_s={catch_up} must be in [0, 1] s")
         clock_period = float(self.extra["realtime_clock_period_s"])
         if not (math.isfinite(clock_period) and 0.0 <= clock_period <= 0.1):
             raise NodeStartupError(f"node emulator: parameter realtime_clock_period_s={clock_period} must be in "
@@ -111,7 +118,8 @@ class EmulatorNode(GraphNode):
         self._created = time.monotonic()
         if self.mode == "realtime":
             # The 400 Hz physics clock: a thread of its own (no executor dispatch per step).
-            self.start_realtime_loop("physics", lambda stop: self.periodic_loop(self.dt / rtf, self._on_timer, stop))
+            self.start_realtime_loop("physics", lambda stop: self.periodic_loop(self.dt / rtf, self._on_timer, stop,
+                                                                                catch_up))
         else:
             # Lockstep: a timer for start-up and the no-command fault path. Steady clock: under use_sim_time
             # the node clock would wait for the /clock this timer publishes.

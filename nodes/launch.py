@@ -219,6 +219,7 @@ class LaunchConfig:
     quiet: bool
     control_period_s: float
     real_time_factor: float = 1.0
+    max_catch_up_s: float = 0.0
     record: RecordConfig | None = None  # --record: the bag to write
 
     @property
@@ -302,6 +303,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="F",
         help="realtime mode: simulated seconds per wall second of the emulator's physics clock, in [0.01, 1] "
         "(1 = hardware speed; e.g. 0.25 leaves CPU headroom on a loaded machine)",
+    )
+    parser.add_argument(
+        "--max-catch-up-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="realtime mode: the emulator runs physics steps it is at most S late for back to back, so "
+        "simulated time keeps the wall clock's pace as real hardware does (0: late steps are dropped, like "
+        "a ROS timer's ticks, and the reached real_time_factor can fall below F)",
     )
     parser.add_argument(
         "--respawn",
@@ -408,6 +418,10 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--real-time-factor={args.real_time_factor} must be in [0.01, 1]")
     if args.real_time_factor != 1.0 and args.mode != "realtime":
         raise LaunchError("--real-time-factor applies to --mode realtime only (lockstep runs as fast as it can)")
+    if not (math.isfinite(args.max_catch_up_s) and 0.0 <= args.max_catch_up_s <= 1.0):
+        raise LaunchError(f"--max-catch-up-s={args.max_catch_up_s} must be in [0, 1] s")
+    if args.max_catch_up_s and args.mode != "realtime":
+        raise LaunchError("--max-catch-up-s applies to --mode realtime only")
     if args.seed < 0:
         raise LaunchError(f"--seed={args.seed} must be >= 0")
     if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
@@ -457,6 +471,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         quiet=args.quiet,
         control_period_s=params.emulator.control_period_s,
         real_time_factor=float(args.real_time_factor),
+        max_catch_up_s=float(args.max_catch_up_s),
         record=record,
     )
 
@@ -499,6 +514,7 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
         argv += [
             "-p", f"seed:={config.seed}",
             "-p", f"real_time_factor:={_float_param(config.real_time_factor)}",
+            "-p", f"realtime_max_catch_up_s:={_float_param(config.max_catch_up_s)}",
             "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
             "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
         ]

@@ -381,3 +381,17 @@ def test_respawn_of_the_emulator_or_an_unknown_node_is_refused(domain_id: int) -
         proc = subprocess.run(launcher_argv(domain_id, "--respawn", name, "--duration", "1"),
                               capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("options", "reason"),
+    [
+        (["--mode", "realtime", "--max-catch-up-s", "nan"], "--max-catch-up-s=nan must be in [0, 1] s"),
+        (["--mode", "realtime", "--max-catch-up-s", "2"], "--max-catch-up-s=2.0 must be in [0, 1] s"),
+        (["--max-catch-up-s", "0.05"], "applies to --mode realtime only"),
+    ],
+)
+def test_bad_catch_up_is_refused_before_any_node_starts(options: list[str], reason: str, domain_id: int) -> None:
+    proc = subprocess.run(launcher_argv(domain_id, *options), capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
+    assert "started" not in proc.stderr

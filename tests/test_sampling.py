@@ -251,3 +251,36 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
         assert node.rejections.counts.get("plan_state") == 1
     finally:
         node.destroy_node()
+
+
+def test_periodic_loop_drops_late_ticks_unless_it_may_catch_up(context) -> None:
+    """Oracle: the wall clock. A handler that stalls for 3.5 periods every 10th tick loses those periods
+    with the ROS-timer behaviour (max_catch_up_s=0) and makes them up, back to back, with a catch-up
+    allowance (the emulator's realtime_max_catch_up_s: simulated time keeps the wall clock's pace)."""
+    import threading
+
+    node = GraphNode("emulator", context=context,
+                     parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+    period, run_s = 0.01, 0.6
+    try:
+        counts = {}
+        for catch_up in (0.0, 0.1):
+            ticks = [0]
+            stop = threading.Event()
+
+            def handler(ticks: list[int] = ticks) -> None:
+                ticks[0] += 1
+                if ticks[0] % 10 == 0:
+                    time.sleep(3.5 * period)
+
+            thread = threading.Thread(target=node.periodic_loop, args=(period, handler, stop, catch_up))
+            start = time.monotonic()
+            thread.start()
+            time.sleep(run_s)
+            stop.set()
+            thread.join(timeout=5.0)
+            counts[catch_up] = ticks[0] / ((time.monotonic() - start) / period)  # ticks per wall period
+        assert counts[0.1] >= 0.85  # kept up (a loaded machine may lose a few)
+        assert counts[0.0] <= 0.85 and counts[0.0] <= counts[0.1] - 0.1  # ~25 % of the periods dropped
+    finally:
+        node.destroy_node()
