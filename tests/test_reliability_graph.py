@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 from test_graph import (
     _start,
     _stop,
@@ -92,7 +94,13 @@ def test_graph_keeps_trotting_under_injected_faults(context, fault: str) -> None
         assert nodes["controller"].cycles == steps - emulator.faults.dropped_states
 
 
+def _message(published, msg_type):
+    """The emulator publishes its 400 Hz messages as CDR bytes (nodes.cdr): the message they carry."""
+    return deserialize_message(published, msg_type) if isinstance(published, bytes) else published
+
+
 def _permuted(msg, perm):
+    msg = _message(msg, JointState)
     out = type(msg)()
     out.header = msg.header
     out.name = [msg.name[i] for i in perm]
@@ -192,7 +200,9 @@ def test_corrupted_states_are_rejected_counted_and_the_robot_keeps_trotting(cont
     for topic, pub in publishers.items():
         def corrupting(msg, publish=pub.publish, topic=topic):
             corruption = CORRUPTIONS.get(emulator.step_index)
-            publish(corruption[1](msg) if corruption is not None and corruption[0] == topic else msg)
+            if corruption is not None and corruption[0] == topic:
+                msg = corruption[1](_message(msg, SCHEMA[topic].msg_class))
+            publish(msg)
         pub.publish = corrupting
     intruder = rclpy.create_node("test_intruder", context=context)
     spec = SCHEMA[msgs_schema.JOINT_STATES]
