@@ -10,6 +10,7 @@ import pytest
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
+from test_conversions import _random_state as random_state
 
 from anymal_lqr.model import JOINT_NAMES, RobotModel
 from nodes import cdr
@@ -17,16 +18,8 @@ from nodes import conversions as cv
 
 
 def _random_state(robot: RobotModel, seed: int):
-    rng = np.random.default_rng(seed)
-    state = robot.standing_state()
-    quat = rng.normal(size=4)
-    state.base_quaternion_xyzw = quat / np.linalg.norm(quat)
-    state.base_position_world = rng.normal(size=3)
-    state.base_linear_velocity_world = rng.normal(size=3)
-    state.base_angular_velocity_body = rng.normal(size=3)
-    state.joint_position = state.joint_position + rng.normal(0, 0.3, 12)
-    state.joint_velocity = rng.normal(size=12)
-    return state, rng.normal(0, 20, 12)
+    """A random state (test_conversions' generator) and a random torque."""
+    return random_state(robot, seed), np.random.default_rng(seed + 100).normal(0, 20, 12)
 
 
 @pytest.mark.parametrize("seed", range(4))
