@@ -176,13 +176,9 @@ class ControllerNode(GraphNode):
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
-        try:
-            if isinstance(odom, bytes):  # realtime: taken raw
-                q, v = cv.pinocchio_from_cdr(self.robot, joints, odom)
-                stamp = cv.stamp_from_key(cv.raw_stamp_key(odom))
-            else:
-                q, v = cv.pinocchio_from_msgs(self.robot, joints, odom)
-                stamp = odom.header.stamp
+        try:  # realtime: taken as CDR bytes
+            q, v = cv.pinocchio_from_state(self.robot, joints, odom)
+            stamp = cv.header_stamp(odom)
         except cv.MessageError as exc:
             self.reject("state", f"skipping cycle (no command for this state): {exc}")
             return

@@ -211,6 +211,21 @@ def _decoded(decode: Callable[[bytes], _Decoded], data: bytes) -> _Decoded:
         raise MessageError(str(exc)) from exc
 
 
+def pinocchio_from_state(robot: RobotModel, joints: JointState | bytes, odom: Odometry | bytes
+                         ) -> tuple[FloatArray, FloatArray]:
+    """Pinocchio (q, v) of a state as messages or as their CDR bytes (realtime samplers keep bytes)."""
+    if isinstance(joints, bytes) and isinstance(odom, bytes):
+        return pinocchio_from_cdr(robot, joints, odom)
+    if isinstance(joints, bytes) or isinstance(odom, bytes):
+        raise MessageError("a state's /joint_states and /odom must both be messages or both be CDR bytes")
+    return pinocchio_from_msgs(robot, joints, odom)
+
+
+def header_stamp(msg: Odometry | JointState | bytes) -> Time:
+    """``header.stamp`` of a header-first message or of its CDR bytes."""
+    return stamp_from_key(raw_stamp_key(msg)) if isinstance(msg, bytes) else msg.header.stamp
+
+
 def joints_from_cdr(data: bytes, field: str = "effort") -> tuple[int, FloatArray]:
     """(stamp_key, values of ``field`` in ``JOINT_NAMES`` order) of a serialised JointState (``joints_from_msg``)."""
     msg = _decoded(cdr.decode_joint_state, data)

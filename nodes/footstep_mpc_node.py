@@ -73,8 +73,8 @@ class FootstepMpcNode(GraphNode):
         if self.mode == "lockstep":
             self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
         else:
-            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY)
-            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY)
+            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY, raw=True)
+            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY, raw=True)
             self._last_key = -1
             # A wall-clock loop (a thread of its own): a sim-time timer would wait for a /clock that only
             # advances once the first plan got the first command out. Plans are spaced by the states' stamps.
@@ -135,7 +135,7 @@ class FootstepMpcNode(GraphNode):
         pair = self.sample_state(self._joints, self._odom)
         if pair is None or cycle_key(pair[1]) <= self._last_key:
             return
-        time_s = cv.time_from_msg(pair[1].header.stamp)
+        time_s = cv.time_from_msg(cv.header_stamp(pair[1]))
         if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - self.dt + 1e-9:
             # real_time_factor < 1: the wall timer ticks faster than the simulated plan period (a tick up to
             # one control period early still plans, or wall-clock jitter would skip every other tick).
@@ -146,11 +146,11 @@ class FootstepMpcNode(GraphNode):
     def _plan(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
         try:
-            q, v = cv.pinocchio_from_msgs(self.robot, joints, odom)
+            q, v = cv.pinocchio_from_state(self.robot, joints, odom)  # realtime: CDR bytes
         except cv.MessageError as exc:
             self.reject("state", f"skipping cycle (no plan for this state): {exc}")
             return
-        stamp = odom.header.stamp
+        stamp = cv.header_stamp(odom)
         time_s = cv.time_from_msg(stamp)
         # The command ramps over the simulated time since the last plan (one cycle in lockstep).
         elapsed_s = self.dt if self._last_plan_s is None or self.mode == "lockstep" else time_s - self._last_plan_s

@@ -6,7 +6,7 @@ In realtime mode the plans may come less often than every cycle; the desired yaw
 commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its four
 messages) with the state the plan was made from: the node keeps the last ``PLAN_STATE_HISTORY`` states as
 CDR bytes (``nodes.base.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
-deserialises the pair of the plan's stamp. The outputs carry that stamp, whose gait phase they follow.
+reads the pair of the plan's stamp (``nodes.cdr``). The outputs carry that stamp, whose gait phase they follow.
 References computed from a newer state than the plan's but stamped with the plan's time were carried
 forward twice by the controller's hold (``hold_reference``): in-process replays of that lag ran away in
 speed (4 cycles: 0.68 m/s for a 0.5 command; 8 cycles: a fall).
@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import time
 from typing import Any
-
-from rclpy.serialization import deserialize_message
 
 import msgs_schema
 from anymal_lqr.model import RobotModel
@@ -67,17 +65,11 @@ class TrajectoryGeneratorNode(GraphNode):
             self.reject("plan_state", f"the state of the plan stamped {key * 1e-9:.4f} s is not among the kept "
                                       f"ones ({span}): plan skipped")
             return
-        try:
-            pair = (deserialize_message(joints, self._joints.subscription.msg_type),
-                    deserialize_message(odom, self._odom.subscription.msg_type))
-        except Exception as exc:  # noqa: BLE001 - a malformed message is an input error, never a crash
-            self.reject("plan_state", f"state of the plan stamped {key * 1e-9:.4f} s does not deserialise: {exc}")
-            return
-        self.timed(lambda: self._generate({**msgs, msgs_schema.JOINT_STATES: pair[0], msgs_schema.ODOM: pair[1]}))
+        self.timed(lambda: self._generate({**msgs, msgs_schema.JOINT_STATES: joints, msgs_schema.ODOM: odom}))
 
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
-            q, v = cv.pinocchio_from_msgs(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
+            q, v = cv.pinocchio_from_state(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
             _, phase = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
             current_zmp, zmp_plan, ground = cv.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
             footholds = cv.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])

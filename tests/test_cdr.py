@@ -88,3 +88,18 @@ def test_malformed_bytes_are_rejected_naming_the_problem(robot) -> None:
         cv.pinocchio_from_cdr(robot, joints, long_quaternion)
     with pytest.raises(cdr.CdrError, match="built for 12"):
         cdr.JointStateEncoder(cv.BASE, JOINT_NAMES, (12, 12, 12)).encode(0, np.zeros(11), np.zeros(12), np.zeros(12))
+
+
+def test_state_as_messages_or_bytes_gives_one_pinocchio_state(robot) -> None:
+    """``pinocchio_from_state`` / ``header_stamp`` serve both realtime bytes and lockstep messages alike
+    (oracle: the message path); a pair of one of each is refused."""
+    state, torque = _random_state(robot, 5)
+    joints_msg, odom_msg = cv.state_to_msgs(state, 4.2, torque)
+    joints, odom = cv.state_to_cdr(state, 4.2, torque)
+    q_msg, v_msg = cv.pinocchio_from_state(robot, joints_msg, odom_msg)
+    q, v = cv.pinocchio_from_state(robot, joints, odom)
+    np.testing.assert_array_equal(q, q_msg)
+    np.testing.assert_array_equal(v, v_msg)
+    assert cv.header_stamp(odom) == cv.header_stamp(odom_msg) == odom_msg.header.stamp
+    with pytest.raises(cv.MessageError, match="both be messages or both be CDR bytes"):
+        cv.pinocchio_from_state(robot, joints, odom_msg)
