@@ -133,16 +133,14 @@ class CycleSync:
 
 def cycle_key(msg: Any) -> int:
     """Integer-nanosecond stamp of a cycle's message (-1 if it has none)."""
-    from nodes.conversions import stamp_key, time_to_msg
+    from nodes.conversions import raw_stamp_key, stamp_key, time_to_key
 
     if isinstance(msg, bytes):  # a raw (serialised) header-first message
-        from nodes.conversions import raw_stamp_key
-
         return raw_stamp_key(msg)
     if hasattr(msg, "header"):
         return stamp_key(msg.header.stamp)
     data = getattr(msg, "data", None)
-    return stamp_key(time_to_msg(data[0])) if data is not None and len(data) else -1
+    return time_to_key(data[0]) if data is not None and len(data) else -1
 
 
 class SampledCallbackGroup(CallbackGroup):

@@ -47,9 +47,14 @@ class MessageError(AnymalLqrError, ValueError):
 
 
 # ---------------------------------------------------------------------------------------------- time
+def time_to_key(time_s: float) -> int:
+    """Simulated time -> integer nanoseconds (``stamp_key`` of ``time_to_msg``, without building a stamp)."""
+    return int(round(time_s * 1e9))
+
+
 def time_to_msg(time_s: float) -> Time:
     """Simulated time -> stamp, exact for multiples of 2.5 ms below ~2^31 s (integer nanoseconds)."""
-    return stamp_from_key(int(round(time_s * 1e9)))
+    return stamp_from_key(time_to_key(time_s))
 
 
 def time_from_msg(stamp: Time) -> float:
@@ -188,7 +193,7 @@ _ODOM_CDR = cdr.OdometryEncoder(WORLD, BASE)
 
 def state_to_cdr(state: RobotState, time_s: float, applied_torque: FloatArray) -> tuple[bytes, bytes]:
     """``state_to_msgs`` serialised (/joint_states, /odom): the same messages, written without rclpy."""
-    key = stamp_key(time_to_msg(time_s))
+    key = time_to_key(time_s)
     joints = _STATE_JOINTS_CDR.encode(key, state.joint_position, state.joint_velocity, applied_torque)
     odom = _ODOM_CDR.encode(key, state.base_position_world, state.base_quaternion_xyzw,
                             state.base_rotation.T @ state.base_linear_velocity_world, state.base_angular_velocity_body)

@@ -147,7 +147,7 @@ class EmulatorNode(GraphNode):
             self.reject("future_stamp", f"joint command stamped {key * 1e-9:.4f} s is later than the newest state "
                                         f"{now_key * 1e-9:.4f} s: ignored")
             return
-        if self._received_any and key < cv.stamp_key(cv.time_to_msg(self.command_time_s)):
+        if self._received_any and key < cv.time_to_key(self.command_time_s):
             self.reject("stale_stamp", f"joint command stamped {key * 1e-9:.4f} s is older than the one in force "
                                        f"({self.command_time_s:.4f} s): ignored")
             return

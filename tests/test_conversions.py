@@ -63,6 +63,7 @@ def test_time_stamps_are_exact_for_control_cycles() -> None:
         t = cycle_time_s(k, 2_500_000)
         assert cv.time_from_msg(cv.time_to_msg(t)) == t
         assert cv.stamp_key(cv.time_to_msg(t)) == k * 2_500_000
+        assert cv.time_to_key(t) == k * 2_500_000
 
 
 def test_raw_stamp_key_reads_the_header_stamp_of_serialised_messages(robot) -> None:
