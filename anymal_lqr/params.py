@@ -172,6 +172,7 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         apex_height_m=traj_r.get("apex_height_m", sw.apex_height_m),
         freeze_before_touchdown_s=traj_r.get("freeze_before_touchdown_s", sw.freeze_before_touchdown_s),
         touchdown_depth_m=traj_r.get("touchdown_depth_m", sw.touchdown_depth_m),
+        max_descent_s=traj_r.get("max_descent_s", sw.max_descent_s),
     )
     pl = PlannerConfig()
     planner = PlannerConfig(
@@ -262,6 +263,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("apex_height_m", "swing apex above lift-off [m]", 1e-3, 0.3),
         ParameterSpec("freeze_before_touchdown_s", "foothold frozen this long before touchdown [s]", 0.0, 1.0),
         ParameterSpec("touchdown_depth_m", "swing spline ends this far below the ground [m]", 0.0, 0.1),
+        ParameterSpec("max_descent_s", "the swing foot descends from its apex over at most this long [s]", 0.01, 5.0),
         ParameterSpec("base_height_m", "base height above the stance feet [m]", 0.25, 0.6),
         ParameterSpec("max_yaw_error_rad", "bound on the integrated yaw reference [rad]", 0.0, 3.2),
     ),

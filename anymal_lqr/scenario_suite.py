@@ -18,6 +18,7 @@ from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.planner import VelocityCommand
 from anymal_lqr.scenarios import (
     CONTROLLERS,
+    IN_PLACE_RADIUS_M,
     PUSH_DURATION_S,
     RunSpec,
     ScenarioResult,
@@ -27,6 +28,7 @@ from anymal_lqr.scenarios import (
     run_all,
     scenario,
     tracked,
+    trotted_in_place,
 )
 from anymal_lqr.simulation import Push
 
@@ -208,14 +210,18 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
 # -------------------------------------------------------------------------------------- longest-swing
 @scenario("longest-swing")
 def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
-    """Trot in place for 10 s (6 s quick) with longer and longer swing durations T_s."""
-    durations = [0.4, 0.6, 0.7] if quick else [round(0.3 + 0.05 * i, 2) for i in range(12)]
+    """Trot in place for 10 s (6 s quick) with longer and longer swing durations T_s.
+
+    "In place": no fall, and the base ends within ``IN_PLACE_RADIUS_M`` of where it started
+    (a sway that grows into a run under a zero command is not trotting in place).
+    """
+    durations = [0.4, 0.6, 0.8] if quick else [round(0.3 + 0.05 * i, 2) for i in range(15)]
     sim = 6.0 if quick else 10.0
     specs = [RunSpec(f"{c.value} Ts{ts}", c, sim, swing_duration_s=ts) for c in CONTROLLERS for ts in durations]
     traces = run_all(specs, jobs=jobs, progress=progress)
     ok: dict[str, dict[str, bool]] = {}
     for spec, trace in zip(specs, traces, strict=True):
-        ok.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = not trace.fell
+        ok.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = trotted_in_place(trace)
 
     lqr, imp = (last_before_failure(durations, ok[c]) or 0.0 for c in ("lqr", "impedance"))
     plt = _pyplot()
@@ -223,7 +229,7 @@ def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     for i, c in enumerate(CONTROLLERS):
         ax.scatter(durations, [i] * len(durations), c=["green" if ok[c.value][str(t)] else "red" for t in durations])
     ax.set_yticks([0, 1], [c.value for c in CONTROLLERS])
-    ax.set_xlabel("swing duration T_s [s] (green: trots in place, red: falls)")
+    ax.set_xlabel(f"swing duration T_s [s] (green: trots in place, red: falls or drifts > {IN_PLACE_RADIUS_M} m)")
     ax.set_title("Longest swing (paper: LQR 0.63 s, impedance 0.40 s)")
     fig_name = _save(fig, figures_dir, "longest_swing.png")
     return ScenarioResult(

@@ -189,6 +189,18 @@ def tracked(trace: RunTrace, start_s: float, window_s: float = 0.6) -> bool:
     return bool(np.all(np.linalg.norm(avg[after], axis=1) <= TRACKING_TOLERANCE_MPS))
 
 
+IN_PLACE_RADIUS_M = 0.5
+"""A run "trots in place" if it does not fall and its base ends within this of its start [m]."""
+
+
+def trotted_in_place(trace: RunTrace) -> bool:
+    """No fall, and the base's final horizontal distance from its start is at most ``IN_PLACE_RADIUS_M``."""
+    if trace.fell or len(trace.base_position) == 0:
+        return False
+    drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
+    return bool(np.hypot(drift[0], drift[1]) <= IN_PLACE_RADIUS_M)
+
+
 def last_before_failure(values: Sequence[Any], succeeded: dict[str, bool]) -> Any:
     """The last of ``values`` (in sweep order) before the first one that failed; None if the first did.
 

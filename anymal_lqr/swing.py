@@ -6,9 +6,10 @@ swing time, so the foothold may move during swing (the MPC is re-solved at 400 H
 in the reference. In the last ``freeze_before_touchdown_s`` the target is frozen, because a Hermite
 segment over a vanishing interval would demand unbounded accelerations.
 
-Vertical: two cubic pieces, lift-off height -> apex (lift-off height + ``apex_height_m``) at mid
-swing -> foothold height less ``touchdown_depth_m``, zero vertical velocity at the apex and at both
-ends.
+Vertical: cubic pieces, lift-off height -> apex (lift-off height + ``apex_height_m``) at mid
+swing, held there until ``max_descent_s`` before touchdown when the swing is longer than
+2 ``max_descent_s``, -> foothold height less ``touchdown_depth_m``; zero vertical velocity at the
+apex and at both ends.
 
 ``sample`` returns the reference one control period ahead, as the paper feeds the controller.
 """
@@ -31,14 +32,20 @@ class SwingConfig:
     """Attributes:
     apex_height_m: swing apex above the lift-off height [m].
     freeze_before_touchdown_s: the foothold stops updating this long before touchdown [s].
-    touchdown_depth_m: the spline ends this far below the foothold height, so the foot meets the
-        ground slightly before the scheduled touchdown instead of being switched to stance (and
-        pushed on as if it were on the ground) while still in the air [m].
+    touchdown_depth_m: the spline ends this far below the foothold height, so the foot is pressed
+        onto the ground, and loaded, when it is switched to stance [m].
+    max_descent_s: the descent from the apex takes half the swing, but at most this long [s].
+        With the descent stretched over half of a long swing, the feet met (and loaded) the ground
+        a fixed fraction of the swing early: about 100 ms at T_s = 0.6 s with a 0.02 m depth. The
+        load moved the real ZMP to the next support while the MPC's Eq. (6) still held it at p0;
+        over a long step that error grows like sinh(omega T_s), and an in-place trot fell at
+        T_s = 0.6 s. Capping the descent keeps the early contact as short as at T_s = 0.3 s.
     """
 
     apex_height_m: float = 0.08
     freeze_before_touchdown_s: float = 0.05
-    touchdown_depth_m: float = 0.02
+    touchdown_depth_m: float = 0.01
+    max_descent_s: float = 0.15
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.apex_height_m) and 0.0 < self.apex_height_m <= 0.3):
@@ -47,6 +54,8 @@ class SwingConfig:
             raise ConfigError(f"freeze_before_touchdown_s={self.freeze_before_touchdown_s} must be >= 0")
         if not (math.isfinite(self.touchdown_depth_m) and 0.0 <= self.touchdown_depth_m <= 0.1):
             raise ConfigError(f"touchdown_depth_m={self.touchdown_depth_m} must be in [0, 0.1] m")
+        if not (math.isfinite(self.max_descent_s) and 0.01 <= self.max_descent_s <= 5.0):
+            raise ConfigError(f"max_descent_s={self.max_descent_s} must be in [0.01, 5] s")
 
 
 @dataclass(frozen=True)
@@ -100,12 +109,15 @@ class SwingTrajectory:
             else:
                 pos[k], vel[k], acc[k] = self.target[k], 0.0, 0.0
         half = 0.5 * self.duration
+        descent = min(half, cfg.max_descent_s)
         apex = self.liftoff[2] + cfg.apex_height_m
         if t_next <= half:
             pos[2], vel[2], acc[2] = hermite(self.liftoff[2], 0.0, apex, 0.0, half, t_next)
+        elif t_next <= self.duration - descent:
+            pos[2], vel[2], acc[2] = apex, 0.0, 0.0
         else:
             end_z = self.target[2] - cfg.touchdown_depth_m
-            pos[2], vel[2], acc[2] = hermite(apex, 0.0, end_z, 0.0, half, t_next - half)
+            pos[2], vel[2], acc[2] = hermite(apex, 0.0, end_z, 0.0, descent, t_next - (self.duration - descent))
         if step > 0.0:
             self._xy = pos[:2].copy()
             self._vxy = vel[:2].copy()

@@ -34,7 +34,10 @@ trajectory_generator:
   ros__parameters:
     apex_height_m: 0.08             # ours: swing apex above lift-off [m]
     freeze_before_touchdown_s: 0.05 # ours: foothold frozen this long before touchdown [s]
-    touchdown_depth_m: 0.02         # ours: swing spline ends this far below the ground [m]
+    touchdown_depth_m: 0.01         # ours: swing spline ends this far below the ground [m]
+    max_descent_s: 0.15             # ours: the foot descends from its apex over at most this long [s]
+                                    # (over half a long swing it met the ground ~100 ms early and a
+                                    # T_s = 0.6 s trot fell; anymal_lqr/swing.py)
     base_height_m: 0.44             # ours: base height above the stance feet [m]
     max_yaw_error_rad: 0.3          # ours: bound on the integrated yaw reference [rad]
 

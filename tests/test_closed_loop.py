@@ -223,3 +223,35 @@ def test_held_reference_is_nearer_the_fresh_one_than_the_stale_one() -> None:
         hold_reference(references[0], -0.01)
     with pytest.raises(ValueError, match="age"):
         hold_reference(references[0], math.nan)
+
+
+def test_long_swing_feet_land_on_schedule_and_the_trot_stays_in_place() -> None:
+    """T_s = 0.6 s (the paper's LQR reached 0.63 s): MuJoCo contact of each swing foot starts at most
+    50 ms before its scheduled touchdown, and the base neither falls nor drifts over 6 s.
+
+    With the descent stretched over half the swing (before ``SwingConfig.max_descent_s``) the feet
+    met the ground about 100 ms early. The early load moved the real ZMP off the MPC's p0 and each
+    foot landed off its (still moving) foothold, by errors that grew with the velocity: a lateral
+    sway doubled every step, from 0.05 to 0.8 m/s, and the robot fell at 6.4 s.
+    """
+    params = locomotion_parameters(load_parameter_file(None))
+    ts = 0.6
+    planner = replace(params.planner, gait=replace(params.planner.gait, swing_duration_s=ts),
+                      mpc=replace(params.planner.mpc, swing_duration_s=ts))
+    loop = LocomotionLoop(SimulationConfig(duration_s=6.0, planner=planner, controller=params.controller,
+                                           emulator=params.emulator))
+    start = loop.state.base_position_world[:2].copy()
+    earliest_contact_s = 0.0
+    max_speed = 0.0
+    for _ in range(int(round(6.0 / loop.dt))):
+        record = loop.step()
+        phase = record.reference.phase
+        contact = loop.emulator.foot_contacts().in_contact
+        for leg in phase.swing_legs:
+            if contact[int(leg)] and phase.swing_elapsed_s > 0.5 * phase.swing_duration_s:
+                earliest_contact_s = max(earliest_contact_s, phase.remaining_swing_s)
+        max_speed = max(max_speed, float(np.linalg.norm(loop.state.base_linear_velocity_world[:2])))
+        assert loop.state.base_position_world[2] > 0.3, f"fell at {record.time_s:.2f} s"
+    assert earliest_contact_s <= 0.05
+    assert max_speed < 0.3
+    assert np.linalg.norm(loop.state.base_position_world[:2] - start) < 0.1

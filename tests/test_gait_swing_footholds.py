@@ -232,6 +232,26 @@ def test_swing_ends_at_target_with_zero_velocity():
     np.testing.assert_allclose(v[-1], 0.0, atol=1e-7)
 
 
+def test_long_swing_holds_the_apex_and_descends_as_a_short_swing_does():
+    """T = 0.6 s with max_descent_s = 0.15 s: the height stays at the apex from T/2 to T - 0.15 s, and the
+    last 0.15 s are the descent of a T = 0.3 s swing (whose descent is exactly 0.15 s), shifted in time.
+    Horizontally the long swing still uses all of its time."""
+    cfg = SwingConfig(max_descent_s=0.15, touchdown_depth_m=0.01)
+    _, t_long, p_long, v_long, _ = _run(cfg, lambda k: TARGET, duration=0.6)
+    _, t_short, p_short, v_short, _ = _run(cfg, lambda k: TARGET, duration=0.3)
+    hold = (t_long >= 0.3 - 1e-12) & (t_long <= 0.45 + 1e-12)
+    np.testing.assert_allclose(p_long[hold, 2], LIFTOFF[2] + cfg.apex_height_m, atol=1e-12)
+    np.testing.assert_allclose(v_long[hold, 2], 0.0, atol=1e-12)
+    descent_long = t_long > 0.45 + 1e-12
+    descent_short = t_short > 0.15 + 1e-12
+    np.testing.assert_allclose(t_long[descent_long] - 0.3, t_short[descent_short], atol=1e-12)
+    np.testing.assert_allclose(p_long[descent_long, 2], p_short[descent_short, 2], atol=1e-12)
+    np.testing.assert_allclose(v_long[descent_long, 2], v_short[descent_short, 2], atol=1e-12)
+    assert p_long[-1, 2] == pytest.approx(TARGET[2] - 0.01, abs=1e-12)
+    # Horizontal: half-way in x at T/2 (a symmetric Hermite), not already there at T - max_descent_s.
+    assert abs(p_long[int(round(0.45 / DT)) - 1, 0] - TARGET[0]) > 1e-3
+
+
 def test_swing_apex_at_mid_swing():
     """At T/2 the height is lift-off z + apex_height_m with zero vertical velocity, and it is the maximum."""
     cfg = SwingConfig(apex_height_m=0.08)
@@ -292,7 +312,8 @@ def test_swing_target_frozen_before_touchdown():
     ("field", "value"),
     [("apex_height_m", 0.0), ("apex_height_m", -0.05), ("apex_height_m", 0.5), ("apex_height_m", math.nan),
      ("freeze_before_touchdown_s", -0.01), ("freeze_before_touchdown_s", math.inf),
-     ("touchdown_depth_m", -0.01), ("touchdown_depth_m", 0.2), ("touchdown_depth_m", math.nan)],
+     ("touchdown_depth_m", -0.01), ("touchdown_depth_m", 0.2), ("touchdown_depth_m", math.nan),
+     ("max_descent_s", 0.0), ("max_descent_s", 10.0), ("max_descent_s", math.nan)],
 )
 def test_bad_swing_config_raises(field, value):
     """Invalid swing parameters raise ConfigError naming the field."""

@@ -7,7 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from anymal_lqr.scenarios import RunTrace, moving_average, push_outcome, tracked
+from anymal_lqr.scenarios import (
+    IN_PLACE_RADIUS_M,
+    RunTrace,
+    moving_average,
+    push_outcome,
+    tracked,
+    trotted_in_place,
+)
 
 
 def _trace(velocity: np.ndarray, command: np.ndarray, fell: bool = False, dt: float = 0.0025) -> RunTrace:
@@ -52,6 +59,17 @@ def test_push_outcome_recovery_time_steps_and_peak():
     assert outcome.peak_velocity_error_mps == pytest.approx(1.2, abs=1e-9)
     fell = push_outcome(_trace(velocity, np.zeros((len(t), 3)), fell=True), push_end, ts)
     assert not fell.recovered and fell.steps is None
+
+
+def test_trotting_in_place_means_no_fall_and_ending_near_the_start():
+    n = 400
+    velocity = np.zeros((n, 3))
+    for end_offset, expected in ((0.9 * IN_PLACE_RADIUS_M, True), (1.1 * IN_PLACE_RADIUS_M, False)):
+        trace = _trace(velocity, velocity)
+        trace.base_position[:, 0] = np.linspace(0.0, end_offset * 0.6, n)
+        trace.base_position[:, 1] = np.linspace(0.0, end_offset * 0.8, n)  # |(0.6, 0.8)| = 1
+        assert trotted_in_place(trace) is expected
+    assert not trotted_in_place(_trace(velocity, velocity, fell=True))
 
 
 @pytest.mark.slow
