@@ -117,8 +117,8 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     delta_v = [0.8] if quick else [0.4, 0.55, 0.7, 0.8, 0.9, 1.0]
     phases = [0.0] if quick else [0.0, 0.25, 0.5, 0.75]
     swing = 0.3
-    push_at = 3.0  # walking since 0.5 s: the phase is (push_at - 0.5) / T_s mod 1
-    duration = push_at + 3.0
+    push_at = 2.1  # walking since 0.5 s (5 steps): the phase is (push_at - 0.5) / T_s mod 1 (1/3 here)
+    duration = push_at + 2.0  # 2 s after the push start: recovery within 2 steps ends 0.7 s after it
     mass = RobotModel().total_mass_kg
     specs: list[RunSpec] = []
     keys: list[tuple[str, float, float, float, float]] = []
