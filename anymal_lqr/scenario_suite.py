@@ -430,9 +430,10 @@ def rough_terrain(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
 @scenario("adaptive-feet")
 def adaptive_feet(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
     """max-speed (shortened), push-recovery (a subset) and rough-terrain with the emulator's adaptive
-    feet (passive two-DoF ankles, flat soles); the controller keeps its point-foot model."""
+    feet (passive two-DoF ankles, flat soles); the controller keeps its point-foot model. ``quick``: the
+    push-recovery subset only (the adaptive feet simulate about 3x slower than the spheres)."""
     parts = [fn(quick=True, jobs=jobs, figures_dir=figures_dir, progress=progress, feet="adaptive")
-             for fn in (max_speed, push_recovery, rough_terrain)]
+             for fn in ((push_recovery,) if quick else (max_speed, push_recovery, rough_terrain))]
     claims = [dict(c, claim=f"adaptive feet, {p.name}: {c['claim']}") for p in parts for c in p.claims]
     return ScenarioResult("adaptive-feet", claims, {p.name: p.details for p in parts},
                           [f for p in parts for f in p.figures])
