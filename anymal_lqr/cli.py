@@ -14,10 +14,10 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from anymal_lqr.errors import AnymalLqrError  # noqa: E402
-from anymal_lqr.gait import GaitName  # noqa: E402
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction  # noqa: E402
-from anymal_lqr.planner import VelocityCommand  # noqa: E402
-from anymal_lqr.simulation import CommandLimits, Push, SimulationConfig  # noqa: E402
+from anymal_lqr.planning.gait import GaitName  # noqa: E402
+from anymal_lqr.planning.planner import VelocityCommand  # noqa: E402
+from anymal_lqr.sim.loop import CommandLimits, Push, SimulationConfig  # noqa: E402
 
 PROGRESS_MIN_DURATION_S = 3.0
 
@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     perf.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
     perf.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    from anymal_lqr.results_report import ALL_NAMES
+    from anymal_lqr.experiments.report import ALL_NAMES
 
     scen = sub.add_parser(
         "scenario",
@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="re-run only these scenarios and take the others from out/scenarios/*.json")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    from anymal_lqr import operator
+    from anymal_lqr.remote import operator
 
     op = sub.add_parser(
         "operator",
@@ -203,19 +203,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in ("scenario", "report"):
         return scenario_main(args)
     if args.command == "operator":
-        from anymal_lqr.operator import main as operator_main
+        from anymal_lqr.remote.operator import main as operator_main
 
         return operator_main(args)
     if args.command == "bag":
         return bag_main(args)
     try:
         config = config_from_args(args)
-        from anymal_lqr.simulation import run_simulation
+        from anymal_lqr.sim.loop import run_simulation
 
         show_progress = not args.quiet and config.duration_s > PROGRESS_MIN_DURATION_S
         recorder = None
         if args.plot is not None:
-            from anymal_lqr.plots import RunRecorder
+            from anymal_lqr.sim.run_plots import RunRecorder
 
             recorder = RunRecorder()
         report = run_simulation(config, progress=show_progress, on_cycle=recorder.add if recorder else None)
@@ -249,7 +249,7 @@ def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed:
 
 
 def scenario_main(args: argparse.Namespace) -> int:
-    from anymal_lqr.results_report import run_scenarios, write_results_markdown
+    from anymal_lqr.experiments.report import run_scenarios, write_results_markdown
 
     if args.jobs is not None and args.jobs < 1:
         print(f"anymal-lqr: error: --jobs {args.jobs} must be >= 1", file=sys.stderr)
@@ -259,8 +259,8 @@ def scenario_main(args: argparse.Namespace) -> int:
             results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
                                     progress=not args.quiet)
         else:
-            from anymal_lqr.results_report import load_results
-            from anymal_lqr.scenarios import SCENARIOS
+            from anymal_lqr.experiments.report import load_results
+            from anymal_lqr.experiments.scenarios import SCENARIOS
 
             figures = args.docs_dir / "figures" / "results"
             out_dir = Path("out/scenarios")
@@ -283,7 +283,7 @@ EXIT_TRUNCATED_BAG = 3
 
 def bag_main(args: argparse.Namespace) -> int:
     """``anymal-lqr bag ...``; exit 3 for a truncated bag, 2 for any other unusable input."""
-    from anymal_lqr.bags import TruncatedBagError, bag_directory
+    from anymal_lqr.bags.storage import TruncatedBagError, bag_directory
 
     try:
         bag = bag_directory(args.bag)
@@ -291,15 +291,15 @@ def bag_main(args: argparse.Namespace) -> int:
         if args.bag_command == "info":
             _bag_info(bag, args.json)
         elif args.bag_command == "plot":
-            from anymal_lqr.bag_data import load_run
-            from anymal_lqr.bag_plots import plot_all
+            from anymal_lqr.bags.data import load_run
+            from anymal_lqr.bags.plots import plot_all
 
             figures = plot_all(load_run(bag, progress=not args.quiet),
                                args.output_dir or sibling.with_name(f"{bag.name}_plots"))
             for p in figures.paths():
                 print(p)
         elif args.bag_command == "export":
-            from anymal_lqr.bags import export_csv
+            from anymal_lqr.bags.storage import export_csv
 
             topics = None if args.topics is None else [t.strip() for t in args.topics.split(",") if t.strip()]
             result = export_csv(bag, args.output_dir or sibling.with_name(f"{bag.name}_csv"), topics)
@@ -308,8 +308,8 @@ def bag_main(args: argparse.Namespace) -> int:
             for topic, path in result.files.items():
                 print(f"{path}  ({result.rows[topic]} rows, {topic})")
         else:
-            from anymal_lqr.bag_data import load_run
-            from anymal_lqr.bag_video import VideoConfig, render_video, validate_video_path
+            from anymal_lqr.bags.data import load_run
+            from anymal_lqr.bags.video import VideoConfig, render_video, validate_video_path
 
             config = VideoConfig(fps=args.fps, speed=args.speed, width=args.width, height=args.height,
                                  start_s=args.start, end_s=args.end)
@@ -327,7 +327,7 @@ def bag_main(args: argparse.Namespace) -> int:
 
 
 def _bag_info(bag: Path, as_json: bool) -> None:
-    from anymal_lqr.bags import summarize
+    from anymal_lqr.bags.storage import summarize
 
     summary = summarize(bag)
     if as_json:
@@ -347,7 +347,7 @@ def _bag_info(bag: Path, as_json: bool) -> None:
 
 
 def perf_main(args: argparse.Namespace) -> int:
-    from anymal_lqr.performance import write_report
+    from anymal_lqr.experiments.performance import write_report
 
     try:
         write_report(_fast_trot(args.params, "trot", 6.0, 0.5, 0), args.output_dir, progress=not args.quiet)
@@ -359,7 +359,7 @@ def perf_main(args: argparse.Namespace) -> int:
 
 
 def bench_main(args: argparse.Namespace) -> int:
-    from anymal_lqr.bench import BenchConfig, run_bench
+    from anymal_lqr.experiments.bench import BenchConfig, run_bench
 
     try:
         sim = _fast_trot(args.params, args.gait, args.duration, args.vx, args.seed)

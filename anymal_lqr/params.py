@@ -15,20 +15,20 @@ from typing import Any
 
 import yaml
 
-from anymal_lqr.constraint_qp import ConstraintQpConfig
-from anymal_lqr.controller import ControllerConfig
-from anymal_lqr.emulator import EmulatorConfig
+from anymal_lqr.control.constraint_qp import ConstraintQpConfig
+from anymal_lqr.control.controller import ControllerConfig
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.faults import FaultConfig
-from anymal_lqr.footstep_mpc import FootstepMpcConfig
-from anymal_lqr.gait import GaitConfig, GaitName
-from anymal_lqr.planner import FootholdConfig, PlannerConfig
-from anymal_lqr.swing import SwingConfig
+from anymal_lqr.planning.footstep_mpc import FootstepMpcConfig
+from anymal_lqr.planning.gait import GaitConfig, GaitName
+from anymal_lqr.planning.planner import FootholdConfig, PlannerConfig
+from anymal_lqr.planning.swing import SwingConfig
+from anymal_lqr.sim.emulator import EmulatorConfig
+from anymal_lqr.sim.faults import FaultConfig
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
 NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator")
 TOOL_NODE_NAMES = ("bridge",)
-"""Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote``)."""
+"""Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote.zenoh_link``)."""
 SHARED_PARAMETERS = frozenset(
     {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"}
 )

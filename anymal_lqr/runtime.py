@@ -1,6 +1,11 @@
-"""Process-level settings for real-time use of the core."""
+"""Process-level settings for real-time use of the core, and the timing statistics every layer reports."""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
 
 _limited = False
 
@@ -18,3 +23,19 @@ def limit_blas_threads() -> None:
 
         threadpool_limits(limits=1, user_api="blas")
         _limited = True
+
+
+@dataclass(frozen=True)
+class Percentiles:
+    """Median, 99th percentile and maximum of a series of timings (NaN for an empty series)."""
+
+    median: float
+    p99: float
+    max: float
+
+    @classmethod
+    def of(cls, values: list[float]) -> Percentiles:
+        if not values:
+            return cls(math.nan, math.nan, math.nan)
+        arr = np.asarray(values)
+        return cls(float(np.median(arr)), float(np.percentile(arr, 99)), float(np.max(arr)))

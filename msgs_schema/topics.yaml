@@ -1,6 +1,6 @@
 # The one topic contract of the anymal_lqr node graph. Nodes, launcher, recorder, bridge and tests read it
 # (via `msgs_schema.load()`); nothing else hard-codes a topic name, type or QoS.
-# The optional `bridge` node (zenoh, anymal_lqr.remote) may forward exactly the topics that list it as a
+# The optional `bridge` node (zenoh, anymal_lqr.remote.zenoh_link) may forward exactly the topics that list it as a
 # subscriber, as zenoh key <namespace>/<topic>; it publishes what a remote operator sends on /cmd_vel and /gait.
 #
 # Conventions used below:
@@ -213,6 +213,6 @@ topics:
       of its thread in the cycle median/p99 [ms] (cycle_cpu_ms_*), cycles, and node specifics
       (controller: qp_failures, lqr_failures, max_friction_ratio; emulator: real_time_factor, deadline_misses,
       deadline_miss_rate, watchdog_active), plus <stage>_median and <stage>_p99 [us] over the last 10 s for the
-      node's stages of anymal_lqr.control_cycle.StageTimes (footstep_mpc: footstep_plan_us, mpc_us;
+      node's stages of anymal_lqr.control.cycle.StageTimes (footstep_mpc: footstep_plan_us, mpc_us;
       trajectory_generator: references_us; controller: dynamics_us, linearization_us, riccati_us,
       constraint_qp_us, controller_us).

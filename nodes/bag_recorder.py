@@ -3,7 +3,7 @@
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
 spun by the launcher's executor), or alone as ``python -m nodes.bag_recorder DIR`` (``anymal-lqr-record``).
 Messages are never deserialised: ``create_subscription(raw=True)`` hands over the CDR bytes and
-``anymal_lqr.bags.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
+``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
 (simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
 recorded only if selected. The executor takes ready messages topic by topic, not in arrival order, so
 a message of cycle k may be logged at k + 1 when the recorder lags; the stamps inside the messages are
@@ -24,7 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import msgs_schema
-from anymal_lqr.bags import STORAGES, BagError, BagTopic, BagWriter, stamp_ns_from_cdr, validate_new_bag_path
+from anymal_lqr.bags.storage import (
+    STORAGES,
+    BagError,
+    BagTopic,
+    BagWriter,
+    stamp_ns_from_cdr,
+    validate_new_bag_path,
+)
 
 RECORDER_QUEUE_DEPTH = 1000
 DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long

@@ -561,7 +561,7 @@ class GraphNode(Node):
             self.publish_diagnostics()
 
     def record_stages(self, stages_us: dict[str, float]) -> None:
-        """Wall times [us] of this cycle's stages (``anymal_lqr.control_cycle.StageTimes`` names)."""
+        """Wall times [us] of this cycle's stages (``anymal_lqr.control.cycle.StageTimes`` names)."""
         for name, value in stages_us.items():
             self._stage_us.setdefault(name, deque(maxlen=RECENT_SAMPLES)).append(value)
 

@@ -1,11 +1,11 @@
-"""bridge: the graph's zenoh link to a remote operator (``anymal-lqr operator``); logic in anymal_lqr.remote.
+"""bridge: the graph's zenoh link to a remote operator (``anymal-lqr operator``); logic in anymal_lqr.remote.zenoh_link.
 
 Robot -> operator: each topic of the parameter ``forward_topics`` (raw CDR subscription, only topics the schema
 lists the bridge as subscriber of) is put on the zenoh key ``<namespace>/<topic>``, at most
 ``forward_rates_hz`` times per second of wall time; the rest is skipped and counted.
 
 Operator -> robot: every remote sample (the bridge subscribes to the two command keys, and to ``**``) goes through
-``anymal_lqr.remote.InboundFilter``: only ``<namespace>/cmd_vel`` (Twist) and ``<namespace>/gait`` (String) pass,
+``anymal_lqr.remote.zenoh_link.InboundFilter``: only ``<namespace>/cmd_vel`` (Twist) and ``<namespace>/gait`` (String) pass,
 validated, clamped and rate-limited; drops are counted by reason and logged at most once per 5 s per reason.
 zenoh calls back on its own threads, so accepted commands go through a bounded queue that a steady-clock timer
 of the executor publishes on /cmd_vel and /gait. The counters are in the bridge's /diagnostics status (1 Hz).
@@ -19,8 +19,8 @@ from collections import deque
 from typing import Any
 
 import msgs_schema
-from anymal_lqr import remote
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.remote import zenoh_link
 from nodes import conversions as cv
 from nodes.base import SCHEMA, GraphNode, NodeStartupError
 
@@ -35,7 +35,7 @@ class BridgeNode(GraphNode):
         from rclpy.clock import Clock, ClockType
 
         try:
-            self.config = remote.bridge_config_from_parameters(self.parameter_file.node("bridge"))
+            self.config = zenoh_link.bridge_config_from_parameters(self.parameter_file.node("bridge"))
         except ConfigError as exc:
             raise NodeStartupError(f"node bridge: {exc}") from exc
         cfg = self.config
@@ -45,24 +45,24 @@ class BridgeNode(GraphNode):
             raise NodeStartupError(
                 f"node bridge: forward_topics {refused} are not forwardable; msgs_schema lists {sorted(allowed)}"
             )
-        if not remote.endpoint_is_loopback(cfg.listen_endpoint) and not cfg.acl_enabled:
+        if not zenoh_link.endpoint_is_loopback(cfg.listen_endpoint) and not cfg.acl_enabled:
             self.get_logger().warning(
                 f"listening on {cfg.listen_endpoint} (not loopback) without access control: anyone who reaches "
                 "it and passes authentication (if any) can command the robot"
             )
         self._lock = threading.Lock()
-        self.inbound = remote.InboundFilter(cfg)
-        self._log = remote.LogThrottle()
-        self._queue: deque[remote.AcceptedCommand] = deque()
+        self.inbound = zenoh_link.InboundFilter(cfg)
+        self._log = zenoh_link.LogThrottle()
+        self._queue: deque[zenoh_link.AcceptedCommand] = deque()
         self.queue_overflow = 0
         self.forwarded = {f.topic: 0 for f in cfg.forward}
         self.skipped = {f.topic: 0 for f in cfg.forward}
-        self._limiters = {f.topic: remote.RateLimiter(f.rate_hz, f.burst) for f in cfg.forward}
+        self._limiters = {f.topic: zenoh_link.RateLimiter(f.rate_hz, f.burst) for f in cfg.forward}
         self._cmd_pub = self.publisher(msgs_schema.CMD_VEL)
         self._gait_pub = self.publisher(msgs_schema.GAIT)
         try:
-            self.session = remote.open_session(remote.bridge_session_settings(cfg))
-        except remote.RemoteError as exc:
+            self.session = zenoh_link.open_session(zenoh_link.bridge_session_settings(cfg))
+        except zenoh_link.RemoteError as exc:
             raise NodeStartupError(f"node bridge: zenoh could not open {cfg.listen_endpoint}: {exc}") from exc
         import zenoh
 
@@ -120,7 +120,7 @@ class BridgeNode(GraphNode):
         with self._lock:
             try:
                 accepted = self.inbound.accept(key, payload, now)
-            except remote.PayloadError as exc:
+            except zenoh_link.PayloadError as exc:
                 if self._log.due(exc.reason, now):
                     count = getattr(self.inbound.counters, exc.reason)
                     self.get_logger().warning(

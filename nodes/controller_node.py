@@ -1,5 +1,5 @@
 """controller: LQR in projected inverse dynamics + swing impedance + constraint QP
-(anymal_lqr.controller.WholeBodyController) as a node.
+(anymal_lqr.control.controller.WholeBodyController) as a node.
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, swing references, base reference,
 base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K and
@@ -8,7 +8,7 @@ friction ratio, safe mode).
 
 * lockstep: one control step per cycle, once the state and all four references of that stamp are in.
 * realtime: one control step per new state, with the newest complete set of references carried
-  forward to the state's time (``anymal_lqr.planner.hold_reference``); the planner stages may run
+  forward to the state's time (``anymal_lqr.planning.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
   Each /joint_states message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
   no executor dispatch) and /odom (published just before it) is taken then (``nodes.base.TopicSampler``);
@@ -16,7 +16,7 @@ friction ratio, safe mode).
   handled before a state that waits with it). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
-Safe mode (``anymal_lqr.safe_mode.SafeStand``): when the references stop coming (the planner nodes
+Safe mode (``anymal_lqr.control.safe_mode.SafeStand``): when the references stop coming (the planner nodes
 died or hang) the controller lowers the swing feet and stands. It engages in realtime when the newest
 references are older than ``reference_timeout_s`` of simulated time, in lockstep when a state's
 references have not come within ``reference_wait_s`` of wall time (then each further state is
@@ -38,10 +38,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 
 import msgs_schema
-from anymal_lqr.controller import WholeBodyController
+from anymal_lqr.control.controller import WholeBodyController
+from anymal_lqr.control.safe_mode import SafeStand, SafeStandConfig
 from anymal_lqr.model import RobotModel
-from anymal_lqr.planner import LocomotionReference, com_state, hold_reference
-from anymal_lqr.safe_mode import SafeStand, SafeStandConfig
+from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_reference
 from nodes import conversions as cv
 from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
 

@@ -21,12 +21,12 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 import msgs_schema
-from anymal_lqr.emulator import ImuReading
 from anymal_lqr.errors import AnymalLqrError
-from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, LEGS, Leg, RobotModel, RobotState
-from anymal_lqr.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
-from anymal_lqr.swing import FootReference
+from anymal_lqr.planning.gait import GaitName, GaitPhase
+from anymal_lqr.planning.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
+from anymal_lqr.planning.swing import FootReference
+from anymal_lqr.sim.emulator import ImuReading
 from nodes import cdr
 
 FloatArray = NDArray[np.float64]
@@ -58,7 +58,7 @@ def time_to_msg(time_s: float) -> Time:
 
 
 def time_from_msg(stamp: Time) -> float:
-    """Stamp -> seconds, computed as integer nanoseconds / 1e9 (as ``anymal_lqr.simulation.cycle_time_s``)."""
+    """Stamp -> seconds, computed as integer nanoseconds / 1e9 (as ``anymal_lqr.sim.loop.cycle_time_s``)."""
     return stamp_key(stamp) / 1e9
 
 

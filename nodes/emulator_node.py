@@ -1,4 +1,4 @@
-"""emulator: the MuJoCo hardware emulator (anymal_lqr.emulator) as a node.
+"""emulator: the MuJoCo hardware emulator (anymal_lqr.sim.emulator) as a node.
 
 Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_command and pushes.
 
@@ -14,7 +14,7 @@ Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulate
 no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
 and lets simulated time run), the joints are switched to damping (tau = -d qd).
 
-Fault injection (``fault_*`` parameters, ``anymal_lqr.faults``; off by default): a lost state is not
+Fault injection (``fault_*`` parameters, ``anymal_lqr.sim.faults``; off by default): a lost state is not
 published and the emulator applies the last command and advances (lockstep: at once, since it knows the
 state was lost); a delayed controller has its command applied ``fault_command_delay_cycles`` late;
 sensor noise is added to the published /joint_states, /odom and /imu/data (never to the physics).
@@ -31,10 +31,10 @@ from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msgs_schema
-from anymal_lqr.emulator import MujocoEmulator
-from anymal_lqr.faults import FaultInjector
 from anymal_lqr.model import NUM_JOINTS, RobotModel
-from anymal_lqr.simulation import SlipMeter, cycle_time_s, initial_state
+from anymal_lqr.sim.emulator import MujocoEmulator
+from anymal_lqr.sim.faults import FaultInjector
+from anymal_lqr.sim.loop import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
 from nodes.base import GraphNode, NodeStartupError
 

@@ -1,4 +1,4 @@
-"""footstep_mpc: gait phase, the foothold MPC and Eq. (10) (anymal_lqr.planner.FootstepPlanner) as a node.
+"""footstep_mpc: gait phase, the foothold MPC and Eq. (10) (anymal_lqr.planning.planner.FootstepPlanner) as a node.
 
 Inputs: /joint_states + /odom of one cycle, /cmd_vel (Twist, heading frame), /gait.
 Outputs, stamped with the state's time: gait phase, the command used, ZMP plan, footholds.
@@ -21,12 +21,12 @@ from typing import Any
 
 import msgs_schema
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.gait import GaitName
 from anymal_lqr.model import RobotModel
 from anymal_lqr.params import locomotion_parameters
-from anymal_lqr.planner import FootstepPlanner, VelocityCommand
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.sim.loop import CommandLimits
 from nodes import conversions as cv
 from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
 

@@ -8,7 +8,7 @@ and every line it prints is forwarded to the launcher's stderr prefixed with ``[
 The launcher's own node ``launcher`` (own rclpy Context, same domain) waits until every schema topic
 that a launched node publishes has its publishers, then records the run from the topics:
 
-* /odom + /joint_states of the same stamp -> ``anymal_lqr.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
+* /odom + /joint_states of the same stamp -> ``anymal_lqr.sim.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
 * /controller/joint_command -> largest commanded torque, /clock -> simulated time,
 * /diagnostics -> the latest values of each node (cycle times, QP/LQR failures, slip, deadline misses).
 
@@ -52,11 +52,11 @@ import yaml
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError, ConfigError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import CommandLimits
+from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes.bag_recorder import PUBLISHED_PREFIX, BagRecorder, RecordConfig
 from nodes.cli_args import parse_finite_numbers
 
@@ -401,7 +401,7 @@ def parse_bridge_params(items: list[str]) -> tuple[str, ...]:
         if not sep or name not in names:
             raise LaunchError(f"--bridge-param {item!r} must be NAME:=VALUE with NAME one of {names}")
         if name == "listen_endpoint":
-            from anymal_lqr.remote import check_endpoint
+            from anymal_lqr.remote.zenoh_link import check_endpoint
 
             check_endpoint(value, "--bridge-param listen_endpoint")
         # node-qualified: a plain -p does not override a value set in the file's bridge section
@@ -447,7 +447,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         launch = LaunchDescription(tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
     record = None
     if args.record is not None:
-        from anymal_lqr.bags import BagError
+        from anymal_lqr.bags.storage import BagError
 
         try:
             record = RecordConfig.parse(args.record, args.record_storage, args.record_topics)

@@ -34,7 +34,7 @@ import numpy as np
 
 import msgs_schema
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.sim.loop import CommandLimits
 
 PROG = "anymal-lqr-soak"
 COMMAND_RATE_HZ = 20.0

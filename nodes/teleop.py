@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.keyboard import KEY_PUSH_FORCE_N, KEYS_HELP, KeyState, apply_key, raw_terminal
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.remote.keyboard import KEY_PUSH_FORCE_N, KEYS_HELP, KeyState, apply_key, raw_terminal
+from anymal_lqr.sim.loop import CommandLimits
 from nodes.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-teleop"

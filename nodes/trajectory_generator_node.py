@@ -1,4 +1,4 @@
-"""trajectory_generator: swing splines and the base reference (anymal_lqr.planner.ReferenceGenerator) as a node.
+"""trajectory_generator: swing splines and the base reference (anymal_lqr.planning.planner.ReferenceGenerator) as a node.
 
 Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP plan, footholds.
 Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
@@ -19,7 +19,7 @@ from typing import Any
 
 import msgs_schema
 from anymal_lqr.model import RobotModel
-from anymal_lqr.planner import FootstepPlan, ReferenceGenerator
+from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
 from nodes.base import GraphNode, cycle_key

@@ -37,7 +37,7 @@ trajectory_generator:
     touchdown_depth_m: 0.01         # ours: swing spline ends this far below the ground [m]
     max_descent_s: 0.15             # ours: the foot descends from its apex over at most this long [s]
                                     # (over half a long swing it met the ground ~100 ms early and a
-                                    # T_s = 0.6 s trot fell; anymal_lqr/swing.py)
+                                    # T_s = 0.6 s trot fell; anymal_lqr/planning/swing.py)
     base_height_m: 0.44             # ours: base height above the stance feet [m]
     max_yaw_error_rad: 0.3          # ours: bound on the integrated yaw reference [rad]
 
@@ -67,7 +67,7 @@ emulator:
     ground_friction: 0.8            # ours: MuJoCo ground/foot friction
     torque_limit_nm: 40.0
     # Fault injection (issue 7, docs/reliability.md); these defaults disable every fault. Seeded and
-    # deterministic (anymal_lqr/faults.py, which also gives the ANYmal-typical noise levels and sources).
+    # deterministic (anymal_lqr/sim/faults.py, which also gives the ANYmal-typical noise levels and sources).
     fault_seed: 0                               # seed of the drop and noise streams
     fault_state_drop_probability: 0.0           # a lost state: the last command is applied and time advances
     fault_command_delay_cycles: 0               # apply the command received this many cycles earlier

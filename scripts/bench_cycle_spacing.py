@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark: the in-process control cycle back to back against cycles spaced by sleeps (as in realtime).
 
-One `anymal_lqr.simulation.LocomotionLoop.step` is a whole 2.5 ms cycle of the paper's pipeline in one
+One `anymal_lqr.sim.loop.LocomotionLoop.step` is a whole 2.5 ms cycle of the paper's pipeline in one
 process (footstep MPC, references, LQR in projected inverse dynamics, constraint QP, MuJoCo step). Run
 back to back it stays in warm caches; in the realtime graph each node sleeps between cycles, which this
 measures by sleeping ``--gap-ms`` after each step. Both runs trot at 0.5 m/s from the same seed; the
@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from anymal_lqr.planner import VelocityCommand  # noqa: E402
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig  # noqa: E402
+from anymal_lqr.planning.planner import VelocityCommand  # noqa: E402
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig  # noqa: E402
 
 
 def median_cycle_ms(cycles: int, warmup: int, gap_s: float) -> float:

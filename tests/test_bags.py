@@ -168,7 +168,7 @@ def test_rosbags_and_mcap_reader_agree_on_counts_types_and_content(recorded: Rec
     same first /odom, /joint_states and /controller/lqr_gain."""
     from rosbags.rosbag2 import Reader
 
-    from anymal_lqr.bags import read_messages
+    from anymal_lqr.bags.storage import read_messages
 
     mcap_counts, mcap_types = mcap_counts_and_types(recorded.bag)
     with Reader(recorded.bag) as reader:
@@ -205,7 +205,7 @@ def test_rosbags_and_mcap_reader_agree_on_counts_types_and_content(recorded: Rec
 def test_sqlite3_bag_is_readable_by_sqlite_itself(tmp_path: Path) -> None:
     """--record-storage sqlite3: the .db3 holds exactly the written CDR blobs (read with Python's sqlite3),
     and rosbags deserialises them back to the messages written."""
-    from anymal_lqr.bags import BagTopic, BagWriter, read_messages, summarize, typestore
+    from anymal_lqr.bags.storage import BagTopic, BagWriter, read_messages, summarize, typestore
 
     store = typestore()
     clock_t, time_t = store.types["rosgraph_msgs/msg/Clock"], store.types["builtin_interfaces/msg/Time"]
@@ -259,7 +259,7 @@ def test_killed_recorder_leaves_a_bag_reported_truncated(tmp_path: Path) -> None
     the missing metadata, `bag plot` refuses it the same way."""
     bag = tmp_path / "killed"
     script = textwrap.dedent(f"""
-        from anymal_lqr.bags import BagTopic, BagWriter, typestore
+        from anymal_lqr.bags.storage import BagTopic, BagWriter, typestore
         store = typestore()
         clock_t, time_t = store.types["rosgraph_msgs/msg/Clock"], store.types["builtin_interfaces/msg/Time"]
         writer = BagWriter({str(bag)!r}, [BagTopic("/clock", "rosgraph_msgs/msg/Clock")])
@@ -412,7 +412,7 @@ def test_bag_plot_writes_the_five_figures_from_the_recorded_data(
     /controller/lqr_gain, and planned contact forces exist exactly for the stance legs of the gait phase."""
     from PIL import Image
 
-    from anymal_lqr.bag_data import load_run
+    from anymal_lqr.bags.data import load_run
 
     proc = cli("bag", "plot", str(recorded.bag), "--output-dir", str(tmp_path / "plots"), "--quiet")
     assert proc.returncode == 0, proc.stderr
@@ -463,7 +463,7 @@ def test_bag_export_writes_one_csv_per_topic_with_every_message(
 ) -> None:
     """`bag export`: one CSV per non-empty topic, rows = mcap count, and /odom's x and the gain's K[0, 0] in
     the CSV equal the mcap-decoded values."""
-    from anymal_lqr.bags import csv_file_name
+    from anymal_lqr.bags.storage import csv_file_name
 
     out = tmp_path / "csv"
     proc = cli("bag", "export", str(recorded.bag), "--output-dir", str(out))
@@ -561,7 +561,7 @@ def _ffmpeg_frames(path: Path) -> list[np.ndarray]:
 )
 def test_bag_cli_rejects_bad_input_naming_it(args: list[str], needle: str, tmp_path: Path) -> None:
     """Bad paths and options exit 2 with a message that says what to fix (checked before any rendering)."""
-    from anymal_lqr.bags import BagTopic, BagWriter
+    from anymal_lqr.bags.storage import BagTopic, BagWriter
 
     bag = tmp_path / "empty"
     BagWriter(bag, [BagTopic(msgs_schema.CLOCK, "rosgraph_msgs/msg/Clock")]).close()
@@ -582,7 +582,7 @@ def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) ->
     from rclpy.duration import Duration
     from rosgraph_msgs.msg import Clock
 
-    from anymal_lqr.bags import read_messages
+    from anymal_lqr.bags.storage import read_messages
 
     bag = tmp_path / "standalone"
     schema = msgs_schema.load()

@@ -6,9 +6,10 @@ import pinocchio as pin
 import pytest
 from oracles import pinocchio_contact_dynamics
 
-from anymal_lqr.base_linearization import BaseDynamics, base_state_from_pinocchio
-from anymal_lqr.controller import ControllerConfig, WholeBodyController
-from anymal_lqr.lqr import solve_lqr
+from anymal_lqr.base_state import base_state_from_pinocchio
+from anymal_lqr.control.base_linearization import BaseDynamics
+from anymal_lqr.control.controller import ControllerConfig, WholeBodyController
+from anymal_lqr.control.lqr import solve_lqr
 from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 

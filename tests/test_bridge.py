@@ -25,9 +25,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 import msgs_schema
-from anymal_lqr import remote
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.remote import zenoh_link
+from anymal_lqr.sim.loop import CommandLimits
 from nodes.bridge_node import BridgeNode
 
 pytestmark = pytest.mark.slow
@@ -112,8 +112,8 @@ def start_bridge(context: Any, port: int, **params: Any) -> BridgeNode:
     return BridgeNode(context=context, parameter_overrides=overrides)
 
 
-def client(port: int, credentials: remote.Credentials | None = None) -> Any:
-    return remote.open_session(remote.operator_session_settings(f"tcp/127.0.0.1:{port}", credentials))
+def client(port: int, credentials: zenoh_link.Credentials | None = None) -> Any:
+    return zenoh_link.open_session(zenoh_link.operator_session_settings(f"tcp/127.0.0.1:{port}", credentials))
 
 
 def block_publisher(session: Any, key: str) -> Any:
@@ -197,7 +197,7 @@ def test_forwarded_topics_arrive_unchanged_at_their_rate_limits(context: Any) ->
         # loaded CI run measured 41 Hz of 50; 60 % still catches a wrong limit (the next one down is 10 Hz).
         assert 0.6 * rate <= measured < 1.12 * rate, f"{topic}: {measured:.1f} Hz, limit {rate} Hz"
     for _, payload in received[cfg.key(msgs_schema.ODOM)]:
-        msg = remote.decode_cdr(payload, SCHEMA[msgs_schema.ODOM].type)
+        msg = zenoh_link.decode_cdr(payload, SCHEMA[msgs_schema.ODOM].type)
         sent = robot.sent_odom[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec]
         assert msg.twist.twist.linear.x == sent.twist.twist.linear.x
         assert msg.pose.pose.position.z == sent.pose.pose.position.z and msg.header.frame_id == "odom"
@@ -214,14 +214,14 @@ def test_wrong_credentials_get_no_session_no_data_and_no_command(context: Any, u
     executor.add_node(robot.node)
     refused = []
     try:
-        for credentials in (remote.Credentials(USER, "wrong"), remote.Credentials("mallory", PASSWORD), None):
+        for credentials in (zenoh_link.Credentials(USER, "wrong"), zenoh_link.Credentials("mallory", PASSWORD), None):
             try:
                 session = client(port, credentials)
-            except remote.RemoteError as exc:
+            except zenoh_link.RemoteError as exc:
                 refused.append(str(exc))
                 continue
             try:  # if it ever opened, it must still get nothing through
-                session.put(bridge.config.cmd_vel_key, remote.encode_twist(VelocityCommand(0.5)))
+                session.put(bridge.config.cmd_vel_key, zenoh_link.encode_twist(VelocityCommand(0.5)))
             finally:
                 session.close()
         for _ in range(20):
@@ -234,7 +234,7 @@ def test_wrong_credentials_get_no_session_no_data_and_no_command(context: Any, u
     print(f"refused sessions: {len(refused)} of 3: {refused[0]}")
     assert len(refused) == 3
     assert robot.twists == [] and robot.gaits == []
-    assert bridge.inbound.counters.as_dict() == remote.InboundCounters().as_dict()
+    assert bridge.inbound.counters.as_dict() == zenoh_link.InboundCounters().as_dict()
 
 
 def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, users_file: Path) -> None:
@@ -250,7 +250,7 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
     executor.add_node(bridge)
     executor.add_node(robot.node)
     cfg = bridge.config
-    session = client(port, remote.Credentials(USER, PASSWORD))
+    session = client(port, zenoh_link.Credentials(USER, PASSWORD))
     telemetry: list[bytes] = []
     wildcard_seen: list[str] = []
     subs = [
@@ -275,13 +275,13 @@ def test_authenticated_client_can_only_publish_cmd_vel_and_gait(context: Any, us
         cmd = block_publisher(session, cfg.cmd_vel_key)
         others = [block_publisher(session, k) for k in forbidden_keys]
         for i in range(5):
-            cmd.put(remote.encode_twist(VelocityCommand(0.1 * (i + 1))))
+            cmd.put(zenoh_link.encode_twist(VelocityCommand(0.1 * (i + 1))))
             for pub in others:
-                pub.put(remote.encode_twist(VelocityCommand(1.0)))
+                pub.put(zenoh_link.encode_twist(VelocityCommand(1.0)))
             others[0].put(b"\x00\x01\x00\x00junk")
             others[1].put(b"\x00" * 4000)
             spin_until(executor, lambda: False, 0.03)  # under the 50 Hz cmd_vel limit
-        session.put(cfg.gait_key, remote.encode_gait(remote.GaitName.PACE))
+        session.put(cfg.gait_key, zenoh_link.encode_gait(zenoh_link.GaitName.PACE))
         for _ in range(20):
             robot.publish_state()
             spin_until(executor, lambda: False, 0.03)
@@ -349,7 +349,7 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
             cmd.put(bytes([0, 1, 0, 0]) + os.urandom(i))
             sent["malformed"] += 1
         for size in (2000, 2000, 60_000, 1_000_000, 5_000_000):
-            cmd.put(remote.encode_twist(VelocityCommand(0.2)) + b"\x00" * size)
+            cmd.put(zenoh_link.encode_twist(VelocityCommand(0.2)) + b"\x00" * size)
             sent["oversize"] += 1
         for value in (math.nan, math.inf, -math.inf) * 4:
             cmd.put(raw_twist(0.1, value, 0.0))
@@ -357,27 +357,27 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
         for name in ("gallop", "TROT", ""):
             gait.put(
                 bytes(
-                    remote.typestore().serialize_cdr(
-                        remote.typestore().types["std_msgs/msg/String"](data=name), "std_msgs/msg/String"
+                    zenoh_link.typestore().serialize_cdr(
+                        zenoh_link.typestore().types["std_msgs/msg/String"](data=name), "std_msgs/msg/String"
                     )
                 )
             )
             sent["invalid"] += 1
         for i in range(10):
-            wrong[i % 2].put(remote.encode_twist(VelocityCommand(1.0)))
+            wrong[i % 2].put(zenoh_link.encode_twist(VelocityCommand(1.0)))
             sent["refused_key"] += 1
         assert spin_until(executor, lambda: total_seen() == sum(sent.values()), 10.0), bridge.inbound.counters
         assert robot.twists == []
         flood_start = time.monotonic()
         for i in range(400):
-            cmd.put(remote.encode_twist(VelocityCommand(0.3 + 0.001 * (i % 2))))
+            cmd.put(zenoh_link.encode_twist(VelocityCommand(0.3 + 0.001 * (i % 2))))
             sent["cmd_vel"] += 1
             if i % 50 == 0:
                 executor.spin_once(timeout_sec=0)
         flood_s = time.monotonic() - flood_start
         assert spin_until(executor, lambda: total_seen() == sum(sent.values()), 10.0)
         time.sleep(0.05)
-        cmd.put(remote.encode_twist(VelocityCommand(5.0, 0.0, 0.0)))  # beyond the limits: clamped
+        cmd.put(zenoh_link.encode_twist(VelocityCommand(5.0, 0.0, 0.0)))  # beyond the limits: clamped
         sent["cmd_vel"] += 1
         last_valid = VelocityCommand(CommandLimits().max_vx_mps, 0.0, 0.0)
         c = bridge.inbound.counters
@@ -391,7 +391,7 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
         kept = mpc._target()
         assert spin_until(executor, lambda: False, float(mpc.extra["cmd_timeout_s"]) + 0.2) is False
         stale = mpc._target()
-        gait.put(remote.encode_gait(remote.GaitName.STAND))
+        gait.put(zenoh_link.encode_gait(zenoh_link.GaitName.STAND))
         sent["gait"] += 1
         assert spin_until(executor, lambda: robot.gaits == ["stand"], 5.0)
     finally:
@@ -409,7 +409,7 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
     )
     assert c.accepted_cmd_vel + c.rate_limited == sent["cmd_vel"] and c.rate_limited > 0
     assert (
-        c.accepted_cmd_vel <= 50.0 * (flood_s + 0.1) + remote.INBOUND_BURST + 1
+        c.accepted_cmd_vel <= 50.0 * (flood_s + 0.1) + zenoh_link.INBOUND_BURST + 1
     )  # the flood + the clamped one
     assert c.clamped_cmd_vel == 1 and c.accepted_gait == 1
     assert len(robot.twists) == c.accepted_cmd_vel
@@ -425,7 +425,7 @@ def json_document(stdout: str) -> Any:
 
 def raw_twist(vx: float, vy: float, yaw_rate: float) -> bytes:
     """Twist CDR straight from rosbags (no VelocityCommand validation, so NaN can be sent)."""
-    ts = remote.typestore()
+    ts = zenoh_link.typestore()
     vec = ts.types["geometry_msgs/msg/Vector3"]
     msg = ts.types["geometry_msgs/msg/Twist"](
         linear=vec(x=vx, y=vy, z=0.0), angular=vec(x=0.0, y=0.0, z=yaw_rate)
@@ -537,10 +537,10 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
     import zenoh
 
     port = free_port()
-    cfg = remote.BridgeConfig(
+    cfg = zenoh_link.BridgeConfig(
         listen_endpoint=f"tcp/127.0.0.1:{port}", auth_dictionary_file=str(users_file), acl_enabled=True
     )
-    settings = remote.bridge_session_settings(cfg)
+    settings = zenoh_link.bridge_session_settings(cfg)
     acl = settings["access_control"]
     acl["rules"].append(
         {
@@ -552,12 +552,12 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
         }
     )
     acl["policies"][0]["rules"].append("announce_all")
-    bridge = remote.open_session(settings)
+    bridge = zenoh_link.open_session(settings)
     seen: list[str] = []
     sub = bridge.declare_subscriber(
         "**", lambda s: seen.append(str(s.key_expr)), allowed_origin=zenoh.Locality.REMOTE
     )
-    session = client(port, remote.Credentials(USER, PASSWORD))
+    session = client(port, zenoh_link.Credentials(USER, PASSWORD))
     forbidden = [cfg.key(msgs_schema.PUSH), cfg.key(msgs_schema.JOINT_COMMAND), "elsewhere/cmd_vel"]
     try:
         time.sleep(0.3)
@@ -565,9 +565,9 @@ def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -
         for _ in range(10):
             for key, pub in pubs.items():
                 pub.put(
-                    remote.encode_gait(remote.GaitName.TROT)
+                    zenoh_link.encode_gait(zenoh_link.GaitName.TROT)
                     if key == cfg.gait_key
-                    else remote.encode_twist(VelocityCommand(0.2))
+                    else zenoh_link.encode_twist(VelocityCommand(0.2))
                 )
         deadline = time.monotonic() + 5.0
         while len(seen) < 20 and time.monotonic() < deadline:

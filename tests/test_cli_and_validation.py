@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from anymal_lqr.control_cycle import STAGE_NAMES
+from anymal_lqr.control.cycle import STAGE_NAMES
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.gait import GaitConfig
 from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_friction
-from anymal_lqr.planner import PlannerConfig, VelocityCommand
-from anymal_lqr.simulation import Push, SimulationConfig
+from anymal_lqr.planning.gait import GaitConfig
+from anymal_lqr.planning.planner import PlannerConfig, VelocityCommand
+from anymal_lqr.sim.loop import Push, SimulationConfig
 
 REPORT_FIELDS = {
     "fell", "sim_time_s", "mean_vx", "mean_vy", "mean_yaw_rate", "min_base_height_m", "max_abs_torque_nm",

@@ -11,14 +11,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from anymal_lqr.constraint_qp import ConstraintQpConfig
-from anymal_lqr.controller import ControllerConfig
-from anymal_lqr.gait import GaitConfig
-from anymal_lqr.metrics import LocomotionMetrics
+from anymal_lqr.control.constraint_qp import ConstraintQpConfig
+from anymal_lqr.control.controller import ControllerConfig
 from anymal_lqr.model import TORQUE_LIMIT_NM
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
-from anymal_lqr.planner import PlannerConfig, VelocityCommand, hold_reference
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig, run_simulation
+from anymal_lqr.planning.gait import GaitConfig
+from anymal_lqr.planning.planner import PlannerConfig, VelocityCommand, hold_reference
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig, run_simulation
+from anymal_lqr.sim.metrics import LocomotionMetrics
 
 pytestmark = pytest.mark.slow
 
@@ -130,7 +130,7 @@ def test_pace_from_parameter_file_does_not_fall() -> None:
 def test_push_is_rejected_when_walking() -> None:
     """A 0.1 s, 150 N lateral push while trotting in place is absorbed: the robot does not fall and its
     lateral velocity returns near zero by the end (MuJoCo's state)."""
-    from anymal_lqr.simulation import Push
+    from anymal_lqr.sim.loop import Push
 
     config = replace(_trot(4.0), pushes=(Push(2.0, (0.0, 150.0, 0.0), 0.1),))
     lateral: list[tuple[float, float]] = []

@@ -9,8 +9,8 @@ import pytest
 from oracles import pinocchio_contact_dynamics
 from scipy.optimize import minimize
 
-from anymal_lqr import constraint_qp
-from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, contact_force_map
+from anymal_lqr.control import constraint_qp
+from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, contact_force_map
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg
 from anymal_lqr.projected_dynamics import ProjectedDynamics

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Twist
 
-from anymal_lqr.gait import GaitConfig, GaitScheduler
 from anymal_lqr.model import JOINT_NAMES, Leg, RobotModel
-from anymal_lqr.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
-from anymal_lqr.swing import FootReference
+from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
+from anymal_lqr.planning.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
+from anymal_lqr.planning.swing import FootReference
 from nodes import conversions as cv
 
 
@@ -57,7 +57,7 @@ def test_joint_order_is_matched_by_name(robot) -> None:
 
 def test_time_stamps_are_exact_for_control_cycles() -> None:
     """Stamps of cycle k decode to (k * 2.5e6 ns) / 1e9, the in-process loop's time."""
-    from anymal_lqr.simulation import cycle_time_s
+    from anymal_lqr.sim.loop import cycle_time_s
 
     for k in (0, 1, 399, 400, 123457, 10**7):
         t = cycle_time_s(k, 2_500_000)

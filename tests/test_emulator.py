@@ -9,7 +9,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import (
     FOOT_SPHERE_RADIUS_M,
@@ -21,6 +20,7 @@ from anymal_lqr.model import (
     RobotModel,
     RobotState,
 )
+from anymal_lqr.sim.emulator import EmulatorConfig, MujocoEmulator
 
 KP, KD = 200.0, 5.0
 
@@ -368,7 +368,7 @@ def test_terrain_heightfield_matches_its_height_grid_and_carries_the_robot():
     on a bump is carried by it: its foot contacts are reported as ground contacts."""
     import mujoco
 
-    from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator, terrain_heights
+    from anymal_lqr.sim.emulator import EmulatorConfig, MujocoEmulator, terrain_heights
 
     cfg = EmulatorConfig(terrain_amplitude_m=0.08, terrain_seed=3)
     emulator = MujocoEmulator(cfg)
@@ -402,7 +402,7 @@ def test_terrain_heightfield_matches_its_height_grid_and_carries_the_robot():
 
 
 def test_terrain_config_is_validated():
-    from anymal_lqr.emulator import EmulatorConfig
+    from anymal_lqr.sim.emulator import EmulatorConfig
 
     with pytest.raises(ConfigError, match="terrain_amplitude_m"):
         EmulatorConfig(terrain_amplitude_m=-0.01)
@@ -414,7 +414,7 @@ def test_adaptive_feet_add_passive_ankles_and_stand_on_flat_soles():
     """With feet="adaptive" MuJoCo has 8 more (passive, sprung) dofs, the canonical state is unchanged in
     layout, the soles touch the ground at the start pose, and under a joint PD hold the ankles carry the
     robot's weight through the soles."""
-    from anymal_lqr.emulator import ADAPTIVE_FOOT, EmulatorConfig, MujocoEmulator
+    from anymal_lqr.sim.emulator import ADAPTIVE_FOOT, EmulatorConfig, MujocoEmulator
 
     emulator = MujocoEmulator(EmulatorConfig(feet="adaptive"))
     m = emulator.model

@@ -14,13 +14,20 @@ import pytest
 import scipy.linalg
 from test_base_linearization import _points
 
-from anymal_lqr.base_linearization import AnalyticBaseLinearizer, BaseDynamics
-from anymal_lqr.controller import ControllerConfig
-from anymal_lqr.lqr import LqrError, LqrSolver, RiccatiMethod, newton_kleinman, solve_lqr, solve_lyapunov
+from anymal_lqr.control.base_linearization import AnalyticBaseLinearizer, BaseDynamics
+from anymal_lqr.control.controller import ControllerConfig
+from anymal_lqr.control.lqr import (
+    LqrError,
+    LqrSolver,
+    RiccatiMethod,
+    newton_kleinman,
+    solve_lqr,
+    solve_lyapunov,
+)
 from anymal_lqr.model import NV
-from anymal_lqr.planner import VelocityCommand
+from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 RELATIVE = 1e-6
 
@@ -172,7 +179,7 @@ def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
     import json
 
     from anymal_lqr.cli import main
-    from anymal_lqr.control_cycle import STAGE_NAMES
+    from anymal_lqr.control.cycle import STAGE_NAMES
 
     out = tmp_path / "bench.json"
     assert main(["bench", "--duration", "1.5", "--warmup", "0.8", "--quiet", "--output", str(out)]) == 0
@@ -190,8 +197,8 @@ def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
 
 def test_bench_rejects_a_reference_path_config():
     """The benchmark times the fast path against the reference; configuring the reference twice is an error."""
-    from anymal_lqr.bench import BenchConfig
     from anymal_lqr.errors import ConfigError
+    from anymal_lqr.experiments.bench import BenchConfig
 
     sim = SimulationConfig(duration_s=2.0)
     with pytest.raises(ConfigError, match="fast path"):

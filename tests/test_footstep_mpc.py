@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig
+from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
 
 
 def _touchdown_velocities(pos, vel, p0, t0, plan, cfg):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.gait import GaitConfig, GaitName, GaitScheduler
 from anymal_lqr.model import LEGS, Leg
-from anymal_lqr.planner import eq10_foothold_offsets
-from anymal_lqr.swing import SwingConfig, SwingTrajectory
+from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitScheduler
+from anymal_lqr.planning.planner import eq10_foothold_offsets
+from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory
 
 DT = 0.0025
 
@@ -323,10 +323,10 @@ def test_bad_swing_config_raises(field, value):
 
 def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
     """request_gait during a trot step takes effect at the next boundary, not before; from standing at once."""
-    from anymal_lqr.gait import GaitName
     from anymal_lqr.model import RobotModel
     from anymal_lqr.params import load_parameter_file, locomotion_parameters
-    from anymal_lqr.planner import FootstepPlanner
+    from anymal_lqr.planning.gait import GaitName
+    from anymal_lqr.planning.planner import FootstepPlanner
 
     params = load_parameter_file()
     configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
@@ -357,10 +357,10 @@ def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
 def test_gait_switch_is_not_missed_when_planning_less_often(every: int) -> None:
     """Realtime mode plans every few cycles: a switch requested mid-step still happens, at the first
     plan after the boundary (a boundary is never skipped because no plan fell exactly on it)."""
-    from anymal_lqr.gait import GaitName
     from anymal_lqr.model import RobotModel
     from anymal_lqr.params import load_parameter_file, locomotion_parameters
-    from anymal_lqr.planner import FootstepPlanner
+    from anymal_lqr.planning.gait import GaitName
+    from anymal_lqr.planning.planner import FootstepPlanner
 
     params = load_parameter_file()
     configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
@@ -383,10 +383,10 @@ def test_pace_to_trot_widens_the_stance_over_the_transition_steps() -> None:
     Eq. (10) spread 2 r sin(theta_0) (the reverse of the pacing start)."""
     import math
 
-    from anymal_lqr.gait import GaitName
     from anymal_lqr.model import RobotModel
     from anymal_lqr.params import load_parameter_file, locomotion_parameters
-    from anymal_lqr.planner import FootstepPlanner, VelocityCommand
+    from anymal_lqr.planning.gait import GaitName
+    from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 
     params = load_parameter_file()
     configs = {g: locomotion_parameters(params, g).planner for g in GaitName}

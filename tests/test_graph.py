@@ -1,6 +1,6 @@
 """The four nodes in one process on spun executors, each test in its own ROS domain and context.
 
-Oracles: the in-process loop (``anymal_lqr.simulation.LocomotionLoop``) for the lockstep graph, MuJoCo's
+Oracles: the in-process loop (``anymal_lqr.sim.loop.LocomotionLoop``) for the lockstep graph, MuJoCo's
 state for the Twist-driven trot, the schema file for the graph introspection.
 """
 
@@ -18,9 +18,9 @@ from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 import msgs_schema
-from anymal_lqr.metrics import LocomotionMetrics
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes.base import NodeStartupError
 from nodes.footstep_mpc_node import FootstepMpcNode
 from nodes.graph import make_graph

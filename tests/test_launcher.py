@@ -189,8 +189,8 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
     assert 0.0 < report["max_abs_torque_nm"] <= 40.0
     assert report["deadline_miss_rate"] == 0.0
 
-    from anymal_lqr.planner import VelocityCommand
-    from anymal_lqr.simulation import SimulationConfig, run_simulation
+    from anymal_lqr.planning.planner import VelocityCommand
+    from anymal_lqr.sim.loop import SimulationConfig, run_simulation
 
     oracle = run_simulation(SimulationConfig(duration_s=2.0, command=VelocityCommand(0.5, 0.0, 0.0)))
     for field in ("mean_vx", "mean_vy", "mean_yaw_rate"):

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.lipm import lipm_omega, lipm_transition
+from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
 
 
 def _integrate(x0, p, t, omega):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from anymal_lqr.base_linearization import BaseDynamics
-from anymal_lqr.controller import ControllerConfig, WholeBodyController
-from anymal_lqr.lqr import LqrError, solve_lqr
+from anymal_lqr.control.base_linearization import BaseDynamics
+from anymal_lqr.control.controller import ControllerConfig, WholeBodyController
+from anymal_lqr.control.lqr import LqrError, solve_lqr
 from anymal_lqr.model import NV, RobotModel
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 

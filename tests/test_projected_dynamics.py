@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 from oracles import pinocchio_contact_dynamics
 
-from anymal_lqr.base_linearization import base_state_from_pinocchio, pinocchio_base_from_state
+from anymal_lqr.base_state import base_state_from_pinocchio, pinocchio_base_from_state
 from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg
 from anymal_lqr.projected_dynamics import SELECTION, ProjectedDynamics
 

@@ -18,9 +18,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 
-from anymal_lqr.emulator import ImuReading
-from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig
-from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import LEGS, RobotState
 from anymal_lqr.params import (
     PARAMETER_SPECS,
@@ -28,10 +25,13 @@ from anymal_lqr.params import (
     load_parameter_file,
     locomotion_parameters,
 )
-from anymal_lqr.planner import FootstepPlanner, VelocityCommand
+from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
+from anymal_lqr.planning.gait import GaitName, GaitPhase
+from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
+from anymal_lqr.planning.swing import FootReference
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.simulation import CommandLimits, initial_state
-from anymal_lqr.swing import FootReference
+from anymal_lqr.sim.emulator import ImuReading
+from anymal_lqr.sim.loop import CommandLimits, initial_state
 from nodes import conversions as cv
 from nodes.base import GraphNode, NodeStartupError
 

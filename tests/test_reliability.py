@@ -23,19 +23,19 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
 import msgs_schema
-from anymal_lqr.control_cycle import ControlCycle
-from anymal_lqr.controller import (
+from anymal_lqr.control.controller import (
     LEG_JACOBIAN_MIN_SINGULAR_VALUE,
     SAFE_DAMPING_NMS,
     ControllerConfig,
     WholeBodyController,
 )
-from anymal_lqr.faults import TYPICAL_SENSOR_NOISE, FaultConfig, FaultInjector
+from anymal_lqr.control.cycle import ControlCycle
 from anymal_lqr.model import JOINT_NAMES, NUM_JOINTS, RobotModel
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
-from anymal_lqr.planner import FootstepPlanner, VelocityCommand, com_state, yaw_rotation
+from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand, com_state, yaw_rotation
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.simulation import CommandLimits, initial_state
+from anymal_lqr.sim.faults import TYPICAL_SENSOR_NOISE, FaultConfig, FaultInjector
+from anymal_lqr.sim.loop import CommandLimits, initial_state
 from nodes import conversions as cv
 from nodes.base import RejectionLog
 
@@ -124,7 +124,7 @@ def test_footstep_mpc_node_rejects_non_finite_twists_and_clamps_huge_ones(contex
 
 def test_unknown_gait_on_the_topic_is_rejected_and_counted(context) -> None:
     """/gait 'gallop' and '' are rejected and counted; the requested gait stays; 'pace' is then accepted."""
-    from anymal_lqr.gait import GaitName
+    from anymal_lqr.planning.gait import GaitName
     from nodes.footstep_mpc_node import FootstepMpcNode
 
     node, executor, sender = _single(context, FootstepMpcNode)

@@ -2,7 +2,7 @@
 injected faults and corrupted messages in transit.
 
 Oracles: MuJoCo's base state (mean heading velocity over the second half, the fall test of
-``anymal_lqr.metrics``), the in-process loop (``anymal_lqr.simulation.LocomotionLoop``) for reordered
+``anymal_lqr.sim.metrics``), the in-process loop (``anymal_lqr.sim.loop.LocomotionLoop``) for reordered
 joint names, and the number of messages the test corrupted or sent for the rejection counters.
 The controller-kill case is ``test_graph.py::test_watchdog_engages_within_50_ms_of_simulated_time``
 (emulator) and ``test_launcher.py::test_killed_node_stops_the_graph_with_exit_3`` (launcher).
@@ -26,10 +26,10 @@ from test_graph import (
 )
 
 import msgs_schema
-from anymal_lqr.faults import TYPICAL_SENSOR_NOISE
-from anymal_lqr.metrics import LocomotionMetrics
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.faults import TYPICAL_SENSOR_NOISE
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes import conversions as cv
 
 pytestmark = pytest.mark.slow

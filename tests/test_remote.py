@@ -1,4 +1,4 @@
-"""anymal_lqr.remote and the operator's pure parts, without a network.
+"""anymal_lqr.remote.zenoh_link and the operator's pure parts, without a network.
 
 Oracles: rclpy's own CDR serialisation (``rclpy.serialization``) for the payload codecs, the timestamps fed in
 for the rate limiter, the parameter file for the config defaults.
@@ -14,15 +14,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from anymal_lqr import remote
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.operator import KeyStats, Telemetry, support_pattern
 from anymal_lqr.params import load_parameter_file
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.remote import zenoh_link
+from anymal_lqr.remote.operator import KeyStats, Telemetry, support_pattern
+from anymal_lqr.sim.loop import CommandLimits
 
-CONFIG = remote.BridgeConfig()
+CONFIG = zenoh_link.BridgeConfig()
 
 
 def _ros_twist_bytes(vx: float, vy: float, wz: float) -> bytes:
@@ -37,8 +37,8 @@ def _ros_twist_bytes(vx: float, vy: float, wz: float) -> bytes:
 def test_twist_codec_matches_rclpy_serialization() -> None:
     """encode_twist gives rclpy's CDR bytes of the same Twist, and decode_twist reads rclpy's bytes back."""
     command = VelocityCommand(0.5, -0.2, 0.3)
-    assert remote.encode_twist(command) == _ros_twist_bytes(0.5, -0.2, 0.3)
-    assert remote.decode_twist(_ros_twist_bytes(0.25, 0.1, -0.7)) == VelocityCommand(0.25, 0.1, -0.7)
+    assert zenoh_link.encode_twist(command) == _ros_twist_bytes(0.5, -0.2, 0.3)
+    assert zenoh_link.decode_twist(_ros_twist_bytes(0.25, 0.1, -0.7)) == VelocityCommand(0.25, 0.1, -0.7)
 
 
 def test_gait_codec_matches_rclpy_serialization() -> None:
@@ -46,17 +46,17 @@ def test_gait_codec_matches_rclpy_serialization() -> None:
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
 
-    assert remote.encode_gait(GaitName.PACE) == bytes(serialize_message(String(data="pace")))
-    assert remote.decode_gait(bytes(serialize_message(String(data="stand")))) is GaitName.STAND
+    assert zenoh_link.encode_gait(GaitName.PACE) == bytes(serialize_message(String(data="pace")))
+    assert zenoh_link.decode_gait(bytes(serialize_message(String(data="stand")))) is GaitName.STAND
 
 
 def test_topic_keys_follow_the_ros2dds_convention() -> None:
     """/footstep_mpc/footholds under namespace anymal is anymal/footstep_mpc/footholds; wildcards are refused."""
-    assert remote.topic_key("anymal", "/footstep_mpc/footholds") == "anymal/footstep_mpc/footholds"
-    assert remote.topic_key("site/a1", "/odom") == "site/a1/odom"
+    assert zenoh_link.topic_key("anymal", "/footstep_mpc/footholds") == "anymal/footstep_mpc/footholds"
+    assert zenoh_link.topic_key("site/a1", "/odom") == "site/a1/odom"
     for bad in ("anymal/**", "*", "/anymal", "anymal/", ""):
         with pytest.raises(ConfigError, match="namespace"):
-            remote.topic_key(bad, "/odom")
+            zenoh_link.topic_key(bad, "/odom")
 
 
 def test_rate_limiter_passes_the_configured_rate_of_a_faster_jittered_source() -> None:
@@ -64,7 +64,7 @@ def test_rate_limiter_passes_the_configured_rate_of_a_faster_jittered_source() -
     window of length W holds more than 50 W + 1 events."""
     rng = np.random.default_rng(0)
     times = np.arange(0.0, 10.0, 1 / 400) + rng.uniform(0.0, 0.0005, 4000)
-    limiter = remote.RateLimiter(50.0)
+    limiter = zenoh_link.RateLimiter(50.0)
     passed = np.array([t for t in times if limiter.allow(float(t))])
     assert abs(len(passed) - 500) <= 1
     for window in (0.1, 0.5, 2.0):
@@ -74,16 +74,16 @@ def test_rate_limiter_passes_the_configured_rate_of_a_faster_jittered_source() -
 
 def test_rate_limiter_burst_passes_that_many_back_to_back_and_keeps_the_mean_rate() -> None:
     """burst=5 at 50 Hz: 5 simultaneous events pass, the 6th not; a 1 kHz flood over 2 s passes 100 + 5 - 1."""
-    limiter = remote.RateLimiter(50.0, burst=5)
+    limiter = zenoh_link.RateLimiter(50.0, burst=5)
     assert [limiter.allow(1.0) for _ in range(6)] == [True] * 5 + [False]
-    limiter = remote.RateLimiter(50.0, burst=5)
+    limiter = zenoh_link.RateLimiter(50.0, burst=5)
     passed = sum(limiter.allow(i / 1000) for i in range(2000))
     assert passed == 100 + 5 - 1
 
 
 def test_rate_limiter_passes_everything_from_a_slower_source_and_one_event_after_a_pause() -> None:
     """At 40 Hz a 50 Hz limit drops nothing; after a 1 s pause a burst passes exactly one event."""
-    limiter = remote.RateLimiter(50.0)
+    limiter = zenoh_link.RateLimiter(50.0)
     assert all(limiter.allow(i / 40) for i in range(400))
     burst = [limiter.allow(11.0 + i * 1e-4) for i in range(20)]
     assert sum(burst) == 1
@@ -92,7 +92,7 @@ def test_rate_limiter_passes_everything_from_a_slower_source_and_one_event_after
 def test_inbound_filter_counts_every_refusal_by_reason() -> None:
     """Each hostile message lands in exactly one counter, and the valid ones are accepted (clamped when beyond
     the limits)."""
-    gate = remote.InboundFilter(CONFIG)
+    gate = zenoh_link.InboundFilter(CONFIG)
     t = 0.0
     results = []
     sends = [
@@ -103,12 +103,12 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
         (CONFIG.cmd_vel_key, _ros_twist_bytes(0.1, 0, 0) + b"\x00" * 4000, "oversize"),
         (CONFIG.cmd_vel_key, _ros_twist_bytes(math.nan, 0, 0), "invalid"),
         (CONFIG.cmd_vel_key, _ros_twist_bytes(0, math.inf, 0), "invalid"),
-        (CONFIG.gait_key, remote.encode_twist(VelocityCommand()), "malformed"),
+        (CONFIG.gait_key, zenoh_link.encode_twist(VelocityCommand()), "malformed"),
         (
             CONFIG.gait_key,
-            remote.typestore()
+            zenoh_link.typestore()
             .serialize_cdr(
-                remote.typestore().types["std_msgs/msg/String"](data="gallop"), "std_msgs/msg/String"
+                zenoh_link.typestore().types["std_msgs/msg/String"](data="gallop"), "std_msgs/msg/String"
             )
             .tobytes(),
             "invalid",
@@ -116,7 +116,7 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
     ]
     for key, payload, _reason in sends:
         t += 1.0
-        with pytest.raises(remote.PayloadError) as err:
+        with pytest.raises(zenoh_link.PayloadError) as err:
             gate.accept(key, payload, t)
         results.append(err.value.reason)
     assert results == [r for _, _, r in sends]
@@ -126,15 +126,15 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
     assert (
         accepted.command == VelocityCommand(limits.max_vx_mps, -limits.max_vy_mps, 0.2) and accepted.clamped
     )
-    for i in range(1, remote.INBOUND_BURST):  # a short burst passes, then the limit bites
+    for i in range(1, zenoh_link.INBOUND_BURST):  # a short burst passes, then the limit bites
         gate.accept(CONFIG.cmd_vel_key, _ros_twist_bytes(0.1, 0, 0), t + 0.001 * i)
-    with pytest.raises(remote.PayloadError, match="rate"):
-        gate.accept(CONFIG.cmd_vel_key, _ros_twist_bytes(0.1, 0, 0), t + 0.001 * remote.INBOUND_BURST)
-    assert gate.accept(CONFIG.gait_key, remote.encode_gait(GaitName.TROT), t).gait is GaitName.TROT
+    with pytest.raises(zenoh_link.PayloadError, match="rate"):
+        gate.accept(CONFIG.cmd_vel_key, _ros_twist_bytes(0.1, 0, 0), t + 0.001 * zenoh_link.INBOUND_BURST)
+    assert gate.accept(CONFIG.gait_key, zenoh_link.encode_gait(GaitName.TROT), t).gait is GaitName.TROT
     c = gate.counters
     assert (c.refused_key, c.malformed, c.oversize, c.invalid, c.rate_limited) == (2, 3, 1, 3, 1)
     assert (c.accepted_cmd_vel, c.clamped_cmd_vel, c.accepted_gait, c.dropped) == (
-        remote.INBOUND_BURST,
+        zenoh_link.INBOUND_BURST,
         1,
         1,
         10,
@@ -145,10 +145,10 @@ def test_inbound_filter_counts_every_refusal_by_reason() -> None:
 @given(st.binary(max_size=200))
 def test_random_bytes_on_cmd_vel_are_refused_or_decode_to_a_finite_command(payload: bytes) -> None:
     """Whatever the bytes, the gate raises only PayloadError or returns a finite, clamped command."""
-    gate = remote.InboundFilter(CONFIG)
+    gate = zenoh_link.InboundFilter(CONFIG)
     try:
         accepted = gate.accept(CONFIG.cmd_vel_key, payload, 0.0)
-    except remote.PayloadError as exc:
+    except zenoh_link.PayloadError as exc:
         assert exc.reason in ("malformed", "invalid")
         assert gate.counters.dropped == 1
         return
@@ -160,7 +160,7 @@ def test_random_bytes_on_cmd_vel_are_refused_or_decode_to_a_finite_command(paylo
 
 def test_parameter_file_defaults_equal_the_config_defaults() -> None:
     """params/anymal_lqr.yaml's bridge section builds BridgeConfig() exactly (one set of defaults)."""
-    assert remote.bridge_config_from_parameters(load_parameter_file().node("bridge")) == remote.BridgeConfig()
+    assert zenoh_link.bridge_config_from_parameters(load_parameter_file().node("bridge")) == zenoh_link.BridgeConfig()
 
 
 @pytest.mark.parametrize(
@@ -178,13 +178,13 @@ def test_parameter_file_defaults_equal_the_config_defaults() -> None:
 def test_bad_bridge_config_is_refused_naming_the_field(changes: dict, field: str) -> None:
     """Each invalid value raises ConfigError whose message names the parameter."""
     with pytest.raises(ConfigError, match=field):
-        remote.BridgeConfig(**changes)
+        zenoh_link.BridgeConfig(**changes)
 
 
 def test_mismatched_forward_lists_are_refused() -> None:
     values = dict(load_parameter_file().node("bridge"), forward_rates_hz=[50.0])
     with pytest.raises(ConfigError, match="forward_rates_hz"):
-        remote.bridge_config_from_parameters(values)
+        zenoh_link.bridge_config_from_parameters(values)
 
 
 def test_access_control_allows_only_commands_in_and_telemetry_out(tmp_path) -> None:
@@ -192,8 +192,8 @@ def test_access_control_allows_only_commands_in_and_telemetry_out(tmp_path) -> N
     subscriptions out) and the telemetry keys (subscriptions in, puts out), for the configured users only."""
     users = tmp_path / "users.txt"
     users.write_text("operator:secret\n")
-    cfg = remote.BridgeConfig(auth_dictionary_file=str(users), acl_enabled=True, acl_users=("alice",))
-    settings_ = remote.bridge_session_settings(cfg)
+    cfg = zenoh_link.BridgeConfig(auth_dictionary_file=str(users), acl_enabled=True, acl_users=("alice",))
+    settings_ = zenoh_link.bridge_session_settings(cfg)
     assert (
         settings_["listen/endpoints"] == ["tcp/127.0.0.1:7447"]
         and not settings_["scouting/multicast/enabled"]
@@ -223,9 +223,9 @@ def test_access_control_allows_only_commands_in_and_telemetry_out(tmp_path) -> N
 
 
 def test_credentials_never_show_the_password() -> None:
-    assert "s3cret" not in repr(remote.Credentials("operator", "s3cret"))
+    assert "s3cret" not in repr(zenoh_link.Credentials("operator", "s3cret"))
     with pytest.raises(ConfigError, match="user"):
-        remote.Credentials("a:b", "x")
+        zenoh_link.Credentials("a:b", "x")
 
 
 def test_telemetry_reads_rclpy_messages_decoded_by_rosbags() -> None:
@@ -252,7 +252,7 @@ def test_telemetry_reads_rclpy_messages_decoded_by_rosbags() -> None:
         (msgs_schema.GAIT_PHASE, phase),
         (msgs_schema.FOOTHOLDS, feet),
     ):
-        telemetry.update(topic, remote.decode_cdr(bytes(serialize_message(msg)), schema[topic].type))
+        telemetry.update(topic, zenoh_link.decode_cdr(bytes(serialize_message(msg)), schema[topic].type))
     assert telemetry.sim_time_s == 3.25 and telemetry.base_height_m == 0.43
     assert telemetry.base_velocity_base_mps[:2] == (0.48, -0.01) and telemetry.yaw_rate_radps == 0.05
     assert telemetry.stance == (True, False, False, True)
@@ -280,13 +280,13 @@ def test_live_table_shows_the_decoded_telemetry() -> None:
     from rich.console import Console
 
     import msgs_schema
-    from anymal_lqr import operator
-    from anymal_lqr.keyboard import KeyState
+    from anymal_lqr.remote import operator
+    from anymal_lqr.remote.keyboard import KeyState
 
     parser = argparse.ArgumentParser()
     operator.add_arguments(parser)
     config = operator.config_from_args(parser.parse_args(["--connect", "tcp/127.0.0.1:9", "--vx", "0.4"]))
-    session = remote.open_session({"mode": "peer", "scouting/multicast/enabled": False, "listen/endpoints": []})
+    session = zenoh_link.open_session({"mode": "peer", "scouting/multicast/enabled": False, "listen/endpoints": []})
     try:
         link = operator.OperatorLink(config, session, recorder=None)
         odom = Odometry()
@@ -318,7 +318,7 @@ def test_live_table_shows_the_decoded_telemetry() -> None:
 def test_keys_step_clamp_and_select_gaits() -> None:
     """The shared key map: 15 x 'w' saturates at the vx limit, 'd' steps vy down, space stops, '2' selects pace,
     'p' asks for a push (the operator refuses it), 'x' quits."""
-    from anymal_lqr.keyboard import KEY_LINEAR_STEP_MPS, KeyState, apply_key
+    from anymal_lqr.remote.keyboard import KEY_LINEAR_STEP_MPS, KeyState, apply_key
 
     limits = CommandLimits()
     state = KeyState()

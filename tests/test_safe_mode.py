@@ -1,4 +1,4 @@
-"""The controller's safe stand (``anymal_lqr.safe_mode``) when the planner's references stop.
+"""The controller's safe stand (``anymal_lqr.control.safe_mode``) when the planner's references stop.
 
 Oracle: MuJoCo's base state and foot contacts after the planner was cut off mid-trot.
 """
@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
+from anymal_lqr.control.safe_mode import SafeStand, SafeStandConfig
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.metrics import LocomotionMetrics
 from anymal_lqr.model import TORQUE_LIMIT_NM
-from anymal_lqr.planner import VelocityCommand, com_state
-from anymal_lqr.safe_mode import SafeStand, SafeStandConfig
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.planning.planner import VelocityCommand, com_state
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+from anymal_lqr.sim.metrics import LocomotionMetrics
 
 pytestmark = pytest.mark.slow
 

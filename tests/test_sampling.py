@@ -14,7 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 import msgs_schema
 from anymal_lqr.model import NUM_JOINTS
-from anymal_lqr.simulation import initial_state
+from anymal_lqr.sim.loop import initial_state
 from nodes import conversions as cv
 from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, SampledCallbackGroup, TopicSampler, cycle_key
 
@@ -190,9 +190,9 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
     bytes), not from the newest one, which the controller's hold would carry forward a second time."""
     from rclpy.serialization import serialize_message
 
-    from anymal_lqr.planner import ReferenceGenerator, VelocityCommand
+    from anymal_lqr.planning.planner import ReferenceGenerator, VelocityCommand
     from anymal_lqr.projected_dynamics import ProjectedDynamics
-    from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+    from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
     from nodes.trajectory_generator_node import PLAN_STATE_HISTORY, TrajectoryGeneratorNode
 
     loop = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0), seed=3), robot)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from anymal_lqr.scenarios import (
+from anymal_lqr.experiments.scenarios import (
     IN_PLACE_RADIUS_M,
     RunTrace,
     moving_average,
@@ -89,14 +89,14 @@ def test_gain_matrix_scenario_end_to_end(tmp_path):
 
 def test_unknown_scenario_is_a_clear_error(tmp_path):
     from anymal_lqr.errors import ConfigError
-    from anymal_lqr.results_report import run_scenarios
+    from anymal_lqr.experiments.report import run_scenarios
 
     with pytest.raises(ConfigError, match="unknown scenario"):
         run_scenarios(["moonwalk"], quick=True, jobs=1, output_dir=tmp_path, figures_dir=tmp_path, progress=False)
 
 
 def test_last_before_failure_stops_at_the_first_failure():
-    from anymal_lqr.scenarios import last_before_failure
+    from anymal_lqr.experiments.scenarios import last_before_failure
 
     assert last_before_failure([0.3, 0.4, 0.5, 0.6], {"0.3": True, "0.4": True, "0.5": False, "0.6": True}) == 0.4
     assert last_before_failure([1, 2], {"1": False, "2": True}) is None

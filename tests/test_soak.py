@@ -48,7 +48,7 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
 
 
 def test_command_sequence_is_seeded_and_inside_the_limits() -> None:
-    from anymal_lqr.simulation import CommandLimits
+    from anymal_lqr.sim.loop import CommandLimits
 
     a, b, c = command_sequence(3, 50), command_sequence(3, 50), command_sequence(4, 50)
     assert a == b and a != c and a[0] == (0.0, 0.0, 0.0)

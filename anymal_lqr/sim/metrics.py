@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -23,20 +22,6 @@ def has_fallen(state: RobotState) -> bool:
     return bool(
         state.base_position_world[2] < FALL_HEIGHT_M or abs(rpy[0]) > FALL_TILT_RAD or abs(rpy[1]) > FALL_TILT_RAD
     )
-
-
-@dataclass(frozen=True)
-class Percentiles:
-    median: float
-    p99: float
-    max: float
-
-    @classmethod
-    def of(cls, values: list[float]) -> Percentiles:
-        if not values:
-            return cls(math.nan, math.nan, math.nan)
-        arr = np.asarray(values)
-        return cls(float(np.median(arr)), float(np.percentile(arr, 99)), float(np.max(arr)))
 
 
 class LocomotionMetrics:

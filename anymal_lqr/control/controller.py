@@ -33,20 +33,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.base_linearization import (
-    STATE_DIM,
+from anymal_lqr.base_state import STATE_DIM, base_state_from_pinocchio, wrap_angle
+from anymal_lqr.control.base_linearization import (
     AnalyticBaseLinearizer,
     BaseDynamics,
     LinearizationMethod,
-    base_state_from_pinocchio,
     cross3,
-    wrap_angle,
 )
-from anymal_lqr.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
+from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
+from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
-from anymal_lqr.planner import LocomotionReference
+from anymal_lqr.planning.planner import LocomotionReference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
 FloatArray = NDArray[np.float64]

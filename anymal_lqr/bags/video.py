@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.bag_data import BagRun
-from anymal_lqr.bags import BagError
+from anymal_lqr.bags.data import BagRun
+from anymal_lqr.bags.storage import BagError
 
 VIDEO_FORMATS = (".mp4", ".gif")
 LEG_RGBA = ((0.12, 0.47, 0.71, 1.0), (1.0, 0.5, 0.05, 1.0), (0.17, 0.63, 0.17, 1.0), (0.84, 0.15, 0.16, 1.0))
@@ -175,8 +175,8 @@ def render_video(
     path = validate_video_path(path)
     import mujoco
 
-    from anymal_lqr.emulator import BASE_BODY_NAME, MujocoEmulator
     from anymal_lqr.model import LEGS
+    from anymal_lqr.sim.emulator import BASE_BODY_NAME, MujocoEmulator
 
     frames_idx = frame_indices(run.states.time_s, config)
     sim = MujocoEmulator()

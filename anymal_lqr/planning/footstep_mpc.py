@@ -25,7 +25,7 @@ import proxsuite
 from numpy.typing import ArrayLike, NDArray
 
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.lipm import lipm_omega, lipm_transition
+from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
 
 FloatArray = NDArray[np.float64]
 

@@ -21,13 +21,13 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.base_linearization import STATE_DIM, wrap_angle
+from anymal_lqr.base_state import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
-from anymal_lqr.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
-from anymal_lqr.lipm import lipm_omega, lipm_transition
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
-from anymal_lqr.swing import FootReference, SwingConfig, SwingTrajectory
+from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
+from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
+from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
+from anymal_lqr.planning.swing import FootReference, SwingConfig, SwingTrajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -445,7 +445,7 @@ class ReferenceGenerator:
 
 class LocomotionPlanner:
     """Both planning stages in-process (as the footstep_mpc and trajectory_generator nodes are);
-    ``anymal_lqr.control_cycle.ControlCycle`` chains them, timing each."""
+    ``anymal_lqr.control.cycle.ControlCycle`` chains them, timing each."""
 
     def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
         self.config = config

@@ -1,6 +1,6 @@
 """The paper's Section IV in simulation: scenarios that say where the controller stands on each claim.
 
-Each scenario runs closed-loop simulations (``anymal_lqr.simulation``) for the LQR controller and the
+Each scenario runs closed-loop simulations (``anymal_lqr.sim.loop``) for the LQR controller and the
 impedance baseline, seeded, and returns a JSON-ready result with the measured value, the paper's
 value and pass/fail against it. The individual runs of a scenario are independent and are spread
 over the machine's cores with ``multiprocessing``.
@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from anymal_lqr.controller import BaseControllerKind
-from anymal_lqr.gait import GaitName
-from anymal_lqr.metrics import has_fallen
+from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.params import LocomotionParameters, load_parameter_file, locomotion_parameters, with_friction
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits, LocomotionLoop, Push, SimulationConfig
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import CommandLimits, LocomotionLoop, Push, SimulationConfig
+from anymal_lqr.sim.metrics import has_fallen
 
 CONTROLLERS = (BaseControllerKind.LQR, BaseControllerKind.IMPEDANCE)
 TRACKING_TOLERANCE_MPS = 0.15

@@ -1,4 +1,4 @@
-"""The scenarios of Section IV (see ``anymal_lqr.scenarios`` for the shared definitions).
+"""The scenarios of Section IV (see ``anymal_lqr.experiments.scenarios`` for the shared definitions).
 
 Paper values are from Xin et al., RA-L 2021, Sec. IV. Every scenario runs the LQR controller and
 the impedance baseline on the same seeded runs; ``quick`` shrinks the sweeps for a smoke run.
@@ -12,11 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from anymal_lqr.controller import BaseControllerKind
-from anymal_lqr.gait import GaitName
-from anymal_lqr.model import NUM_JOINTS, RobotModel
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.scenarios import (
+from anymal_lqr.control.controller import BaseControllerKind
+from anymal_lqr.experiments.scenarios import (
     CONTROLLERS,
     IN_PLACE_RADIUS_M,
     PUSH_DURATION_S,
@@ -30,7 +27,10 @@ from anymal_lqr.scenarios import (
     tracked,
     trotted_in_place,
 )
-from anymal_lqr.simulation import Push
+from anymal_lqr.model import NUM_JOINTS, RobotModel
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import Push
 
 LQR, IMP = BaseControllerKind.LQR, BaseControllerKind.IMPEDANCE
 Progress = Callable[[int], None] | None

@@ -26,12 +26,12 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from anymal_lqr.base_state import STATE_DIM, base_state_from_pinocchio, pinocchio_base_from_state
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import NV, RobotModel, base_rotation_from_q
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
 FloatArray = NDArray[np.float64]
-STATE_DIM = 12
 
 
 class LinearizationMethod(str, enum.Enum):
@@ -57,35 +57,6 @@ def skew(w: FloatArray) -> FloatArray:
 def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
     """a x b for 3-vectors (np.cross costs ~15 us of argument handling per call)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def wrap_angle(angle: FloatArray | float) -> FloatArray | float:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def base_state_from_pinocchio(q: FloatArray, v: FloatArray) -> FloatArray:
-    """X of Eq. (16) from Pinocchio's (q, v)."""
-    rotation = base_rotation_from_q(q)
-    x = np.empty(STATE_DIM)
-    x[0:3] = q[0:3]
-    x[3:6] = pin.rpy.matrixToRpy(rotation)
-    x[6:9] = rotation @ v[0:3]
-    x[9:12] = v[3:6]
-    return x
-
-
-def pinocchio_base_from_state(x: FloatArray, q: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Pinocchio (q, v) with the base replaced by X and the joints of (q, v) kept."""
-    rotation = pin.rpy.rpyToMatrix(x[3:6])
-    quat = pin.Quaternion(rotation)
-    q_new = q.copy()
-    v_new = v.copy()
-    q_new[0:3] = x[0:3]
-    q_new[3:7] = (quat.x, quat.y, quat.z, quat.w)
-    v_new[0:3] = rotation.T @ x[6:9]
-    v_new[3:6] = x[9:12]
-    return q_new, v_new
 
 
 @dataclass(frozen=True)

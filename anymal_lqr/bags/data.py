@@ -1,6 +1,6 @@
 """The time series of a recorded run, decoded from a bag with the layouts of ``msgs_schema/topics.yaml``.
 
-One pass over the bag (``anymal_lqr.bags.read_messages``) fills a ``BagRun``: measured states
+One pass over the bag (``anymal_lqr.bags.storage.read_messages``) fills a ``BagRun``: measured states
 (/odom + /joint_states of the same stamp), the MPC's command, pushes, footholds, ZMPs, swing references,
 LQR gains and planned contact forces. Times are the messages' own stamps (simulated time) where they
 have one, else the bag's log time. Used by the inspector's plots and video; no ROS import.
@@ -17,9 +17,9 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 import msgs_schema
-from anymal_lqr.bags import BagError, read_messages
+from anymal_lqr.bags.storage import BagError, read_messages
 from anymal_lqr.model import FOOT_FRAME_NAMES, JOINT_NAMES, NUM_JOINTS, RobotState
-from anymal_lqr.planner import orientation_rpy
+from anymal_lqr.planning.planner import orientation_rpy
 
 FloatArray = NDArray[np.float64]
 GAIN_SHAPE = (18, 12)
@@ -154,7 +154,7 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
 
         from tqdm import tqdm
 
-        from anymal_lqr.bags import summarize
+        from anymal_lqr.bags.storage import summarize
 
         messages = tqdm(
             messages,

@@ -30,9 +30,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.emulator import ImuReading
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import RobotState
+from anymal_lqr.sim.emulator import ImuReading
 
 FloatArray = NDArray[np.float64]
 MAX_DELAY_CYCLES = 10

@@ -19,17 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from anymal_lqr.bench import BenchConfig, run_bench
-from anymal_lqr.controller import WholeBodyController
-from anymal_lqr.footstep_mpc import FootstepMpc
-from anymal_lqr.gait import GaitPhase
-from anymal_lqr.lqr import newton_kleinman, solve_lqr
-from anymal_lqr.metrics import Percentiles
+from anymal_lqr.control.controller import WholeBodyController
+from anymal_lqr.control.lqr import newton_kleinman, solve_lqr
+from anymal_lqr.experiments.bench import BenchConfig, run_bench
 from anymal_lqr.model import LEGS, NV, Leg, RobotModel
-from anymal_lqr.planner import LocomotionReference
+from anymal_lqr.planning.footstep_mpc import FootstepMpc
+from anymal_lqr.planning.gait import GaitPhase
+from anymal_lqr.planning.planner import LocomotionReference
+from anymal_lqr.planning.swing import FootReference
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
-from anymal_lqr.swing import FootReference
+from anymal_lqr.runtime import Percentiles
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 HORIZONS = tuple(range(2, 21))
 STANCE_SETS: dict[int, tuple[Leg, ...]] = {

@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anymal_lqr.model import LEGS
-from anymal_lqr.simulation import CycleRecord
+from anymal_lqr.sim.loop import CycleRecord
 
 FloatArray = NDArray[np.float64]
 

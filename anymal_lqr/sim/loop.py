@@ -15,14 +15,14 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.control_cycle import ControlCycle, CycleOutput, StageTimes, stage_percentiles
-from anymal_lqr.controller import ControllerConfig, ControllerOutput
-from anymal_lqr.emulator import EmulatorConfig, MujocoEmulator
+from anymal_lqr.control.controller import ControllerConfig, ControllerOutput
+from anymal_lqr.control.cycle import ControlCycle, CycleOutput, StageTimes, stage_percentiles
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.metrics import LocomotionMetrics, Percentiles
 from anymal_lqr.model import NUM_JOINTS, RobotModel, RobotState
-from anymal_lqr.planner import LocomotionReference, PlannerConfig, VelocityCommand
-from anymal_lqr.runtime import limit_blas_threads
+from anymal_lqr.planning.planner import LocomotionReference, PlannerConfig, VelocityCommand
+from anymal_lqr.runtime import Percentiles, limit_blas_threads
+from anymal_lqr.sim.emulator import EmulatorConfig, MujocoEmulator
+from anymal_lqr.sim.metrics import LocomotionMetrics
 
 FloatArray = NDArray[np.float64]
 

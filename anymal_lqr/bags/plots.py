@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from anymal_lqr.bag_data import BagRun, touchdowns
+from anymal_lqr.bags.data import BagRun, touchdowns
 from anymal_lqr.model import LEGS
 
 LEG_COLORS = ("C0", "C1", "C2", "C3")

@@ -10,8 +10,8 @@ import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import CommandLimits
 
 KEY_LINEAR_STEP_MPS = 0.1
 KEY_YAW_STEP_RADPS = 0.2

@@ -11,10 +11,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, fields
 
-from anymal_lqr.controller import ControllerConfig, ControllerOutput, WholeBodyController
-from anymal_lqr.metrics import Percentiles
+from anymal_lqr.control.controller import ControllerConfig, ControllerOutput, WholeBodyController
 from anymal_lqr.model import RobotModel, RobotState
-from anymal_lqr.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
+from anymal_lqr.planning.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
+from anymal_lqr.runtime import Percentiles
 
 
 @dataclass(frozen=True)

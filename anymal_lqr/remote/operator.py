@@ -24,12 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import msgs_schema
-from anymal_lqr import remote
 from anymal_lqr.errors import AnymalLqrError, ConfigError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.keyboard import KEYS_HELP, KeyState, apply_key, raw_terminal
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.remote import zenoh_link
+from anymal_lqr.remote.keyboard import KEYS_HELP, KeyState, apply_key, raw_terminal
+from anymal_lqr.sim.loop import CommandLimits
 
 PROG = "anymal-lqr operator"
 PASSWORD_ENV = "ANYMAL_LQR_ZENOH_PASSWORD"
@@ -52,7 +52,7 @@ class OperatorConfig:
 
     connect: str
     namespace: str
-    credentials: remote.Credentials | None
+    credentials: zenoh_link.Credentials | None
     command: VelocityCommand | None
     gait: GaitName | None
     rate_hz: float
@@ -64,13 +64,13 @@ class OperatorConfig:
     connect_timeout_s: float
 
     def key(self, topic: str) -> str:
-        return remote.topic_key(self.namespace, topic)
+        return zenoh_link.topic_key(self.namespace, topic)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     limits = CommandLimits()
     forwardable = [t.name for t in msgs_schema.load().subscribed_by("bridge")]
-    default_topics = ",".join(f.topic for f in remote.DEFAULT_FORWARD)
+    default_topics = ",".join(f.topic for f in zenoh_link.DEFAULT_FORWARD)
     parser.add_argument(
         "--connect",
         required=True,
@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--namespace",
-        default=remote.DEFAULT_NAMESPACE,
+        default=zenoh_link.DEFAULT_NAMESPACE,
         help="zenoh key prefix, the bridge's namespace parameter (default: %(default)s)",
     )
     parser.add_argument(
@@ -164,14 +164,14 @@ def _password(args: argparse.Namespace) -> str:
 
 def config_from_args(args: argparse.Namespace) -> OperatorConfig:
     """Validate every option before connecting; ``OperatorError``/``ConfigError`` name the bad one."""
-    connect = remote.check_endpoint(args.connect, "--connect")
-    namespace = remote.check_namespace(args.namespace)
+    connect = zenoh_link.check_endpoint(args.connect, "--connect")
+    namespace = zenoh_link.check_namespace(args.namespace)
     credentials = None
     if args.user is not None:
         password = _password(args)
         if not password:
             raise OperatorError(f"--user {args.user!r} needs a password: --password-file or ${PASSWORD_ENV}")
-        credentials = remote.Credentials(args.user, password)
+        credentials = zenoh_link.Credentials(args.user, password)
     elif args.password_file is not None:
         raise OperatorError("--password-file needs --user")
     command = None
@@ -316,7 +316,7 @@ class BagRecorder:
     def write(self, topic: str, msgtype: str, payload: bytes, stamp_ns: int) -> None:
         if topic not in self._connections:
             self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=remote.typestore()
+                topic, msgtype, typestore=zenoh_link.typestore()
             )
         self._writer.write(self._connections[topic], stamp_ns, payload)
         self.messages += 1
@@ -340,16 +340,16 @@ class OperatorLink:
         self.telemetry = Telemetry()
         self.stats = {config.key(t): KeyStats() for t in config.topics}
         self._topic_of = {config.key(t): t for t in config.topics}
-        self._log = remote.LogThrottle()
+        self._log = zenoh_link.LogThrottle()
         self.commands_sent = 0
         self.last_command_wall_s = -math.inf
         self.gaits_sent = 0
         self._subs = [session.declare_subscriber(key, self._on_sample) for key in self._topic_of]
         self._cmd_pub = session.declare_publisher(
-            remote.topic_key(config.namespace, msgs_schema.CMD_VEL), encoding=zenoh.Encoding.APPLICATION_CDR
+            zenoh_link.topic_key(config.namespace, msgs_schema.CMD_VEL), encoding=zenoh.Encoding.APPLICATION_CDR
         )
         self._gait_pub = session.declare_publisher(
-            remote.topic_key(config.namespace, msgs_schema.GAIT), encoding=zenoh.Encoding.APPLICATION_CDR
+            zenoh_link.topic_key(config.namespace, msgs_schema.GAIT), encoding=zenoh.Encoding.APPLICATION_CDR
         )
 
     def _on_sample(self, sample: Any) -> None:
@@ -365,8 +365,8 @@ class OperatorLink:
             stats = self.stats[key]
             stats.add(len(payload), now)
             try:
-                self.telemetry.update(topic, remote.decode_cdr(payload, msgtype))
-            except (remote.PayloadError, AttributeError, TypeError, IndexError) as exc:
+                self.telemetry.update(topic, zenoh_link.decode_cdr(payload, msgtype))
+            except (zenoh_link.PayloadError, AttributeError, TypeError, IndexError) as exc:
                 stats.decode_errors += 1
                 if self._log.due(key, now):
                     print(
@@ -388,12 +388,12 @@ class OperatorLink:
         return self.bridge_listening()
 
     def send_command(self, command: VelocityCommand) -> None:
-        self._cmd_pub.put(remote.encode_twist(command))
+        self._cmd_pub.put(zenoh_link.encode_twist(command))
         self.commands_sent += 1
         self.last_command_wall_s = time.monotonic()
 
     def send_gait(self, gait: GaitName) -> None:
-        self._gait_pub.put(remote.encode_gait(gait))
+        self._gait_pub.put(zenoh_link.encode_gait(gait))
         self.gaits_sent += 1
 
     def summary(self, wall_s: float) -> dict[str, Any]:
@@ -434,14 +434,14 @@ def _finite_or_none(x: float) -> float | None:
 
 def connect(config: OperatorConfig) -> Any:
     """A zenoh client session, retried for ``connect_timeout_s``; ``RemoteError`` if none came up."""
-    settings = remote.operator_session_settings(config.connect, config.credentials)
+    settings = zenoh_link.operator_session_settings(config.connect, config.credentials)
     deadline = time.monotonic() + config.connect_timeout_s
     while True:
         try:
-            return remote.open_session(settings)
-        except remote.RemoteError as exc:
+            return zenoh_link.open_session(settings)
+        except zenoh_link.RemoteError as exc:
             if time.monotonic() + CONNECT_RETRY_S > deadline:
-                raise remote.RemoteError(
+                raise zenoh_link.RemoteError(
                     f"could not connect to {config.connect} within {config.connect_timeout_s:g} s (bridge not "
                     f"running, wrong endpoint, or credentials refused): {exc}"
                 ) from None
@@ -532,7 +532,7 @@ def status_line(link: OperatorLink) -> str:
 def run(config: OperatorConfig) -> int:
     try:
         session = connect(config)
-    except remote.RemoteError as exc:
+    except zenoh_link.RemoteError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return EXIT_NO_LINK
     recorder = BagRecorder(config.record_path) if config.record_path is not None else None

@@ -23,9 +23,9 @@ import pinocchio as pin
 import proxsuite
 import scipy
 
-from anymal_lqr.control_cycle import STAGE_NAMES, ControlCycle, StageTimes, stage_percentiles
+from anymal_lqr.control.cycle import STAGE_NAMES, ControlCycle, StageTimes, stage_percentiles
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.simulation import LocomotionLoop, SimulationConfig
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 TARGET_MEDIAN_US = 500.0
 TARGET_P99_US = 1250.0

@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from anymal_lqr.errors import AnymalLqrError, ConfigError
-from anymal_lqr.gait import GaitName
-from anymal_lqr.planner import VelocityCommand
-from anymal_lqr.simulation import CommandLimits
+from anymal_lqr.planning.gait import GaitName
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import CommandLimits
 
 TWIST_TYPE = "geometry_msgs/msg/Twist"
 STRING_TYPE = "std_msgs/msg/String"

@@ -23,12 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.base_linearization import STATE_DIM
+from anymal_lqr.base_state import STATE_DIM
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.gait import GaitName, GaitPhase
 from anymal_lqr.model import LEGS, Leg
-from anymal_lqr.planner import LocomotionReference, desired_orientation_xyzw, orientation_rpy
-from anymal_lqr.swing import FootReference
+from anymal_lqr.planning.gait import GaitName, GaitPhase
+from anymal_lqr.planning.planner import LocomotionReference, desired_orientation_xyzw, orientation_rpy
+from anymal_lqr.planning.swing import FootReference
 
 FloatArray = NDArray[np.float64]
 
