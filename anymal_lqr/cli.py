@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=10.0, help="simulated time [s] (default: 10)")
     run.add_argument("--controller", default=None, choices=["lqr", "impedance"],
                      help="base controller (default: the parameter file's, lqr)")
+    run.add_argument("--planner", default=None, choices=["robust", "paper"],
+                     help="footstep planner: robust (ours: velocity integral) or paper (Eqs. (5)-(10) as published) "
+                     "(default: the parameter file's, robust)")
     run.add_argument("--friction", type=float, default=None,
                      help="ground friction coefficient, also used by the controller's friction cones (default: 0.8)")
     run.add_argument("--push", action="append", default=[], metavar="T,FX,FY,FZ,DUR",
@@ -183,12 +186,13 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
         controller = controller.reference_path()
     elif args.numerics == "fast":
         controller = controller.fast_path()
+    planner = params.planner if args.planner is None else replace(params.planner, kind=args.planner)
     return SimulationConfig(
         duration_s=args.duration,
         command=VelocityCommand(args.vx, args.vy, args.yaw_rate),
         pushes=tuple(Push.parse(p) for p in args.push),
         seed=args.seed,
-        planner=params.planner,
+        planner=planner,
         controller=controller,
         emulator=params.emulator,
     )

@@ -20,7 +20,7 @@ from anymal_lqr.control.controller import ControllerConfig
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.planning.footstep_mpc import FootstepMpcConfig
 from anymal_lqr.planning.gait import GaitConfig, GaitName
-from anymal_lqr.planning.planner import FootholdConfig, PlannerConfig
+from anymal_lqr.planning.planner import FootholdConfig, PlannerConfig, VelocityIntegralConfig
 from anymal_lqr.planning.swing import SwingConfig
 from anymal_lqr.sim.emulator import EmulatorConfig
 from anymal_lqr.sim.faults import FaultConfig
@@ -183,6 +183,11 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         base_height_m=traj_r.get("base_height_m", pl.base_height_m),
         control_period_s=period,
         max_yaw_error_rad=traj_r.get("max_yaw_error_rad", pl.max_yaw_error_rad),
+        kind=mpc_r.get("planner", pl.kind.value),
+        velocity_integral=VelocityIntegralConfig(**{
+            name: mpc_r.get(f"velocity_integral_{name}", getattr(pl.velocity_integral, name))
+            for name in ("gain_per_s", "error_window_mps", "limit_mps")
+        }),
     )
     c = ControllerConfig()
     qp = ConstraintQpConfig(
@@ -222,11 +227,8 @@ def with_friction(params: LocomotionParameters, mu: float) -> LocomotionParamete
     if not (isinstance(mu, int | float) and math.isfinite(mu) and mu > 0.0):
         raise ConfigError(f"friction={mu!r} must be finite and > 0")
     qp = replace(params.controller.qp, friction_coefficient=mu)
-    return LocomotionParameters(
-        params.planner,
-        replace(params.controller, qp=qp),
-        replace(params.emulator, ground_friction=mu),
-    )
+    return replace(params, controller=replace(params.controller, qp=qp),
+                   emulator=replace(params.emulator, ground_friction=mu))
 
 
 @dataclass(frozen=True)
@@ -250,6 +252,12 @@ _SHARED_SPECS = (
 )
 PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     "footstep_mpc": _SHARED_SPECS + (
+        ParameterSpec("planner", "footstep planner: robust (ours, default) or paper (Eqs. (5)-(10) as published)"),
+        ParameterSpec("velocity_integral_gain_per_s", "robust planner: integral gain on the step-mean velocity "
+                      "error [1/s]", 0.0, 100.0),
+        ParameterSpec("velocity_integral_error_window_mps", "robust planner: step-mean velocity errors up to this "
+                      "are integrated [m/s]", 1e-6, 5.0),
+        ParameterSpec("velocity_integral_limit_mps", "robust planner: bound on the velocity bias [m/s]", 0.0, 2.0),
         ParameterSpec("horizon_steps", "N, steps predicted by the MPC", 1, 20),
         ParameterSpec("velocity_weight", "Q_i of Eqs. (8)-(9)", 1e-6, 1e9),
         ParameterSpec("step_weight", "R_i of Eqs. (8)-(9)", 0.0, 1e9),

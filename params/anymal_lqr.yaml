@@ -17,6 +17,11 @@
 
 footstep_mpc:
   ros__parameters:
+    planner: robust                 # ours: robust (the levers below) | paper (Eqs. (5)-(10) as published)
+    velocity_integral_gain_per_s: 1.5         # ours: integral action on the step-mean CoM velocity error
+    velocity_integral_error_window_mps: 0.15  # ours: only step-mean errors up to this are integrated [m/s]
+    velocity_integral_limit_mps: 0.2          # ours: bound on the bias added to the MPC's velocity [m/s]
+                                    # (a 0.2 m/s lateral command was tracked at 0.16 without it, 0.200 with)
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i
     step_weight: 1.0                # R_i

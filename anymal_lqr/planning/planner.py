@@ -14,6 +14,7 @@ Every control cycle the planner
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field, replace
 
@@ -55,6 +56,84 @@ class FootholdConfig:
             raise ConfigError(f"angle_rad={self.angle_rad} must be in [0, pi/2) rad")
 
 
+class PlannerKind(str, enum.Enum):
+    """Which footstep planner: the paper's Eqs. (5)-(10) as published, or ours with the robustness levers."""
+
+    PAPER = "paper"
+    ROBUST = "robust"
+
+    @classmethod
+    def parse(cls, value: str | PlannerKind) -> PlannerKind:
+        try:
+            return cls(value)
+        except ValueError:
+            choices = ", ".join(repr(k.value) for k in cls)
+            raise ConfigError(f"planner={value!r} is not known; choose {choices}") from None
+
+
+@dataclass(frozen=True)
+class VelocityIntegralConfig:
+    """Integral action on the CoM velocity (ours; ``PlannerKind.ROBUST`` only).
+
+    The MPC of Eqs. (8)-(9) tracks the commanded velocity at the predicted touchdowns of the LIPM, and
+    nothing corrects what the LIPM leaves out (the real ZMP is not the middle of the stance feet, the
+    base is not the CoM): a steady 0.2 m/s lateral command was tracked at 0.16 m/s. The planner adds
+    a bias ``b`` to the MPC's desired velocity xd_des. At the end of every step (support phase) of
+    duration T, with e the mean of (v_cmd - v_CoM) over that step in the heading frame,
+
+        b <- clip(b + gain_per_s * T * e, -limit_mps, limit_mps)   for each axis with |e| <= error_window_mps.
+
+    The mean over a whole step removes the LIPM's own swing of the velocity within a step (a fixed
+    window on the instantaneous error integrated the large half of that swing unevenly and drifted
+    sideways at 1 m/s). Step errors beyond the window (a push, a command step) are not integrated:
+    they are the MPC's to correct.
+
+    Attributes:
+        gain_per_s: integral gain [1/s], >= 0 (0 turns the integral off).
+        error_window_mps: only velocity errors up to this are integrated [m/s], > 0.
+        limit_mps: bound on each axis of the bias [m/s], >= 0.
+    """
+
+    gain_per_s: float = 1.5
+    error_window_mps: float = 0.15
+    limit_mps: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.gain_per_s) and 0.0 <= self.gain_per_s <= 100.0):
+            raise ConfigError(f"velocity_integral_gain_per_s={self.gain_per_s} must be in [0, 100] 1/s")
+        if not (math.isfinite(self.error_window_mps) and 0.0 < self.error_window_mps <= 5.0):
+            raise ConfigError(f"velocity_integral_error_window_mps={self.error_window_mps} must be in (0, 5] m/s")
+        if not (math.isfinite(self.limit_mps) and 0.0 <= self.limit_mps <= 2.0):
+            raise ConfigError(f"velocity_integral_limit_mps={self.limit_mps} must be in [0, 2] m/s")
+
+
+class VelocityIntegral:
+    """The bias b of ``VelocityIntegralConfig``: the error is averaged over each step, then integrated."""
+
+    def __init__(self, config: VelocityIntegralConfig) -> None:
+        self.config = config
+        self.bias_mps = np.zeros(2)
+        self._step_index: int | None = None
+        self._error_time_integral = np.zeros(2)
+        self._time_s = 0.0
+
+    def update(self, step_index: int, velocity_error_mps: FloatArray, dt_s: float) -> FloatArray:
+        """Add ``velocity_error_mps`` (command - measured, heading frame) held over ``dt_s`` to the step
+        ``step_index``; when a new step begins, the finished one updates the bias. Returns the bias."""
+        cfg = self.config
+        if self._step_index is not None and step_index != self._step_index and self._time_s > 0.0:
+            mean_error = self._error_time_integral / self._time_s
+            inside = np.abs(mean_error) <= cfg.error_window_mps
+            increment = np.where(inside, cfg.gain_per_s * self._time_s * mean_error, 0.0)
+            self.bias_mps = np.clip(self.bias_mps + increment, -cfg.limit_mps, cfg.limit_mps)
+            self._error_time_integral = np.zeros(2)
+            self._time_s = 0.0
+        self._step_index = step_index
+        self._error_time_integral = self._error_time_integral + velocity_error_mps * dt_s
+        self._time_s += dt_s
+        return self.bias_mps
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Attributes:
@@ -65,6 +144,8 @@ class PlannerConfig:
     base_height_m: desired base height above the mean stance FOOT-frame height [m].
     control_period_s: the 2.5 ms cycle; also t in Eq. (2) for the CoM reference.
     max_yaw_error_rad: the integrated desired yaw is kept within this of the measured yaw.
+    kind: the paper's planner or ours (``PlannerKind``).
+    velocity_integral: integral action on the CoM velocity (``PlannerKind.ROBUST`` only).
     """
 
     gait: GaitConfig = field(default_factory=GaitConfig)
@@ -74,8 +155,11 @@ class PlannerConfig:
     base_height_m: float = 0.44
     control_period_s: float = 0.0025
     max_yaw_error_rad: float = 0.3
+    kind: PlannerKind = PlannerKind.ROBUST
+    velocity_integral: VelocityIntegralConfig = field(default_factory=VelocityIntegralConfig)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", PlannerKind.parse(self.kind))
         if abs(self.mpc.swing_duration_s - self.gait.swing_duration_s) > 1e-12:
             raise ConfigError(
                 f"mpc.swing_duration_s={self.mpc.swing_duration_s} differs from "
@@ -255,6 +339,8 @@ class FootstepPlanner:
         self.mpc_failures = 0
         """Cycles whose MPC did not solve (``FootstepPlan.mpc_failed``)."""
         self._last_solution: FootstepMpcSolution | None = None
+        self.velocity_integral = VelocityIntegral(config.velocity_integral)
+        self._last_plan_time_s: float | None = None
 
     @property
     def mpc(self) -> FootstepMpc:
@@ -316,8 +402,15 @@ class FootstepPlanner:
         mpc_solution = None
         zmp_plan = np.zeros((0, 2))
         footholds = foot_positions.copy()
+        plan_dt = cfg.control_period_s if self._last_plan_time_s is None else time_s - self._last_plan_time_s
+        self._last_plan_time_s = time_s
         if phase.swing_legs:
             desired_vel_heading = np.array([command.vx, command.vy])
+            if cfg.kind is PlannerKind.ROBUST and math.isfinite(plan_dt) and plan_dt > 0.0:
+                plan_dt = min(plan_dt, phase.swing_duration_s)  # after a stall: no more than one step
+                error = desired_vel_heading - heading.T @ com.velocity[:2]
+                if np.all(np.isfinite(error)):
+                    desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
             fraction = phase.transition_fraction
             mpc = gait_planner.mpc if fraction is None else gait_planner.transition_mpc
             angle = cfg.footholds.angle_rad

@@ -154,6 +154,7 @@ class SimulationReport:
     cycles: int
     gait: str
     controller: str
+    planner: str
     command: dict[str, float]
     friction: float
     seed: int
@@ -318,6 +319,7 @@ def run_simulation(
         cycles=metrics.cycles,
         gait=config.planner.gait.gait.value,
         controller=config.controller.kind.value,
+        planner=config.planner.kind.value,
         command={"vx": cmd.vx, "vy": cmd.vy, "yaw_rate": cmd.yaw_rate},
         friction=config.emulator.ground_friction,
         seed=config.seed,

@@ -1,0 +1,148 @@
+"""The robust planner's levers (``PlannerKind.ROBUST``) against oracles the planner did not produce.
+
+Velocity integral: a LIPM plant advanced by the exact flow of Eq. (1) (``scipy.linalg.expm`` of the LIPM
+matrix, not ``lipm_transition``), exact or with its real ZMP a fixed offset from the planned one (the model
+error the integral exists for); the closed-form periodic LIPM gait; and MuJoCo for the whole stack.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.params import load_parameter_file, locomotion_parameters
+from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
+from anymal_lqr.planning.planner import PlannerConfig, PlannerKind, VelocityIntegral, VelocityIntegralConfig
+
+G = 9.8
+Z = 0.42
+OMEGA = math.sqrt(G / Z)
+
+
+def lipm_flow(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of x' = [[0, 1], [w^2, 0]] x + [0, -w^2] p over t, by the matrix exponential of the augmented system."""
+    m = np.zeros((3, 3))
+    m[0, 1] = 1.0
+    m[1, 0] = OMEGA**2
+    m[1, 2] = -(OMEGA**2)
+    e = scipy.linalg.expm(m * t)
+    return e[:2, :2], e[:2, 2]
+
+
+def mean_step_velocity(kind: PlannerKind, command: float, zmp_offset_m: float, steps: int = 40) -> list[float]:
+    """One axis, replanned every 10 ms: the mean CoM velocity of every step.
+
+    The plant's ZMP during a step is the planned p_1 plus ``zmp_offset_m`` (e.g. a foot that lands off its
+    target); the MPC sees the measured CoM state and the real current ZMP p0, relative to the CoM as the
+    planner passes them.
+    """
+    ts, dt = 0.3, 0.01
+    mpc = FootstepMpc(FootstepMpcConfig(swing_duration_s=ts, com_height_m=Z, gravity_mps2=G))
+    integral = VelocityIntegral(VelocityIntegralConfig())
+    a_dt, b_dt = lipm_flow(dt)
+    x = np.zeros(2)  # CoM (position, velocity)
+    p0 = 0.0
+    cycles = int(round(ts / dt))
+    means = []
+    for step in range(steps):
+        velocities = []
+        next_p = p0
+        for k in range(cycles):
+            t0 = ts - k * dt
+            desired = np.array([command, 0.0])
+            if kind is PlannerKind.ROBUST:
+                error = desired - np.array([x[1], 0.0])
+                desired = desired + integral.update(step, error, dt)
+            sol = mpc.solve(np.zeros(2), np.array([x[1], 0.0]), np.array([p0 - x[0], 0.0]), t0, desired, 1)
+            next_p = x[0] + float(sol.next_zmp_xy[0])
+            x = a_dt @ x + b_dt * p0
+            velocities.append(x[1])
+        p0 = next_p + zmp_offset_m
+        means.append(float(np.mean(velocities)))
+    return means
+
+
+def test_paper_mpc_tracks_the_touchdown_velocity_and_the_integral_the_mean() -> None:
+    """Exact LIPM plant: the paper's MPC (Eq. (8) weighs the velocity at the touchdowns) settles on the periodic
+    LIPM gait whose touchdown velocity is the command, so its mean velocity is command * tanh(wT/2) / (wT/2)
+    (v(t) = v_mid cosh(w (t - T/2)) over a step); the robust planner's mean velocity is the command."""
+    command, ts = 0.2, 0.3
+    closed_form = command * math.tanh(OMEGA * ts / 2) / (OMEGA * ts / 2)
+    paper = mean_step_velocity(PlannerKind.PAPER, command, 0.0)
+    robust = mean_step_velocity(PlannerKind.ROBUST, command, 0.0)
+    assert np.mean(paper[-5:]) == pytest.approx(closed_form, abs=1e-3)
+    assert np.mean(robust[-5:]) == pytest.approx(command, abs=2e-3)
+
+
+@pytest.mark.parametrize("offset", [0.005, -0.01])
+def test_velocity_integral_removes_the_steady_error_of_a_zmp_offset(offset: float) -> None:
+    command = 0.2
+    paper = mean_step_velocity(PlannerKind.PAPER, command, offset)
+    robust = mean_step_velocity(PlannerKind.ROBUST, command, offset)
+    assert abs(np.mean(paper[-10:]) - command) > 0.04, paper[-5:]  # the model error is really there
+    assert np.mean(robust[-10:]) == pytest.approx(command, abs=2e-3), robust[-5:]
+
+
+def test_velocity_integral_step_update_by_hand() -> None:
+    """A step's mean error is integrated at the next step's start; errors beyond the window are not."""
+    cfg = VelocityIntegralConfig(gain_per_s=2.0, error_window_mps=0.1, limit_mps=0.05)
+    integral = VelocityIntegral(cfg)
+    for _ in range(120):  # step 0: 0.3 s of error (0.04, 0.5)
+        integral.update(0, np.array([0.04, 0.5]), 0.0025)
+    assert np.array_equal(integral.bias_mps, np.zeros(2))  # nothing before the step ends
+    bias = integral.update(1, np.zeros(2), 0.0025)
+    assert bias[0] == pytest.approx(2.0 * 0.3 * 0.04, rel=1e-9)  # gain * T * mean error
+    assert bias[1] == 0.0  # 0.5 m/s is outside the 0.1 m/s window
+    for step in range(2, 6):
+        integral.update(step, np.array([0.09, 0.0]), 0.3)
+    assert integral.bias_mps[0] == pytest.approx(cfg.limit_mps)  # clipped
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("gain_per_s", -1.0), ("gain_per_s", math.nan), ("error_window_mps", 0.0), ("limit_mps", -0.1),
+     ("limit_mps", math.inf)],
+)
+def test_bad_velocity_integral_config_names_the_parameter(name: str, value: float) -> None:
+    with pytest.raises(ConfigError, match=f"velocity_integral_{name}"):
+        VelocityIntegralConfig(**{name: value})
+
+
+def test_planner_kind_from_the_parameter_file(tmp_path: Path) -> None:
+    path = tmp_path / "p.yaml"
+    path.write_text("footstep_mpc:\n  ros__parameters:\n    planner: paper\n    velocity_integral_gain_per_s: 0.5\n")
+    planner = locomotion_parameters(load_parameter_file(path)).planner
+    assert planner.kind is PlannerKind.PAPER and planner.velocity_integral.gain_per_s == 0.5
+    path.write_text("footstep_mpc:\n  ros__parameters:\n    planner: clever\n")
+    with pytest.raises(ConfigError, match="planner='clever'"):
+        locomotion_parameters(load_parameter_file(path))
+    assert PlannerConfig().kind is PlannerKind.ROBUST
+
+
+@pytest.mark.slow
+def test_lateral_command_in_mujoco_robust_tracks_and_paper_lags() -> None:
+    """The whole stack in MuJoCo (the physics is the oracle): a 0.2 m/s lateral command with a yaw rate.
+
+    The paper's planner falls short by about the LIPM's touchdown-to-mean ratio; the robust one is within 5 %.
+    """
+    from dataclasses import replace
+
+    from anymal_lqr.planning.planner import VelocityCommand
+    from anymal_lqr.sim.loop import SimulationConfig, run_simulation
+
+    params = locomotion_parameters(load_parameter_file())
+    mean_vy = {}
+    for kind in PlannerKind:
+        config = SimulationConfig(duration_s=9.0, command=VelocityCommand(0.0, 0.2, 0.3),
+                                  planner=replace(params.planner, kind=kind), controller=params.controller,
+                                  emulator=params.emulator)
+        report = run_simulation(config)
+        assert not report.fell
+        mean_vy[kind] = report.mean_vy
+    assert abs(mean_vy[PlannerKind.ROBUST] - 0.2) < 0.01, mean_vy
+    assert abs(mean_vy[PlannerKind.PAPER] - 0.2) > 0.02, mean_vy
