@@ -11,7 +11,7 @@ friction ratio, safe mode).
   forward to the state's time (``anymal_lqr.planning.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
   Each /joint_states message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
-  no executor dispatch) and /odom (published just before it) is taken then (``nodes.base.TopicSampler``);
+  no executor dispatch) and /odom (published just before it) is taken then (``nodes.sampling.TopicSampler``);
   each base reference likewise brings in the other three reference topics of its stamp (same thread,
   handled before a state that waits with it). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
@@ -43,7 +43,8 @@ from anymal_lqr.control.safe_mode import SafeStand, SafeStandConfig
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_reference
 from nodes import conversions as cv
-from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
+from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
+from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 REFERENCE_INPUTS = (

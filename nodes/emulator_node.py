@@ -7,7 +7,7 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
 * realtime: a 400 Hz wall-clock loop (a thread of its own) steps the physics with the newest command,
   like hardware (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss. The command is
-  sampled at each step (``nodes.base.TopicSampler``, no dispatch per message) and /clock is published
+  sampled at each step (``nodes.sampling.TopicSampler``, no dispatch per message) and /clock is published
   every ``realtime_clock_period_s`` of simulated time (lockstep: every step).
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:

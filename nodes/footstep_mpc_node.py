@@ -10,7 +10,8 @@ gives a fixed command, as ``anymal-lqr run --vx ...`` does.
 
 In realtime mode the node plans from the newest state every ``realtime_plan_period_s`` of simulated
 time (a timer on the node clock; the controller carries the references forward in between). The 400 Hz
-state is then sampled (``nodes.base.TopicSampler``), not dispatched per message. Lockstep plans every cycle.
+state is then sampled (``nodes.sampling.TopicSampler``), not dispatched per message. Lockstep plans every
+cycle.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import CommandLimits
 from nodes import conversions as cv
-from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError, cycle_key
+from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
+from nodes.sampling import cycle_key
 
 
 class FootstepMpcNode(GraphNode):

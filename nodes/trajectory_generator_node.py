@@ -5,7 +5,7 @@ Outputs, stamped with the state's time: swing-foot references, base reference X_
 In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
 commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its four
 messages) with the state the plan was made from: the node keeps the last ``PLAN_STATE_HISTORY`` states as
-CDR bytes (``nodes.base.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
+CDR bytes (``nodes.sampling.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
 reads the pair of the plan's stamp (``nodes.cdr``). The outputs carry that stamp, whose gait phase they follow.
 References computed from a newer state than the plan's but stamped with the plan's time were carried
 forward twice by the controller's hold (``hold_reference``): in-process replays of that lag ran away in
@@ -22,7 +22,8 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
-from nodes.base import GraphNode, cycle_key
+from nodes.base import GraphNode
+from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS)

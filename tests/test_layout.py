@@ -105,3 +105,9 @@ def test_the_layer_check_sees_an_upward_import(tmp_path: Path) -> None:
     targets = [t for _, t in imported_modules(bad)]
     assert "anymal_lqr.control.controller" in targets
     assert LAYER_OF[part_of("anymal_lqr.control.controller")] > LAYER_OF[part_of("anymal_lqr.planning.planner")]
+
+
+def test_no_node_module_is_over_600_lines() -> None:
+    long = {str(p.relative_to(ROOT)): n for p in (ROOT / "nodes").rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 600}
+    assert not long, long

@@ -1,5 +1,22 @@
-"""``anymal-lqr-launch``: run the node graph as separate processes, record the run, print a report.
+"""``anymal-lqr-launch``: run the four-node graph as separate processes, record the run, print a report.
 
-``cli``: the whole launcher, moved here from ``nodes/launch.py`` (split into modules next).
-``__main__``: ``python -m nodes.launch`` runs ``cli.main``.
+It stands in for ``ros2 launch`` (no PyPI wheel). The modules, from the command line down:
+
+``cli``
+    The options (argparse), their validation into a ``LaunchConfig``, the ROS domain id, ``main`` (the
+    ``anymal-lqr-launch`` console script; ``__main__`` makes it ``python -m nodes.launch``).
+``launcher``
+    ``Launcher``: starts the graph, supervises it, records the run until it ends, stops the graph and
+    assembles the report (with ``--record``, also the bag and its published/recorded counts); exit codes.
+``description``
+    What is launched: ``params/launch.yaml`` read into a ``LaunchDescription`` (the nodes in start order),
+    and ``LaunchConfig``, the validated options of one launch.
+``processes``
+    The node processes: each one's command line, spawning in its own process group with its output
+    forwarded, respawn of a dead node its entry allows, the staged SIGINT/SIGTERM/SIGKILL stop.
+``recorder``
+    ``RunRecorder``, the launcher's own rclpy node: graph readiness, the run's metrics from the topics,
+    the JSON report.
+``console``
+    The launcher's stderr: notes, errors, node output lines and the progress bar.
 """

@@ -1,0 +1,142 @@
+"""What a launch runs: the launch description (``params/launch.yaml``) and the validated options of a launch.
+
+``LaunchDescription.load`` reads the launch file: the nodes in start order, each with its extra ROS args,
+whether it uses sim time, waits for the nodes before it, and may respawn. ``LaunchConfig`` is what the
+command line (``nodes.launch.cli``) makes of its options; the processes, the run recorder and the launcher
+only read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import yaml
+
+import msgs_schema
+from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.params import DEFAULT_PARAMS_PATH
+from anymal_lqr.planning.planner import VelocityCommand
+from nodes.bag_recorder import RecordConfig
+
+DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
+LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES
+
+
+class LaunchError(AnymalLqrError):
+    """Bad launcher input (option, launch file, parameter file); the message names the field."""
+
+
+@dataclass(frozen=True)
+class NodeEntry:
+    """One node process of the launch description.
+
+    Attributes:
+        name: graph node name (``msgs_schema.NODE_NAMES``, or ``OPTIONAL_NODE_NAMES``: bridge).
+        ros_args: extra ROS arguments, after ``--params-file`` and before the launcher's ``-p`` options.
+        use_sim_time: pass ``-p use_sim_time:=true`` (false for a clock source, whose timers need wall time).
+        wait_for_previous: start only once every node listed before it publishes all its schema topics.
+        respawn: restart the node when it dies, up to ``respawn_max`` times (like ``ros2 launch``'s
+            ``respawn=True``); otherwise (the default) a dying node stops the graph (fail-fast).
+        respawn_max: how many restarts ``respawn`` allows before the graph is stopped.
+    """
+
+    name: str
+    ros_args: tuple[str, ...] = ()
+    use_sim_time: bool = True
+    wait_for_previous: bool = False
+    respawn: bool = False
+    respawn_max: int = 3
+
+
+@dataclass(frozen=True)
+class LaunchDescription:
+    nodes: tuple[NodeEntry, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n.name for n in self.nodes)
+
+    def with_bridge(self, ros_args: tuple[str, ...] = ()) -> LaunchDescription:
+        """This description with the bridge started just before the emulator (kept if already listed; the
+        ``ros_args`` are appended to its entry)."""
+        if "bridge" in self.names:
+            return LaunchDescription(tuple(
+                replace(e, ros_args=e.ros_args + ros_args) if e.name == "bridge"
+                else e for e in self.nodes))
+        entries = list(self.nodes)
+        at = self.names.index("emulator") if "emulator" in self.names else len(entries)
+        entries.insert(at, NodeEntry("bridge", ros_args))
+        return LaunchDescription(tuple(entries))
+
+    @classmethod
+    def load(cls, path: str | Path) -> LaunchDescription:
+        path = Path(path)
+        try:
+            raw = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise LaunchError(f"--launch-file {path}: {exc}") from None
+        if not isinstance(raw, dict) or not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
+            raise LaunchError(f"--launch-file {path}: expected a mapping with a non-empty list 'nodes'")
+        unknown_top = set(raw) - {"nodes"}
+        if unknown_top:
+            raise LaunchError(f"--launch-file {path}: unknown keys {sorted(unknown_top)}")
+        entries: list[NodeEntry] = []
+        for i, item in enumerate(raw["nodes"]):
+            where = f"--launch-file {path}: nodes[{i}]"
+            if not isinstance(item, dict) or "name" not in item:
+                raise LaunchError(f"{where} must be a mapping with a 'name'")
+            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous", "respawn", "respawn_max"}
+            if unknown:
+                raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
+            name = item["name"]
+            if name not in LAUNCHABLE_NODES:
+                raise LaunchError(f"{where}.name={name!r} is not one of {LAUNCHABLE_NODES}")
+            if name in (e.name for e in entries):
+                raise LaunchError(f"{where}.name={name!r} is listed twice")
+            ros_args = item.get("ros_args") or []
+            if not isinstance(ros_args, list) or not all(isinstance(a, str | int | float) for a in ros_args):
+                raise LaunchError(f"{where}.ros_args={ros_args!r} must be a list of strings")
+            flags = {}
+            for key, default in (("use_sim_time", True), ("wait_for_previous", False), ("respawn", False)):
+                flags[key] = item.get(key, default)
+                if not isinstance(flags[key], bool):
+                    raise LaunchError(f"{where}.{key}={flags[key]!r} must be true or false")
+            respawn_max = item.get("respawn_max", 3)
+            if isinstance(respawn_max, bool) or not isinstance(respawn_max, int) or not 0 <= respawn_max <= 100:
+                raise LaunchError(f"{where}.respawn_max={respawn_max!r} must be an integer in 0..100")
+            if flags["respawn"] and name == "emulator":
+                raise LaunchError(f"{where}: the emulator cannot respawn (a new one would restart the simulation)")
+            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), respawn_max=respawn_max, **flags))
+        return cls(tuple(entries))
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """The validated options of one launch."""
+
+    mode: str
+    duration_s: float
+    command: VelocityCommand
+    gait: str | None  # None: the parameter file's
+    gait_resolved: str
+    params_path: Path
+    launch: LaunchDescription
+    seed: int
+    report_path: Path | None
+    domain_id: int | None  # None: ROS_DOMAIN_ID, else a free one from domain_coordinator
+    timeout_s: float
+    startup_timeout_s: float
+    quiet: bool
+    control_period_s: float
+    real_time_factor: float = 1.0
+    max_catch_up_s: float = 0.0
+    record: RecordConfig | None = None  # --record: the bag to write
+
+    @property
+    def total_cycles(self) -> int:
+        return int(round(self.duration_s / self.control_period_s))
+
+    @property
+    def period_ns(self) -> int:
+        return int(round(self.control_period_s * 1e9))

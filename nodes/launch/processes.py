@@ -1,0 +1,263 @@
+"""The node processes: their command lines, spawning, output forwarding, respawn and the staged stop.
+
+Each node of the launch description runs as ``python -m nodes.main NAME --ros-args --params-file PARAMS ...
+-p mode:=M -p use_sim_time:=true`` in its own process group, with ``ROS_DOMAIN_ID`` set, and every line it
+prints is forwarded to the launcher's stderr prefixed with ``[name] ``. The kernel kills it if the launcher
+dies (``_BOOTSTRAP``), and an ``atexit`` guard kills what is left when the launcher exits.
+
+A node that dies stops the graph (fail-fast), unless its launch entry says ``respawn: true`` (or
+``--respawn NAME``): then it is restarted with the same command line, up to ``respawn_max`` times
+(``GraphProcesses.respawns`` counts the restarts). The emulator cannot respawn.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import IO
+
+import msgs_schema
+from nodes.bag_recorder import PUBLISHED_PREFIX
+from nodes.launch.console import Console
+from nodes.launch.description import LaunchConfig, LaunchDescription, NodeEntry
+
+SIGINT_GRACE_S = 5.0
+SIGTERM_GRACE_S = 2.0
+
+# Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
+# the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
+_BOOTSTRAP = """\
+import ctypes, os, signal, sys
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+except (OSError, AttributeError):
+    pass
+if os.getppid() != int(sys.argv[1]):
+    sys.exit(1)
+os.execv(sys.executable, [sys.executable, *sys.argv[2:]])
+"""
+
+
+def _float_param(value: float) -> str:
+    text = repr(float(value))
+    return text if ("." in text or "e" in text or "n" in text) else text + ".0"
+
+
+def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
+    """The command line of one node process (what ``ros2 launch`` would run)."""
+    argv = [
+        sys.executable,
+        "-m",
+        "nodes.main",
+        entry.name,
+        "--ros-args",
+        "--params-file",
+        str(config.params_path),
+        *entry.ros_args,
+        "-p",
+        f"mode:={config.mode}",
+        "-p",
+        f"use_sim_time:={'true' if entry.use_sim_time else 'false'}",
+    ]
+    if config.gait is not None:
+        argv += ["-p", f"gait:={config.gait}"]
+    if entry.name == "footstep_mpc":
+        c = config.command
+        argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
+    if entry.name == "emulator":
+        # Start only once the launched subscribers of the state (per the schema), the launcher's recorder
+        # and, when it records the topic, the bag recorder listen.
+        schema = msgs_schema.load()
+
+        def listeners(topic: str) -> int:
+            recorded = config.record is not None and topic in config.record.topics
+            return len(set(schema[topic].subscribers) & set(config.launch.names)) + 1 + int(recorded)
+
+        argv += [
+            "-p", f"seed:={config.seed}",
+            "-p", f"real_time_factor:={_float_param(config.real_time_factor)}",
+            "-p", f"realtime_max_catch_up_s:={_float_param(config.max_catch_up_s)}",
+            "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
+            "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
+        ]
+    return argv
+
+
+class NodeProcess:
+    """One node process in its own session (process group), its output forwarded with a ``[name] `` prefix."""
+
+    def __init__(self, entry: NodeEntry, argv: list[str], env: dict[str, str], console: Console) -> None:
+        self.name = entry.name
+        self.argv = argv
+        self.clock_source = not entry.use_sim_time
+        self.published: dict[str, int] | None = None  # the node's own counts, printed when it stops
+        self.respawned = False  # a restart: its counts cover only its own life
+        self.popen = subprocess.Popen(
+            [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+            start_new_session=True,
+            text=True,
+            errors="replace",
+            bufsize=1,
+        )
+        self._threads = [
+            threading.Thread(
+                target=self._pump, args=(stream, console), name=f"{self.name}-{label}", daemon=True
+            )
+            for label, stream in (("stdout", self.popen.stdout), ("stderr", self.popen.stderr))
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def _pump(self, stream: IO[str] | None, console: Console) -> None:
+        if stream is None:
+            return
+        with contextlib.suppress(ValueError, OSError):
+            for line in stream:
+                text = line.rstrip()
+                _, marker, counts = text.partition(PUBLISHED_PREFIX)
+                if marker:
+                    with contextlib.suppress(ValueError):
+                        self.published = {str(k): int(v) for k, v in json.loads(counts).items()}
+                console.line(f"[{self.name}] {text}")
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.popen.pid, sig)
+
+    def join_output(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for thread in self._threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+
+
+def stop_processes(
+    processes: list[NodeProcess],
+    console: Console,
+    interrupted: Callable[[], bool],
+    idle: Callable[[float], None] | None = None,
+) -> None:
+    """SIGINT, up to ``SIGINT_GRACE_S``; then SIGTERM, up to ``SIGTERM_GRACE_S``; then SIGKILL.
+
+    The ``use_sim_time`` nodes get SIGINT first and the clock source (the emulator) once they exited,
+    or after half the grace: while it runs, its messages keep the others' executors waking up, so
+    they see the signal even if their spin loop has no timeout. ``interrupted()`` true (a second
+    Ctrl-C) skips straight to SIGKILL. ``idle(seconds)`` (default: sleep) runs while waiting, e.g. to
+    keep a recorder's executor spinning.
+    """
+    pause = idle or time.sleep
+    alive = [p for p in processes if p.poll() is None]
+    if not alive:
+        return
+    consumers = [p for p in alive if not p.clock_source]
+    sources = [p for p in alive if p.clock_source]
+
+    def wait(group: list[NodeProcess], seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if all(p.poll() is not None for p in group):
+                return True
+            if interrupted():
+                return False
+            pause(0.02)
+        return all(p.poll() is not None for p in group)
+
+    for p in consumers:
+        p.signal(signal.SIGINT)
+    wait(consumers, SIGINT_GRACE_S / 2)
+    for p in sources:
+        p.signal(signal.SIGINT)
+    if not wait(alive, SIGINT_GRACE_S / 2 if consumers else SIGINT_GRACE_S):
+        for p in alive:
+            if p.poll() is None:
+                console.error(f"node {p.name} did not stop on SIGINT, sending SIGTERM")
+                p.signal(signal.SIGTERM)
+        if not wait(alive, SIGTERM_GRACE_S):
+            for p in alive:
+                if p.poll() is None:
+                    console.error(f"node {p.name} did not stop on SIGTERM, sending SIGKILL")
+                    p.signal(signal.SIGKILL)
+    for p in alive:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.popen.wait(timeout=2.0)
+        p.join_output(1.0)
+        console.note(f"stopped {p.name} (exit code {p.poll()})")
+
+
+_LIVE: list[NodeProcess] = []
+
+
+def _kill_leftovers() -> None:
+    """atexit guard: no node outlives the launcher."""
+    for p in _LIVE:
+        p.signal(signal.SIGKILL)
+
+
+atexit.register(_kill_leftovers)
+
+
+class GraphProcesses:
+    """The graph's node processes in start order: started one by one, a dead one restarted if its launch
+    entry lets it respawn."""
+
+    def __init__(self, launch: LaunchDescription, domain_id: int, console: Console) -> None:
+        self.launch = launch
+        self.domain_id = domain_id
+        self.console = console
+        self.processes: list[NodeProcess] = []
+        self.respawns: dict[str, int] = {}
+        """Restarts per node (launch description ``respawn``), reported as ``respawns``."""
+
+    def _env(self) -> dict[str, str]:
+        return dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
+
+    def start(self, entry: NodeEntry, argv: list[str]) -> NodeProcess:
+        """Start one node; ``OSError`` if its process cannot be spawned."""
+        process = NodeProcess(entry, argv, self._env(), self.console)
+        self.processes.append(process)
+        _LIVE.append(process)
+        self.console.note(f"started {entry.name} pid {process.pid}")
+        return process
+
+    def reap(self) -> str | None:
+        """Respawn every dead node whose entry allows it; else why the graph must stop (None: it runs on)."""
+        for i, p in enumerate(self.processes):
+            code = p.poll()
+            if code is None:
+                continue
+            entry = next(e for e in self.launch.nodes if e.name == p.name)
+            done = self.respawns.get(p.name, 0)
+            if not entry.respawn or done >= entry.respawn_max:
+                limit = f" after {done} respawns (respawn_max {entry.respawn_max})" if entry.respawn else ""
+                return f"node {p.name} died (exit code {code}){limit}"
+            self.respawns[p.name] = done + 1
+            self.console.note(f"node {p.name} died (exit code {code}); respawning ({done + 1}/{entry.respawn_max})")
+            p.join_output(1.0)
+            try:
+                process = NodeProcess(entry, p.argv, self._env(), self.console)
+            except OSError as exc:
+                return f"could not respawn node {p.name}: {exc}"
+            process.respawned = True
+            self.processes[i] = process
+            _LIVE.append(process)
+            self.console.note(f"started {entry.name} pid {process.pid} (respawn {done + 1})")
+        return None

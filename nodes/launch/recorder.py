@@ -1,0 +1,270 @@
+"""The run recorder: the launcher's own rclpy node, which sees the graph come up and records the run from its
+topics (no control logic).
+
+Its node ``launcher`` (own rclpy Context, same domain) tells when every schema topic that a launched node
+publishes has its publishers, then records:
+
+* /odom + /joint_states of the same stamp -> ``anymal_lqr.sim.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
+* /controller/joint_command -> largest commanded torque, /clock -> simulated time,
+* /diagnostics -> the latest values of each node (cycle times, QP/LQR failures, slip, deadline misses).
+
+``RunRecorder.report`` turns them into the JSON report (strict JSON: NaN and inf become null).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from typing import Any
+
+import msgs_schema
+from anymal_lqr.sim.metrics import LocomotionMetrics
+from nodes.launch.description import LaunchConfig
+
+LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never arrived (realtime drops)
+RECORDER_QUEUE_DEPTH = 1000
+REALTIME_SAMPLE_PERIOD_S = 0.1
+"""Realtime: the launcher's metrics sample the state and command at 10 Hz of wall time."""
+
+
+class RunRecorder:
+    """The launcher's rclpy node: graph readiness and the run's metrics from the topics (no control logic)."""
+
+    def __init__(self, context: Any, config: LaunchConfig) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+
+        from nodes import conversions as cv
+
+        self._cv = cv
+        self.config = config
+        self.node = Node("launcher", context=context, start_parameter_services=False)
+        self.schema = msgs_schema.load()
+        self.end_key = config.total_cycles * config.period_ns
+        self.metrics = LocomotionMetrics(config.total_cycles)
+        self.sim_time_s = 0.0  # from /clock (realtime: from the sampled states' stamps)
+        self.clock_end_wall: float | None = None
+        self.start_key: int | None = (
+            None  # the state the run is timed from (first state, or its last re-send)
+        )
+        self.start_wall = 0.0
+        self.last_key = -1  # last state recorded in the metrics
+        self.first_key: int | None = None  # first state recorded in the metrics
+        self.states_recorded = 0
+        self.last_wall = 0.0
+        self.bad_messages = 0
+        self.diagnostics: dict[str, dict[str, float]] = {}
+        self.diagnostics_wall: dict[str, float] = {}
+        self._pending: dict[int, dict[str, Any]] = {}
+        qos = {name: topic.qos(config.mode) for name, topic in self.schema.topics.items()}
+        for profile in qos.values():
+            profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
+        sub = self.node.create_subscription
+        self._samplers: dict[str, Any] = {}
+        if config.mode == "lockstep":
+            sub(
+                self.schema[msgs_schema.CLOCK].msg_class,
+                msgs_schema.CLOCK,
+                self._on_clock,
+                qos[msgs_schema.CLOCK],
+            )
+            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+                sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
+            sub(
+                self.schema[msgs_schema.JOINT_COMMAND].msg_class,
+                msgs_schema.JOINT_COMMAND,
+                self._on_command,
+                qos[msgs_schema.JOINT_COMMAND],
+            )
+        else:
+            # Realtime: the 400 Hz topics are sampled every REALTIME_SAMPLE_PERIOD_S of wall time (an
+            # executor dispatch per message would take CPU from the nodes being measured, see
+            # nodes.sampling.SampledCallbackGroup); the metrics then come from those states, and the
+            # simulated time from their stamps (no /clock subscription either).
+            from rclpy.clock import Clock, ClockType
+
+            from nodes.sampling import SampledCallbackGroup, TopicSampler
+
+            group = SampledCallbackGroup()
+            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND):
+                latest = self.schema[topic].qos(config.mode)
+                latest.depth = 1
+                self._samplers[topic] = TopicSampler(
+                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group))
+            self.node.create_timer(REALTIME_SAMPLE_PERIOD_S, self._sample,
+                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
+        sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
+
+    # -------------------------------------------------------------------- graph readiness
+    def missing_topics(self, launched: tuple[str, ...]) -> list[str]:
+        """Schema topics lacking some of their launched publishers (topics only teleop publishes: exempt)."""
+        missing = []
+        for name, topic in self.schema.topics.items():
+            expected = len(set(topic.publishers) & set(launched))
+            if expected and self.node.count_publishers(name) < expected:
+                missing.append(name)
+        return missing
+
+    # -------------------------------------------------------------------- callbacks
+    def _on_clock(self, msg: Any) -> None:
+        self._sim_time_reached(self._cv.time_from_msg(msg.clock))
+
+    def _sim_time_reached(self, time_s: float) -> None:
+        self.sim_time_s = max(self.sim_time_s, time_s)
+        if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
+            self.clock_end_wall = time.monotonic()
+
+    def _sample(self) -> None:
+        """Realtime: the newest state and command (a state is complete once both of its messages are in)."""
+        for topic, sampler in self._samplers.items():
+            msg = sampler.take()
+            if msg is None:
+                continue
+            if topic == msgs_schema.JOINT_COMMAND:
+                self._on_command(msg)
+            else:
+                self._sim_time_reached(self._cv.time_from_msg(msg.header.stamp))
+                self._on_state(topic, msg)
+
+    def _on_state(self, topic: str, msg: Any) -> None:
+        key = self._cv.stamp_key(msg.header.stamp)
+        bucket = self._pending.setdefault(key, {})
+        bucket[topic] = msg
+        if len(bucket) < 2:
+            while len(self._pending) > 64:
+                self._pending.pop(min(self._pending))
+            return
+        del self._pending[key]
+        now = time.monotonic()
+        if self.last_key < 0 and (self.start_key is None or key <= self.start_key):
+            # No step recorded yet: time the run from the newest (re-)send of the first state.
+            self.start_key, self.start_wall = key, now
+        # Realtime samples the state (10 Hz): the first one at or past the end closes the run, so the
+        # reported sim_time_s is within one sample period past the duration there.
+        past_end = key > self.end_key and not (self._samplers and self.last_key < self.end_key)
+        if key == 0 or key <= self.last_key or past_end or self.finished:
+            return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
+        try:
+            state = self._cv.state_from_msgs(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
+        except self._cv.MessageError as exc:
+            self.bad_messages += 1
+            self.node.get_logger().error(f"ignoring state at {key / 1e9:.4f} s: {exc}")
+            return
+        if self.start_key is None:
+            self.start_key, self.start_wall = key, now
+        if self.first_key is None:
+            self.first_key = key
+        # Count cycles by stamp, so a state the launcher missed (it joined late, or realtime dropped one)
+        # does not shift the second-half window of the mean velocities.
+        self.metrics.cycles = key // self.config.period_ns - 1
+        self.metrics.add_state(state)
+        self.states_recorded += 1
+        self.last_key, self.last_wall = key, now
+
+    def _on_command(self, msg: Any) -> None:
+        key = self._cv.stamp_key(msg.header.stamp)
+        if key >= self.end_key or self.finished:
+            return  # commands of cycles 0..N-1 drive the recorded states
+        try:
+            self.metrics.add_torque(self._cv.joints_from_msg(msg, "effort"))
+        except self._cv.MessageError as exc:
+            self.bad_messages += 1
+            self.node.get_logger().error(f"ignoring joint command at {key / 1e9:.4f} s: {exc}")
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        now = time.monotonic()
+        for status in msg.status:
+            if status.name not in self.config.launch.names:
+                continue
+            values: dict[str, float] = {}
+            for kv in status.values:
+                with contextlib.suppress(ValueError):
+                    values[kv.key] = float(kv.value)
+            self.diagnostics[status.name] = values
+            self.diagnostics_wall[status.name] = now
+
+    # -------------------------------------------------------------------- progress
+    @property
+    def run_time_s(self) -> float:
+        """Simulated time reached: the newest /clock, or the last recorded state."""
+        return max(self.sim_time_s, self.last_key / 1e9 if self.last_key > 0 else 0.0)
+
+    @property
+    def finished(self) -> bool:
+        if self.metrics.fell or self.last_key >= self.end_key:
+            return True
+        return (
+            self.clock_end_wall is not None
+            and time.monotonic() - self.clock_end_wall > LOST_FINAL_STATE_WAIT_S
+        )
+
+    def report(self, wall_time_s: float, domain_id: int) -> dict[str, Any]:
+        """The JSON report: ``anymal-lqr run``'s locomotion fields, plus graph timing."""
+        cfg = self.config
+        diag = self.diagnostics
+        emulator, controller = diag.get("emulator", {}), diag.get("controller", {})
+        mean = self.metrics.mean_heading_velocity
+        rtf = math.nan
+        if self.start_key is not None and self.last_key > self.start_key and self.last_wall > self.start_wall:
+            rtf = (self.last_key - self.start_key) / 1e9 / (self.last_wall - self.start_wall)
+
+        def percentiles(values: dict[str, float]) -> dict[str, float]:
+            return {
+                "median": values.get("cycle_ms_median", math.nan),
+                "p99": values.get("cycle_ms_p99", math.nan),
+                "cpu_median": values.get("cycle_cpu_ms_median", math.nan),
+                "cpu_p99": values.get("cycle_cpu_ms_p99", math.nan),
+            }
+
+        def stages(values: dict[str, float]) -> dict[str, dict[str, float]]:
+            """The node's ``<stage>_median`` / ``<stage>_p99`` diagnostics, per stage [us]."""
+            names = [k.removesuffix("_median") for k in values if k.endswith("_us_median")]
+            return {n: {"median": values[f"{n}_median"], "p99": values.get(f"{n}_p99", math.nan)} for n in names}
+
+        def count(values: dict[str, float], key: str) -> int | None:
+            value = values.get(key, math.nan)
+            return int(value) if math.isfinite(value) else None
+
+        watchdog = emulator.get("watchdog_engaged_at_s", math.nan)
+        report = {
+            "fell": self.metrics.fell,
+            "sim_time_s": max(self.last_key, 0) / 1e9,
+            "mean_vx": float(mean[0]),
+            "mean_vy": float(mean[1]),
+            "mean_yaw_rate": float(mean[2]),
+            "min_base_height_m": self.metrics.min_base_height_m,
+            "max_abs_torque_nm": self.metrics.max_abs_torque_nm,
+            "max_friction_ratio": controller.get("max_friction_ratio", math.nan),
+            "max_stance_slip_m": emulator.get("max_stance_slip_m", math.nan),
+            "control_cycle_ms": percentiles(controller),
+            "qp_failures": count(controller, "qp_failures"),
+            "lqr_failures": count(controller, "lqr_failures"),
+            "cycles": self.metrics.cycles,
+            "states_recorded": self.states_recorded,
+            "real_time_factor": rtf,
+            "deadline_miss_rate": emulator.get("deadline_miss_rate", math.nan),
+            "deadline_misses": count(emulator, "deadline_misses"),
+            "watchdog_engaged_at_s": watchdog,
+            "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
+            "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
+            "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
+            "mode": cfg.mode,
+            "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
+            "gait": cfg.gait_resolved,
+            "seed": cfg.seed,
+            "domain_id": domain_id,
+            "wall_time_s": wall_time_s,
+        }
+        return _json_safe(report)
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> null, so the report is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value

@@ -1,0 +1,117 @@
+"""Realtime sampling: a node takes the newest messages of a topic when it needs them, no executor dispatch.
+
+``SampledCallbackGroup`` hides subscriptions from the executor, ``TopicSampler`` takes their newest messages
+(and keeps a few, to find the one of a given stamp), ``SamplerWaitSet`` waits on several of them in one
+thread. ``cycle_key`` is the integer-nanosecond stamp by which a cycle's messages are matched, sampled or
+dispatched (``nodes.base.CycleSync``). ``nodes.base.GraphNode`` builds its samplers, triggers and
+``sample_state`` on these.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections import deque
+from typing import Any
+
+from rclpy.callback_groups import CallbackGroup
+
+
+def cycle_key(msg: Any) -> int:
+    """Integer-nanosecond stamp of a cycle's message (-1 if it has none)."""
+    from nodes.conversions import raw_stamp_key, stamp_key, time_to_key
+
+    if isinstance(msg, bytes):  # a raw (serialised) header-first message
+        return raw_stamp_key(msg)
+    if hasattr(msg, "header"):
+        return stamp_key(msg.header.stamp)
+    data = getattr(msg, "data", None)
+    return time_to_key(data[0]) if data is not None and len(data) else -1
+
+
+class SampledCallbackGroup(CallbackGroup):
+    """A callback group no executor runs: its subscriptions are read by ``TopicSampler.take``.
+
+    ``Executor.can_execute`` is false for them, so the executor does not even wait on them; DDS keeps the
+    newest message (realtime QoS depth 1) until the node asks for it. A node that needs a 400 Hz topic
+    only every few cycles (or only when something else arrives) then pays for one take per use instead
+    of one executor dispatch per message, which costs some 0.3-0.6 ms of CPU each on this machine.
+    """
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class TopicSampler:
+    """The newest messages of one subscription of a ``SampledCallbackGroup``, taken when asked.
+
+    ``recent`` keeps the last ``history`` messages taken (the subscription's realtime depth), so a node can
+    find the message of a given stamp after a newer one arrived (``with_key``): two topics published one
+    after the other by one node are then matched by stamp even when the reader is caught between them.
+    """
+
+    def __init__(self, subscription: Any, history: int = 1) -> None:
+        self.subscription = subscription
+        self.recent: deque[Any] = deque(maxlen=max(1, history))
+        self.taken = 0
+
+    @property
+    def latest(self) -> Any:
+        """The newest message taken so far (None before the first)."""
+        return self.recent[-1] if self.recent else None
+
+    def take(self) -> Any:
+        """Take every message waiting (at most the reader's depth) and return the newest, or None."""
+        sub = self.subscription
+        newest = None
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                newest = taken[0]
+                self.recent.append(newest)
+                self.taken += 1
+        return newest
+
+    def with_key(self, key: int) -> Any:
+        """The kept message stamped ``key`` (``cycle_key``), or None."""
+        for msg in reversed(self.recent):
+            if cycle_key(msg) == key:
+                return msg
+        return None
+
+
+class SamplerWaitSet:
+    """One wait set over the subscriptions of several ``TopicSampler``: a node's realtime loop waits on all
+    its triggers in one thread, without an executor (as ``rclpy.wait_for_message`` waits on one).
+
+    One thread per node matters: two busy Python threads in one process hand the GIL over only every
+    ``sys.getswitchinterval()`` (5 ms by default), so a second loop thread waited up to 5 ms for every
+    message it touched while the first one computed.
+    """
+
+    def __init__(self, samplers: list[TopicSampler], context: Any) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        self.samplers = list(samplers)
+        self._wait_set = _rclpy.WaitSet(len(self.samplers), 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, timeout_s: float) -> list[TopicSampler]:
+        """The samplers with a message waiting, in registration order; [] after ``timeout_s``."""
+        handles = [sampler.subscription.handle for sampler in self.samplers]
+        with contextlib.ExitStack() as held:  # the handles stay valid while rcl waits on them
+            for handle in handles:
+                held.enter_context(handle)
+            self._wait_set.clear_entities()
+            for handle in handles:
+                self._wait_set.add_subscription(handle)
+            self._wait_set.wait(int(timeout_s * 1e9))
+            ready = self._wait_set.get_ready_entities("subscription")
+            return [sampler for sampler, handle in zip(self.samplers, handles, strict=True)
+                    if handle.pointer in ready]
