@@ -21,6 +21,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.planning.footstep_mpc import FootstepMpcConfig
 from anymal_lqr.planning.gait import GaitConfig, GaitName
 from anymal_lqr.planning.planner import FootholdConfig, PlannerConfig, VelocityIntegralConfig
+from anymal_lqr.planning.step_timing import StepTimingConfig
 from anymal_lqr.planning.swing import SwingConfig
 from anymal_lqr.sim.emulator import EmulatorConfig
 from anymal_lqr.sim.faults import FaultConfig
@@ -188,6 +189,9 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
             name: mpc_r.get(f"velocity_integral_{name}", getattr(pl.velocity_integral, name))
             for name in ("gain_per_s", "error_window_mps", "limit_mps")
         }),
+        step_timing=StepTimingConfig(**{
+            f.name: mpc_r.get(f"step_timing_{f.name}", getattr(pl.step_timing, f.name)) for f in fields(StepTimingConfig)
+        }),
     )
     c = ControllerConfig()
     qp = ConstraintQpConfig(
@@ -258,6 +262,15 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("velocity_integral_error_window_mps", "robust planner: step-mean velocity errors up to this "
                       "are integrated [m/s]", 1e-6, 5.0),
         ParameterSpec("velocity_integral_limit_mps", "robust planner: bound on the velocity bias [m/s]", 0.0, 2.0),
+        ParameterSpec("step_timing_enabled", "robust planner: adapt the touchdown time (Khadiv et al. 2020)"),
+        ParameterSpec("step_timing_candidate_spacing_s", "robust planner: spacing of the candidate touchdowns [s]",
+                      1e-3, 0.5),
+        ParameterSpec("step_timing_min_swing_s", "robust planner: shortest adapted swing [s]", 0.0, 5.0),
+        ParameterSpec("step_timing_min_remaining_s", "robust planner: nearest candidate touchdown [s]", 0.0, 1.0),
+        ParameterSpec("step_timing_time_weight", "robust planner: cost of moving a touchdown [Q (m/s)^2 / s^2]",
+                      0.0, 1e9),
+        ParameterSpec("step_timing_max_advance_rate", "robust planner: the gait clock runs at most (1 + this) x "
+                      "time while advancing", 1e-3, 100.0),
         ParameterSpec("horizon_steps", "N, steps predicted by the MPC", 1, 20),
         ParameterSpec("velocity_weight", "Q_i of Eqs. (8)-(9)", 1e-6, 1e9),
         ParameterSpec("step_weight", "R_i of Eqs. (8)-(9)", 0.0, 1e9),

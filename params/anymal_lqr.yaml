@@ -22,6 +22,13 @@ footstep_mpc:
     velocity_integral_error_window_mps: 0.15  # ours: only step-mean errors up to this are integrated [m/s]
     velocity_integral_limit_mps: 0.2          # ours: bound on the bias added to the MPC's velocity [m/s]
                                     # (a 0.2 m/s lateral command was tracked at 0.16 without it, 0.200 with)
+    step_timing_enabled: true                 # ours: choose the next touchdown time every cycle
+                                              # (Khadiv et al., T-RO 2020; anymal_lqr/planning/step_timing.py)
+    step_timing_candidate_spacing_s: 0.025    # ours: candidates t0, t0 - 0.025, ... [s]
+    step_timing_min_swing_s: 0.15             # ours: shortest adapted swing [s]
+    step_timing_min_remaining_s: 0.02         # ours: nearest candidate touchdown [s]
+    step_timing_time_weight: 100.0            # ours: cost of an earlier touchdown, per s^2
+    step_timing_max_advance_rate: 1.0         # ours: gait clock at most 2x time while it advances
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i
     step_weight: 1.0                # R_i

@@ -18,6 +18,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
 from anymal_lqr.planning.planner import PlannerConfig, PlannerKind, VelocityIntegral, VelocityIntegralConfig
+from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing, timing_candidates
 
 G = 9.8
 Z = 0.42
@@ -146,3 +147,126 @@ def test_lateral_command_in_mujoco_robust_tracks_and_paper_lags() -> None:
         mean_vy[kind] = report.mean_vy
     assert abs(mean_vy[PlannerKind.ROBUST] - 0.2) < 0.01, mean_vy
     assert abs(mean_vy[PlannerKind.PAPER] - 0.2) > 0.02, mean_vy
+
+
+# --- Step-timing adaptation -------------------------------------------------------------------------------
+
+
+def lipm_mpc_cost(config: FootstepMpcConfig, velocity: np.ndarray, zmp: np.ndarray, t0: float,
+                  plan: np.ndarray, desired: np.ndarray) -> float:
+    """Eqs. (8)-(9) for a given plan, with the touchdown states from the exact LIPM flow (not the MPC's maps)."""
+    a_t0, b_t0 = lipm_flow(t0)
+    a_ts, b_ts = lipm_flow(config.swing_duration_s)
+    cost = 0.0
+    for axis in range(2):
+        x = a_t0 @ np.array([0.0, velocity[axis]]) + b_t0 * zmp[axis]
+        previous = zmp[axis]
+        for p in plan[:, axis]:
+            x = a_ts @ x + b_ts * p
+            cost += 0.5 * config.velocity_weight * (x[1] - desired[axis]) ** 2
+            cost += 0.5 * config.step_weight * (p - previous) ** 2
+            previous = p
+    return cost
+
+
+PUSHED_STATES = [  # (CoM velocity, ZMP relative to the CoM, desired velocity, swing elapsed, remaining)
+    (np.array([0.3, 0.9]), np.array([0.02, -0.08]), np.array([0.3, 0.0]), 0.0, 0.3),
+    (np.array([0.3, -1.0]), np.array([0.0, 0.1]), np.array([0.3, 0.0]), 0.05, 0.25),
+    (np.array([1.1, 0.1]), np.array([-0.1, 0.0]), np.array([0.5, 0.0]), 0.1, 0.2),
+    (np.array([0.3, 0.02]), np.array([-0.04, 0.0]), np.array([0.3, 0.0]), 0.1, 0.2),  # undisturbed
+]
+
+
+@pytest.mark.parametrize(("velocity", "zmp", "desired", "elapsed", "remaining"), PUSHED_STATES)
+def test_step_search_equals_brute_force_over_the_candidates(velocity, zmp, desired, elapsed, remaining) -> None:
+    """The search (one warm-started MPC) picks what fresh MPCs per candidate, scored by the LIPM flow, pick."""
+    config = FootstepMpcConfig(swing_duration_s=0.3, com_height_m=Z, gravity_mps2=G)
+    timing = StepTimingConfig()
+    mpc = FootstepMpc(config)
+    scheduled = mpc.solve(np.zeros(2), velocity, zmp, remaining, desired, 1)
+    choice = choose_step_timing(mpc, timing, velocity, zmp, desired, 1, elapsed, scheduled, remaining)
+    scores = {}
+    for t0 in timing_candidates(timing, elapsed, remaining):
+        plan = FootstepMpc(config).solve(np.zeros(2), velocity, zmp, t0, desired, 1).zmp_plan_xy
+        scores[t0] = lipm_mpc_cost(config, velocity, zmp, t0, plan, desired) + timing.time_weight * (remaining - t0) ** 2
+    best = min(scores, key=lambda t: (scores[t], -t))
+    assert choice.remaining_swing_s == pytest.approx(best, abs=1e-12)
+    assert choice.cost == pytest.approx(scores[best], rel=1e-5, abs=1e-6)
+
+
+def test_adapted_touchdown_matches_the_closed_form_lipm() -> None:
+    """N = 1, one axis pushed far past the step bound d: the cost of each touchdown time has a closed form.
+
+    With the ZMP p0 until t0 and p1 for T_s, the touchdown velocity is linear in p1,
+    v1 = v_free(t0) - w sinh(w T_s) p1, so p1* = clip(v_free / (w sinh(w T_s)), p0 - d, p0 + d) (R = 0).
+    """
+    ts, d = 0.3, 0.2
+    config = FootstepMpcConfig(swing_duration_s=ts, com_height_m=Z, gravity_mps2=G, horizon_steps=1,
+                               step_weight=1e-9, kinematic_bound_m=d)
+    timing = StepTimingConfig(time_weight=50.0)
+    velocity, zmp, desired, elapsed, remaining = np.array([0.0, 1.0]), np.array([0.0, -0.05]), np.zeros(2), 0.0, 0.3
+
+    def closed_form_cost(t0: float) -> float:
+        ch0, sh0 = math.cosh(OMEGA * t0), math.sinh(OMEGA * t0)
+        x_td = sh0 / OMEGA * velocity[1] + (1 - ch0) * zmp[1]  # Eq. (6), CoM at the origin
+        v_td = ch0 * velocity[1] - OMEGA * sh0 * zmp[1]
+        ch, sh = math.cosh(OMEGA * ts), math.sinh(OMEGA * ts)
+        v_free = OMEGA * sh * x_td + ch * v_td
+        p1 = min(max(v_free / (OMEGA * sh), zmp[1] - d), zmp[1] + d)
+        return 0.5 * config.velocity_weight * (v_free - OMEGA * sh * p1) ** 2 + timing.time_weight * (remaining - t0) ** 2
+
+    candidates = timing_candidates(timing, elapsed, remaining)
+    expected = min(candidates, key=closed_form_cost)
+    mpc = FootstepMpc(config)
+    scheduled = mpc.solve(np.zeros(2), velocity, zmp, remaining, desired, 1)
+    choice = choose_step_timing(mpc, timing, velocity, zmp, desired, 1, elapsed, scheduled, remaining)
+    assert expected < remaining  # the push makes an earlier touchdown pay off
+    assert choice.remaining_swing_s == pytest.approx(expected, abs=1e-12)
+    assert choice.cost == pytest.approx(closed_form_cost(expected), rel=1e-4)
+
+
+def test_timing_candidates_respect_both_minima() -> None:
+    timing = StepTimingConfig(candidate_spacing_s=0.05, min_swing_s=0.15, min_remaining_s=0.02)
+    assert timing_candidates(timing, 0.0, 0.3) == pytest.approx([0.3, 0.25, 0.2, 0.15])
+    assert timing_candidates(timing, 0.2, 0.1) == pytest.approx([0.1, 0.05])
+    assert timing_candidates(timing, 0.29, 0.01) == pytest.approx([0.01])
+
+
+@pytest.mark.parametrize(("name", "value"), [("candidate_spacing_s", 0.0), ("min_swing_s", -1.0),
+                                             ("time_weight", math.nan), ("max_advance_rate", 0.0),
+                                             ("enabled", "yes")])
+def test_bad_step_timing_config_names_the_parameter(name: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=f"step_timing_{name}"):
+        StepTimingConfig(**{name: value})
+
+
+@pytest.mark.slow
+def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> None:
+    """A 305 N, 0.1 s lateral push (about 1 m/s) two thirds into a trot step, in MuJoCo (the physics is the
+    oracle). The paper's planner asks for a support out of the leg's reach and falls; the robust one moves
+    its touchdowns earlier (its gait clock runs ahead) and keeps the base up."""
+    from dataclasses import replace
+
+    from anymal_lqr.planning.planner import VelocityCommand
+    from anymal_lqr.sim.loop import LocomotionLoop, Push, SimulationConfig
+    from anymal_lqr.sim.metrics import has_fallen
+
+    params = locomotion_parameters(load_parameter_file())
+    outcome = {}
+    for kind in PlannerKind:
+        loop = LocomotionLoop(SimulationConfig(
+            duration_s=6.0, command=VelocityCommand(0.3, 0.0, 0.0), pushes=(Push(4.0, (0.0, 305.0, 0.0), 0.1),),
+            planner=replace(params.planner, kind=kind), controller=params.controller, emulator=params.emulator))
+        fell = False
+        peak_vy = 0.0
+        for _ in range(int(6.0 / 0.0025)):
+            loop.step()
+            peak_vy = max(peak_vy, float(loop.state.heading_velocity()[1]))
+            if has_fallen(loop.state):
+                fell = True
+                break
+        outcome[kind] = (fell, loop.planner.footsteps.gait_clock_advance_s, peak_vy)
+    assert outcome[PlannerKind.PAPER][0], outcome  # the kick is one the paper's planner does not survive
+    assert outcome[PlannerKind.ROBUST][2] > 0.8, outcome  # and it really was about 1 m/s
+    assert not outcome[PlannerKind.ROBUST][0], outcome
+    assert outcome[PlannerKind.ROBUST][1] > 0.02, outcome

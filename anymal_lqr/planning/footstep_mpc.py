@@ -101,6 +101,8 @@ class FootstepMpcSolution:
         iterations: ProxQP iterations summed over both axes.
         status_ok: False if either QP did not report solved; that axis then uses the fallback
             (the unconstrained optimum made feasible by clipping each step to Eq. (7)).
+        cost: the cost of Eqs. (8)-(9) at this plan, both axes,
+            sum_i 1/2 Q |xd_i - xd_des|^2 + 1/2 R |p_i - p_{i-1} - ref_i|^2 (NaN where no MPC was solved).
     """
 
     zmp_plan_xy: FloatArray
@@ -109,6 +111,7 @@ class FootstepMpcSolution:
     solve_time_us: float
     iterations: int
     status_ok: bool
+    cost: float = math.nan
 
 
 def _vector2(name: str, value: ArrayLike) -> FloatArray:
@@ -273,6 +276,7 @@ class FootstepMpc:
         predicted = np.empty((n, 2))
         iterations = 0
         status_ok = True
+        cost = 0.0
         for axis, qp in enumerate(self._qps):
             info = qp.results.info
             iterations += int(info.iter)
@@ -282,6 +286,12 @@ class FootstepMpc:
                 p = self._fallback(self._g[axis], zmp[axis])
             plan[:, axis] = p
             predicted[:, axis] = self._c[axis] + self._g_map @ p
+            steps = np.diff(p, prepend=zmp[axis])
+            if axis == 1 and cfg.pacing_offset_m > 0.0:
+                steps = steps - sign * self._ref_plus
+            velocity_error = predicted[:, axis] - vel_des[axis]
+            cost += 0.5 * (cfg.velocity_weight * float(velocity_error @ velocity_error)
+                           + cfg.step_weight * float(steps @ steps))
 
         return FootstepMpcSolution(
             zmp_plan_xy=plan,
@@ -290,6 +300,7 @@ class FootstepMpc:
             solve_time_us=solve_time_us,
             iterations=iterations,
             status_ok=status_ok,
+            cost=cost,
         )
 
     def _fallback(self, g: FloatArray, p0: float) -> FloatArray:

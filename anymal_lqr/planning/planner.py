@@ -28,6 +28,7 @@ from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
+from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing
 from anymal_lqr.planning.swing import FootReference, SwingConfig, SwingTrajectory
 
 FloatArray = NDArray[np.float64]
@@ -146,6 +147,7 @@ class PlannerConfig:
     max_yaw_error_rad: the integrated desired yaw is kept within this of the measured yaw.
     kind: the paper's planner or ours (``PlannerKind``).
     velocity_integral: integral action on the CoM velocity (``PlannerKind.ROBUST`` only).
+    step_timing: step-timing adaptation (``PlannerKind.ROBUST`` only).
     """
 
     gait: GaitConfig = field(default_factory=GaitConfig)
@@ -157,6 +159,7 @@ class PlannerConfig:
     max_yaw_error_rad: float = 0.3
     kind: PlannerKind = PlannerKind.ROBUST
     velocity_integral: VelocityIntegralConfig = field(default_factory=VelocityIntegralConfig)
+    step_timing: StepTimingConfig = field(default_factory=StepTimingConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", PlannerKind.parse(self.kind))
@@ -341,6 +344,8 @@ class FootstepPlanner:
         self._last_solution: FootstepMpcSolution | None = None
         self.velocity_integral = VelocityIntegral(config.velocity_integral)
         self._last_plan_time_s: float | None = None
+        self.gait_clock_advance_s = 0.0
+        """How far step-timing adaptation has moved the gait clock ahead of time since the gait started [s]."""
 
     @property
     def mpc(self) -> FootstepMpc:
@@ -359,7 +364,7 @@ class FootstepPlanner:
 
     def phase(self, time_s: float) -> GaitPhase:
         """The gait phase at ``time_s``, after applying a pending gait switch if a boundary is reached."""
-        phase = self.gait.phase(time_s)
+        phase = self.gait.phase(time_s + self.gait_clock_advance_s)
         period = self.config.control_period_s
         # A boundary passed since the previous call (one period every cycle; longer when the planner
         # runs less often, as in realtime mode).
@@ -375,6 +380,7 @@ class FootstepPlanner:
                 if self.active_gait not in self._planners:
                     self._planners[self.active_gait] = _GaitPlanner(self.config)
                 self.gait = GaitScheduler(replace(self.config.gait, start_delay_s=time_s))
+                self.gait_clock_advance_s = 0.0
                 phase = self.gait.phase(time_s)
                 self._widening = None
                 if previous is GaitName.PACE and self.active_gait is GaitName.TROT:
@@ -404,10 +410,11 @@ class FootstepPlanner:
         footholds = foot_positions.copy()
         plan_dt = cfg.control_period_s if self._last_plan_time_s is None else time_s - self._last_plan_time_s
         self._last_plan_time_s = time_s
+        # Time since the previous plan, for the robust levers; after a stall no more than one step.
+        plan_dt = min(plan_dt, phase.swing_duration_s) if math.isfinite(plan_dt) and plan_dt > 0.0 else 0.0
         if phase.swing_legs:
             desired_vel_heading = np.array([command.vx, command.vy])
-            if cfg.kind is PlannerKind.ROBUST and math.isfinite(plan_dt) and plan_dt > 0.0:
-                plan_dt = min(plan_dt, phase.swing_duration_s)  # after a stall: no more than one step
+            if cfg.kind is PlannerKind.ROBUST and plan_dt > 0.0:
                 error = desired_vel_heading - heading.T @ com.velocity[:2]
                 if np.all(np.isfinite(error)):
                     desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
@@ -434,6 +441,17 @@ class FootstepPlanner:
                     phase.support_sign,
                 )
                 mpc_failed = not mpc_solution.status_ok
+                timing = cfg.step_timing
+                if cfg.kind is PlannerKind.ROBUST and timing.enabled and fraction is None and not mpc_failed:
+                    choice = choose_step_timing(
+                        mpc, timing, heading.T @ com.velocity[:2], zmp_now_heading, desired_vel_heading,
+                        phase.support_sign, phase.swing_elapsed_s, mpc_solution, phase.remaining_swing_s,
+                    )
+                    earlier_s = phase.remaining_swing_s - choice.remaining_swing_s
+                    if earlier_s > 0.0:
+                        # This cycle plans for the chosen touchdown; the gait clock moves towards it.
+                        mpc_solution = choice.solution
+                        self.gait_clock_advance_s += min(earlier_s, timing.max_advance_rate * plan_dt)
             except ConfigError:
                 # Non-finite CoM state or command: keep the last solved ZMPs (heading-frame offsets from
                 # the CoM); before any solve, step in place (every ZMP at p0).
