@@ -27,7 +27,8 @@ footstep_mpc:
     step_timing_candidate_spacing_s: 0.025    # ours: candidates t0, t0 - 0.025, ... [s]
     step_timing_min_swing_s: 0.15             # ours: shortest adapted swing [s]
     step_timing_min_remaining_s: 0.02         # ours: nearest candidate touchdown [s]
-    step_timing_time_weight: 100.0            # ours: cost of an earlier touchdown, per s^2
+    step_timing_time_weight: 30.0             # ours: cost of an earlier touchdown, per s^2 (100: 1 of 16
+                                              # listed and 2 of 8 unlisted single pushes fell; 30: none)
     step_timing_max_advance_rate: 1.0         # ours: gait clock at most 2x time while it advances
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i

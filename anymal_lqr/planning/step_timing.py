@@ -42,7 +42,7 @@ class StepTimingConfig:
     candidate_spacing_s: float = 0.025
     min_swing_s: float = 0.15
     min_remaining_s: float = 0.02
-    time_weight: float = 100.0
+    time_weight: float = 30.0
     max_advance_rate: float = 1.0
 
     def __post_init__(self) -> None:
