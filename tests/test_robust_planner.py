@@ -242,7 +242,7 @@ def test_bad_step_timing_config_names_the_parameter(name: str, value: object) ->
 
 @pytest.mark.slow
 def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> None:
-    """A 305 N, 0.1 s lateral push (about 1 m/s) two thirds into a trot step, in MuJoCo (the physics is the
+    """A 305 N, 0.1 s lateral push (about 1 m/s) across a touchdown of the trot, in MuJoCo (the physics is the
     oracle). The paper's planner asks for a support out of the leg's reach and falls; the robust one moves
     its touchdowns earlier (its gait clock runs ahead) and keeps the base up."""
     from dataclasses import replace
@@ -255,7 +255,7 @@ def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> No
     outcome = {}
     for kind in PlannerKind:
         loop = LocomotionLoop(SimulationConfig(
-            duration_s=6.0, command=VelocityCommand(0.3, 0.0, 0.0), pushes=(Push(4.0, (0.0, 305.0, 0.0), 0.1),),
+            duration_s=6.0, command=VelocityCommand(0.3, 0.0, 0.0), pushes=(Push(4.075, (0.0, 305.0, 0.0), 0.1),),
             planner=replace(params.planner, kind=kind), controller=params.controller, emulator=params.emulator))
         fell = False
         peak_vy = 0.0
