@@ -119,9 +119,11 @@ class _Reader:
         """
         other_gaits = tuple(f"{g.value}." for g in GaitName if g is not self.gait)
         own_gait = f"{self.gait.value}."
+        shell = SHELL_PARAMETERS.get(self.node, {})
         unused = {
             k for k in self.params
             if k not in self.used and not k.startswith(other_gaits) and k.removeprefix(own_gait) not in SHARED_PARAMETERS
+            and k not in shell
         }
         if unused:
             raise ConfigError(f"unknown parameter(s) for node {self.node}: {sorted(unused)}")
@@ -337,6 +339,47 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("acl_users", "user names the access control allows"),
     ),
 }
+
+
+SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
+    "footstep_mpc": {
+        "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
+        "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
+        "realtime_plan_period_s": (0.02, "realtime mode: plan at most this often (simulated time) [s]; "
+                                         "lockstep plans every cycle"),
+    },
+    "controller": {
+        "reference_timeout_s": (0.1, "realtime: references older than this (simulated time) engage "
+                                     "the safe stand [s]"),
+        "reference_wait_s": (1.0, "lockstep: a state whose references have not come within this "
+                                  "wall time is controlled in the safe stand [s]"),
+        "realtime_gain_period_s": (0.025, "realtime: publish K and the contact forces at most this often "
+                                          "(simulated time) [s]; lockstep publishes them every cycle"),
+    },
+    "emulator": {
+        "seed": (0, "seed of the initial joint-angle perturbation (as anymal-lqr run --seed)"),
+        "initial_joint_noise_rad": (0.005, "std of the initial joint-angle perturbation [rad]"),
+        "watchdog_timeout_s": (0.05, "command age (simulated time) after which joints go to damping [s]"),
+        "watchdog_damping_nms": (5.0, "joint damping of the watchdog [N m s/rad]"),
+        "lockstep_wait_s": (10.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
+        "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
+        "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
+        "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
+                                     "(the 3 graph nodes; the launcher adds its recorder)"),
+        "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
+                                  "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
+        "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
+                                          "lockstep publishes it every step"),
+        "realtime_max_catch_up_s": (0.0, "realtime: a physics tick this much late or less runs the missed "
+                                         "steps back to back, so simulated time keeps up with the wall "
+                                         "clock as real hardware's does; 0 drops late ticks like a ROS "
+                                         "timer (the simulation then runs slower than real_time_factor) [s]"),
+        "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
+                                    " the launcher adds the bridge, which reads /odom only)"),
+    },
+}
+"""Parameters only a node shell reads (timing, watchdog, start-up), with (default, description): declared by the
+node, settable in the parameter file like the core's, and validated where the node reads them."""
 
 
 def default_node_parameters(node: str) -> ParameterDict:

@@ -23,6 +23,7 @@ import msgs_schema
 from anymal_lqr.errors import AnymalLqrError, ConfigError
 from anymal_lqr.params import (
     PARAMETER_SPECS,
+    SHELL_PARAMETERS,
     LocomotionParameters,
     ParameterFile,
     default_node_parameters,
@@ -156,7 +157,7 @@ class CountingPublisher:
 class GraphNode(Node):
     """Base of the graph's nodes: declares the node's parameters and builds the core configs once."""
 
-    def __init__(self, name: str, extra_parameters: dict[str, tuple[Any, str]] | None = None, **kwargs: Any) -> None:
+    def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         limit_blas_threads()
         self.graph_name = name
@@ -169,7 +170,7 @@ class GraphNode(Node):
             if values["mode"] not in MODES:
                 raise ConfigError(f"parameter mode={values['mode']!r} must be one of {MODES}")
             self.extra: dict[str, Any] = {}
-            for pname, (default, description) in (extra_parameters or {}).items():
+            for pname, (default, description) in SHELL_PARAMETERS.get(name, {}).items():
                 self.extra[pname] = self._declare(pname, default, description)
             node_values = {k: v for k, v in values.items() if k != "mode"}
             self.parameter_file = ParameterFile("ros", {name: node_values})

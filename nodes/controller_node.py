@@ -67,18 +67,7 @@ class _State:
 
 class ControllerNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(
-            "controller",
-            extra_parameters={
-                "reference_timeout_s": (0.1, "realtime: references older than this (simulated time) engage "
-                                             "the safe stand [s]"),
-                "reference_wait_s": (1.0, "lockstep: a state whose references have not come within this "
-                                          "wall time is controlled in the safe stand [s]"),
-                "realtime_gain_period_s": (0.025, "realtime: publish K and the contact forces at most this often "
-                                                  "(simulated time) [s]; lockstep publishes them every cycle"),
-            },
-            **kwargs,
-        )
+        super().__init__("controller", **kwargs)
         for pname, high in (("reference_timeout_s", 10.0), ("reference_wait_s", 600.0),
                             ("realtime_gain_period_s", 1.0)):
             value = float(self.extra[pname])

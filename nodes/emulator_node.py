@@ -45,31 +45,7 @@ LOCKSTEP_TIMEOUTS_BEFORE_FREE_RUN = 2
 
 class EmulatorNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(
-            "emulator",
-            extra_parameters={
-                "seed": (0, "seed of the initial joint-angle perturbation (as anymal-lqr run --seed)"),
-                "initial_joint_noise_rad": (0.005, "std of the initial joint-angle perturbation [rad]"),
-                "watchdog_timeout_s": (0.05, "command age (simulated time) after which joints go to damping [s]"),
-                "watchdog_damping_nms": (5.0, "joint damping of the watchdog [N m s/rad]"),
-                "lockstep_wait_s": (10.0, "lockstep: wall time to wait for a command before the watchdog path [s]"),
-                "push_duration_s": (0.1, "duration of a push received on /emulator/push [s]"),
-                "start_wait_s": (10.0, "wait at most this long for the graph's subscribers before starting [s]"),
-                "min_state_subscribers": (3, "start once /joint_states and /odom have this many subscribers "
-                                             "(the 3 graph nodes; the launcher adds its recorder)"),
-                "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
-                                          "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
-                "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
-                                                  "lockstep publishes it every step"),
-                "realtime_max_catch_up_s": (0.0, "realtime: a physics tick this much late or less runs the missed "
-                                                 "steps back to back, so simulated time keeps up with the wall "
-                                                 "clock as real hardware's does; 0 drops late ticks like a ROS "
-                                                 "timer (the simulation then runs slower than real_time_factor) [s]"),
-                "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
-                                            " the launcher adds the bridge, which reads /odom only)"),
-            },
-            **kwargs,
-        )
+        super().__init__("emulator", **kwargs)
         rtf = float(self.extra["real_time_factor"])
         if not (math.isfinite(rtf) and 0.01 <= rtf <= 1.0):
             raise NodeStartupError(f"node emulator: parameter real_time_factor={rtf} must be in [0.01, 1]")

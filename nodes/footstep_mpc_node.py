@@ -35,16 +35,7 @@ from nodes.sampling import cycle_key
 
 class FootstepMpcNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(
-            "footstep_mpc",
-            extra_parameters={
-                "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
-                "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
-                "realtime_plan_period_s": (0.02, "realtime mode: plan at most this often (simulated time) [s]; "
-                                                 "lockstep plans every cycle"),
-            },
-            **kwargs,
-        )
+        super().__init__("footstep_mpc", **kwargs)
         self.limits = CommandLimits()
         fixed = list(self.extra["command"])
         try:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -291,3 +292,32 @@ def test_planner_dies_mid_trot_the_controller_stands_and_resumes_when_it_is_back
     assert DiagnosticStatus.WARN in levels  # the transition was published
     assert not controller.safe.active and controller.safe_mode_engagements == 1
     assert float(np.linalg.norm(emulator.state.base_linear_velocity_world[:2])) > 0.2  # walking again
+
+
+@pytest.mark.parametrize("node", ["footstep_mpc", "controller", "emulator"])
+def test_every_declared_parameter_can_be_set_in_the_parameter_file(context, tmp_path, node) -> None:
+    """A node's own (shell) parameters set in the parameter file reach the running node, as the core's do;
+    the launcher's ROS-free validation of the same file accepts them."""
+    import yaml
+
+    from anymal_lqr.params import SHELL_PARAMETERS, load_parameter_file, locomotion_parameters
+    from nodes.graph import NODE_CLASSES
+
+    data = yaml.safe_load(Path(load_parameter_file().path).read_text())
+    wanted = {}  # a valid value that is not the default: half a positive float, one more for an int
+    for name, (default, _) in SHELL_PARAMETERS[node].items():
+        if isinstance(default, float) and default > 0.0:
+            wanted[name] = 0.5 * default
+        elif isinstance(default, int) and not isinstance(default, bool) and default >= 0:
+            wanted[name] = default + 1
+    assert wanted
+    data[node]["ros__parameters"].update(wanted)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(data))
+    locomotion_parameters(load_parameter_file(path))  # the launcher's check: no "unknown parameter"
+    instance = NODE_CLASSES[node](context=context, cli_args=["--ros-args", "--params-file", str(path)])
+    try:
+        for name, value in wanted.items():
+            assert instance.extra[name] == value, name
+    finally:
+        instance.destroy_node()
