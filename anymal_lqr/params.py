@@ -273,6 +273,8 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
                       0.0, 1e9),
         ParameterSpec("step_timing_max_advance_rate", "robust planner: the gait clock runs at most (1 + this) x "
                       "time while advancing", 1e-3, 100.0),
+        ParameterSpec("step_timing_min_velocity_error_mps", "robust planner: adapt the touchdown only while its Eq. (6) "
+                      "velocity is off the desired one by more than this [m/s]", 0.0, 10.0),
         ParameterSpec("horizon_steps", "N, steps predicted by the MPC", 1, 20),
         ParameterSpec("velocity_weight", "Q_i of Eqs. (8)-(9)", 1e-6, 1e9),
         ParameterSpec("step_weight", "R_i of Eqs. (8)-(9)", 0.0, 1e9),

@@ -30,6 +30,9 @@ footstep_mpc:
     step_timing_time_weight: 30.0             # ours: cost of an earlier touchdown, per s^2 (100: 1 of 16
                                               # listed and 2 of 8 unlisted single pushes fell; 30: none)
     step_timing_max_advance_rate: 1.0         # ours: gait clock at most 2x time while it advances
+    step_timing_min_velocity_error_mps: 0.4   # ours: adapt only while the touchdown velocity of Eq. (6) is off
+                                              # the desired one by more than this [m/s] (always on, a 1.4 m/s
+                                              # trot lost 0.058 m/s; 0.2 still 0.061; 0.4: 0.005, pushes hold)
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i
     step_weight: 1.0                # R_i

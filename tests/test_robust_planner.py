@@ -18,7 +18,12 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
 from anymal_lqr.planning.planner import PlannerConfig, PlannerKind, VelocityIntegral, VelocityIntegralConfig
-from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing, timing_candidates
+from anymal_lqr.planning.step_timing import (
+    StepTimingConfig,
+    choose_step_timing,
+    timing_candidates,
+    touchdown_velocity_error,
+)
 
 G = 9.8
 Z = 0.42
@@ -244,7 +249,8 @@ def test_bad_step_timing_config_names_the_parameter(name: str, value: object) ->
 def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> None:
     """A 305 N, 0.1 s lateral push (about 1 m/s) across a touchdown of the trot, in MuJoCo (the physics is the
     oracle). The paper's planner asks for a support out of the leg's reach and falls; the robust one moves
-    its touchdowns earlier (its gait clock runs ahead) and keeps the base up."""
+    its touchdowns earlier (its gait clock runs ahead) and keeps the base up. Before the kick it keeps the
+    schedule (the search's threshold on the touchdown velocity error)."""
     from dataclasses import replace
 
     from anymal_lqr.planning.planner import VelocityCommand
@@ -260,7 +266,9 @@ def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> No
         fell = False
         peak_vy = 0.0
         for _ in range(int(6.0 / 0.0025)):
-            loop.step()
+            record = loop.step()
+            if record.time_s < 4.0:  # undisturbed trot before the kick: the scheduled touchdowns stand
+                assert loop.planner.footsteps.gait_clock_advance_s == 0.0, record.time_s
             peak_vy = max(peak_vy, float(loop.state.heading_velocity()[1]))
             if has_fallen(loop.state):
                 fell = True
@@ -270,3 +278,12 @@ def test_lateral_kick_in_mujoco_the_robust_planner_lands_early_and_holds() -> No
     assert outcome[PlannerKind.ROBUST][2] > 0.8, outcome  # and it really was about 1 m/s
     assert not outcome[PlannerKind.ROBUST][0], outcome
     assert outcome[PlannerKind.ROBUST][1] > 0.02, outcome
+
+
+def test_touchdown_velocity_error_is_the_eq6_velocity_by_the_lipm_flow() -> None:
+    """The threshold's signal against the exact LIPM flow (expm), per axis."""
+    velocity, zmp, desired, t0 = np.array([0.4, -0.7]), np.array([0.03, 0.06]), np.array([0.3, 0.0]), 0.17
+    a, b = lipm_flow(t0)
+    td = [(a @ np.array([0.0, velocity[k]]) + b * zmp[k])[1] for k in range(2)]
+    expected = math.hypot(td[0] - desired[0], td[1] - desired[1])
+    assert touchdown_velocity_error(OMEGA, velocity, zmp, t0, desired) == pytest.approx(expected, rel=1e-9)

@@ -28,7 +28,7 @@ from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
-from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing
+from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing, touchdown_velocity_error
 from anymal_lqr.planning.swing import FootReference, SwingConfig, SwingTrajectory
 
 FloatArray = NDArray[np.float64]
@@ -442,9 +442,13 @@ class FootstepPlanner:
                 )
                 mpc_failed = not mpc_solution.status_ok
                 timing = cfg.step_timing
-                if cfg.kind is PlannerKind.ROBUST and timing.enabled and fraction is None and not mpc_failed:
+                com_velocity_heading = heading.T @ com.velocity[:2]
+                if (cfg.kind is PlannerKind.ROBUST and timing.enabled and fraction is None and not mpc_failed
+                        and touchdown_velocity_error(mpc.omega, com_velocity_heading, zmp_now_heading,
+                                                     phase.remaining_swing_s, desired_vel_heading)
+                        > timing.min_velocity_error_mps):
                     choice = choose_step_timing(
-                        mpc, timing, heading.T @ com.velocity[:2], zmp_now_heading, desired_vel_heading,
+                        mpc, timing, com_velocity_heading, zmp_now_heading, desired_vel_heading,
                         phase.support_sign, phase.swing_elapsed_s, mpc_solution, phase.remaining_swing_s,
                     )
                     earlier_s = phase.remaining_swing_s - choice.remaining_swing_s

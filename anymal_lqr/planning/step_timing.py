@@ -13,6 +13,12 @@ sooner needs a shorter capture step: a 0.9 m/s lateral push at the start of a 0.
 support 0.5 m beside the base (out of the leg's reach) with the scheduled touchdown, and the torques saturated.
 Only earlier touchdowns are candidates (a late one would lengthen a swing already under way); the planner
 advances its gait clock towards the chosen time by at most ``max_advance_rate`` control periods per period.
+
+The search runs only while the CoM velocity predicted for the scheduled touchdown (Eq. (6)) is off the
+desired one by more than ``min_velocity_error_mps`` (a disturbance). An earlier touchdown also ends the MPC's horizon of N steps sooner,
+which leaves the divergent mode less time to grow, so where the step bound d holds the speed back the cost
+favoured ever shorter steps: a 1.4 m/s trot lost 0.058 m/s with the search always on and 0.061 m/s with a
+0.2 m/s threshold (0.005 m/s with 0.4; the mean error with the search off: 0.003).
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ class StepTimingConfig:
     min_remaining_s: no candidate is nearer than this [s].
     time_weight: cost of moving the touchdown, per s^2, in the units of the MPC's cost (Q (m/s)^2).
     max_advance_rate: the gait clock runs at most (1 + this) times as fast as time while it advances.
+    min_velocity_error_mps: search only while the touchdown velocity of Eq. (6) is off the desired one by more
+        than this [m/s] (``touchdown_velocity_error``).
     """
 
     enabled: bool = True
@@ -44,19 +52,32 @@ class StepTimingConfig:
     min_remaining_s: float = 0.02
     time_weight: float = 30.0
     max_advance_rate: float = 1.0
+    min_velocity_error_mps: float = 0.4
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"step_timing_enabled={self.enabled!r} must be true or false")
         checks = (
             ("candidate_spacing_s", 1e-3, 0.5), ("min_swing_s", 0.0, 5.0), ("min_remaining_s", 0.0, 1.0),
-            ("time_weight", 0.0, 1e9), ("max_advance_rate", 1e-3, 100.0),
+            ("time_weight", 0.0, 1e9), ("max_advance_rate", 1e-3, 100.0), ("min_velocity_error_mps", 0.0, 10.0),
         )
         for name, low, high in checks:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
                     or not low <= value <= high:
                 raise ConfigError(f"step_timing_{name}={value!r} must be in [{low}, {high}]")
+
+
+def touchdown_velocity_error(omega: float, com_velocity_xy: ArrayLike, zmp_xy: ArrayLike, remaining_swing_s: float,
+                             desired_velocity_xy: ArrayLike) -> float:
+    """|xd_CoM0 - xd_des| at the scheduled touchdown: the velocity of Eq. (6) (CoM at the origin, ZMP p0 at
+    ``zmp_xy``) against the desired one. In undisturbed walking the MPC keeps it small: Eq. (8) tracks the
+    velocity at the touchdowns, while the velocity in between swings with the LIPM."""
+    v = np.asarray(com_velocity_xy, dtype=np.float64)
+    p0 = np.asarray(zmp_xy, dtype=np.float64)
+    ch, sh = math.cosh(omega * remaining_swing_s), math.sinh(omega * remaining_swing_s)
+    error = ch * v - omega * sh * p0 - np.asarray(desired_velocity_xy, dtype=np.float64)
+    return math.hypot(float(error[0]), float(error[1]))
 
 
 @dataclass(frozen=True)
