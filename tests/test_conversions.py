@@ -71,7 +71,7 @@ def test_raw_stamp_key_reads_the_header_stamp_of_serialised_messages(robot) -> N
     /joint_states and /odom at stamps whose sec and nanosec both matter; non-CDR bytes are refused."""
     from rclpy.serialization import serialize_message
 
-    from nodes.base import cycle_key
+    from nodes.sampling import cycle_key
 
     state = _random_state(robot, 3)
     for time_s in (0.0, 0.0025, 1.9975, 2147.4825):

@@ -1,4 +1,4 @@
-"""Realtime sampling (nodes.base.SampledCallbackGroup / TopicSampler / GraphNode.sample_state): a sampled
+"""Realtime sampling (nodes.sampling.SampledCallbackGroup / TopicSampler, nodes.base.GraphNode.sample_state): a sampled
 subscription is never dispatched by an executor, ``take`` returns the newest message once, and a state is only
 formed from /joint_states and /odom of one stamp. Checked against real DDS delivery in an isolated domain."""
 
@@ -16,7 +16,8 @@ import msgs_schema
 from anymal_lqr.model import NUM_JOINTS
 from anymal_lqr.sim.loop import initial_state
 from nodes import conversions as cv
-from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, SampledCallbackGroup, TopicSampler, cycle_key
+from nodes.base import STATE_SAMPLE_HISTORY, GraphNode
+from nodes.sampling import SampledCallbackGroup, TopicSampler, cycle_key
 
 SCHEMA = msgs_schema.load()
 
@@ -146,7 +147,7 @@ def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context
     interval while one of them computes)."""
     import threading
 
-    from nodes.base import SamplerWaitSet
+    from nodes.sampling import SamplerWaitSet
 
     node = GraphNode("controller", context=context,
                      parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
