@@ -27,7 +27,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from anymal_lqr.base_state import STATE_DIM, base_state_from_pinocchio, pinocchio_base_from_state
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import parse_choice
 from anymal_lqr.model import NV, RobotModel, base_rotation_from_q
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
@@ -42,11 +42,7 @@ class LinearizationMethod(str, enum.Enum):
 
     @classmethod
     def parse(cls, value: str | LinearizationMethod) -> LinearizationMethod:
-        try:
-            return cls(value)
-        except ValueError:
-            choices = ", ".join(repr(m.value) for m in cls)
-            raise ConfigError(f"linearization={value!r} is not known; choose {choices}") from None
+        return parse_choice(cls, value, "linearization")
 
 
 def skew(w: FloatArray) -> FloatArray:

@@ -42,7 +42,7 @@ from anymal_lqr.control.base_linearization import (
 )
 from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
 from anymal_lqr.planning.planner import LocomotionReference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
@@ -66,10 +66,7 @@ class BaseControllerKind(str, enum.Enum):
 
     @classmethod
     def parse(cls, value: str | BaseControllerKind) -> BaseControllerKind:
-        try:
-            return cls(value)
-        except ValueError:
-            raise ConfigError(f"controller={value!r} is not known; choose 'lqr' or 'impedance'") from None
+        return parse_choice(cls, value, "controller")
 
 
 def _positive(name: str, value: float) -> None:

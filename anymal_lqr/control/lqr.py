@@ -23,7 +23,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dgees, dtrsyl
 
-from anymal_lqr.errors import AnymalLqrError, ConfigError
+from anymal_lqr.errors import AnymalLqrError, parse_choice
 
 FloatArray = NDArray[np.float64]
 
@@ -46,11 +46,7 @@ class RiccatiMethod(str, enum.Enum):
 
     @classmethod
     def parse(cls, value: str | RiccatiMethod) -> RiccatiMethod:
-        try:
-            return cls(value)
-        except ValueError:
-            choices = ", ".join(repr(m.value) for m in cls)
-            raise ConfigError(f"riccati={value!r} is not known; choose {choices}") from None
+        return parse_choice(cls, value, "riccati")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import LEGS, Leg
 
 
@@ -28,11 +28,7 @@ class GaitName(str, enum.Enum):
 
     @classmethod
     def parse(cls, value: str | GaitName) -> GaitName:
-        try:
-            return cls(value)
-        except ValueError:
-            names = ", ".join(g.value for g in cls)
-            raise ConfigError(f"gait={value!r} is not a known gait; choose one of {names}") from None
+        return parse_choice(cls, value, "gait")
 
 
 # Legs swinging in phase 0 and phase 1 of each gait; phase 0 has LF in stance (s = +1).

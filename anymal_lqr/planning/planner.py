@@ -23,7 +23,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from anymal_lqr.base_state import STATE_DIM, wrap_angle
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
@@ -65,11 +65,7 @@ class PlannerKind(str, enum.Enum):
 
     @classmethod
     def parse(cls, value: str | PlannerKind) -> PlannerKind:
-        try:
-            return cls(value)
-        except ValueError:
-            choices = ", ".join(repr(k.value) for k in cls)
-            raise ConfigError(f"planner={value!r} is not known; choose {choices}") from None
+        return parse_choice(cls, value, "planner")
 
 
 @dataclass(frozen=True)
