@@ -188,8 +188,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         max_yaw_error_rad=traj_r.get("max_yaw_error_rad", pl.max_yaw_error_rad),
         kind=mpc_r.get("planner", pl.kind.value),
         velocity_integral=VelocityIntegralConfig(**{
-            name: mpc_r.get(f"velocity_integral_{name}", getattr(pl.velocity_integral, name))
-            for name in ("gain_per_s", "error_window_mps", "limit_mps")
+            f.name: mpc_r.get(f"velocity_integral_{f.name}", getattr(pl.velocity_integral, f.name))
+            for f in fields(VelocityIntegralConfig)
         }),
         step_timing=StepTimingConfig(**{
             f.name: mpc_r.get(f"step_timing_{f.name}", getattr(pl.step_timing, f.name)) for f in fields(StepTimingConfig)

@@ -410,8 +410,9 @@ class FootstepPlanner:
         plan_dt = min(plan_dt, phase.swing_duration_s) if math.isfinite(plan_dt) and plan_dt > 0.0 else 0.0
         if phase.swing_legs:
             desired_vel_heading = np.array([command.vx, command.vy])
+            com_velocity_heading = heading.T @ com.velocity[:2]
             if cfg.kind is PlannerKind.ROBUST and plan_dt > 0.0:
-                error = desired_vel_heading - heading.T @ com.velocity[:2]
+                error = desired_vel_heading - com_velocity_heading
                 if np.all(np.isfinite(error)):
                     desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
             fraction = phase.transition_fraction
@@ -430,7 +431,7 @@ class FootstepPlanner:
             try:
                 mpc_solution = mpc.solve(
                     np.zeros(2),
-                    heading.T @ com.velocity[:2],
+                    com_velocity_heading,
                     zmp_now_heading,
                     phase.remaining_swing_s,
                     desired_vel_heading,
@@ -438,7 +439,6 @@ class FootstepPlanner:
                 )
                 mpc_failed = not mpc_solution.status_ok
                 timing = cfg.step_timing
-                com_velocity_heading = heading.T @ com.velocity[:2]
                 if (cfg.kind is PlannerKind.ROBUST and timing.enabled and fraction is None and not mpc_failed
                         and touchdown_velocity_error(mpc.omega, com_velocity_heading, zmp_now_heading,
                                                      phase.remaining_swing_s, desired_vel_heading)

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike
 
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcSolution
+from anymal_lqr.planning.lipm import lipm_transition
 
 
 @dataclass(frozen=True)
@@ -73,10 +74,9 @@ def touchdown_velocity_error(omega: float, com_velocity_xy: ArrayLike, zmp_xy: A
     """|xd_CoM0 - xd_des| at the scheduled touchdown: the velocity of Eq. (6) (CoM at the origin, ZMP p0 at
     ``zmp_xy``) against the desired one. In undisturbed walking the MPC keeps it small: Eq. (8) tracks the
     velocity at the touchdowns, while the velocity in between swings with the LIPM."""
-    v = np.asarray(com_velocity_xy, dtype=np.float64)
-    p0 = np.asarray(zmp_xy, dtype=np.float64)
-    ch, sh = math.cosh(omega * remaining_swing_s), math.sinh(omega * remaining_swing_s)
-    error = ch * v - omega * sh * p0 - np.asarray(desired_velocity_xy, dtype=np.float64)
+    flow = lipm_transition(remaining_swing_s, omega)  # position 0: the A[1, 0] term vanishes
+    velocity = flow.A[1, 1] * np.asarray(com_velocity_xy, dtype=np.float64) + flow.B[1] * np.asarray(zmp_xy)
+    error = velocity - np.asarray(desired_velocity_xy, dtype=np.float64)
     return math.hypot(float(error[0]), float(error[1]))
 
 
