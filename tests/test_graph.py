@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -300,10 +299,15 @@ def test_every_declared_parameter_can_be_set_in_the_parameter_file(context, tmp_
     the launcher's ROS-free validation of the same file accepts them."""
     import yaml
 
-    from anymal_lqr.params import SHELL_PARAMETERS, load_parameter_file, locomotion_parameters
+    from anymal_lqr.params import (
+        DEFAULT_PARAMS_PATH,
+        SHELL_PARAMETERS,
+        load_parameter_file,
+        locomotion_parameters,
+    )
     from nodes.graph import NODE_CLASSES
 
-    data = yaml.safe_load(Path(load_parameter_file().path).read_text())
+    data = yaml.safe_load(DEFAULT_PARAMS_PATH.read_text())
     wanted = {}  # a valid value that is not the default: half a positive float, one more for an int
     for name, (default, _) in SHELL_PARAMETERS[node].items():
         if isinstance(default, float) and default > 0.0:
