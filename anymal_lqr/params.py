@@ -200,6 +200,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         friction_coefficient=ctrl_r.get("friction_coefficient", c.qp.friction_coefficient),
         min_normal_force_n=ctrl_r.get("min_normal_force_n", c.qp.min_normal_force_n),
         torque_limit_nm=ctrl_r.get("torque_limit_nm", c.qp.torque_limit_nm),
+        objective=ctrl_r.get("qp_objective", c.qp.objective.value),
+        torque_regularization=ctrl_r.get("qp_torque_regularization", c.qp.torque_regularization),
     )
     controller = ControllerConfig(
         kind=ctrl_r.get("base_controller", c.kind.value),
@@ -308,6 +310,9 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("friction_coefficient", "mu of the constraint QP's friction cones", 1e-3, 5.0),
         ParameterSpec("min_normal_force_n", "minimum stance normal force [N]", 0.0, 1e4),
         ParameterSpec("torque_limit_nm", "joint torque limit [N m]", 1e-3, 1e3),
+        ParameterSpec("qp_objective", "constraint QP distance to tau_m: acceleration (Gauss) or torque"),
+        ParameterSpec("qp_torque_regularization", "eps on ||tau - tau_m||^2 in the acceleration objective",
+                      1e-12, 1e3),
     ),
     "emulator": _SHARED_SPECS + (
         ParameterSpec("substeps", "MuJoCo steps per control period", 1, 100),

@@ -1,16 +1,24 @@
 """Constraint-space QP (friction pyramids, unilateral contact, torque limits) against oracles built here:
-rigid-contact forces from pin.constraintDynamics and a second solver (SciPy SLSQP)."""
+rigid-contact forces and accelerations from pin.constraintDynamics, M from pin.crba, and a second
+solver (SciPy trust-constr)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
 import pytest
 from oracles import pinocchio_contact_dynamics
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, LinearConstraint, minimize
 
 from anymal_lqr.control import constraint_qp
-from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, contact_force_map
+from anymal_lqr.control.constraint_qp import (
+    SLACK_WEIGHT,
+    ConstraintQp,
+    ConstraintQpConfig,
+    QpObjective,
+    contact_force_map,
+)
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import NOMINAL_JOINT_POSITION, NV, Leg
 from anymal_lqr.projected_dynamics import ProjectedDynamics
@@ -44,12 +52,24 @@ def _oracle_affine_map(robot, q, v, stance):
     return offset, matrix
 
 
+def _oracle_hessian(robot, q, v, stance, cfg):
+    """H of the QP objective from Pinocchio alone: I (``torque``) or A^T M A + eps I (``acceleration``),
+    A = d qdd / d tau by 13 constraintDynamics solves (qdd is affine in tau), M = pin.crba."""
+    if cfg.objective is QpObjective.TORQUE:
+        return np.eye(12)
+    qdd0 = pinocchio_contact_dynamics(robot, q, v, np.zeros(12), stance)[0]
+    a = np.column_stack([pinocchio_contact_dynamics(robot, q, v, e, stance)[0] - qdd0 for e in np.eye(12)])
+    m = pin.crba(robot.model, robot.model.createData(), q)
+    m = np.triu(m) + np.triu(m, 1).T
+    return a.T @ m @ a + cfg.torque_regularization * np.eye(12)
+
+
 def _true_friction_ratio(forces, mu):
     return float(np.max(np.linalg.norm(forces[:, :2], axis=1) / (mu * forces[:, 2])))
 
 
-def _slsqp(offset, matrix, tau_m, mu, f_min, limit):
-    """Second solver: min 1/2||tau - tau_m||^2 s.t. inscribed 8-face pyramid, f_n >= f_min, |tau| <= limit.
+def _contact_rows(offset, matrix, mu, f_min):
+    """(G, g) with G tau + g >= 0 for the inscribed 8-face pyramid and f_n >= f_min, rows scaled to unit.
 
     The pyramid n_k . f_t <= mu cos(pi/8) (1 - CONE_MARGIN) f_n, n_k = (cos(k pi/4), sin(k pi/4)).
     """
@@ -65,22 +85,41 @@ def _slsqp(offset, matrix, tau_m, mu, f_min, limit):
         rhs.append(-faces @ offset[blk])
         rows.append(matrix[blk][2:3])  # lam_n - f_min >= 0
         rhs.append(np.array([offset[blk][2] - f_min]))
-    g_mat = np.vstack(rows)
-    g_off = np.concatenate(rhs)
-    norms = np.linalg.norm(g_mat, axis=1)  # unit rows: SLSQP is sensitive to constraint scaling
-    g_mat = g_mat / norms[:, None]
-    g_off = g_off / norms
+    return np.vstack(rows), np.concatenate(rhs)
+
+
+def _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian, slack_weight=None):
+    """SciPy's trust-constr (interior point): min 1/2 (tau - tau_m)^T H (tau - tau_m) s.t. the pyramid,
+    f_n >= f_min and |tau| <= limit.
+
+    With ``slack_weight`` rho, the relaxed problem instead: every contact row G_i tau + g_i + s_i >= 0
+    with s >= 0 [N] and + rho/2 ||s||^2 in the objective. (SLSQP, used before, stalls in its line
+    search on the ``acceleration`` objective, whose H has a condition number of ~1e6.)"""
+    g_mat, g_off = _contact_rows(offset, matrix, mu, f_min)
+    rows = g_mat.shape[0]
+    n = 12 if slack_weight is None else 12 + rows
+    h = np.zeros((n, n))
+    h[:12, :12] = hessian
+    if slack_weight is None:
+        norms = np.linalg.norm(g_mat, axis=1)
+        a_mat, a_off = g_mat / norms[:, None], g_off / norms
+        low, high = np.full(12, -limit), np.full(12, limit)
+    else:
+        h[12:, 12:] = slack_weight * np.eye(rows)
+        a_mat, a_off = np.hstack([g_mat, np.eye(rows)]), g_off
+        low, high = np.r_[np.full(12, -limit), np.zeros(rows)], np.r_[np.full(12, limit), np.full(rows, np.inf)]
+    target = np.r_[tau_m, np.zeros(n - 12)]
+    scale = 1.0 / np.max(np.diag(h))
+    start = np.r_[np.clip(tau_m, -limit, limit), np.maximum(0.0, -(g_mat @ np.clip(tau_m, -limit, limit) + g_off))
+                  if slack_weight is not None else np.zeros(0)]
     res = minimize(
-        lambda t: 0.5 * np.sum((t - tau_m) ** 2),
-        np.clip(tau_m, -limit, limit),
-        jac=lambda t: t - tau_m,
-        bounds=[(-limit, limit)] * 12,
-        constraints=[{"type": "ineq", "fun": lambda t: g_mat @ t + g_off, "jac": lambda t: g_mat}],
-        method="SLSQP",
-        options={"ftol": 1e-10, "maxiter": 1000},
+        lambda x: 0.5 * scale * (x - target) @ h @ (x - target), start,
+        jac=lambda x: scale * h @ (x - target), hess=lambda x: scale * h, method="trust-constr",
+        constraints=[LinearConstraint(a_mat, -a_off, np.inf)], bounds=Bounds(low, high),
+        options={"gtol": 1e-12, "xtol": 1e-14, "maxiter": 5000},
     )
-    assert res.success, res.message
-    return res.x
+    assert res.status in (1, 2), res.message
+    return res.x[:12]
 
 
 def _random_config(robot, rng, stance, dynamics):
@@ -143,6 +182,10 @@ def _violating_cases(robot, dynamics, standing):
     q2, v2 = _random_config(robot, rng, ALL, dynamics)
     terms2 = dynamics.compute(q2, v2, ALL)
     cases.append(("moving_random", terms2, q2, v2, ALL, rng.uniform(-60.0, 60.0, 12), ConstraintQpConfig()))
+    torque = ConstraintQpConfig(objective=QpObjective.TORQUE)
+    cases.append(("low_friction_push_torque", terms, q, v, ALL, tau_g + haa, replace(low_mu, objective="torque")))
+    cases.append(("trot_random_torque", terms_trot, q, v, TROT, tau_trot, replace(mid_mu, objective="torque")))
+    cases.append(("moving_random_torque", terms2, q2, v2, ALL, rng.uniform(-60.0, 60.0, 12), torque))
     return cases
 
 
@@ -170,12 +213,14 @@ def test_violating_torque_result_satisfies_constraints(robot, dynamics, standing
         assert result.max_friction_ratio == pytest.approx(ratio, rel=1e-6)
 
 
-def test_violating_torque_matches_slsqp_optimum(robot, dynamics, standing):
-    """The QP optimum equals SciPy SLSQP's on the same problem built from the oracle force map (1e-4)."""
+def test_violating_torque_matches_second_solver_optimum(robot, dynamics, standing):
+    """The QP optimum equals SciPy trust-constr's on the same problem built from the oracle force map and, for
+    the ``acceleration`` objective, the oracle's A^T M A (1e-4), for both objectives."""
     for name, terms, q, v, stance, tau_m, cfg in _violating_cases(robot, dynamics, standing):
         offset, matrix = _oracle_affine_map(robot, q, v, stance)
         mu, f_min, limit = cfg.friction_coefficient, cfg.min_normal_force_n, cfg.torque_limit_nm
-        expected = _slsqp(offset, matrix, tau_m, mu, f_min, limit)
+        hessian = _oracle_hessian(robot, q, v, stance, cfg)
+        expected = _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian)
         result = ConstraintQp(cfg).solve(terms, tau_m)
         np.testing.assert_allclose(result.joint_torque, expected, atol=1e-4, err_msg=name)
         assert np.linalg.norm(result.joint_torque - tau_m) > 1e-3, name  # the QP really moved the torques
@@ -191,16 +236,50 @@ def test_warm_started_qp_matches_fresh_qp(robot, dynamics, standing):
         np.testing.assert_allclose(shared.solve(terms, tau_m).joint_torque, fresh, atol=1e-6, err_msg=name)
 
 
-def test_infeasible_qp_falls_back_safely(dynamics, standing):
-    """An unreachable f_min (1e5 N with 40 N m) makes the QP fail quickly (< 1 s, far from the 2.5 ms
-    cycle's worst case it used to reach: 15 s): finite, clipped tau_m, ok False."""
+def _infeasible_cases(robot, dynamics, standing):
+    """(name, terms, q, v, stance, tau_m, config) whose constraints no torque within the limits meets."""
+    q, v = standing
+    rng = np.random.default_rng(2)
+    return [
+        ("heavy_stand", dynamics.compute(q, v, ALL), q, v, ALL, rng.uniform(-30.0, 30.0, 12),
+         ConstraintQpConfig(torque_limit_nm=10.0, min_normal_force_n=100.0, friction_coefficient=0.1)),
+        ("weak_trot", dynamics.compute(q, v, TROT), q, v, TROT, rng.uniform(-30.0, 30.0, 12),
+         ConstraintQpConfig(torque_limit_nm=20.0, min_normal_force_n=200.0, friction_coefficient=0.3)),
+    ]
+
+
+def test_infeasible_qp_gives_the_least_violating_torques(robot, dynamics, standing):
+    """Infeasible constraints: the command is the relaxed QP's (slack on every contact row, rho/2 ||s||^2),
+    equal to the second solver's optimum of that problem, within the limits, ok False and relaxed True,
+    and it violates the contact rows less than tau_m clipped to the limits (the old fallback). Quick
+    (< 1 s; an infeasible solve once took 15 s)."""
+    for name, terms, q, v, stance, tau_m, cfg in _infeasible_cases(robot, dynamics, standing):
+        result = ConstraintQp(cfg).solve(terms, tau_m)
+        assert not result.ok and result.relaxed, name
+        assert result.solve_time_us < 1e6, name
+        tau = result.joint_torque
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= cfg.torque_limit_nm + 1e-9), name
+        offset, matrix = _oracle_affine_map(robot, q, v, stance)
+        hessian = _oracle_hessian(robot, q, v, stance, cfg)
+        rho = SLACK_WEIGHT * float(np.mean(np.diag(hessian)))
+        limit = cfg.torque_limit_nm
+        expected = _second_solver(offset, matrix, tau_m, cfg.friction_coefficient, cfg.min_normal_force_n, limit,
+                                  hessian, slack_weight=rho)
+        np.testing.assert_allclose(tau, expected, atol=1e-4 * max(1.0, limit), err_msg=name)
+        g_mat, g_off = _contact_rows(offset, matrix, cfg.friction_coefficient, cfg.min_normal_force_n)
+        violation = [float(np.sum(np.minimum(0.0, g_mat @ t + g_off) ** 2)) for t in (tau, np.clip(tau_m, -limit, limit))]
+        assert violation[0] < violation[1], name
+
+
+def test_unsolvable_relaxed_qp_falls_back_to_clipped_motion_torque(dynamics, standing):
+    """An unreachable f_min (1e5 N with 40 N m): neither QP converges within its iteration caps, so the
+    command is tau_m clipped to the limits, finite, ok False, relaxed False, in < 1 s."""
     q, v = standing
     terms = dynamics.compute(q, v, ALL)
     tau_m = np.random.default_rng(2).uniform(-70.0, 70.0, 12)
     result = ConstraintQp(ConstraintQpConfig(min_normal_force_n=1e5)).solve(terms, tau_m)
-    assert not result.ok
+    assert not result.ok and not result.relaxed
     assert np.all(np.isfinite(result.joint_torque)) and np.all(np.isfinite(result.contact_forces))
-    assert np.all(np.abs(result.joint_torque) <= LIMIT)
     np.testing.assert_array_equal(result.joint_torque, np.clip(tau_m, -LIMIT, LIMIT))
     assert result.solve_time_us < 1e6
 
@@ -222,7 +301,8 @@ def test_non_finite_motion_torque_gives_finite_output(dynamics, standing, bad):
 @pytest.mark.parametrize(
     ("field", "value"),
     [("friction_coefficient", 0.0), ("friction_coefficient", np.nan), ("torque_limit_nm", -1.0),
-     ("min_normal_force_n", -1.0), ("min_normal_force_n", np.inf)],
+     ("min_normal_force_n", -1.0), ("min_normal_force_n", np.inf), ("objective", "gauss"),
+     ("torque_regularization", 0.0), ("torque_regularization", np.nan)],
 )
 def test_bad_config_raises(field, value):
     """Invalid QP settings raise ConfigError naming the field."""

@@ -10,15 +10,23 @@ feedforward) such that every stance force lies in an inscribed 8-sided friction 
 (|f_t| <= mu f_n is implied exactly, not only per axis), f_n >= ``min_normal_force_n`` and
 |tau| <= the torque limit:
 
-    min_tau 1/2 ||tau - tau_m||^2  s.t.  F lambda(tau) <= 0,  lambda_n(tau) >= f_min,  |tau| <= tau_max.
+    min_tau 1/2 (tau - tau_m)^T H (tau - tau_m)  s.t.  F lambda(tau) <= 0,  lambda_n(tau) >= f_min,  |tau| <= tau_max.
 
-When tau_m already satisfies every constraint it is returned unchanged. When the QP fails the
-command is tau_m clipped to the limits (a documented safe fallback), never NaN, and
-``ConstraintQpResult.ok`` is False so the failure can be counted.
+"Closest" is ``QpObjective``: ``acceleration`` (default) weighs a torque change by the acceleration
+energy it causes (Gauss's principle of least constraint, ``ConstraintQp.hessian``), so tracking is
+given up where it is cheapest (light swing legs, internal forces) and the heavy base keeps its
+height and attitude; ``torque`` is the Euclidean ||tau - tau_m||. On ice (mu = 0.07) the Euclidean
+projection lowered the total normal force from 300 N to 110 N and the base sank; see docs/robustness.md.
+
+When tau_m already satisfies every constraint it is returned unchanged. When the constraints cannot
+all be met (the QP is infeasible), ``solve_relaxed`` returns the torques within the limits that
+violate the contact rows least, with ``ConstraintQpResult.ok`` False so the failure is counted, and
+``relaxed`` True; if even that does not converge the command is tau_m clipped to the limits. Never NaN.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass
@@ -27,7 +35,7 @@ import numpy as np
 import proxsuite
 from numpy.typing import NDArray
 
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import NUM_JOINTS, TORQUE_LIMIT_NM
 from anymal_lqr.projected_dynamics import ContactTerms
 
@@ -38,6 +46,19 @@ MAX_CONTACTS = 4
 _INF = 1e20
 CONE_MARGIN = 1e-4
 """The pyramid is shrunk by this fraction so solver tolerance cannot push a force past mu."""
+SLACK_WEIGHT = 1e4
+"""Penalty on the relaxed QP's contact-row slack [per N^2], relative to the mean diagonal of H."""
+
+
+class QpObjective(str, enum.Enum):
+    """What "closest to the motion torques" means when the constraints bind (``ConstraintQp.hessian``)."""
+
+    TORQUE = "torque"
+    ACCELERATION = "acceleration"
+
+    @classmethod
+    def parse(cls, value: str | QpObjective) -> QpObjective:
+        return parse_choice(cls, value, "qp_objective")
 
 
 @dataclass(frozen=True)
@@ -46,13 +67,21 @@ class ConstraintQpConfig:
     friction_coefficient: mu of the friction cones the controller enforces.
     min_normal_force_n: lower bound on every stance normal force [N].
     torque_limit_nm: |tau| bound [N m].
+    objective: ``acceleration`` (Gauss's least constraint, default) or ``torque`` (Euclidean distance).
+    torque_regularization: eps of the ``acceleration`` objective [1/(kg m^2)], the weight of
+        ||tau - tau_m||^2 beside the acceleration energy; it picks the smallest internal-force change.
     """
 
     friction_coefficient: float = 0.8
     min_normal_force_n: float = 5.0
     torque_limit_nm: float = TORQUE_LIMIT_NM
+    objective: QpObjective = QpObjective.ACCELERATION
+    torque_regularization: float = 1e-3
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "objective", QpObjective.parse(self.objective))
+        if not (math.isfinite(self.torque_regularization) and self.torque_regularization > 0.0):
+            raise ConfigError(f"torque_regularization={self.torque_regularization} must be finite and > 0")
         for name in ("friction_coefficient", "torque_limit_nm"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -75,9 +104,10 @@ class ConstraintQpResult:
     joint_torque: the command (12, Pinocchio joint order).
     contact_forces: planned stance forces (k, 3) at that command.
     max_friction_ratio: max |f_t| / (mu f_n) over the planned stance forces (0 without contacts).
-    ok: False when the QP failed and the safe fallback was used.
+    ok: False when the constraints could not all be met (or tau_m was not finite).
     active: True when the QP changed the motion torques.
     solve_time_us: wall time of the QP.
+    relaxed: True when the command came from the relaxed QP (``ConstraintQp.solve_relaxed``).
     """
 
     joint_torque: FloatArray
@@ -86,12 +116,16 @@ class ConstraintQpResult:
     ok: bool
     active: bool
     solve_time_us: float
+    relaxed: bool = False
 
 
-def contact_force_map(terms: ContactTerms) -> ContactForceMap:
-    """The affine map tau -> lambda of the rigid-contact KKT system (see module docstring)."""
+def contact_force_map(terms: ContactTerms, minv: FloatArray | None = None) -> ContactForceMap:
+    """The affine map tau -> lambda of the rigid-contact KKT system (see module docstring).
+
+    ``minv``: M^-1 if the caller already has it."""
     jc = terms.contact_jacobian
-    minv = np.linalg.inv(terms.mass_matrix)
+    if minv is None:
+        minv = np.linalg.inv(terms.mass_matrix)
     minv_jt = minv @ jc.T  # M^-1 J^T  (18 x 3k)
     g = jc @ minv_jt
     # J_c M^-1 S = (M^-1 J_c^T)^T restricted to the joint columns, since M is symmetric.
@@ -134,6 +168,8 @@ class ConstraintQp:
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
         self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)
+        self._identity = np.eye(NUM_JOINTS)
+        self._relaxed: proxsuite.proxqp.dense.QP | None = None
 
     def constraint_rows(self, force_map: ContactForceMap) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(C, l, u) with l <= C tau <= u for the k stance contacts, padded to 4 contacts.
@@ -153,36 +189,89 @@ class ConstraintQp:
         rows = ROWS_PER_CONTACT * MAX_CONTACTS
         return c.reshape(rows, NUM_JOINTS), lower.reshape(rows), upper.reshape(rows)
 
+    def hessian(self, terms: ContactTerms, force_map: ContactForceMap, minv: FloatArray) -> FloatArray:
+        """H of 1/2 (tau - tau_m)^T H (tau - tau_m).
+
+        ``torque``: H = I. ``acceleration``: with the contacts rigid, a torque change d tau changes the
+        generalized force by F d tau, F = S + J_c^T dlambda/dtau, and the acceleration by M^-1 F d tau;
+        H = F^T M^-1 F + eps I weighs that change by its acceleration energy, as Gauss's principle of
+        least constraint does. A deviation of the heavy base costs far more than one of a light swing
+        leg, and internal forces between stance feet (F d tau = 0) cost only eps.
+        """
+        if self.config.objective is QpObjective.TORQUE:
+            return self._identity
+        force = terms.contact_jacobian.T @ force_map.matrix
+        force[6:] += np.eye(NUM_JOINTS)
+        return force.T @ minv @ force + self.config.torque_regularization * self._identity
+
+    def solve_relaxed(self, hessian: FloatArray, tau_m: FloatArray, c: FloatArray, lower: FloatArray,
+                      upper: FloatArray) -> FloatArray | None:
+        """When the QP is infeasible: the torques within the limits that violate the contact rows least.
+
+        Every pyramid and normal-force row gets a slack s >= 0 [N], penalised by
+        ``SLACK_WEIGHT`` x mean(diag H) per N^2, so the contact constraints are traded against tracking
+        only as far as the torque limits force it (Sec. IV.D). Always feasible; None if it still did not
+        converge (the caller then sends tau_m clipped to the limits).
+        """
+        n, rows = NUM_JOINTS, c.shape[0]
+        h = np.zeros((n + rows, n + rows))
+        h[:n, :n] = hessian
+        h[n:, n:] = SLACK_WEIGHT * float(np.mean(np.diag(hessian))) * np.eye(rows)
+        g = np.r_[-hessian @ tau_m, np.zeros(rows)]
+        sign = np.tile(np.r_[-np.ones(PYRAMID_FACES), 1.0], MAX_CONTACTS)  # C tau - s <= u ; C tau + s >= l
+        c_relaxed = np.hstack([c, np.diag(sign)])
+        box_low = np.r_[-self._limit, np.zeros(rows)]
+        box_up = np.r_[self._limit, np.full(rows, _INF)]
+        if self._relaxed is None:
+            self._relaxed = proxsuite.proxqp.dense.QP(n + rows, 0, rows, True)
+            self._relaxed.settings.eps_abs = 1e-9
+            self._relaxed.settings.eps_rel = 0.0
+            self._relaxed.settings.max_iter = 300
+            self._relaxed.settings.max_iter_in = 50
+            self._relaxed.init(h, g, None, None, c_relaxed, lower, upper, box_low, box_up)
+        else:
+            self._relaxed.update(H=h, g=g, C=c_relaxed, l=lower, u=upper, l_box=box_low, u_box=box_up)
+        self._relaxed.solve()
+        tau = np.asarray(self._relaxed.results.x[:n], dtype=np.float64).copy()
+        solved = self._relaxed.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        return tau if solved and np.all(np.isfinite(tau)) else None
+
     def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
         """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints."""
         start = time.perf_counter()
         cfg = self.config
-        force_map = contact_force_map(terms)
+        minv = np.linalg.inv(terms.mass_matrix)
+        force_map = contact_force_map(terms, minv)
         c, lower, upper = self.constraint_rows(force_map)
         finite_motion = bool(np.all(np.isfinite(motion_torque)))
         tau_m = motion_torque if finite_motion else np.zeros(NUM_JOINTS)
         tol = 1e-9
         rows_ok = np.all(c @ tau_m <= upper + tol) and np.all(c @ tau_m >= lower - tol)
+        relaxed = False
         if finite_motion and rows_ok and np.all(np.abs(tau_m) <= cfg.torque_limit_nm):
             tau, ok, active = tau_m.copy(), True, False
         else:
             qp = self._qp
-            g = -tau_m
+            hessian = self.hessian(terms, force_map, minv)
+            g = -hessian @ tau_m
             if not self._initialized:
-                qp.init(np.eye(NUM_JOINTS), g, None, None, c, lower, upper, -self._limit, self._limit)
+                qp.init(hessian, g, None, None, c, lower, upper, -self._limit, self._limit)
                 self._initialized = True
             else:
-                qp.update(g=g, C=c, l=lower, u=upper, l_box=-self._limit, u_box=self._limit)
+                qp.update(H=hessian, g=g, C=c, l=lower, u=upper, l_box=-self._limit, u_box=self._limit)
             qp.solve()
             tau = np.asarray(qp.results.x, dtype=np.float64).copy()
             solved = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-            ok = bool(solved and np.all(np.isfinite(tau)) and finite_motion)
-            if not ok:
-                tau = np.clip(tau_m, -self._limit, self._limit)
+            solved = bool(solved and np.all(np.isfinite(tau)))
+            ok = solved and finite_motion
+            if not solved:
+                relaxed_tau = self.solve_relaxed(hessian, tau_m, c, lower, upper)
+                relaxed = relaxed_tau is not None
+                tau = relaxed_tau if relaxed_tau is not None else np.clip(tau_m, -self._limit, self._limit)
             tau = np.clip(tau, -self._limit, self._limit)  # remove solver tolerance beyond the limit
             active = True
         forces = (force_map.offset + force_map.matrix @ tau).reshape(-1, 3)
         return ConstraintQpResult(
             tau, forces, friction_ratio(forces, cfg.friction_coefficient), ok, active,
-            (time.perf_counter() - start) * 1e6,
+            (time.perf_counter() - start) * 1e6, relaxed,
         )
