@@ -13,10 +13,10 @@ import sys  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from anymal_lqr.errors import AnymalLqrError  # noqa: E402
+from anymal_lqr.errors import AnymalLqrError, ConfigError  # noqa: E402
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction  # noqa: E402
 from anymal_lqr.planning.gait import GaitName  # noqa: E402
-from anymal_lqr.planning.planner import VelocityCommand  # noqa: E402
+from anymal_lqr.planning.planner import PlannerKind, VelocityCommand  # noqa: E402
 from anymal_lqr.sim.loop import CommandLimits, Push, SimulationConfig  # noqa: E402
 
 PROGRESS_MIN_DURATION_S = 3.0
@@ -99,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--quick", action="store_true", help="smaller sweeps (a smoke run)")
     scen.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
     scen.add_argument("--output-dir", type=Path, default=Path("out/scenarios"), help="JSON and figures (default: out/scenarios)")
+    scen.add_argument("--planner", choices=[k.value for k in PlannerKind], default=None,
+                      help="footstep planner (default: the parameter file's, robust)")
     scen.add_argument("--quiet", action="store_true", help="no progress bars")
 
     rep = sub.add_parser(
@@ -111,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
     rep.add_argument("--docs-dir", type=Path, default=Path("docs"), help="where results.md goes (default: docs)")
     rep.add_argument("--only", default=None, metavar="NAME[,NAME]",
-                     help="re-run only these scenarios and take the others from out/scenarios/*.json")
+                     help="re-run only these scenarios and take the others from out/scenarios/PLANNER/*.json")
+    rep.add_argument("--planners", default="robust,paper", metavar="PLANNER[,PLANNER]",
+                     help="footstep planners to run, the main columns first, the others beside them "
+                     "(default: robust,paper; each about 20 min)")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
 
     from anymal_lqr.remote import operator
@@ -261,19 +266,29 @@ def scenario_main(args: argparse.Namespace) -> int:
     try:
         if args.command == "scenario":
             results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
-                                    progress=not args.quiet)
+                                    progress=not args.quiet,
+                                    planner=PlannerKind.parse(args.planner) if args.planner else None)
         else:
             from anymal_lqr.experiments.report import load_results
             from anymal_lqr.experiments.scenarios import SCENARIOS
 
-            figures = args.docs_dir / "figures" / "results"
-            out_dir = Path("out/scenarios")
+            planners = [PlannerKind.parse(p.strip()) for p in args.planners.split(",") if p.strip()]
+            if not planners or len(set(planners)) != len(planners):
+                raise ConfigError(f"--planners {args.planners!r} must name distinct planners from "
+                                  f"{[k.value for k in PlannerKind]}")
             rerun = list(SCENARIOS) if args.only is None else [n.strip() for n in args.only.split(",")]
-            fresh = {r.name: r for r in run_scenarios(rerun, args.quick, args.jobs, out_dir, figures,
-                                                      progress=not args.quiet)}
-            kept = {r.name: r for r in load_results([n for n in SCENARIOS if n not in fresh], out_dir)}
-            results = [fresh.get(n) or kept[n] for n in SCENARIOS]
-            write_results_markdown(results, args.docs_dir / "results.md", "figures/results", args.quick)
+            by_planner: dict[str, list] = {}
+            figures_rel: dict[str, str] = {}
+            for i, planner in enumerate(planners):
+                figures_rel[planner.value] = "figures/results" if i == 0 else f"figures/results_{planner.value}"
+                out_dir = Path("out/scenarios") / planner.value
+                fresh = {r.name: r for r in run_scenarios(rerun, args.quick, args.jobs, out_dir,
+                                                          args.docs_dir / figures_rel[planner.value],
+                                                          progress=not args.quiet, planner=planner)}
+                kept = {r.name: r for r in load_results([n for n in SCENARIOS if n not in fresh], out_dir)}
+                by_planner[planner.value] = [fresh.get(n) or kept[n] for n in SCENARIOS]
+            results = by_planner[planners[0].value]
+            write_results_markdown(by_planner, args.docs_dir / "results.md", figures_rel, args.quick)
             print(f"anymal-lqr: wrote {args.docs_dir / 'results.md'}", file=sys.stderr)
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)

@@ -17,9 +17,11 @@ from anymal_lqr.experiments.scenarios import (
 )
 
 
-def _trace(velocity: np.ndarray, command: np.ndarray, fell: bool = False, dt: float = 0.0025) -> RunTrace:
+def _trace(velocity: np.ndarray, command: np.ndarray, fell: bool = False, dt: float = 0.0025,
+           support_sign: np.ndarray | None = None) -> RunTrace:
     n = len(velocity)
-    return RunTrace("t", "lqr", fell, None, np.arange(n) * dt, velocity, command, np.zeros((n, 3)), np.zeros(n))
+    sign = np.zeros(n) if support_sign is None else support_sign
+    return RunTrace("t", "lqr", fell, None, np.arange(n) * dt, velocity, command, np.zeros((n, 3)), sign)
 
 
 def test_moving_average_matches_a_direct_computation():
@@ -59,6 +61,27 @@ def test_push_outcome_recovery_time_steps_and_peak():
     assert outcome.peak_velocity_error_mps == pytest.approx(1.2, abs=1e-9)
     fell = push_outcome(_trace(velocity, np.zeros((len(t), 3)), fell=True), push_end, ts)
     assert not fell.recovered and fell.steps is None
+
+
+def test_push_outcome_counts_the_feet_placed_before_recovery():
+    """Touchdowns on an irregular (adapted) schedule: the switch times after the push and up to the
+    recovery, counted from the schedule the trace was built from; standing (sign 0) counts none."""
+    dt, push_end = 0.0025, 2.0
+    t = np.arange(2400) * dt
+    switches = [0.5, 0.8, 1.1, 1.4, 1.7, 2.0 + 0.07, 2.0 + 0.31, 2.0 + 0.52, 2.0 + 0.9, 2.0 + 1.2]
+    sign = np.where(t < 0.5, 0.0, 1.0)
+    for s_time in switches[1:]:
+        sign = np.where(t >= s_time, -sign, sign)
+    error = np.where(t < push_end, 0.0, 1.2 * np.exp(-(t - push_end) / 0.2))
+    velocity = np.zeros((len(t), 3))
+    velocity[:, 1] = error
+    outcome = push_outcome(_trace(velocity, np.zeros((len(t), 3)), support_sign=sign), push_end, 0.3)
+    recovered_at = push_end + outcome.recovery_time_s
+    expected = sum(push_end < s_time <= recovered_at + 1e-9 for s_time in switches)
+    assert outcome.touchdowns == expected
+    assert 0 < expected < len(switches)  # the case separates counting from not counting
+    standing = push_outcome(_trace(velocity, np.zeros((len(t), 3))), push_end, 0.3)
+    assert standing.touchdowns == 0
 
 
 def test_trotting_in_place_means_no_fall_and_ending_near_the_start():
@@ -101,3 +124,24 @@ def test_last_before_failure_stops_at_the_first_failure():
     assert last_before_failure([0.3, 0.4, 0.5, 0.6], {"0.3": True, "0.4": True, "0.5": False, "0.6": True}) == 0.4
     assert last_before_failure([1, 2], {"1": False, "2": True}) is None
     assert last_before_failure([1, 2], {"1": True, "2": True}) == 2
+
+
+def test_results_markdown_puts_each_planners_values_beside_the_same_claim(tmp_path):
+    """Two planners' results: every row carries the main planner's LQR/impedance and, in the columns
+    beside, the other planner's values of the same (scenario, claim); a claim it lacks shows '-'."""
+    from anymal_lqr.experiments.report import write_results_markdown
+    from anymal_lqr.experiments.scenarios import ScenarioResult
+
+    def result(values: dict[str, tuple[float, float]]) -> ScenarioResult:
+        claims = [{"claim": k, "paper": "p", "lqr": a, "impedance": b, "passed": a > b} for k, (a, b) in values.items()]
+        return ScenarioResult("push-recovery", claims, {"wall_time_s": 1.0}, ["map.png"])
+
+    main = result({"rate": (0.91, 0.8), "area": (0.5, 0.6)})
+    other = result({"area": (0.25, 0.125)})
+    path = tmp_path / "results.md"
+    write_results_markdown({"robust": [main], "paper": [other]}, path, {"robust": "f/r", "paper": "f/p"}, quick=False)
+    rows = {line.split(" | ")[1]: line.split(" | ") for line in path.read_text().splitlines()
+            if line.startswith("| push-recovery")}
+    assert rows["area"][3:9] == ["0.5", "0.6", "**fail**", "0.25", "0.125", "pass"]
+    assert rows["rate"][3:9] == ["0.91", "0.8", "pass", "-", "-", "-"]
+    assert "LQR, paper planner" in path.read_text()

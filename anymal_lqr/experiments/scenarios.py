@@ -10,7 +10,11 @@ Definitions used throughout:
 * *tracked*: the one-gait-cycle (0.6 s) moving average of the heading-frame velocity stays within
   0.15 m/s of the command (``TRACKING_TOLERANCE_MPS``), and the robot does not fall.
 * *recovered* (pushes): the base velocity is back within 0.2 m/s of the command and stays there for
-  one support phase; steps to recover = recovery time / T_s, rounded up.
+  one support phase. The recovery time runs from the end of the push to the start of that phase.
+  Steps to recover are counted two ways (``PushOutcome``): ``touchdowns``, the support-phase switches
+  (feet placed) after the push ended and up to the recovery, which is what "recovered in one or two
+  steps" means on a robot and which adapted step timing changes; and ``steps``, the recovery time
+  / T_s rounded up (the measure of issue 4, kept beside it).
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -27,7 +32,7 @@ import numpy as np
 from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.params import LocomotionParameters, load_parameter_file, locomotion_parameters, with_friction
 from anymal_lqr.planning.gait import GaitName
-from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.planning.planner import PlannerKind, VelocityCommand
 from anymal_lqr.sim.loop import CommandLimits, LocomotionLoop, Push, SimulationConfig
 from anymal_lqr.sim.metrics import has_fallen
 
@@ -60,6 +65,8 @@ class RunSpec:
     feet: str = "sphere"
     """The emulator's feet: ``sphere`` or ``adaptive``; the controller is not told."""
     seed: int = 0
+    planner: PlannerKind | None = None
+    """Footstep planner (None: the parameter file's)."""
 
 
 @dataclass
@@ -84,7 +91,7 @@ def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
     params = locomotion_parameters(load_parameter_file(params_path), spec.gait)
     if spec.friction is not None:
         params = with_friction(params, spec.friction)
-    planner = params.planner
+    planner = params.planner if spec.planner is None else replace(params.planner, kind=spec.planner)
     if spec.swing_duration_s is not None:
         planner = replace(
             planner,
@@ -106,6 +113,8 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     loop = LocomotionLoop(config)
     if spec.gait_switch is not None:
         other = locomotion_parameters(load_parameter_file(params_path), spec.gait_switch[1]).planner
+        if spec.planner is not None:
+            other = replace(other, kind=spec.planner)
         loop.planner.footsteps.configure_gait(other)
     cycles = int(round(spec.duration_s / loop.dt))
     t, vel, cmd, pos, sign = (np.zeros(cycles), np.zeros((cycles, 3)), np.zeros((cycles, 3)),
@@ -148,9 +157,28 @@ def _simulate_star(args: tuple[RunSpec, str | None]) -> RunTrace:
     return simulate(*args)
 
 
+_PLANNER_OVERRIDE: list[PlannerKind] = []
+
+
+@contextmanager
+def planner_for_runs(kind: PlannerKind | None) -> Iterator[None]:
+    """Within this block ``run_all`` runs every spec with footstep planner ``kind`` (None: as given)."""
+    if kind is None:
+        yield
+        return
+    _PLANNER_OVERRIDE.append(PlannerKind.parse(kind))
+    try:
+        yield
+    finally:
+        _PLANNER_OVERRIDE.pop()
+
+
 def run_all(specs: Sequence[RunSpec], params_path: str | None = None, jobs: int | None = None,
             progress: Callable[[int], None] | None = None) -> list[RunTrace]:
-    """Simulate ``specs`` on ``jobs`` processes (default: all cores), in order of ``specs``."""
+    """Simulate ``specs`` on ``jobs`` processes (default: all cores), in order of ``specs``; inside
+    ``planner_for_runs`` with that planner."""
+    if _PLANNER_OVERRIDE:
+        specs = [replace(s, planner=_PLANNER_OVERRIDE[-1]) for s in specs]
     jobs = jobs or os.cpu_count() or 1
     work = [(s, params_path) for s in specs]
     if jobs <= 1 or len(work) <= 1:
@@ -217,10 +245,27 @@ def last_before_failure(values: Sequence[Any], succeeded: dict[str, bool]) -> An
 
 @dataclass(frozen=True)
 class PushOutcome:
+    """Attributes (None when not recovered):
+    recovery_time_s: from the end of the push to the recovery [s].
+    steps: recovery_time_s / T_s, rounded up (at least 1).
+    touchdowns: support-phase switches after the push ended, up to the recovery (0 if it recovered
+        before the next foot landed).
+    peak_velocity_error_mps: largest |v_xy - command| from the push start on.
+    """
+
     recovered: bool
     recovery_time_s: float | None
     steps: int | None
     peak_velocity_error_mps: float
+    touchdowns: int | None = None
+
+
+def touchdowns_between(trace: RunTrace, start_s: float, end_s: float) -> int:
+    """Support-phase switches (a swing pair landing, the stance sign flipping) in (start_s, end_s]."""
+    sign = trace.support_sign
+    switched = (sign[1:] != sign[:-1]) & (sign[1:] != 0) & (sign[:-1] != 0)
+    t = trace.time_s[1:]
+    return int(np.count_nonzero(switched & (t > start_s) & (t <= end_s)))
 
 
 def push_outcome(trace: RunTrace, push_end_s: float, swing_duration_s: float) -> PushOutcome:
@@ -237,7 +282,8 @@ def push_outcome(trace: RunTrace, push_end_s: float, swing_duration_s: float) ->
     for k in range(start, len(ok) - hold + 1):
         if ok[k : k + hold].all():
             rec = float(trace.time_s[k] - push_end_s)
-            return PushOutcome(True, rec, max(1, math.ceil(rec / swing_duration_s - 1e-9)), peak)
+            return PushOutcome(True, rec, max(1, math.ceil(rec / swing_duration_s - 1e-9)), peak,
+                               touchdowns_between(trace, push_end_s, float(trace.time_s[k])))
     return PushOutcome(False, None, None, peak)
 
 

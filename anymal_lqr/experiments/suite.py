@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -141,23 +142,30 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
         o = push_outcome(trace, spec.pushes[0].start_s + PUSH_DURATION_S, swing)
         outcomes.append({"controller": key[0], "vx": key[1], "direction_deg": key[2], "delta_v_mps": key[3],
                          "phase": key[4], "recovered": o.recovered, "recovery_time_s": o.recovery_time_s,
-                         "steps": o.steps, "peak_velocity_error_mps": o.peak_velocity_error_mps})
+                         "steps": o.steps, "touchdowns": o.touchdowns,
+                         "peak_velocity_error_mps": o.peak_velocity_error_mps, "fell": trace.fell})
 
-    def rate(pred) -> float:
+    def within_2(o: dict[str, Any], measure: str) -> bool:
+        return bool(o["recovered"] and o[measure] is not None and o[measure] <= 2)
+
+    def rate(pred, measure: str = "touchdowns") -> float:
         sel = [o for o in outcomes if pred(o)]
-        return sum(o["recovered"] and o["steps"] is not None and o["steps"] <= 2 for o in sel) / max(1, len(sel))
+        return sum(within_2(o, measure) for o in sel) / max(1, len(sel))
 
-    def lateral_1mps(c: str) -> float:
+    def lateral_1mps(c: str, measure: str = "touchdowns") -> float:
         return rate(lambda o: o["controller"] == c and o["direction_deg"] in (90, 270)
-                    and o["peak_velocity_error_mps"] >= 1.0)
+                    and o["peak_velocity_error_mps"] >= 1.0, measure)
 
     def largest_peak(c: str) -> float:
         ok = [o["peak_velocity_error_mps"] for o in outcomes if o["controller"] == c
-              and o["direction_deg"] in (90, 270) and o["recovered"] and (o["steps"] or 99) <= 2]
+              and o["direction_deg"] in (90, 270) and within_2(o, "touchdowns")]
         return round(max(ok), 3) if ok else 0.0
 
-    def area(c: str) -> float:
-        return rate(lambda o: o["controller"] == c and o["vx"] == 0.0)
+    def area(c: str, measure: str = "touchdowns") -> float:
+        return rate(lambda o: o["controller"] == c and o["vx"] == 0.0, measure)
+
+    def falls(c: str) -> int:
+        return sum(o["fell"] for o in outcomes if o["controller"] == c and o["delta_v_mps"] <= 1.0)
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.6), sharey=True, layout="constrained")
@@ -167,12 +175,12 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
             for j, d in enumerate(directions):
                 sel = [o for o in outcomes if o["controller"] == c.value and o["vx"] == 0.0
                        and o["direction_deg"] == d and o["delta_v_mps"] == dv]
-                grid[i, j] = np.mean([o["recovered"] and (o["steps"] or 99) <= 2 for o in sel]) if sel else np.nan
+                grid[i, j] = np.mean([within_2(o, "touchdowns") for o in sel]) if sel else np.nan
         im = ax.imshow(grid, origin="lower", vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
         ax.set_xticks(range(len(directions)), [str(d) for d in directions])
         ax.set_yticks(range(len(delta_v)), [f"{v:g}" for v in delta_v])
         ax.set_xlabel("push direction [deg] (90 = left)")
-        ax.set_title(f"{c.value}: recovered within 2 steps")
+        ax.set_title(f"{c.value}: recovered within 2 touchdowns")
     axes[0].set_ylabel("velocity change [m/s]")
     fig.colorbar(im, ax=axes, shrink=0.8, label="fraction of gait phases")
     map_name = _save(fig, figures_dir, _prefixed(feet, "push_map.png"))
@@ -195,12 +203,19 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
     return ScenarioResult(
         "push-recovery",
         [
-            _claim("lateral pushes peaking at >= 1 m/s, recovered within 2 steps [fraction of pushes]",
+            _claim("lateral pushes peaking at >= 1 m/s, recovered within 2 touchdowns [fraction of pushes]",
                    "~1 m/s peak, 1-2 steps", round(lqr_rate, 3), round(imp_rate, 3), lqr_rate >= 0.9),
-            _claim("largest lateral peak velocity recovered within 2 steps [m/s]", "~1",
+            _claim("the same, recovered within 2 step durations (ceil(t / T_s), the earlier measure)",
+                   "~1 m/s peak, 1-2 steps", round(lateral_1mps("lqr", "steps"), 3),
+                   round(lateral_1mps("impedance", "steps"), 3), None),
+            _claim("largest lateral peak velocity recovered within 2 touchdowns [m/s]", "~1",
                    largest_peak("lqr"), largest_peak("impedance"), largest_peak("lqr") >= 1.0),
-            _claim("success area of the robustness map [fraction]", "-", round(lqr_area, 3), round(imp_area, 3),
-                   lqr_area >= imp_area),
+            _claim("success area of the robustness map, within 2 touchdowns [fraction] (pass: LQR >= "
+                   "impedance + 0.05)", "-", round(lqr_area, 3), round(imp_area, 3), lqr_area >= imp_area + 0.05),
+            _claim("the same, within 2 step durations (the earlier measure)", "-", round(area("lqr", "steps"), 3),
+                   round(area("impedance", "steps"), 3), None),
+            _claim("pushes with velocity change <= 1.0 m/s that fell [count]", "-", falls("lqr"),
+                   falls("impedance"), falls("lqr") == 0),
         ],
         {"outcomes": outcomes},
         [map_name, trace_name],
