@@ -209,6 +209,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         riccati=ctrl_r.get("riccati", c.riccati.value),
         **{name: ctrl_r.get(name, getattr(c, name)) for name in _CONTROLLER_FLOATS},
         qp=qp,
+        latency_compensation_cycles=ctrl_r.get("latency_compensation_cycles", c.latency_compensation_cycles),
+        control_period_s=period,
     )
     e = EmulatorConfig()
     emulator = EmulatorConfig(
@@ -310,6 +312,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("friction_coefficient", "mu of the constraint QP's friction cones", 1e-3, 5.0),
         ParameterSpec("min_normal_force_n", "minimum stance normal force [N]", 0.0, 1e4),
         ParameterSpec("torque_limit_nm", "joint torque limit [N m]", 1e-3, 1e3),
+        ParameterSpec("latency_compensation_cycles", "act on the state predicted this many cycles ahead", 0, 10),
         ParameterSpec("qp_objective", "constraint QP distance to tau_m: acceleration (Gauss) or torque"),
         ParameterSpec("qp_torque_regularization", "eps on ||tau - tau_m||^2 in the acceleration objective",
                       1e-12, 1e3),

@@ -76,6 +76,7 @@ controller:
     friction_coefficient: 0.8       # mu of the constraint QP's friction cones
     min_normal_force_n: 5.0         # ours: unilateral-contact margin [N]
     torque_limit_nm: 40.0           # ANYmal's actuator limit
+    latency_compensation_cycles: 0  # ours: predict the state this many cycles ahead (the command's delay)
     qp_objective: acceleration      # ours: Gauss's least constraint, (qdd - qdd_m)^T M (qdd - qdd_m) | torque: ||tau - tau_m||^2
     qp_torque_regularization: 1.0e-3  # ours: eps on ||tau - tau_m||^2 beside the acceleration energy
 

@@ -41,10 +41,11 @@ from anymal_lqr.control.base_linearization import (
     cross3,
 )
 from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
+from anymal_lqr.control.latency import StatePredictor, validate_cycles
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
-from anymal_lqr.planning.planner import LocomotionReference
+from anymal_lqr.planning.planner import LocomotionReference, hold_reference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
 FloatArray = NDArray[np.float64]
@@ -92,6 +93,9 @@ class ControllerConfig:
         base_kp_linear / base_kd_linear: baseline impedance gains on base position [1/s^2], [1/s].
         base_kp_angular / base_kd_angular: baseline impedance gains on base orientation.
         qp: constraint-space QP settings.
+        latency_compensation_cycles: act on the state predicted this many control periods ahead, when
+            the torque applies (``anymal_lqr.control.latency``; ours, 0: off).
+        control_period_s: the control period [s] (400 Hz), the step of that prediction.
     """
 
     kind: BaseControllerKind = BaseControllerKind.LQR
@@ -109,14 +113,17 @@ class ControllerConfig:
     base_kp_angular: float = 400.0
     base_kd_angular: float = 40.0
     qp: ConstraintQpConfig = field(default_factory=ConstraintQpConfig)
+    latency_compensation_cycles: int = 0
+    control_period_s: float = 0.0025
 
     def __post_init__(self) -> None:
+        validate_cycles(self.latency_compensation_cycles)
         object.__setattr__(self, "kind", BaseControllerKind.parse(self.kind))
         object.__setattr__(self, "linearization", LinearizationMethod.parse(self.linearization))
         object.__setattr__(self, "riccati", RiccatiMethod.parse(self.riccati))
         for name in (
             "q_pose", "q_velocity", "r_stance", "r_swing_factor", "fd_step", "swing_kp", "swing_kd",
-            "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular",
+            "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular", "control_period_s",
         ):
             _positive(name, getattr(self, name))
         if self.fd_step > 1e-2:
@@ -199,6 +206,9 @@ class WholeBodyController:
         self._leg_axes = np.arange(3)[None, :, None]
         self._leg_cols = self._leg_index[:, None, :]
         self.qp = ConstraintQp(config.qp)
+        self.predictor = (StatePredictor(robot, self.dynamics, config.latency_compensation_cycles,
+                                         config.control_period_s)
+                          if config.latency_compensation_cycles else None)
         self._gain_pin = np.zeros((NV, STATE_DIM))
         # Row permutation: canonical-order gain rows from Pinocchio-order rows.
         self._canonical_rows = np.r_[np.arange(6), 6 + robot.pin_joint_index]
@@ -300,11 +310,18 @@ class WholeBodyController:
     def step(
         self, q: FloatArray, v: FloatArray, reference: LocomotionReference, terms: ContactTerms | None = None
     ) -> ControllerOutput:
-        """Compute the joint torques for one cycle from Pinocchio (q, v) and the planner's reference."""
+        """Compute the joint torques for one cycle from Pinocchio (q, v) and the planner's reference.
+
+        With ``latency_compensation_cycles`` d > 0, (q, v) and ``terms`` are first replaced by the state
+        predicted for when this torque applies, and ``reference`` is carried forward as far."""
         cfg = self.config
         stance = reference.phase.stance
         if terms is None:
             terms = self.dynamics.compute(q, v, stance)
+        if self.predictor is not None:
+            predicted = self.predictor.predict(q, v, stance, terms)
+            q, v, terms = predicted.q, predicted.v, predicted.terms
+            reference = hold_reference(reference, predicted.horizon_s)
         x = base_state_from_pinocchio(q, v)
         x_d = reference.base_state_desired
         error = x_d - x
@@ -345,6 +362,8 @@ class WholeBodyController:
         gain = self._gain_pin[self._canonical_rows] if cfg.kind is BaseControllerKind.LQR else np.zeros((NV, STATE_DIM))
         joint_torque, guard = self.guard_torque(self.robot.joints_from_pinocchio(qp_result.joint_torque),
                                                 self.robot.joints_from_pinocchio(v[6:]))
+        if self.predictor is not None:
+            self.predictor.record(self.robot.joints_to_pinocchio(joint_torque))
         return ControllerOutput(
             joint_torque=joint_torque,
             motion_torque=self.robot.joints_from_pinocchio(motion_pin) if np.all(np.isfinite(motion_pin))
