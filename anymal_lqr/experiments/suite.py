@@ -259,15 +259,30 @@ def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
 # ------------------------------------------------------------------------------------------- slippery
 @scenario("slippery")
 def slippery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
-    """Trot in place for 10 s (5 s quick) on ground of lower and lower friction (controller mu matched)."""
+    """Trot in place for 10 s (5 s quick) on ground of lower and lower friction (controller mu matched);
+    and trot at 0.3 m/s: "walked" is no fall and the mean vx after 2 s within 10 % of the command."""
     mus = [0.3, 0.1, 0.07] if quick else [0.5, 0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.06, 0.05]
+    walk_mus = [0.3, 0.1] if quick else [0.3, 0.2, 0.15, 0.1, 0.08, 0.07]
+    walk_vx = 0.3
     sim = 5.0 if quick else 10.0
     specs = [RunSpec(f"{c.value} mu{mu}", c, sim, friction=mu, record_contacts=True) for c in CONTROLLERS
              for mu in mus]
-    traces = run_all(specs, jobs=jobs, progress=progress)
+    walks = [RunSpec(f"{c.value} vx{walk_vx} mu{mu}", c, sim, friction=mu, command=VelocityCommand(walk_vx, 0.0, 0.0))
+             for c in CONTROLLERS for mu in walk_mus]
+    traces = run_all(specs + walks, jobs=jobs, progress=progress)
+    traces, walk_traces = traces[: len(specs)], traces[len(specs):]
     ok: dict[str, dict[str, bool]] = {}
     for spec, trace in zip(specs, traces, strict=True):
         ok.setdefault(spec.controller.value, {})[str(spec.friction)] = not trace.fell
+    walked: dict[str, dict[str, bool]] = {}
+    walk_speed: dict[str, dict[str, float | None]] = {}
+    for spec, trace in zip(walks, walk_traces, strict=True):
+        after = trace.time_s >= 2.0
+        mean_vx = None if trace.fell or not np.any(after) else float(np.mean(trace.heading_velocity[after, 0]))
+        walk_speed.setdefault(spec.controller.value, {})[str(spec.friction)] = mean_vx
+        walked.setdefault(spec.controller.value, {})[str(spec.friction)] = (
+            mean_vx is not None and abs(mean_vx - walk_vx) <= 0.1 * walk_vx)
+    lqr_walk, imp_walk = (last_before_failure(walk_mus, walked[c]) for c in ("lqr", "impedance"))
 
     lqr, imp = (last_before_failure(mus, ok[c]) for c in ("lqr", "impedance"))  # mus run high -> low
     plt = _pyplot()
@@ -289,8 +304,10 @@ def slippery(quick: bool, jobs: int, figures_dir: Path, progress: Progress = Non
     fig_name = _save(fig, figures_dir, "slippery.png")
     return ScenarioResult(
         "slippery",
-        [_claim(f"lowest friction trotting in place {sim:g} s", "0.07", lqr, imp, lqr is not None and lqr <= 0.1)],
-        {"mu": mus, "survived": ok},
+        [_claim(f"lowest friction trotting in place {sim:g} s", "0.07", lqr, imp, lqr is not None and lqr <= 0.07),
+         _claim(f"lowest friction trotting at {walk_vx} m/s for {sim:g} s, mean speed within 10 %", "-", lqr_walk,
+                imp_walk, lqr_walk is not None and lqr_walk <= 0.1)],
+        {"mu": mus, "survived": ok, "walk_mu": walk_mus, "walked": walked, "walk_mean_vx": walk_speed},
         [fig_name],
     )
 
