@@ -71,6 +71,14 @@ class ProjectedDynamics:
         self._zero_acc = np.zeros(NV)
         self._identity = np.eye(NV)
 
+    def foot_positions(self, q: FloatArray) -> FloatArray:
+        """(4, 3) world positions of the FOOT frames at q: forward kinematics alone, the same arithmetic
+        (and so the same bits) as ``compute(q, v, stance).foot_positions`` at a fraction of its cost; for
+        the planner stages, which need the feet but none of the dynamics."""
+        model, data = self.model, self.data
+        pin.framesForwardKinematics(model, data, q)
+        return np.array([data.oMf[fid].translation for fid in self.robot.foot_frame_ids])
+
     def compute(self, q: FloatArray, v: FloatArray, stance: NDArray[np.bool_]) -> ContactTerms:
         """Evaluate M, h, J_c, P, M_c and Pdot qd at (q, v) with the feet in ``stance`` fixed."""
         model, data = self.model, self.data

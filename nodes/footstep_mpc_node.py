@@ -151,7 +151,7 @@ class FootstepMpcNode(GraphNode):
         self.command = self.limits.ramp(self.command, self._target(), elapsed_s)
         start = time.perf_counter()
         phase = self.planner.phase(time_s)
-        feet = self.dynamics.compute(q, v, phase.stance).foot_positions
+        feet = self.dynamics.foot_positions(q)
         plan = self.planner.plan(time_s, q, v, feet, self.command)
         self.record_stages({
             "footstep_plan_us": (time.perf_counter() - start) * 1e6,

@@ -84,7 +84,7 @@ class TrajectoryGeneratorNode(GraphNode):
         elapsed_s = None if self.mode == "lockstep" or self._last_s is None else time_s - self._last_s
         self._last_s = time_s
         start = time.perf_counter()
-        feet = self.dynamics.compute(q, v, phase.stance).foot_positions
+        feet = self.dynamics.foot_positions(q)
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
         reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})

@@ -226,3 +226,23 @@ def test_robot_state_round_trip_matches_base_state(robot):
                 jid = robot.model.getJointId(f"{leg.name}_{suffix}")
                 idx_q = robot.model.joints[jid].idx_q
                 assert state.joint_position[3 * int(leg) + k] == q[idx_q]
+
+
+def test_kinematics_only_foot_positions_equal_the_full_terms_bit_for_bit(robot, dynamics):
+    """``foot_positions(q)`` (the planner nodes' cheap path) gives exactly the bits of
+    ``compute(q, v, stance).foot_positions`` (what the in-process cycle uses), so lockstep stays exact;
+    and both equal the frame placements of a fresh Pinocchio Data."""
+    rng = np.random.default_rng(5)
+    q0, _ = robot.to_pinocchio(robot.standing_state())
+    fresh = robot.model.createData()
+    for _ in range(20):
+        q = q0.copy()
+        q[0:3] += rng.normal(0.0, 0.1, 3)
+        q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(rng.uniform(-0.3, 0.3, 3))).coeffs()
+        q[7:] += rng.normal(0.0, 0.3, 12)
+        v = rng.normal(0.0, 1.0, robot.model.nv)
+        full = dynamics.compute(q, v, np.array([True, False, False, True])).foot_positions
+        assert np.array_equal(dynamics.foot_positions(q), full)
+        pin.framesForwardKinematics(robot.model, fresh, q)
+        expected = np.array([fresh.oMf[f].translation for f in robot.foot_frame_ids])
+        np.testing.assert_allclose(full, expected, atol=1e-12)
