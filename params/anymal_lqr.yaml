@@ -36,8 +36,9 @@ footstep_mpc:
     horizon_steps: 3                # N
     velocity_weight: 1000.0         # Q_i
     step_weight: 1.0                # R_i
-    kinematic_bound_m: 0.45         # ours: d of Eq. (7) [m]; 0.3 capped the trot near 0.9 m/s (a step at
-                                    # 1.2 m/s with T_s = 0.3 is 0.36 m), 0.45 tracks 1.2 m/s (measured)
+    kinematic_bound_m: 0.55         # ours: d of Eq. (7) [m]; 0.3 capped the trot near 0.9 m/s (a step at
+                                    # 1.2 m/s with T_s = 0.3 is 0.36 m); 0.45 held the capture step after a
+                                    # 1 m/s push at mid-swing on the bound (docs/robustness.md)
     foothold_radius_m: 0.41         # r of Eq. (10)
     trot:
       pacing_offset_m: 0.0          # r_y = 0 for trot

@@ -66,7 +66,7 @@ class FootstepMpcConfig:
     horizon_steps: int = 3
     velocity_weight: float = 1000.0
     step_weight: float = 1.0
-    kinematic_bound_m: float = 0.45
+    kinematic_bound_m: float = 0.55
     pacing_offset_m: float = 0.0
 
     def __post_init__(self) -> None:
