@@ -30,7 +30,7 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
-from nodes.sampling import SampledCallbackGroup, SamplerWaitSet, TopicSampler, cycle_key
+from nodes.sampling import SampledCallbackGroup, SamplerWaitSet, SkippedStates, TopicSampler, cycle_key
 
 SCHEMA = msgs_schema.load()
 MODES = msgs_schema.MODES
@@ -194,6 +194,8 @@ class GraphNode(Node):
         self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
+        self.skipped_states = SkippedStates(int(round(self.params.planner.control_period_s * 1e9)))
+        """The 400 Hz states this node processed and skipped (``note_state``), in /diagnostics."""
         self.published: dict[str, int] = {}
         """Messages published so far per topic (every schema publisher of this node, diagnostics included)."""
         self._schema_publishers: list[CountingPublisher] = []
@@ -488,6 +490,7 @@ class GraphNode(Node):
             "cycle_cpu_ms_p99": float(np.percentile(recent_cpu, 99)),
             **self.diagnostic_values(),
             **self.rejections.diagnostic_values(),
+            **(self.skipped_states.diagnostic_values() if self.skipped_states.processed else {}),
         }
         for name, samples in self._stage_us.items():
             arr = np.asarray(samples)

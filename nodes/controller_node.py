@@ -247,6 +247,7 @@ class ControllerNode(GraphNode):
 
     # --------------------------------------------------------------------------- control
     def _control(self, q: np.ndarray, v: np.ndarray, reference: LocomotionReference, stamp: Any) -> None:
+        self.skipped_states.note(cv.stamp_key(stamp))
         start = time.perf_counter()
         terms = self.controller.dynamics.compute(q, v, reference.phase.stance)
         dynamics_done = time.perf_counter()

@@ -144,6 +144,7 @@ class FootstepMpcNode(GraphNode):
             self.reject("state", f"skipping cycle (no plan for this state): {exc}")
             return
         stamp = cv.header_stamp(odom)
+        self.skipped_states.note(cv.stamp_key(stamp))
         time_s = cv.time_from_msg(stamp)
         # The command ramps over the simulated time since the last plan (one cycle in lockstep).
         elapsed_s = self.dt if self._last_plan_s is None or self.mode == "lockstep" else time_s - self._last_plan_s

@@ -115,3 +115,28 @@ class SamplerWaitSet:
             ready = self._wait_set.get_ready_entities("subscription")
             return [sampler for sampler, handle in zip(self.samplers, handles, strict=True)
                     if handle.pointer in ready]
+
+
+class SkippedStates:
+    """How many of the emulator's states (one per control period) a node processed, and how many it
+    skipped: the states stamped between two it processed, which it received (or could have) and did
+    not act on. Counted from the stamps, so a state DDS overwrote before the node took it counts too."""
+
+    def __init__(self, period_ns: int) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"control period {period_ns} ns must be > 0")
+        self.period_ns = period_ns
+        self.processed = 0
+        self.skipped = 0
+        self._last_key: int | None = None
+
+    def note(self, key: int) -> None:
+        """The node processed the state stamped ``key`` (``cycle_key``, ns); an older or repeated one is
+        counted as processed and skips nothing."""
+        if self._last_key is not None and key > self._last_key:
+            self.skipped += max(0, round((key - self._last_key) / self.period_ns) - 1)
+        self._last_key = key if self._last_key is None else max(self._last_key, key)
+        self.processed += 1
+
+    def diagnostic_values(self) -> dict[str, float]:
+        return {"states_processed": float(self.processed), "states_skipped": float(self.skipped)}

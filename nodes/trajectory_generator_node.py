@@ -83,6 +83,7 @@ class TrajectoryGeneratorNode(GraphNode):
         time_s = cv.time_from_msg(stamp)
         elapsed_s = None if self.mode == "lockstep" or self._last_s is None else time_s - self._last_s
         self._last_s = time_s
+        self.skipped_states.note(cv.stamp_key(cv.header_stamp(msgs[msgs_schema.ODOM])))
         start = time.perf_counter()
         feet = self.dynamics.foot_positions(q)
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)

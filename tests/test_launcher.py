@@ -181,6 +181,12 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
         "dynamics_us", "linearization_us", "riccati_us", "constraint_qp_us", "controller_us"}
     assert set(stages["footstep_mpc"]) == {"footstep_plan_us", "mpc_us"}
     assert set(stages["trajectory_generator"]) == {"references_us"}
+    # Lockstep: every node that acts on states acted on every one of the 2 s (800 states), skipping none.
+    skipped = report["node_skipped_states"]
+    assert set(skipped) == {"footstep_mpc", "trajectory_generator", "controller"}
+    for node, counts in skipped.items():
+        assert counts["skipped"] == 0 and counts["fraction"] == 0.0, (node, counts)
+        assert counts["processed"] >= report["cycles"] - 1, (node, counts, report["cycles"])
     for stage, p in stages["controller"].items():
         assert 0.0 < p["median"] <= stages["controller"]["controller_us"]["median"] or stage == "dynamics_us", stage
     assert report["mode"] == "lockstep" and report["gait"] == "trot"

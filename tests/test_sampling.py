@@ -285,3 +285,21 @@ def test_periodic_loop_drops_late_ticks_unless_it_may_catch_up(context) -> None:
         assert counts[0.0] <= 0.85 and counts[0.0] <= counts[0.1] - 0.1  # ~25 % of the periods dropped
     finally:
         node.destroy_node()
+
+
+def test_skipped_states_count_the_stamps_between_processed_ones():
+    """States every 2.5 ms; a node that processed the ones at cycles 0, 1, 4, 8, 8 (a repeat) and 6 (late,
+    after 8) skipped 5 of the 9 (2, 3, 5, 6, 7) and processed 6: counted from the cycle list itself."""
+    from nodes.sampling import SkippedStates
+
+    period_ns = 2_500_000
+    counter = SkippedStates(period_ns)
+    cycles = [0, 1, 4, 8, 8, 6]
+    for c in cycles:
+        counter.note(1_000_000_000 + c * period_ns)
+    new_highs = [c for i, c in enumerate(cycles) if c > max(cycles[:i], default=-1)]  # 0, 1, 4, 8
+    assert counter.skipped == (max(cycles) + 1) - len(new_highs)  # 9 states, 4 taken in order; 6 came late
+    assert counter.processed == len(cycles)
+    assert counter.diagnostic_values() == {"states_processed": 6.0, "states_skipped": 5.0}
+    with pytest.raises(ValueError, match="period"):
+        SkippedStates(0)

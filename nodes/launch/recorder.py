@@ -222,6 +222,11 @@ class RunRecorder:
             names = [k.removesuffix("_median") for k in values if k.endswith("_us_median")]
             return {n: {"median": values[f"{n}_median"], "p99": values.get(f"{n}_p99", math.nan)} for n in names}
 
+        def skipped(values: dict[str, float]) -> dict[str, float]:
+            """The 400 Hz states the node processed and skipped (``nodes.sampling.SkippedStates``)."""
+            done, missed = values["states_processed"], values.get("states_skipped", 0.0)
+            return {"processed": done, "skipped": missed, "fraction": missed / max(1.0, done + missed)}
+
         def count(values: dict[str, float], key: str) -> int | None:
             value = values.get(key, math.nan)
             return int(value) if math.isfinite(value) else None
@@ -248,6 +253,8 @@ class RunRecorder:
             "watchdog_engaged_at_s": watchdog,
             "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
             "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
+            "node_skipped_states": {name: skipped(diag[name]) for name in cfg.launch.names
+                                    if "states_processed" in diag.get(name, {})},
             "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
             "mode": cfg.mode,
             "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
