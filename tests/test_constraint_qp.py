@@ -308,3 +308,17 @@ def test_bad_config_raises(field, value):
     """Invalid QP settings raise ConfigError naming the field."""
     with pytest.raises(ConfigError, match=field):
         ConstraintQpConfig(**{field: value})
+
+
+def test_the_same_problem_gives_the_same_bits_in_fresh_solvers(robot, dynamics, standing):
+    """Lockstep needs a QP to be a function of its problem: the violating cases solved by 12 fresh
+    ConstraintQp instances, with the heap disturbed in between (ProxQP's own answers differed in the
+    last bits with its workspace's alignment), agree bit for bit."""
+    rng = np.random.default_rng(0)
+    for name, terms, q, v, stance, tau_m, cfg in _violating_cases(robot, dynamics, standing):
+        answers = set()
+        for _ in range(12):
+            clutter = [np.empty(int(rng.integers(1, 80))) for _ in range(int(rng.integers(0, 30)))]
+            answers.add(ConstraintQp(cfg).solve(terms, tau_m.copy()).joint_torque.tobytes())
+            del clutter
+        assert len(answers) == 1, name

@@ -46,6 +46,10 @@ MAX_CONTACTS = 4
 _INF = 1e20
 CONE_MARGIN = 1e-4
 """The pyramid is shrunk by this fraction so solver tolerance cannot push a force past mu."""
+ACTIVE_TOLERANCE = 1e-7
+"""A row within this of its bound at ProxQP's solution (eps 1e-9) is active in ``ConstraintQp.polish`` [N or N m]."""
+POLISH_AGREEMENT = 1e-6
+"""``ConstraintQp.polish`` keeps its point only within this of ProxQP's, and this feasible [N m, N]."""
 SLACK_WEIGHT = 1e4
 """Penalty on the relaxed QP's contact-row slack [per N^2], relative to the mean diagonal of H."""
 
@@ -204,6 +208,37 @@ class ConstraintQp:
         force[6:] += np.eye(NUM_JOINTS)
         return force.T @ minv @ force + self.config.torque_regularization * self._identity
 
+    def polish(self, hessian: FloatArray, tau_m: FloatArray, c: FloatArray, lower: FloatArray, upper: FloatArray,
+               tau: FloatArray) -> FloatArray:
+        """The exact optimum on ProxQP's active set: the KKT system of the constraints active at ``tau``
+        (within ``ACTIVE_TOLERANCE``) held as equalities, solved by NumPy.
+
+        ProxQP's iterates depend on the alignment of its own workspace (Eigen's vector kernels), so one QP
+        solved twice in one process gave answers that differed in the last bits (5 of 12 fresh solves,
+        measured); lockstep's bit-for-bit equivalence needs the same answer for the same problem. The
+        active set does not move with those last bits, and its KKT solution is a function of the problem
+        alone. The polished point is kept only if it is feasible and within ``POLISH_AGREEMENT`` of
+        ProxQP's (otherwise ProxQP's stands)."""
+        rows = c @ tau
+        at_upper = (upper < _INF) & (rows >= upper - ACTIVE_TOLERANCE)
+        at_lower = (lower > -_INF) & (rows <= lower + ACTIVE_TOLERANCE)
+        at_box = np.abs(tau) >= self._limit - ACTIVE_TOLERANCE
+        a = np.vstack([c[at_upper], c[at_lower], np.eye(NUM_JOINTS)[at_box]])
+        b = np.r_[upper[at_upper], lower[at_lower], np.sign(tau[at_box]) * self._limit[at_box]]
+        k = a.shape[0]
+        kkt = np.zeros((NUM_JOINTS + k, NUM_JOINTS + k))
+        kkt[:NUM_JOINTS, :NUM_JOINTS] = hessian
+        kkt[:NUM_JOINTS, NUM_JOINTS:] = a.T
+        kkt[NUM_JOINTS:, :NUM_JOINTS] = a
+        solution = np.linalg.lstsq(kkt, np.r_[hessian @ tau_m, b], rcond=None)[0]
+        polished = solution[:NUM_JOINTS]
+        rows = c @ polished
+        feasible = (np.all(rows <= upper + POLISH_AGREEMENT) and np.all(rows >= lower - POLISH_AGREEMENT)
+                    and np.all(np.abs(polished) <= self._limit + POLISH_AGREEMENT))
+        if feasible and np.all(np.isfinite(polished)) and np.max(np.abs(polished - tau)) <= POLISH_AGREEMENT:
+            return polished
+        return tau
+
     def solve_relaxed(self, hessian: FloatArray, tau_m: FloatArray, c: FloatArray, lower: FloatArray,
                       upper: FloatArray) -> FloatArray | None:
         """When the QP is infeasible: the torques within the limits that violate the contact rows least.
@@ -263,6 +298,8 @@ class ConstraintQp:
             tau = np.asarray(qp.results.x, dtype=np.float64).copy()
             solved = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
             solved = bool(solved and np.all(np.isfinite(tau)))
+            if solved:
+                tau = self.polish(hessian, tau_m, c, lower, upper, tau)
             ok = solved and finite_motion
             if not solved:
                 relaxed_tau = self.solve_relaxed(hessian, tau_m, c, lower, upper)
