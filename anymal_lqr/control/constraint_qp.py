@@ -151,6 +151,22 @@ def friction_ratio(forces: FloatArray, mu: float) -> float:
     return float((ft / (mu * fn)).max())
 
 
+def _dense_qp(variables: int, inequalities: int) -> proxsuite.proxqp.dense.QP:
+    """A ProxQP dense QP with box constraints and this module's tolerances and iteration caps.
+
+    On mu = 0.8 feasible problems converge in < 30 iterations; on mu = 0.1 a cap of 50 left 62 of 2256
+    cycles unsolved (the fallback then slipped and the robot fell after 5.6 s), 300 left 20 and it
+    trotted for 10 s (measured). An infeasible problem ran 1000 x 1500 iterations and took ~15 s before
+    the fallback; 300 x 50 bounds it to ~20 ms.
+    """
+    qp = proxsuite.proxqp.dense.QP(variables, 0, inequalities, True)
+    qp.settings.eps_abs = 1e-9
+    qp.settings.eps_rel = 0.0
+    qp.settings.max_iter = 300
+    qp.settings.max_iter_in = 50
+    return qp
+
+
 class ConstraintQp:
     """The constraint-space QP with its proxsuite structure built once (12 torques, 36 rows, box)."""
 
@@ -160,15 +176,7 @@ class ConstraintQp:
         inner = config.friction_coefficient * math.cos(math.pi / PYRAMID_FACES) * (1.0 - CONE_MARGIN)
         # Rows n_k . f_t - mu cos(pi/8) f_n <= 0: the pyramid inscribed in the cone |f_t| <= mu f_n.
         self._pyramid = np.column_stack([np.cos(angles), np.sin(angles), -inner * np.ones(PYRAMID_FACES)])
-        self._qp = proxsuite.proxqp.dense.QP(NUM_JOINTS, 0, ROWS_PER_CONTACT * MAX_CONTACTS, True)
-        self._qp.settings.eps_abs = 1e-9
-        self._qp.settings.eps_rel = 0.0
-        # On mu = 0.8 feasible problems converge in < 30 iterations; on mu = 0.1 a cap of 50 left 62 of
-        # 2256 cycles unsolved (the fallback then slipped and the robot fell after 5.6 s), 300 left 20 and
-        # it trotted for 10 s (measured). An infeasible problem ran 1000 x 1500 iterations and took ~15 s
-        # before the fallback; 300 x 50 bounds it to ~20 ms.
-        self._qp.settings.max_iter = 300
-        self._qp.settings.max_iter_in = 50
+        self._qp = _dense_qp(NUM_JOINTS, ROWS_PER_CONTACT * MAX_CONTACTS)
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
         self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)
@@ -258,11 +266,7 @@ class ConstraintQp:
         box_low = np.r_[-self._limit, np.zeros(rows)]
         box_up = np.r_[self._limit, np.full(rows, _INF)]
         if self._relaxed is None:
-            self._relaxed = proxsuite.proxqp.dense.QP(n + rows, 0, rows, True)
-            self._relaxed.settings.eps_abs = 1e-9
-            self._relaxed.settings.eps_rel = 0.0
-            self._relaxed.settings.max_iter = 300
-            self._relaxed.settings.max_iter_in = 50
+            self._relaxed = _dense_qp(n + rows, rows)
             self._relaxed.init(h, g, None, None, c_relaxed, lower, upper, box_low, box_up)
         else:
             self._relaxed.update(H=h, g=g, C=c_relaxed, l=lower, u=upper, l_box=box_low, u_box=box_up)

@@ -4,7 +4,7 @@ A torque computed from the state measured at t reaches the joints d control peri
 through the graph, an actuator's delay). Fed back as if it applied at once, the LQR gain of Eq. (23)
 then acts on a state d periods old: in-process, with every command applied 2 cycles (5 ms) late, a
 0.5 m/s trot ran at 0.557 m/s. Like a Smith predictor, ``StatePredictor`` integrates the rigid-contact
-dynamics of Eqs. (11)-(14) (M qdd + h = S tau + J_c^T lambda, J_c qdd + Jdot_c qd = 0) forward over
+dynamics of Eq. (14) (``ProjectedDynamics.forward_dynamics``, equal to the KKT system) forward over
 those d periods under the d torques already sent and not yet applied, one semi-implicit Euler step
 per period at the present stance set; the controller then runs at the predicted state against the
 reference carried forward by d periods (``hold_reference``).
@@ -20,7 +20,6 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.control.constraint_qp import contact_force_map
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import RobotModel
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
@@ -72,10 +71,7 @@ class StatePredictor:
         start-up, before ``cycles`` torques were sent). ``terms`` are those at the measured (q, v)."""
         dt = self.period_s
         for tau in self._sent:
-            force_map = contact_force_map(terms)
-            generalized = -terms.nonlinear + terms.contact_jacobian.T @ (force_map.offset + force_map.matrix @ tau)
-            generalized[6:] += tau
-            qdd = np.linalg.solve(terms.mass_matrix, generalized)
+            qdd = ProjectedDynamics.forward_dynamics(terms, np.r_[np.zeros(6), tau])
             v = v + qdd * dt
             q = pin.integrate(self.robot.model, q, v * dt)
             terms = self.dynamics.compute(q, v, stance)
