@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
 
     from anymal_lqr.errors import AnymalLqrError
     from nodes.bag_recorder import PUBLISHED_PREFIX
@@ -56,7 +57,14 @@ def main(argv: list[str] | None = None) -> int:
     # seconds in realtime mode. What the cycles allocate is still collected.
     gc.collect()
     gc.freeze()
-    executor = SingleThreadedExecutor()
+    if getattr(node, "mode", None) == "lockstep":
+        # rclpy's C++ events executor: its dispatch made a lockstep run 1.4x as fast (issue 16;
+        # docs/performance.md). Realtime keeps the Python executor: the nodes' samplers
+        # (nodes.sampling.SampledCallbackGroup) hide their subscriptions through Executor.can_execute,
+        # which the events executor does not consult, so it would take their messages itself.
+        executor = EventsExecutor()
+    else:
+        executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         while not stop.is_set() and rclpy.ok():
