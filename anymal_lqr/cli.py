@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     perf.add_argument("--output-dir", type=Path, default=Path("docs"), help="where to write (default: docs)")
     perf.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH, help="ROS 2 parameter file (default: params/anymal_lqr.yaml)")
     perf.add_argument("--quiet", action="store_true", help="no progress bar")
+    perf.add_argument("--graph-report", type=Path, action="append", default=[], metavar="FILE",
+                      help="a launcher report (anymal-lqr-launch --report FILE) whose per-node CPU is tabled against "
+                      "the in-process stages; repeat for several runs")
 
     from anymal_lqr.experiments.report import ALL_NAMES
 
@@ -369,7 +372,8 @@ def perf_main(args: argparse.Namespace) -> int:
     from anymal_lqr.experiments.performance import write_report
 
     try:
-        write_report(_fast_trot(args.params, "trot", 6.0, 0.5, 0), args.output_dir, progress=not args.quiet)
+        write_report(_fast_trot(args.params, "trot", 6.0, 0.5, 0), args.output_dir, progress=not args.quiet,
+                     graph_reports=tuple(args.graph_report))
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2

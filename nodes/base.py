@@ -49,6 +49,9 @@ still found when its publisher already sent the next one or two (a plan every 20
 STATE_SAMPLE_HISTORY = 2
 """Realtime readers of /joint_states and /odom keep two: the pair of one stamp is found when a reader is
 caught between the emulator's two publishes (``GraphNode.sample_state``)."""
+RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
+"""Taken as CDR bytes in both modes (``nodes.cdr``; the handlers decode them with ``conversions.pinocchio_from_state``):
+rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
 is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
@@ -370,7 +373,7 @@ class GraphNode(Node):
                     handler(complete)
 
         for topic in topics:
-            self.subscription(topic, lambda m, t=topic: on_message(t, m))
+            self.subscription(topic, lambda m, t=topic: on_message(t, m), raw=topic in RAW_STATE_TOPICS)
         return sync
 
     def reject_future_stamp(self, topic: str, key: int) -> bool:

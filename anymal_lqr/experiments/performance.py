@@ -9,18 +9,25 @@ a table):
   stance set (one controller per set, so Newton-Kleinman is warm-started along the samples).
 * Riccati method: CARE (SciPy), python-control's ``lqr``, and Newton-Kleinman warm-started from
   the previous sample's K, on the same sequence of linearisations.
+
+Given launcher reports (``anymal-lqr-launch --report FILE``), it also tables what each node's shell costs:
+its CPU per cycle in the graph against the in-process stage it wraps (``shell_costs``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from anymal_lqr.control.controller import WholeBodyController
 from anymal_lqr.control.lqr import newton_kleinman, solve_lqr
+from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments.bench import BenchConfig, run_bench
 from anymal_lqr.model import LEGS, NV, Leg, RobotModel
 from anymal_lqr.planning.footstep_mpc import FootstepMpc
@@ -32,6 +39,12 @@ from anymal_lqr.runtime import Percentiles
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 HORIZONS = tuple(range(2, 21))
+SHELL_BUDGET_US = 150.0
+"""Issue 16's target: a node's CPU per cycle is at most the in-process stage it wraps plus this [us]."""
+NODE_STAGES = {"footstep_mpc": "footstep_plan_us", "trajectory_generator": "references_us",
+               "controller": "controller_us"}
+"""The in-process stage (``anymal-lqr bench``, ``CycleStageTimes``) each graph node wraps; the emulator wraps
+the physics, which the bench does not time as a stage."""
 STANCE_SETS: dict[int, tuple[Leg, ...]] = {
     2: (Leg.LF, Leg.RH),
     3: (Leg.LF, Leg.RF, Leg.RH),
@@ -232,13 +245,71 @@ def _plot(path: Path, title: str, xlabel: str, series: dict[str, tuple[list, lis
     plt.close(fig)
 
 
+@dataclass(frozen=True)
+class ShellCost:
+    """One node of one launcher report. Attributes (us, medians over the run):
+    node_cpu_us: the node's CPU time per processed cycle (``node_cycle_ms.cpu_median``).
+    node_stage_us: the core's stage timed inside the node (``node_stage_times_us``); None for the emulator.
+    inprocess_stage_us: the same stage in-process on the fast path (``anymal-lqr bench``); None for the emulator.
+    """
+
+    report: str
+    mode: str
+    node: str
+    node_cpu_us: float
+    node_stage_us: float | None
+    inprocess_stage_us: float | None
+
+    @property
+    def shell_us(self) -> float | None:
+        """What the node costs beyond the in-process stage (None where there is no such stage)."""
+        return None if self.inprocess_stage_us is None else self.node_cpu_us - self.inprocess_stage_us
+
+    @property
+    def within_budget(self) -> bool | None:
+        return None if self.shell_us is None else self.shell_us <= SHELL_BUDGET_US
+
+
+def load_graph_report(path: Path) -> dict[str, Any]:
+    """A launcher report (``anymal-lqr-launch --report``), checked for the fields ``shell_costs`` reads."""
+    try:
+        report = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"--graph-report {path}: not a readable JSON launcher report ({exc})") from exc
+    missing = [k for k in ("mode", "node_cycle_ms", "node_stage_times_us") if not isinstance(report.get(k), dict | str)]
+    if missing:
+        raise ConfigError(f"--graph-report {path}: lacks {missing}; write one with anymal-lqr-launch --report FILE")
+    return report
+
+
+def shell_costs(name: str, report: dict[str, Any], inprocess_stages_us: dict[str, Any]) -> list[ShellCost]:
+    """Per node of ``report``: its CPU per cycle against its stage in the node and in-process (``ShellCost``)."""
+    rows = []
+    for node, cycle in sorted(report["node_cycle_ms"].items()):
+        stage = NODE_STAGES.get(node)
+        in_node = report["node_stage_times_us"].get(node, {}).get(stage) if stage else None
+        in_process = inprocess_stages_us.get(stage) if stage else None
+        rows.append(ShellCost(name, str(report["mode"]), node, 1e3 * float(cycle["cpu_median"]),
+                              None if in_node is None else float(in_node["median"]),
+                              None if in_process is None else float(in_process["median"])))
+    return rows
+
+
+def _us(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.0f}"
+
+
 def _row(cells: list[object]) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
 def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float = 6.0,
-                 progress: bool = False) -> dict[str, object]:
-    """Run the benchmark and the three studies; write ``performance.md`` and its figures to ``docs_dir``."""
+                 progress: bool = False, graph_reports: tuple[Path, ...] = ()) -> dict[str, object]:
+    """Run the benchmark and the three studies; write ``performance.md`` and its figures to ``docs_dir``.
+
+    ``graph_reports``: launcher reports whose node shells are tabled against this run's in-process stages.
+    """
+    graphs = {Path(p).name: load_graph_report(p) for p in graph_reports}
     figures = docs_dir / "figures"
     bench = run_bench(BenchConfig(replace(base, duration_s=bench_duration_s)), progress=progress)
     mpc_problems = mpc_inputs_along_trot(base)
@@ -320,6 +391,28 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         "Reaching the 0.5 ms target would need the cycle's numerics in compiled code (for example Pinocchio's CasADi "
         "code generation of the derivatives and a C Riccati), which this Python implementation does not attempt.",
     ]
+    shells = [row for name, report in graphs.items() for row in shell_costs(name, report, stages["fast"])]
+    if shells:
+        lines += [
+            "",
+            "## Node shells: CPU per cycle in the graph against the stage they wrap",
+            "",
+            "Each node's CPU time per processed cycle (`node_cycle_ms.cpu_median` of `anymal-lqr-launch --report`), "
+            "the core's stage timed inside that node, and the same stage in-process on the fast path (the benchmark "
+            f"above, same run of this report). Target: node CPU <= in-process stage + {SHELL_BUDGET_US:.0f} us.",
+            "",
+            _row(["report", "mode", "node", "node CPU [us]", "stage in the node [us]", "stage in-process [us]",
+                  "shell = CPU - in-process [us]", "target"]),
+            _row(["---"] * 8),
+        ]
+        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.node_stage_us), _us(r.inprocess_stage_us),
+                        _us(r.shell_us), "-" if r.within_budget is None else ("met" if r.within_budget else "**missed**")])
+                  for r in shells]
+        lines += [
+            "",
+            "The stage inside a node costs more than the same stage in-process: the node sleeps between cycles while "
+            "the other processes run, so its code and data are no longer cached when a state arrives.",
+        ]
     lines += [
         "",
         "## Cost against the MPC horizon N",
@@ -393,4 +486,4 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     ]
     docs_dir.mkdir(parents=True, exist_ok=True)
     (docs_dir / "performance.md").write_text("\n".join(lines))
-    return {"bench": bench, "riccati": riccati}
+    return {"bench": bench, "riccati": riccati, "shells": shells}

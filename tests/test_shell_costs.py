@@ -1,0 +1,45 @@
+"""The node-shell table of ``anymal-lqr perf-report --graph-report``: what a node costs beyond its stage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.experiments.performance import NODE_STAGES, SHELL_BUDGET_US, load_graph_report, shell_costs
+
+
+def _report(cpu_ms: dict[str, float], stage_us: dict[str, float]) -> dict:
+    return {
+        "mode": "realtime",
+        "node_cycle_ms": {n: {"median": 2 * c, "p99": 3 * c, "cpu_median": c, "cpu_p99": 2 * c} for n, c in cpu_ms.items()},
+        "node_stage_times_us": {n: {NODE_STAGES[n]: {"median": s, "p99": 2 * s}} for n, s in stage_us.items()},
+    }
+
+
+def test_shell_is_node_cpu_minus_the_in_process_stage_and_the_emulator_has_none() -> None:
+    cpu = {"footstep_mpc": 0.31, "trajectory_generator": 1.2, "controller": 0.9, "emulator": 0.5}
+    in_node = {"footstep_mpc": 250.0, "trajectory_generator": 300.0, "controller": 700.0}
+    in_process = {"footstep_plan_us": {"median": 200.0}, "references_us": {"median": 90.0},
+                  "controller_us": {"median": 560.0}}
+    rows = {r.node: r for r in shell_costs("run.json", _report(cpu, in_node), in_process)}
+    assert set(rows) == set(cpu)
+    for node, stage in NODE_STAGES.items():
+        row = rows[node]
+        assert row.node_cpu_us == pytest.approx(1e3 * cpu[node])
+        assert row.node_stage_us == in_node[node]
+        assert row.shell_us == pytest.approx(1e3 * cpu[node] - in_process[stage]["median"])
+        assert row.within_budget == (row.shell_us <= SHELL_BUDGET_US)
+    assert {r.within_budget for r in rows.values() if r.node != "emulator"} == {True, False}
+    assert rows["emulator"].shell_us is None and rows["emulator"].within_budget is None
+
+
+def test_a_file_that_is_not_a_launcher_report_is_refused_by_name(tmp_path: Path) -> None:
+    bad = tmp_path / "run_report.json"
+    bad.write_text(json.dumps({"fell": False, "mean_vx": 0.5}))  # an `anymal-lqr run` report
+    with pytest.raises(ConfigError, match=r"run_report\.json.*node_cycle_ms.*anymal-lqr-launch --report"):
+        load_graph_report(bad)
+    with pytest.raises(ConfigError, match="missing.json: not a readable JSON"):
+        load_graph_report(tmp_path / "missing.json")
