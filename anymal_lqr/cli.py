@@ -234,18 +234,26 @@ def main(argv: list[str] | None = None) -> int:
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
-    _write_json(json.dumps(report.to_dict(), indent=2), args.report)
+    _write_json(report.to_dict(), args.report)
     if recorder is not None:
         title = f"{config.planner.gait.gait.value}, {config.controller.kind.value}, command {report.command}"
         print(f"anymal-lqr: wrote {recorder.save_png(args.plot, title)}", file=sys.stderr)
     return 1 if report.fell else 0
 
 
-def _write_json(text: str, path: Path | None) -> None:
+def _write_json(data: object, path: Path | None) -> None:
+    """Print ``data`` as strict JSON (NaN and inf as null, as the launcher's report) and write it to ``path``."""
+    text = _strict_json(data)
     print(text)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text + "\n")
+
+
+def _strict_json(data: object) -> str:
+    from anymal_lqr.runtime import json_safe
+
+    return json.dumps(json_safe(data), indent=2, allow_nan=False)
 
 
 def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed: int) -> SimulationConfig:
@@ -296,7 +304,7 @@ def scenario_main(args: argparse.Namespace) -> int:
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps([{"scenario": r.name, "claims": r.claims} for r in results], indent=2))
+    print(_strict_json([{"scenario": r.name, "claims": r.claims} for r in results]))
     return 0
 
 
@@ -353,7 +361,7 @@ def _bag_info(bag: Path, as_json: bool) -> None:
 
     summary = summarize(bag)
     if as_json:
-        print(json.dumps(summary.to_dict(), indent=2))
+        print(_strict_json(summary.to_dict()))
         return
     print(f"bag:       {summary.path}")
     print(f"storage:   {summary.storage} (complete: metadata and footer present)")
@@ -390,7 +398,7 @@ def bench_main(args: argparse.Namespace) -> int:
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
-    _write_json(json.dumps(report, indent=2), args.output)
+    _write_json(report, args.output)
     if not args.quiet:
         head = report["headline"]
         print(

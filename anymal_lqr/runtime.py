@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,3 +40,15 @@ class Percentiles:
             return cls(math.nan, math.nan, math.nan)
         arr = np.asarray(values)
         return cls(float(np.median(arr)), float(np.percentile(arr, 99)), float(np.max(arr)))
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every NaN and inf float replaced by None, so that it dumps as strict JSON (RFC 8259 has no
+    NaN or Infinity; jq and most parsers outside Python refuse them). Dicts, lists and tuples are walked."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value

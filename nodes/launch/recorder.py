@@ -19,6 +19,7 @@ import time
 from typing import Any
 
 import msgs_schema
+from anymal_lqr.runtime import json_safe
 from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes.launch.description import LaunchConfig
 
@@ -263,15 +264,4 @@ class RunRecorder:
             "domain_id": domain_id,
             "wall_time_s": wall_time_s,
         }
-        return _json_safe(report)
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> null, so the report is strict JSON."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
+        return json_safe(report)
