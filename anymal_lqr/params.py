@@ -176,6 +176,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         freeze_before_touchdown_s=traj_r.get("freeze_before_touchdown_s", sw.freeze_before_touchdown_s),
         touchdown_depth_m=traj_r.get("touchdown_depth_m", sw.touchdown_depth_m),
         max_descent_s=traj_r.get("max_descent_s", sw.max_descent_s),
+        late_retarget_speed_mps=traj_r.get("late_retarget_speed_mps", sw.late_retarget_speed_mps),
+        late_retarget_until_s=traj_r.get("late_retarget_until_s", sw.late_retarget_until_s),
     )
     pl = PlannerConfig()
     planner = PlannerConfig(
@@ -290,7 +292,11 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     ),
     "trajectory_generator": _SHARED_SPECS + (
         ParameterSpec("apex_height_m", "swing apex above lift-off [m]", 1e-3, 0.3),
-        ParameterSpec("freeze_before_touchdown_s", "foothold frozen this long before touchdown [s]", 0.0, 1.0),
+        ParameterSpec("freeze_before_touchdown_s", "the swing target stops following the foothold freely this "
+                      "long before touchdown [s]", 0.0, 1.0),
+        ParameterSpec("late_retarget_speed_mps", "after that it moves towards the foothold at at most this speed "
+                      "[m/s] (0: frozen)", 0.0, 10.0),
+        ParameterSpec("late_retarget_until_s", "...until this long before touchdown [s]", 0.0, 1.0),
         ParameterSpec("touchdown_depth_m", "swing spline ends this far below the ground [m]", 0.0, 0.1),
         ParameterSpec("max_descent_s", "the swing foot descends from its apex over at most this long [s]", 0.01, 5.0),
         ParameterSpec("base_height_m", "base height above the stance feet [m]", 0.25, 0.6),

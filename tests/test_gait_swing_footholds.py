@@ -10,7 +10,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import LEGS, Leg
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitScheduler
 from anymal_lqr.planning.planner import eq10_foothold_offsets
-from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory
+from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory, late_retarget
 
 DT = 0.0025
 
@@ -296,8 +296,9 @@ def test_swing_follows_moving_target_without_jump():
 
 
 def test_swing_target_frozen_before_touchdown():
-    """A foothold change inside the freeze window is ignored; one just before it is followed."""
-    cfg = SwingConfig(freeze_before_touchdown_s=0.05)
+    """Without late retargeting, a foothold change inside the freeze window is ignored; one just before it
+    is followed."""
+    cfg = SwingConfig(freeze_before_touchdown_s=0.05, late_retarget_speed_mps=0.0)
     moved = TARGET + np.array([0.05, 0.05, 0.0])
     # Cycle k starts at elapsed k*dt, remaining 0.3 - k*dt: k=108 -> 0.03 s (< 0.05, frozen).
     traj, _, p, _, _ = _run(cfg, lambda k: TARGET if k < 108 else moved)
@@ -308,9 +309,40 @@ def test_swing_target_frozen_before_touchdown():
     np.testing.assert_allclose(p[-1, :2], moved[:2], atol=1e-9)
 
 
+def test_late_retarget_moves_towards_the_foothold_by_at_most_the_step():
+    """late_retarget: the height is kept, the horizontal move is along the line to the foothold, of length
+    min(distance, max_step), so the new distance is max(0, distance - max_step)."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        target, goal = rng.normal(size=3), rng.normal(size=3)
+        step = abs(rng.normal()) * 0.5
+        moved = late_retarget(target, goal, step)
+        before = np.linalg.norm(goal[:2] - target[:2])
+        assert moved[2] == target[2]
+        assert np.linalg.norm(moved[:2] - target[:2]) == pytest.approx(min(before, step), abs=1e-12)
+        assert np.linalg.norm(goal[:2] - moved[:2]) == pytest.approx(max(0.0, before - step), abs=1e-12)
+
+
+def test_swing_lands_retargeted_at_the_bounded_speed_then_frozen():
+    """A 7 cm foothold change 45 ms before touchdown moves the landing by whole steps of speed * dt towards it
+    (one per cycle until late_retarget_until_s, 8 or 9 of them); a change 20 ms before is ignored."""
+    cfg = SwingConfig(freeze_before_touchdown_s=0.05, late_retarget_speed_mps=0.5, late_retarget_until_s=0.025)
+    moved = TARGET + np.array([0.05, 0.05 * 0.99, 0.0])
+    direction = (moved - TARGET)[:2] / np.linalg.norm((moved - TARGET)[:2])
+    traj, _, p, v, _ = _run(cfg, lambda k: TARGET if k < 102 else moved)  # remaining 0.3 - 102 dt = 0.045 s
+    shift = p[-1, :2] - TARGET[:2]
+    steps = np.linalg.norm(shift) / (0.5 * DT)
+    assert round(steps) in (8, 9) and steps == pytest.approx(round(steps), abs=1e-6)
+    np.testing.assert_allclose(shift / np.linalg.norm(shift), direction, atol=1e-9)
+    np.testing.assert_allclose(v[-1], 0.0, atol=1e-7)
+    _, _, p, _, _ = _run(cfg, lambda k: TARGET if k < 112 else moved)  # remaining 0.02 s: frozen
+    np.testing.assert_allclose(p[-1, :2], TARGET[:2], atol=1e-9)
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("apex_height_m", 0.0), ("apex_height_m", -0.05), ("apex_height_m", 0.5), ("apex_height_m", math.nan),
+    [("late_retarget_speed_mps", -0.1), ("late_retarget_speed_mps", math.nan), ("late_retarget_until_s", 0.06),
+     ("late_retarget_until_s", -0.01), ("apex_height_m", 0.0), ("apex_height_m", -0.05), ("apex_height_m", 0.5), ("apex_height_m", math.nan),
      ("freeze_before_touchdown_s", -0.01), ("freeze_before_touchdown_s", math.inf),
      ("touchdown_depth_m", -0.01), ("touchdown_depth_m", 0.2), ("touchdown_depth_m", math.nan),
      ("max_descent_s", 0.0), ("max_descent_s", 10.0), ("max_descent_s", math.nan)],

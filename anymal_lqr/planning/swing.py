@@ -3,8 +3,13 @@
 Horizontal: every control cycle a cubic Hermite segment is rebuilt from the current desired foot
 position and velocity to the latest foothold (zero velocity at touchdown), over the remaining
 swing time, so the foothold may move during swing (the MPC is re-solved at 400 Hz) without a jump
-in the reference. In the last ``freeze_before_touchdown_s`` the target is frozen, because a Hermite
-segment over a vanishing interval would demand unbounded accelerations.
+in the reference. In the last ``freeze_before_touchdown_s`` the target no longer follows the foothold
+freely, because a Hermite segment over a vanishing interval would demand unbounded accelerations;
+it still moves towards it at at most ``late_retarget_speed_mps`` until ``late_retarget_until_s`` before
+touchdown, and is frozen after that (ours). The LIPM makes the touchdown state sensitive to where the
+foot lands: at T_s = 0.3 s, every centimetre of CoM offset from the ZMP at touchdown is 0.098 m/s at the
+end of that support (omega sinh(omega T_s)), and after a 1 m/s push the CoM moves some 2.5 cm in the
+last 25 ms of a swing (docs/robustness.md).
 
 Vertical: cubic pieces, lift-off height -> apex (lift-off height + ``apex_height_m``) at mid
 swing, held there until ``max_descent_s`` before touchdown when the swing is longer than
@@ -31,7 +36,10 @@ FloatArray = NDArray[np.float64]
 class SwingConfig:
     """Attributes:
     apex_height_m: swing apex above the lift-off height [m].
-    freeze_before_touchdown_s: the foothold stops updating this long before touchdown [s].
+    freeze_before_touchdown_s: the target stops following the foothold freely this long before touchdown [s].
+    late_retarget_speed_mps: after that the target moves horizontally towards the foothold at at most this
+        speed [m/s] (0: frozen at once)...
+    late_retarget_until_s: ...until this long before touchdown [s] (<= freeze_before_touchdown_s).
     touchdown_depth_m: the spline ends this far below the foothold height, so the foot is pressed
         onto the ground, and loaded, when it is switched to stance [m].
     max_descent_s: the descent from the apex takes half the swing, but at most this long [s].
@@ -46,6 +54,8 @@ class SwingConfig:
     freeze_before_touchdown_s: float = 0.05
     touchdown_depth_m: float = 0.01
     max_descent_s: float = 0.15
+    late_retarget_speed_mps: float = 0.0
+    late_retarget_until_s: float = 0.025
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.apex_height_m) and 0.0 < self.apex_height_m <= 0.3):
@@ -56,6 +66,12 @@ class SwingConfig:
             raise ConfigError(f"touchdown_depth_m={self.touchdown_depth_m} must be in [0, 0.1] m")
         if not (math.isfinite(self.max_descent_s) and 0.01 <= self.max_descent_s <= 5.0):
             raise ConfigError(f"max_descent_s={self.max_descent_s} must be in [0.01, 5] s")
+        if not (math.isfinite(self.late_retarget_speed_mps) and 0.0 <= self.late_retarget_speed_mps <= 10.0):
+            raise ConfigError(f"late_retarget_speed_mps={self.late_retarget_speed_mps} must be in [0, 10] m/s")
+        if not (math.isfinite(self.late_retarget_until_s)
+                and 0.0 <= self.late_retarget_until_s <= self.freeze_before_touchdown_s):
+            raise ConfigError(f"late_retarget_until_s={self.late_retarget_until_s} must be in "
+                              f"[0, freeze_before_touchdown_s={self.freeze_before_touchdown_s}] s")
 
 
 @dataclass(frozen=True)
@@ -80,6 +96,15 @@ def hermite(p0: float, v0: float, p1: float, v1: float, duration: float, t: floa
     )
 
 
+def late_retarget(target: FloatArray, foothold_world: FloatArray, max_step_m: float) -> FloatArray:
+    """``target`` moved horizontally towards ``foothold_world`` by at most ``max_step_m`` (height kept)."""
+    moved = np.asarray(target, dtype=np.float64).copy()
+    delta = np.asarray(foothold_world, dtype=np.float64)[:2] - moved[:2]
+    distance = math.hypot(float(delta[0]), float(delta[1]))
+    moved[:2] += delta if distance <= max_step_m else delta * (max_step_m / distance)
+    return moved
+
+
 class SwingTrajectory:
     """The swing reference of one foot, from lift-off to touchdown."""
 
@@ -98,6 +123,8 @@ class SwingTrajectory:
         remaining = self.duration - self._t
         if remaining > cfg.freeze_before_touchdown_s:
             self.target = np.asarray(foothold_world, dtype=np.float64).copy()
+        elif remaining > cfg.late_retarget_until_s and cfg.late_retarget_speed_mps > 0.0:
+            self.target = late_retarget(self.target, foothold_world, cfg.late_retarget_speed_mps * dt_s)
         t_next = min(elapsed_s + dt_s, self.duration)
         step = t_next - self._t
         pos = np.empty(3)
