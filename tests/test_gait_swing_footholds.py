@@ -337,11 +337,14 @@ def test_swing_lands_retargeted_at_the_bounded_speed_then_frozen():
     np.testing.assert_allclose(v[-1], 0.0, atol=1e-7)
     _, _, p, _, _ = _run(cfg, lambda k: TARGET if k < 112 else moved)  # remaining 0.02 s: frozen
     np.testing.assert_allclose(p[-1, :2], TARGET[:2], atol=1e-9)
+    no_window = SwingConfig(freeze_before_touchdown_s=0.05, late_retarget_speed_mps=0.5, late_retarget_until_s=0.05)
+    _, _, p, _, _ = _run(no_window, lambda k: TARGET if k < 102 else moved)  # until >= freeze: no late move
+    np.testing.assert_allclose(p[-1, :2], TARGET[:2], atol=1e-9)
 
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("late_retarget_speed_mps", -0.1), ("late_retarget_speed_mps", math.nan), ("late_retarget_until_s", 0.06),
+    [("late_retarget_speed_mps", -0.1), ("late_retarget_speed_mps", math.nan), ("late_retarget_until_s", 1.5),
      ("late_retarget_until_s", -0.01), ("apex_height_m", 0.0), ("apex_height_m", -0.05), ("apex_height_m", 0.5), ("apex_height_m", math.nan),
      ("freeze_before_touchdown_s", -0.01), ("freeze_before_touchdown_s", math.inf),
      ("touchdown_depth_m", -0.01), ("touchdown_depth_m", 0.2), ("touchdown_depth_m", math.nan),

@@ -39,7 +39,7 @@ class SwingConfig:
     freeze_before_touchdown_s: the target stops following the foothold freely this long before touchdown [s].
     late_retarget_speed_mps: after that the target moves horizontally towards the foothold at at most this
         speed [m/s] (0: frozen at once)...
-    late_retarget_until_s: ...until this long before touchdown [s] (<= freeze_before_touchdown_s).
+    late_retarget_until_s: ...until this long before touchdown [s] (none at or above freeze_before_touchdown_s).
     touchdown_depth_m: the spline ends this far below the foothold height, so the foot is pressed
         onto the ground, and loaded, when it is switched to stance [m].
     max_descent_s: the descent from the apex takes half the swing, but at most this long [s].
@@ -68,10 +68,8 @@ class SwingConfig:
             raise ConfigError(f"max_descent_s={self.max_descent_s} must be in [0.01, 5] s")
         if not (math.isfinite(self.late_retarget_speed_mps) and 0.0 <= self.late_retarget_speed_mps <= 10.0):
             raise ConfigError(f"late_retarget_speed_mps={self.late_retarget_speed_mps} must be in [0, 10] m/s")
-        if not (math.isfinite(self.late_retarget_until_s)
-                and 0.0 <= self.late_retarget_until_s <= self.freeze_before_touchdown_s):
-            raise ConfigError(f"late_retarget_until_s={self.late_retarget_until_s} must be in "
-                              f"[0, freeze_before_touchdown_s={self.freeze_before_touchdown_s}] s")
+        if not (math.isfinite(self.late_retarget_until_s) and 0.0 <= self.late_retarget_until_s <= 1.0):
+            raise ConfigError(f"late_retarget_until_s={self.late_retarget_until_s} must be in [0, 1] s")
 
 
 @dataclass(frozen=True)
