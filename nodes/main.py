@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()
     if getattr(node, "mode", None) == "lockstep":
-        # rclpy's C++ events executor: its dispatch made a lockstep run 1.4x as fast (issue 16;
-        # docs/performance.md). Realtime keeps the Python executor: the nodes' samplers
+        # rclpy's C++ events executor: its dispatch made a 10 s lockstep trot 1.3x as fast (real-time
+        # factor 0.136 -> 0.178, same results). Realtime keeps the Python executor: the nodes' samplers
         # (nodes.sampling.SampledCallbackGroup) hide their subscriptions through Executor.can_execute,
         # which the events executor does not consult, so it would take their messages itself.
         executor = EventsExecutor()
