@@ -384,8 +384,8 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
                                      "(the 3 graph nodes; the launcher adds its recorder)"),
         "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
                                   "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
-        "clock_period_s": (0.05, "publish /clock this often (simulated time) [s], in both modes: the nodes "
-                                 "time their work by the stamps of the states, not by /clock"),
+        "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
+                                          "lockstep publishes it every step"),
         "realtime_max_catch_up_s": (0.0, "realtime: a physics tick this much late or less runs the missed "
                                          "steps back to back, so simulated time keeps up with the wall "
                                          "clock as real hardware's does; 0 drops late ticks like a ROS "

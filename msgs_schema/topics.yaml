@@ -33,7 +33,7 @@ topics:
     subscribers: []
     semantics: >-
       Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
-      Published every clock_period_s of the emulator (default 50 ms, 20 Hz), in both modes.
+      Realtime mode: published every realtime_clock_period_s of the emulator (default 50 ms, 20 Hz).
 
   - name: /joint_states
     type: sensor_msgs/msg/JointState
@@ -54,7 +54,7 @@ topics:
     semantics: >-
       frame_id base. orientation base->odom; angular_velocity in base [rad/s]; linear_acceleration = proper
       acceleration in base [m/s^2] (+9.81 z at rest). Covariances unknown (-1 in element 0).
-      Published only while it has a subscriber (both modes).
+      Realtime mode: published only while it has a subscriber.
 
   - name: /odom
     type: nav_msgs/msg/Odometry

@@ -3,10 +3,9 @@
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
 spun by the launcher's executor), or alone as ``python -m nodes.bag_recorder DIR`` (``anymal-lqr-record``).
 Messages are never deserialised: ``create_subscription(raw=True)`` hands over the CDR bytes and
-``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest simulated time
-taken (as ``ros2 bag record --use-sim-time``): that of ``/clock`` (always subscribed for that, recorded
-only if selected) or of a recorded ``/odom`` or ``/joint_states``, whose stamps are the simulated time of
-each 400 Hz state (the emulator publishes ``/clock`` only every ``clock_period_s``). The executor takes ready messages topic by topic, not in arrival order, so
+``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
+(simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
+recorded only if selected. The executor takes ready messages topic by topic, not in arrival order, so
 a message of cycle k may be logged at k + 1 when the recorder lags; the stamps inside the messages are
 exact, and the inspector plots those.
 
@@ -35,8 +34,6 @@ from anymal_lqr.bags.storage import (
 )
 
 RECORDER_QUEUE_DEPTH = 1000
-SIM_TIME_TOPICS = frozenset({msgs_schema.CLOCK, msgs_schema.ODOM, msgs_schema.JOINT_STATES})
-"""Topics whose leading stamp advances the recorder's simulated time (a Clock's time, a state's header)."""
 DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long
 DRAIN_MAX_S = 3.0
 PUBLISHED_PREFIX = "published messages per topic: "
@@ -112,7 +109,7 @@ class BagRecorder:
         return dict(self.writer.counts)
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        if topic in SIM_TIME_TOPICS:
+        if topic == msgs_schema.CLOCK:
             try:
                 self.clock_ns = max(self.clock_ns, stamp_ns_from_cdr(data))
             except BagError:

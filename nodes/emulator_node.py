@@ -8,9 +8,7 @@ Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_com
   like hardware (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss. The command is
   sampled at each step (``nodes.sampling.TopicSampler``, no dispatch per message) and /clock is published
-  every ``clock_period_s`` of simulated time (both modes: at every step it cost each node's time source a
-  callback in lockstep's serial chain; the nodes time their work by the states' stamps).
-  /imu/data is published only while something reads it.
+  every ``realtime_clock_period_s`` of simulated time (lockstep: every step).
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
 no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
@@ -54,9 +52,9 @@ class EmulatorNode(GraphNode):
         catch_up = float(self.extra["realtime_max_catch_up_s"])
         if not (math.isfinite(catch_up) and 0.0 <= catch_up <= 1.0):
             raise NodeStartupError(f"node emulator: parameter realtime_max_catch_up_s={catch_up} must be in [0, 1] s")
-        clock_period = float(self.extra["clock_period_s"])
+        clock_period = float(self.extra["realtime_clock_period_s"])
         if not (math.isfinite(clock_period) and 0.0 <= clock_period <= 0.1):
-            raise NodeStartupError(f"node emulator: parameter clock_period_s={clock_period} must be in "
+            raise NodeStartupError(f"node emulator: parameter realtime_clock_period_s={clock_period} must be in "
                                    "[0, 0.1] s")
         self.robot = RobotModel()
         self.sim = MujocoEmulator(self.params.emulator, self.robot)
@@ -87,9 +85,10 @@ class EmulatorNode(GraphNode):
         self._odom_pub = self.publisher(msgs_schema.ODOM)
         if self.mode == "lockstep":
             self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
+            self._clock_every = 1
         else:
             self._command = self.sampler(msgs_schema.JOINT_COMMAND, raw=True)
-        self._clock_every = max(1, int(round(clock_period / self.dt)))
+            self._clock_every = max(1, int(round(clock_period / self.dt)))
         self.subscription(msgs_schema.PUSH, self._on_push)
         self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         self._created = time.monotonic()
@@ -248,7 +247,7 @@ class EmulatorNode(GraphNode):
         imu = self.faults.measured_imu(self.sim.imu())
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
-        if self._imu_pub.get_subscription_count() > 0:  # only if read
+        if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read
             self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
                                                 imu.linear_acceleration_body, t))
         self._odom_pub.publish(odom)
