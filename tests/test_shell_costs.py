@@ -19,7 +19,7 @@ def _report(cpu_ms: dict[str, float], stage_us: dict[str, float]) -> dict:
     }
 
 
-def test_shell_is_node_cpu_minus_the_in_process_stage_and_the_emulator_has_none() -> None:
+def test_shell_is_node_cpu_minus_its_stage_and_the_emulator_has_none() -> None:
     cpu = {"footstep_mpc": 0.31, "trajectory_generator": 1.2, "controller": 0.9, "emulator": 0.5}
     in_node = {"footstep_mpc": 250.0, "trajectory_generator": 300.0, "controller": 700.0}
     in_process = {"footstep_plan_us": {"median": 200.0}, "references_us": {"median": 90.0},
@@ -30,10 +30,12 @@ def test_shell_is_node_cpu_minus_the_in_process_stage_and_the_emulator_has_none(
         row = rows[node]
         assert row.node_cpu_us == pytest.approx(1e3 * cpu[node])
         assert row.node_stage_us == in_node[node]
-        assert row.shell_us == pytest.approx(1e3 * cpu[node] - in_process[stage]["median"])
-        assert row.within_budget == (row.shell_us <= SHELL_BUDGET_US)
+        assert row.shell_us == pytest.approx(1e3 * cpu[node] - in_node[node])
+        assert row.over_inprocess_us == pytest.approx(1e3 * cpu[node] - in_process[stage]["median"])
+        assert row.within_budget == (row.over_inprocess_us <= SHELL_BUDGET_US)
     assert {r.within_budget for r in rows.values() if r.node != "emulator"} == {True, False}
-    assert rows["emulator"].shell_us is None and rows["emulator"].within_budget is None
+    assert rows["emulator"].shell_us is None and rows["emulator"].over_inprocess_us is None
+    assert rows["emulator"].within_budget is None
 
 
 def test_a_file_that_is_not_a_launcher_report_is_refused_by_name(tmp_path: Path) -> None:

@@ -262,12 +262,18 @@ class ShellCost:
 
     @property
     def shell_us(self) -> float | None:
-        """What the node costs beyond the in-process stage (None where there is no such stage)."""
+        """The node's CPU beyond the stage it wraps, both timed in the same run (None for the emulator)."""
+        return None if self.node_stage_us is None else self.node_cpu_us - self.node_stage_us
+
+    @property
+    def over_inprocess_us(self) -> float | None:
+        """The node's CPU beyond the in-process stage (issue 16's measure; None for the emulator)."""
         return None if self.inprocess_stage_us is None else self.node_cpu_us - self.inprocess_stage_us
 
     @property
     def within_budget(self) -> bool | None:
-        return None if self.shell_us is None else self.shell_us <= SHELL_BUDGET_US
+        over = self.over_inprocess_us
+        return None if over is None else over <= SHELL_BUDGET_US
 
 
 def load_graph_report(path: Path) -> dict[str, Any]:
@@ -401,17 +407,19 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
             "the core's stage timed inside that node, and the same stage in-process on the fast path (the benchmark "
             f"above, same run of this report). Target: node CPU <= in-process stage + {SHELL_BUDGET_US:.0f} us.",
             "",
-            _row(["report", "mode", "node", "node CPU [us]", "stage in the node [us]", "stage in-process [us]",
-                  "shell = CPU - in-process [us]", "target"]),
-            _row(["---"] * 8),
+            _row(["report", "mode", "node", "node CPU [us]", "stage in the node [us]", "shell = CPU - stage [us]",
+                  "stage in-process [us]", "CPU - in-process stage [us]", "target"]),
+            _row(["---"] * 9),
         ]
-        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.node_stage_us), _us(r.inprocess_stage_us),
-                        _us(r.shell_us), "-" if r.within_budget is None else ("met" if r.within_budget else "**missed**")])
+        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.node_stage_us), _us(r.shell_us),
+                        _us(r.inprocess_stage_us), _us(r.over_inprocess_us),
+                        "-" if r.within_budget is None else ("met" if r.within_budget else "**missed**")])
                   for r in shells]
         lines += [
             "",
-            "The stage inside a node costs more than the same stage in-process: the node sleeps between cycles while "
-            "the other processes run, so its code and data are no longer cached when a state arrives.",
+            "The shell column compares two times of one run (the node's CPU and the stage timed inside it); the "
+            "in-process stage comes from this report's benchmark, a different run, and the machine's speed drifts "
+            "between runs (see the note at the top).",
         ]
     lines += [
         "",
