@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -45,3 +46,19 @@ def test_a_file_that_is_not_a_launcher_report_is_refused_by_name(tmp_path: Path)
         load_graph_report(bad)
     with pytest.raises(ConfigError, match="missing.json: not a readable JSON"):
         load_graph_report(tmp_path / "missing.json")
+
+
+def test_a_node_without_timed_cycles_shows_no_figure_and_no_verdict() -> None:
+    """The launcher writes a NaN median (no cycle timed) as null: the row has NaN and no target verdict."""
+    report = _report({"controller": 0.9}, {"controller": 700.0})
+    report["node_cycle_ms"]["controller"]["cpu_median"] = None
+    (row,) = shell_costs("run.json", report, {"controller_us": {"median": 560.0}})
+    assert math.isnan(row.node_cpu_us) and math.isnan(row.over_inprocess_us)
+    assert row.within_budget is None
+
+
+def test_a_report_with_a_field_of_the_wrong_type_is_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "odd.json"
+    bad.write_text(json.dumps({"mode": "lockstep", "node_cycle_ms": "fast", "node_stage_times_us": {}}))
+    with pytest.raises(ConfigError, match=r"odd\.json.*node_cycle_ms"):
+        load_graph_report(bad)

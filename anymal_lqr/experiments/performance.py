@@ -273,7 +273,7 @@ class ShellCost:
     @property
     def within_budget(self) -> bool | None:
         over = self.over_inprocess_us
-        return None if over is None else over <= SHELL_BUDGET_US
+        return None if over is None or not math.isfinite(over) else over <= SHELL_BUDGET_US
 
 
 def load_graph_report(path: Path) -> dict[str, Any]:
@@ -282,7 +282,8 @@ def load_graph_report(path: Path) -> dict[str, Any]:
         report = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ConfigError(f"--graph-report {path}: not a readable JSON launcher report ({exc})") from exc
-    missing = [k for k in ("mode", "node_cycle_ms", "node_stage_times_us") if not isinstance(report.get(k), dict | str)]
+    expected = {"mode": str, "node_cycle_ms": dict, "node_stage_times_us": dict}
+    missing = [k for k, kind in expected.items() if not isinstance(report.get(k), kind)]
     if missing:
         raise ConfigError(f"--graph-report {path}: lacks {missing}; write one with anymal-lqr-launch --report FILE")
     return report
@@ -295,10 +296,15 @@ def shell_costs(name: str, report: dict[str, Any], inprocess_stages_us: dict[str
         stage = NODE_STAGES.get(node)
         in_node = report["node_stage_times_us"].get(node, {}).get(stage) if stage else None
         in_process = inprocess_stages_us.get(stage) if stage else None
-        rows.append(ShellCost(name, str(report["mode"]), node, 1e3 * float(cycle["cpu_median"]),
-                              None if in_node is None else float(in_node["median"]),
-                              None if in_process is None else float(in_process["median"])))
+        rows.append(ShellCost(name, str(report["mode"]), node, 1e3 * _number(cycle["cpu_median"]),
+                              None if in_node is None else _number(in_node["median"]),
+                              None if in_process is None else _number(in_process["median"])))
     return rows
+
+
+def _number(value: float | None) -> float:
+    """A report's median; the launcher writes NaN (a node that timed no cycle) as null."""
+    return math.nan if value is None else float(value)
 
 
 def _us(value: float | None) -> str:
