@@ -295,7 +295,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("freeze_before_touchdown_s", "the swing target stops following the foothold freely this "
                       "long before touchdown [s]", 0.0, 1.0),
         ParameterSpec("late_retarget_speed_mps", "after that it moves towards the foothold at at most this speed "
-                      "[m/s] (0: frozen)", 0.0, 10.0),
+                      "[m/s] (0: frozen; robust planner only)", 0.0, 10.0),
         ParameterSpec("late_retarget_until_s", "...until this long before touchdown [s]", 0.0, 1.0),
         ParameterSpec("touchdown_depth_m", "swing spline ends this far below the ground [m]", 0.0, 0.1),
         ParameterSpec("max_descent_s", "the swing foot descends from its apex over at most this long [s]", 0.01, 5.0),

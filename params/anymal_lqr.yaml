@@ -51,10 +51,10 @@ trajectory_generator:
   ros__parameters:
     apex_height_m: 0.08             # ours: swing apex above lift-off [m]
     freeze_before_touchdown_s: 0.05 # ours: the target stops following the foothold freely [s]
-    late_retarget_speed_mps: 0.0    # ours: then moves towards it at at most this speed [m/s] (0: frozen).
-                                    # Off until the report is regenerated with it: 0.25-0.75 recovered
-                                    # 42 of 44 lateral >= 1 m/s pushes within 2 touchdowns (0: 38), but
-                                    # raised the 1 m/s trot's friction ratio (docs/robustness.md)
+    late_retarget_speed_mps: 0.25   # ours, robust planner only: then moves towards it at at most this
+                                    # speed [m/s] (0: frozen). 0.25 recovered 42 of 44 lateral >= 1 m/s
+                                    # pushes within 2 touchdowns (0: 38); 0.5 raised the 1 m/s trot's friction ratio to 0.99
+                                    # (docs/robustness.md)
     late_retarget_until_s: 0.025    # ours: ...until this long before touchdown, then frozen [s]
     touchdown_depth_m: 0.01         # ours: swing spline ends this far below the ground [m]
     max_descent_s: 0.15             # ours: the foot descends from its apex over at most this long [s]

@@ -342,6 +342,24 @@ def test_swing_lands_retargeted_at_the_bounded_speed_then_frozen():
     np.testing.assert_allclose(p[-1, :2], TARGET[:2], atol=1e-9)
 
 
+def test_only_the_robust_planner_retargets_late():
+    """The reference generator's swing: the same late foothold change moves the robust planner's landing, and
+    leaves the paper planner's where it was frozen (the paper's method as it was before this lever)."""
+    from anymal_lqr.model import RobotModel
+    from anymal_lqr.planning.planner import PlannerConfig, PlannerKind, ReferenceGenerator
+
+    swing = SwingConfig(freeze_before_touchdown_s=0.05, late_retarget_speed_mps=0.5, late_retarget_until_s=0.025)
+    robot = RobotModel()
+    moved = TARGET + np.array([0.05, 0.0, 0.0])
+    landed = {}
+    for kind in PlannerKind:
+        cfg = ReferenceGenerator(PlannerConfig(swing=swing, kind=kind), robot).swing_config
+        _, _, p, _, _ = _run(cfg, lambda k: TARGET if k < 102 else moved)
+        landed[kind] = p[-1, 0] - TARGET[0]
+    assert landed[PlannerKind.PAPER] == pytest.approx(0.0, abs=1e-9)
+    assert landed[PlannerKind.ROBUST] > 5 * 0.5 * DT
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
     [("late_retarget_speed_mps", -0.1), ("late_retarget_speed_mps", math.nan), ("late_retarget_until_s", 1.5),

@@ -137,7 +137,8 @@ class PlannerConfig:
     gait: gait timing.
     mpc: foothold MPC (its swing_duration_s must equal the gait's).
     footholds: Eq. (10) parameters.
-    swing: swing-spline parameters.
+    swing: swing-spline parameters (its ``late_retarget_speed_mps``: ``PlannerKind.ROBUST`` only; the paper
+        planner's swing target is frozen at ``freeze_before_touchdown_s``, as before that lever).
     base_height_m: desired base height above the mean stance FOOT-frame height [m].
     control_period_s: the 2.5 ms cycle; also t in Eq. (2) for the CoM reference.
     max_yaw_error_rad: the integrated desired yaw is kept within this of the measured yaw.
@@ -490,6 +491,8 @@ class ReferenceGenerator:
         self._one_cycle = lipm_transition(config.control_period_s, self.omega)
         """Eq. (2) over one control period (both horizontal axes)."""
         self._data = robot.create_data()
+        self.swing_config = (config.swing if config.kind is PlannerKind.ROBUST
+                              else replace(config.swing, late_retarget_speed_mps=0.0))
         self._swing: dict[Leg, SwingTrajectory] = {}
         self._yaw_desired: float | None = None
 
@@ -527,7 +530,7 @@ class ReferenceGenerator:
         if phase.swing_legs:
             for leg in phase.swing_legs:
                 if leg not in self._swing:
-                    self._swing[leg] = SwingTrajectory(cfg.swing, foot_positions[leg], phase.swing_duration_s)
+                    self._swing[leg] = SwingTrajectory(self.swing_config, foot_positions[leg], phase.swing_duration_s)
                 swing_refs[leg] = self._swing[leg].sample(phase.swing_elapsed_s, plan.footholds_world[leg], dt)
             # Eq. (2) with t = one control period, from the current CoM state and ZMP p0.
             transition = self._one_cycle

@@ -54,7 +54,7 @@ class SwingConfig:
     freeze_before_touchdown_s: float = 0.05
     touchdown_depth_m: float = 0.01
     max_descent_s: float = 0.15
-    late_retarget_speed_mps: float = 0.0
+    late_retarget_speed_mps: float = 0.25
     late_retarget_until_s: float = 0.025
 
     def __post_init__(self) -> None:
