@@ -132,12 +132,12 @@ def test_results_markdown_puts_each_planners_values_beside_the_same_claim(tmp_pa
     from anymal_lqr.experiments.report import write_results_markdown
     from anymal_lqr.experiments.scenarios import ScenarioResult
 
-    def result(values: dict[str, tuple[float, float]]) -> ScenarioResult:
+    def result(values: dict[str, tuple[float, float]], **details: object) -> ScenarioResult:
         claims = [{"claim": k, "paper": "p", "lqr": a, "impedance": b, "passed": a > b} for k, (a, b) in values.items()]
-        return ScenarioResult("push-recovery", claims, {"wall_time_s": 1.0}, ["map.png"])
+        return ScenarioResult("push-recovery", claims, {"wall_time_s": 1.0, **details}, ["map.png"])
 
-    main = result({"rate": (0.91, 0.8), "area": (0.5, 0.6)})
-    other = result({"area": (0.25, 0.125)})
+    main = result({"rate": (0.91, 0.8), "area": (0.5, 0.6)}, commit="abc1234")
+    other = result({"area": (0.25, 0.125)})  # saved before results carried their commit
     path = tmp_path / "results.md"
     write_results_markdown({"robust": [main], "paper": [other]}, path, {"robust": "f/r", "paper": "f/p"}, quick=False)
     rows = {line.split(" | ")[1]: line.split(" | ") for line in path.read_text().splitlines()
@@ -145,3 +145,5 @@ def test_results_markdown_puts_each_planners_values_beside_the_same_claim(tmp_pa
     assert rows["area"][3:9] == ["0.5", "0.6", "**fail**", "0.25", "0.125", "pass"]
     assert rows["rate"][3:9] == ["0.91", "0.8", "pass", "-", "-", "-"]
     assert "LQR, paper planner" in path.read_text()
+    assert "* push-recovery (robust planner): 1 s, at commit abc1234" in path.read_text()
+    assert "* push-recovery (paper planner): 1 s, at commit unknown" in path.read_text()

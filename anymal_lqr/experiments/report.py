@@ -5,6 +5,7 @@ the default footstep planner and, beside it, for the paper's)."""
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -48,9 +49,24 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         result.details["wall_time_s"] = time.monotonic() - start
         result.details["quick"] = quick
         result.details["planner"] = planner.value if planner is not None else None
+        result.details["commit"] = source_commit()
         (output_dir / f"{name}.json").write_text(json.dumps(asdict(result), indent=2, default=_json_default) + "\n")
         results.append(result)
     return results
+
+
+def source_commit() -> str:
+    """The git commit of this source tree (short hash, "+changes" when tracked files differ from it), or
+    "unknown" outside a git checkout: each saved result says which code produced it."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root, capture_output=True,
+                               timeout=10).returncode != 0
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+changes" if dirty else "")
 
 
 def load_results(names: list[str], output_dir: Path) -> list[ScenarioResult]:
@@ -123,8 +139,10 @@ def write_results_markdown(results: dict[str, list[ScenarioResult]], path: Path,
     for r in results[main]:
         for f in r.figures:
             lines += [f"### {r.name}: {f}", "", f"![{f}]({figures_rel[main]}/{f})", ""]
-    lines += ["## Run times", ""]
+    lines += ["## Run times", "", "Each scenario's wall time and the commit its runs were made at (a scenario re-run "
+              "with `--only` keeps the others' earlier results).", ""]
     for planner, rs in results.items():
-        lines += [f"* {r.name} ({planner} planner): {r.details['wall_time_s']:.0f} s" for r in rs]
+        lines += [f"* {r.name} ({planner} planner): {r.details['wall_time_s']:.0f} s, at commit "
+                  f"{r.details.get('commit', 'unknown')}" for r in rs]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
