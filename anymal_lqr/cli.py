@@ -8,7 +8,6 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -17,6 +16,7 @@ from anymal_lqr.errors import AnymalLqrError, ConfigError  # noqa: E402
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction  # noqa: E402
 from anymal_lqr.planning.gait import GaitName  # noqa: E402
 from anymal_lqr.planning.planner import PlannerKind, VelocityCommand  # noqa: E402
+from anymal_lqr.runtime import strict_json  # noqa: E402
 from anymal_lqr.sim.loop import CommandLimits, Push, SimulationConfig  # noqa: E402
 
 PROGRESS_MIN_DURATION_S = 3.0
@@ -243,17 +243,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _write_json(data: object, path: Path | None) -> None:
     """Print ``data`` as strict JSON (NaN and inf as null, as the launcher's report) and write it to ``path``."""
-    text = _strict_json(data)
+    text = strict_json(data)
     print(text)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text + "\n")
-
-
-def _strict_json(data: object) -> str:
-    from anymal_lqr.runtime import json_safe
-
-    return json.dumps(json_safe(data), indent=2, allow_nan=False)
 
 
 def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed: int) -> SimulationConfig:
@@ -304,7 +298,7 @@ def scenario_main(args: argparse.Namespace) -> int:
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2
-    print(_strict_json([{"scenario": r.name, "claims": r.claims} for r in results]))
+    print(strict_json([{"scenario": r.name, "claims": r.claims} for r in results]))
     return 0
 
 
@@ -361,7 +355,7 @@ def _bag_info(bag: Path, as_json: bool) -> None:
 
     summary = summarize(bag)
     if as_json:
-        print(_strict_json(summary.to_dict()))
+        print(strict_json(summary.to_dict()))
         return
     print(f"bag:       {summary.path}")
     print(f"storage:   {summary.storage} (complete: metadata and footer present)")

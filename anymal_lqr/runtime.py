@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -44,7 +45,12 @@ class Percentiles:
 
 def json_safe(value: Any) -> Any:
     """``value`` with every NaN and inf float replaced by None, so that it dumps as strict JSON (RFC 8259 has no
-    NaN or Infinity; jq and most parsers outside Python refuse them). Dicts, lists and tuples are walked."""
+    NaN or Infinity; jq and most parsers outside Python refuse them). Dicts, lists and tuples are walked;
+    NumPy arrays and scalars become lists and Python numbers first."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
@@ -52,3 +58,8 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
     return value
+
+
+def strict_json(value: Any, indent: int | None = 2) -> str:
+    """``json.dumps`` of ``json_safe(value)``: the one writer of every JSON report and summary we print or save."""
+    return json.dumps(json_safe(value), indent=indent, allow_nan=False)

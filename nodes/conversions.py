@@ -237,12 +237,21 @@ def joints_from_cdr(data: bytes, field: str = "effort") -> tuple[int, FloatArray
     return msg.stamp_ns, _joint_values(msg.names, getattr(msg, field), field)
 
 
-def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[FloatArray, FloatArray]:
-    """``pinocchio_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
+def _state_and_body_velocity_from_cdr(joints: bytes, odom: bytes) -> tuple[RobotState, FloatArray]:
     j = _decoded(cdr.decode_joint_state, joints)
     o = _decoded(cdr.decode_odometry, odom)
     state = _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
-    return _pinocchio(robot, state, o.linear)
+    return state, o.linear
+
+
+def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[FloatArray, FloatArray]:
+    """``pinocchio_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
+    return _pinocchio(robot, *_state_and_body_velocity_from_cdr(joints, odom))
+
+
+def state_from_cdr(joints: bytes, odom: bytes) -> RobotState:
+    """``state_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
+    return _state_and_body_velocity_from_cdr(joints, odom)[0]
 
 
 def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> Imu:

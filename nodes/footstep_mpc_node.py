@@ -151,7 +151,7 @@ class FootstepMpcNode(GraphNode):
         self._last_plan_s = time_s
         self.command = self.limits.ramp(self.command, self._target(), elapsed_s)
         start = time.perf_counter()
-        phase = self.planner.phase(time_s)
+        self.planner.phase(time_s)  # as ControlCycle.run does before plan(), which reads the phase again
         feet = self.dynamics.foot_positions(q)
         plan = self.planner.plan(time_s, q, v, feet, self.command)
         self.record_stages({

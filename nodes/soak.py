@@ -34,6 +34,7 @@ import numpy as np
 
 import msgs_schema
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
+from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
 
 PROG = "anymal-lqr-soak"
@@ -196,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         report["deadline_miss_rate_windows"] = _miss_rate_windows(misses, period_s)
         report["commands"] = [asdict(c) for c in sent]
         report["domain_id"] = domain_id
-    text = json.dumps(report, indent=2)
+    text = strict_json(report)
     print(text)
     if args.report is not None:
         args.report.write_text(text + "\n")

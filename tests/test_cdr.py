@@ -49,6 +49,10 @@ def test_decoding_rclpy_bytes_gives_what_the_message_path_gives(robot, seed) -> 
     q, v = cv.pinocchio_from_cdr(robot, joints, odom)
     np.testing.assert_array_equal(q, q_msg)
     np.testing.assert_array_equal(v, v_msg)
+    state_cdr, state_msg = cv.state_from_cdr(joints, odom), cv.state_from_msgs(joints_msg, odom_msg)
+    for field in ("base_position_world", "base_quaternion_xyzw", "base_linear_velocity_world",
+                  "base_angular_velocity_body", "joint_position", "joint_velocity"):
+        np.testing.assert_array_equal(getattr(state_cdr, field), getattr(state_msg, field), err_msg=field)
     key, effort = cv.joints_from_cdr(joints, "effort")
     assert key == cv.stamp_key(joints_msg.header.stamp) == cv.raw_stamp_key(odom)
     np.testing.assert_array_equal(effort, cv.joints_from_msg(joints_msg, "effort"))

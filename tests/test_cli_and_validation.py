@@ -140,13 +140,18 @@ def test_cli_run_writes_report(tmp_path: Path) -> None:
 def test_cli_json_is_strict_with_nonfinite_values_as_null() -> None:
     """`anymal-lqr run` and the other JSON printers write RFC 8259 JSON: a planned normal force <= 0 makes
     max_friction_ratio inf, which Python would print as `Infinity`, a token jq and most parsers refuse."""
-    from anymal_lqr.cli import _strict_json
+    from anymal_lqr.runtime import strict_json
 
     def refuse(token: str) -> None:
         raise ValueError(f"non-standard JSON token {token}")
 
     data = {"max_friction_ratio": math.inf, "series": [math.nan, 0.5, (-math.inf, 2)], "nested": {"ok": 1.25}}
-    parsed = json.loads(_strict_json(data), parse_constant=refuse)
+    parsed = json.loads(strict_json(data), parse_constant=refuse)
     assert parsed["max_friction_ratio"] is None and parsed["series"][0] is None
     assert parsed["series"][1] == data["series"][1] and parsed["series"][2] == [None, 2]
     assert parsed["nested"] == data["nested"]
+    import numpy as np  # NumPy arrays and scalars (scenario results hold them) are written the same way
+
+    parsed = json.loads(strict_json({"a": np.array([1.5, np.nan]), "s": np.float32(np.inf), "i": np.int64(3)}),
+                        parse_constant=refuse)
+    assert parsed == {"a": [1.5, None], "s": None, "i": 3}

@@ -14,6 +14,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments import suite
 from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, planner_for_runs
 from anymal_lqr.planning.planner import PlannerKind
+from anymal_lqr.runtime import strict_json
 
 ALL_NAMES = tuple(SCENARIOS) + tuple(suite.NOT_YET)
 
@@ -50,7 +51,7 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         result.details["quick"] = quick
         result.details["planner"] = planner.value if planner is not None else None
         result.details["commit"] = source_commit()
-        (output_dir / f"{name}.json").write_text(json.dumps(asdict(result), indent=2, default=_json_default) + "\n")
+        (output_dir / f"{name}.json").write_text(strict_json(asdict(result)) + "\n")
         results.append(result)
     return results
 
@@ -78,16 +79,6 @@ def load_results(names: list[str], output_dir: Path) -> list[ScenarioResult]:
             raise ConfigError(f"{path} does not exist; run `anymal-lqr scenario {name}` first")
         out.append(ScenarioResult(**json.loads(path.read_text())))
     return out
-
-
-def _json_default(value: object) -> object:
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def _cell(value: object) -> str:

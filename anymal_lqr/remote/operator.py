@@ -11,7 +11,6 @@ sends a zero Twist and prints a JSON summary (received count and rate per key) t
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import select
@@ -29,6 +28,7 @@ from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.remote import zenoh_link
 from anymal_lqr.remote.keyboard import KEYS_HELP, KeyState, apply_key, raw_terminal
+from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
 
 PROG = "anymal-lqr operator"
@@ -576,7 +576,7 @@ def run(config: OperatorConfig) -> int:
         session.close()
         if recorder is not None:
             recorder.close()
-    text = json.dumps(link.summary(time.monotonic() - started), indent=2)
+    text = strict_json(link.summary(time.monotonic() - started))
     print(text, flush=True)
     if config.summary_path is not None:
         config.summary_path.parent.mkdir(parents=True, exist_ok=True)

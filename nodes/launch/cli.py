@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import math
 import os
 import sys
@@ -24,6 +23,7 @@ from anymal_lqr.errors import AnymalLqrError, ConfigError
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
 from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
 from nodes.bag_recorder import RecordConfig
 from nodes.cli_args import parse_finite_numbers
@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         code, report = Launcher(config, domain_id).run()
     if report is not None:
-        text = json.dumps(report, indent=2)
+        text = strict_json(report)
         print(text, flush=True)
         if config.report_path is not None:
             config.report_path.parent.mkdir(parents=True, exist_ok=True)

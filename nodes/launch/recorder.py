@@ -5,7 +5,7 @@ Its node ``launcher`` (own rclpy Context, same domain) tells when every schema t
 publishes has its publishers, then records:
 
 * /odom + /joint_states of the same stamp -> ``anymal_lqr.sim.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
-* /controller/joint_command -> largest commanded torque, /clock -> simulated time,
+* /controller/joint_command -> largest commanded torque; the states' stamps -> simulated time,
 * /diagnostics -> the latest values of each node (cycle times, QP/LQR failures, slip, deadline misses).
 
 ``RunRecorder.report`` turns them into the JSON report (strict JSON: NaN and inf become null).
@@ -23,7 +23,7 @@ from anymal_lqr.runtime import json_safe
 from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes.launch.description import LaunchConfig
 
-LOST_FINAL_STATE_WAIT_S = 0.5  # /clock reached the end but the last state never arrived (realtime drops)
+LOST_FINAL_STATE_WAIT_S = 0.5  # a message of the last state came, its pair never did (realtime drops)
 RECORDER_QUEUE_DEPTH = 1000
 REALTIME_SAMPLE_PERIOD_S = 0.1
 """Realtime: the launcher's metrics sample the state and command at 10 Hz of wall time."""
@@ -44,7 +44,7 @@ class RunRecorder:
         self.schema = msgs_schema.load()
         self.end_key = config.total_cycles * config.period_ns
         self.metrics = LocomotionMetrics(config.total_cycles)
-        self.sim_time_s = 0.0  # from /clock (realtime: from the sampled states' stamps)
+        self.sim_time_s = 0.0  # the newest state message's stamp
         self.clock_end_wall: float | None = None
         self.start_key: int | None = (
             None  # the state the run is timed from (first state, or its last re-send)
@@ -64,25 +64,24 @@ class RunRecorder:
         sub = self.node.create_subscription
         self._samplers: dict[str, Any] = {}
         if config.mode == "lockstep":
-            sub(
-                self.schema[msgs_schema.CLOCK].msg_class,
-                msgs_schema.CLOCK,
-                self._on_clock,
-                qos[msgs_schema.CLOCK],
-            )
+            # Every state and command, as CDR bytes (no rclpy deserialisation; nodes.cdr decodes them). The
+            # simulated time comes from the states' stamps: a /clock subscription would be a third 400 Hz
+            # stream taken from the emulator, which every lockstep step waits for.
             for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
-                sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic])
+                sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic],
+                    raw=True)
             sub(
                 self.schema[msgs_schema.JOINT_COMMAND].msg_class,
                 msgs_schema.JOINT_COMMAND,
                 self._on_command,
                 qos[msgs_schema.JOINT_COMMAND],
+                raw=True,
             )
         else:
             # Realtime: the 400 Hz topics are sampled every REALTIME_SAMPLE_PERIOD_S of wall time (an
             # executor dispatch per message would take CPU from the nodes being measured, see
             # nodes.sampling.SampledCallbackGroup); the metrics then come from those states, and the
-            # simulated time from their stamps (no /clock subscription either).
+            # simulated time from their stamps, as in lockstep.
             from rclpy.clock import Clock, ClockType
 
             from nodes.sampling import SampledCallbackGroup, TopicSampler
@@ -92,7 +91,7 @@ class RunRecorder:
                 latest = self.schema[topic].qos(config.mode)
                 latest.depth = 1
                 self._samplers[topic] = TopicSampler(
-                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group))
+                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group, raw=True))
             self.node.create_timer(REALTIME_SAMPLE_PERIOD_S, self._sample,
                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
         sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
@@ -108,9 +107,6 @@ class RunRecorder:
         return missing
 
     # -------------------------------------------------------------------- callbacks
-    def _on_clock(self, msg: Any) -> None:
-        self._sim_time_reached(self._cv.time_from_msg(msg.clock))
-
     def _sim_time_reached(self, time_s: float) -> None:
         self.sim_time_s = max(self.sim_time_s, time_s)
         if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
@@ -125,11 +121,12 @@ class RunRecorder:
             if topic == msgs_schema.JOINT_COMMAND:
                 self._on_command(msg)
             else:
-                self._sim_time_reached(self._cv.time_from_msg(msg.header.stamp))
                 self._on_state(topic, msg)
 
-    def _on_state(self, topic: str, msg: Any) -> None:
-        key = self._cv.stamp_key(msg.header.stamp)
+    def _on_state(self, topic: str, msg: bytes) -> None:
+        """One of a state's two messages (CDR bytes); the state is recorded once both are in."""
+        key = self._cv.raw_stamp_key(msg)
+        self._sim_time_reached(key / 1e9)
         bucket = self._pending.setdefault(key, {})
         bucket[topic] = msg
         if len(bucket) < 2:
@@ -147,7 +144,7 @@ class RunRecorder:
         if key == 0 or key <= self.last_key or past_end or self.finished:
             return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
         try:
-            state = self._cv.state_from_msgs(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
+            state = self._cv.state_from_cdr(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
         except self._cv.MessageError as exc:
             self.bad_messages += 1
             self.node.get_logger().error(f"ignoring state at {key / 1e9:.4f} s: {exc}")
@@ -163,15 +160,17 @@ class RunRecorder:
         self.states_recorded += 1
         self.last_key, self.last_wall = key, now
 
-    def _on_command(self, msg: Any) -> None:
-        key = self._cv.stamp_key(msg.header.stamp)
-        if key >= self.end_key or self.finished:
-            return  # commands of cycles 0..N-1 drive the recorded states
+    def _on_command(self, msg: bytes) -> None:
+        """/controller/joint_command as CDR bytes: its torques go to the metrics."""
         try:
-            self.metrics.add_torque(self._cv.joints_from_msg(msg, "effort"))
+            key, torque = self._cv.joints_from_cdr(msg, "effort")
         except self._cv.MessageError as exc:
             self.bad_messages += 1
-            self.node.get_logger().error(f"ignoring joint command at {key / 1e9:.4f} s: {exc}")
+            self.node.get_logger().error(f"ignoring a joint command: {exc}")
+            return
+        if key >= self.end_key or self.finished:
+            return  # commands of cycles 0..N-1 drive the recorded states
+        self.metrics.add_torque(torque)
 
     def _on_diagnostics(self, msg: Any) -> None:
         now = time.monotonic()
@@ -188,7 +187,7 @@ class RunRecorder:
     # -------------------------------------------------------------------- progress
     @property
     def run_time_s(self) -> float:
-        """Simulated time reached: the newest /clock, or the last recorded state."""
+        """Simulated time reached: the newest state message, or the last recorded state."""
         return max(self.sim_time_s, self.last_key / 1e9 if self.last_key > 0 else 0.0)
 
     @property
