@@ -52,6 +52,13 @@ caught between the emulator's two publishes (``GraphNode.sample_state``)."""
 RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
 """Taken as CDR bytes in both modes (``nodes.cdr``; the handlers decode them with ``conversions.pinocchio_from_state``):
 rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
+RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
+                                 msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE,
+                                 msgs_schema.BASE_ACCELERATION}
+"""Every header-first 400 Hz topic a cycle reads, taken as CDR bytes by ``subscribe_cycle`` and
+``subscribe_sampled_cycle`` and published as bytes (``conversions.*_to_cdr``): building, serialising and
+deserialising the plan's PoseArrays and the swing trajectory through rclpy's Python objects cost some
+100-200 us each per cycle (measured), the CDR written and read with NumPy a few us."""
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
 is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
@@ -373,7 +380,7 @@ class GraphNode(Node):
                     handler(complete)
 
         for topic in topics:
-            self.subscription(topic, lambda m, t=topic: on_message(t, m), raw=topic in RAW_STATE_TOPICS)
+            self.subscription(topic, lambda m, t=topic: on_message(t, m), raw=topic in RAW_TOPICS)
         return sync
 
     def reject_future_stamp(self, topic: str, key: int) -> bool:
@@ -395,8 +402,8 @@ class GraphNode(Node):
         the trigger thread): no executor dispatch at all. A cycle whose sampled messages do not all carry the trigger's stamp
         (their publisher already sent a newer one) is skipped and counted (``rejected_unmatched_cycle``).
         """
-        trigger_sampler = self.sampler(trigger)
-        samplers = {topic: self.sampler(topic, SAMPLED_CYCLE_HISTORY) for topic in sampled}
+        trigger_sampler = self.sampler(trigger, raw=trigger in RAW_TOPICS)
+        samplers = {topic: self.sampler(topic, SAMPLED_CYCLE_HISTORY, raw=topic in RAW_TOPICS) for topic in sampled}
         last = [-1]
 
         def on_trigger(msg: Any) -> None:

@@ -2,9 +2,10 @@
 
 rclpy converts a message between Python and C field by field: publishing an Odometry cost the
 emulator some 230 us of CPU here and taking one cost the controller 200 us, several times the
-serialisation itself. The graph's 400 Hz messages (/joint_states, /odom, /controller/joint_command)
-are therefore published and, in realtime mode, taken as bytes (``Publisher.publish(bytes)``,
-``raw=True`` subscriptions). The bytes are the standard messages, equal to
+serialisation itself. The graph's 400 Hz header-first messages (/joint_states, /odom,
+/controller/joint_command, and the plan and references footstep_mpc and trajectory_generator exchange:
+TwistStamped, PoseArray, MultiDOFJointTrajectory, Odometry, AccelStamped) are therefore published and
+taken as bytes (``Publisher.publish(bytes)``, ``raw=True`` subscriptions). The bytes are the standard messages, equal to
 ``rclpy.serialization.serialize_message`` of the same message (tests check this), so every other
 reader (the launcher, the bag recorder, the bridge, tools we did not write) sees ordinary
 sensor_msgs/JointState and nav_msgs/Odometry.
@@ -18,6 +19,7 @@ and the NUL; a sequence is a uint32 count and its elements; a fixed array has no
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +30,7 @@ from anymal_lqr.errors import AnymalLqrError
 FloatArray = NDArray[np.float64]
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
+_DOUBLE = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
 NS_PER_S = 1_000_000_000
 ODOMETRY_DOUBLES = 3 + 4 + 36 + 3 + 3 + 36
@@ -235,3 +238,196 @@ def decode_odometry(data: bytes) -> OdometryData:
     doubles = reader.doubles(ODOMETRY_DOUBLES)
     return OdometryData(stamp_ns, frame_id, child_frame_id, doubles[0:3], doubles[3:7], doubles[43:46],
                         doubles[46:49])
+
+
+# ---------------------------------------------------------------------------------------------- the plan topics
+# The plan and reference messages footstep_mpc and trajectory_generator exchange every cycle. Only the fields
+# the graph writes are parameters; the others are written as the messages' defaults (identity orientations,
+# zero angular parts), so the bytes equal rclpy's serialisation of the message the conversions build.
+MAX_POSES = 64
+"""A PoseArray or trajectory with more elements than this is refused before anything is allocated."""
+
+
+def _rows(values: FloatArray, columns: int, name: str) -> FloatArray:
+    array = np.asarray(values, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != columns:
+        raise CdrError(f"{name} must be (n, {columns}), got shape {array.shape}")
+    return array
+
+
+class _Template:
+    """The bytes of one message layout with its doubles zeroed, written once; ``fill`` copies it, puts the
+    stamp and returns the copy with a float64 view of each block of doubles."""
+
+    def __init__(self, writer: _Writer, blocks: list[tuple[int, int]]) -> None:
+        self._bytes = bytes(writer.buf)
+        self._blocks = blocks  # (byte offset, count of doubles)
+
+    def fill(self, stamp_ns: int) -> tuple[bytearray, list[FloatArray]]:
+        buf = bytearray(self._bytes)
+        _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
+        return buf, [np.frombuffer(buf, dtype="<f8", count=count, offset=offset) for offset, count in self._blocks]
+
+    def offset(self, block: int) -> int:
+        return self._blocks[block][0]
+
+
+def _header_writer(frame_id: str) -> _Writer:
+    writer = _Writer()
+    writer.buf.extend(bytes(_STAMP.size))
+    writer.string(frame_id)
+    return writer
+
+
+_templates: dict[tuple[object, ...], _Template] = {}
+
+
+def _template(key: tuple[object, ...], build: Callable[[], _Template]) -> _Template:
+    template = _templates.get(key)
+    if template is None:
+        template = _templates[key] = build()
+    return template
+
+
+def _vector6_template(frame_id: str) -> _Template:
+    writer = _header_writer(frame_id)
+    return _Template(writer, [(writer.doubles(6), 6)])
+
+
+def _pose_array_template(frame_id: str, count: int) -> _Template:
+    writer = _header_writer(frame_id)
+    writer.u32(count)
+    offset = writer.doubles(7 * count)
+    for k in range(count):  # identity orientations
+        _DOUBLE.pack_into(writer.buf, offset + 8 * (7 * k + 6), 1.0)
+    return _Template(writer, [(offset, 7 * count)])
+
+
+def _multi_dof_template(frame_id: str, joint_names: tuple[str, ...]) -> _Template:
+    n = len(joint_names)
+    writer = _header_writer(frame_id)
+    writer.u32(n)
+    for name in joint_names:
+        writer.string(name)
+    writer.u32(1)  # one point
+    blocks = []
+    for per_joint in (7, 6, 6):  # transforms, velocities, accelerations
+        writer.u32(n)
+        blocks.append((writer.doubles(per_joint * n), per_joint * n))
+    writer.align(4)
+    blocks.append((len(writer.buf), 0))  # time_from_start (sec, nanosec): its offset, written by the encoder
+    writer.buf.extend(bytes(_STAMP.size))
+    for k in range(n):  # identity rotations
+        _DOUBLE.pack_into(writer.buf, blocks[0][0] + 8 * (7 * k + 6), 1.0)
+    return _Template(writer, blocks)
+
+
+def encode_vector6_stamped(stamp_ns: int, frame_id: str, linear: FloatArray, angular: FloatArray) -> bytes:
+    """geometry_msgs/TwistStamped or AccelStamped (one layout: a header and two Vector3)."""
+    buf, (doubles,) = _template(("vector6", frame_id), lambda: _vector6_template(frame_id)).fill(stamp_ns)
+    doubles[0:3] = linear
+    doubles[3:6] = angular
+    return bytes(buf)
+
+
+def encode_pose_array(stamp_ns: int, frame_id: str, positions: FloatArray) -> bytes:
+    """geometry_msgs/PoseArray of ``positions`` (n, 3), each with the identity orientation."""
+    points = _rows(positions, 3, "PoseArray positions")
+    count = len(points)
+    buf, (doubles,) = _template(("poses", frame_id, count), lambda: _pose_array_template(frame_id, count)).fill(stamp_ns)
+    doubles.reshape(count, 7)[:, 0:3] = points
+    return bytes(buf)
+
+
+def encode_multi_dof_point(stamp_ns: int, frame_id: str, joint_names: tuple[str, ...], positions: FloatArray,
+                           linear_velocities: FloatArray, linear_accelerations: FloatArray,
+                           time_from_start_ns: int) -> bytes:
+    """trajectory_msgs/MultiDOFJointTrajectory with one point: per joint a translation (identity rotation), a
+    linear velocity and a linear acceleration (zero angular parts), each (n, 3)."""
+    n = len(joint_names)
+    arrays = [_rows(a, 3, f"MultiDOFJointTrajectory {what}") for a, what in
+              ((positions, "positions"), (linear_velocities, "velocities"), (linear_accelerations, "accelerations"))]
+    if any(len(a) != n for a in arrays):
+        raise CdrError(f"MultiDOFJointTrajectory needs one row per joint name ({n}) in each array")
+    template = _template(("multi_dof", frame_id, joint_names), lambda: _multi_dof_template(frame_id, joint_names))
+    buf, (transforms, velocities, accelerations, _) = template.fill(stamp_ns)
+    transforms.reshape(n, 7)[:, 0:3] = arrays[0]
+    velocities.reshape(n, 6)[:, 0:3] = arrays[1]
+    accelerations.reshape(n, 6)[:, 0:3] = arrays[2]
+    _STAMP.pack_into(buf, template.offset(3), *_stamp_parts(time_from_start_ns))
+    return bytes(buf)
+
+
+@dataclass(frozen=True)
+class Vector6StampedData:
+    """The fields of a TwistStamped or AccelStamped (``decode_vector6_stamped``)."""
+
+    stamp_ns: int
+    frame_id: str
+    linear: FloatArray
+    angular: FloatArray
+
+
+@dataclass(frozen=True)
+class PoseArrayData:
+    """The fields of a geometry_msgs/PoseArray (``decode_pose_array``): positions (n, 3), orientations (n, 4) xyzw."""
+
+    stamp_ns: int
+    frame_id: str
+    positions: FloatArray
+    orientations_xyzw: FloatArray
+
+
+@dataclass(frozen=True)
+class MultiDofPointData:
+    """One MultiDOFJointTrajectoryPoint: transforms (n, 7) [translation, rotation xyzw], velocities and
+    accelerations (n, 6) [linear, angular], time_from_start [ns]."""
+
+    transforms: FloatArray
+    velocities: FloatArray
+    accelerations: FloatArray
+    time_from_start_ns: int
+
+
+@dataclass(frozen=True)
+class MultiDofTrajectoryData:
+    """The fields of a trajectory_msgs/MultiDOFJointTrajectory (``decode_multi_dof_trajectory``)."""
+
+    stamp_ns: int
+    frame_id: str
+    joint_names: tuple[str, ...]
+    points: tuple[MultiDofPointData, ...]
+
+
+def decode_vector6_stamped(data: bytes, what: str = "TwistStamped") -> Vector6StampedData:
+    reader = _Reader(data, what)
+    stamp_ns = reader.stamp_ns()
+    frame_id = reader.string()
+    doubles = reader.doubles(6)
+    return Vector6StampedData(stamp_ns, frame_id, doubles[0:3], doubles[3:6])
+
+
+def decode_pose_array(data: bytes) -> PoseArrayData:
+    reader = _Reader(data, "PoseArray")
+    stamp_ns = reader.stamp_ns()
+    frame_id = reader.string()
+    poses = reader.doubles(7 * reader.sequence_count("poses", MAX_POSES)).reshape(-1, 7)
+    return PoseArrayData(stamp_ns, frame_id, poses[:, 0:3], poses[:, 3:7])
+
+
+def decode_multi_dof_trajectory(data: bytes) -> MultiDofTrajectoryData:
+    reader = _Reader(data, "MultiDOFJointTrajectory")
+    stamp_ns = reader.stamp_ns()
+    frame_id = reader.string()
+    names = tuple(reader.string() for _ in range(reader.sequence_count("joint_names", MAX_POSES)))
+    points = []
+    for _ in range(reader.sequence_count("points", MAX_POSES)):
+        transforms = reader.doubles(7 * reader.sequence_count("transforms", MAX_POSES)).reshape(-1, 7)
+        velocities = reader.doubles(6 * reader.sequence_count("velocities", MAX_POSES)).reshape(-1, 6)
+        accelerations = reader.doubles(6 * reader.sequence_count("accelerations", MAX_POSES)).reshape(-1, 6)
+        reader.align(4)
+        reader._need(_STAMP.size)
+        sec, nanosec = _STAMP.unpack_from(reader.data, reader.pos)
+        reader.pos += _STAMP.size
+        points.append(MultiDofPointData(transforms, velocities, accelerations, sec * NS_PER_S + nanosec))
+    return MultiDofTrajectoryData(stamp_ns, frame_id, names, tuple(points))

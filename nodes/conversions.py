@@ -286,10 +286,14 @@ def torque_to_msg(torque: FloatArray, stamp: Time) -> JointState:
 # ---------------------------------------------------------------------------------------------- command
 def command_from_twist(msg: Twist) -> VelocityCommand:
     """Twist (heading frame) -> ``VelocityCommand``; non-finite values raise MessageError naming the field."""
-    for name, value in (("linear.x", msg.linear.x), ("linear.y", msg.linear.y), ("angular.z", msg.angular.z)):
+    return _command(msg.linear.x, msg.linear.y, msg.angular.z)
+
+
+def _command(vx: float, vy: float, yaw_rate: float) -> VelocityCommand:
+    for name, value in (("linear.x", vx), ("linear.y", vy), ("angular.z", yaw_rate)):
         if not math.isfinite(value):
             raise MessageError(f"cmd_vel.{name}={value} is not finite")
-    return VelocityCommand(msg.linear.x, msg.linear.y, msg.angular.z)
+    return VelocityCommand(float(vx), float(vy), float(yaw_rate))
 
 
 def twist_from_command(command: VelocityCommand) -> Twist:
@@ -307,7 +311,17 @@ def command_to_msg(command: VelocityCommand, stamp: Time) -> TwistStamped:
     return msg
 
 
-def command_from_stamped(msg: TwistStamped) -> VelocityCommand:
+def command_to_cdr(command: VelocityCommand, stamp: Time) -> bytes:
+    """``command_to_msg`` serialised."""
+    return cdr.encode_vector6_stamped(stamp_key(stamp), BASE, (command.vx, command.vy, 0.0),
+                                      (0.0, 0.0, command.yaw_rate))
+
+
+def command_from_stamped(msg: TwistStamped | bytes) -> VelocityCommand:
+    """/footstep_mpc/command (a message or its CDR bytes) -> ``VelocityCommand``, validated as ``command_from_twist``."""
+    if isinstance(msg, bytes):
+        data = _decoded(cdr.decode_vector6_stamped, msg)
+        return _command(data.linear[0], data.linear[1], data.angular[2])
     return command_from_twist(msg.twist)
 
 
@@ -387,8 +401,13 @@ def _points_to_pose_array(points: FloatArray, stamp: Time) -> PoseArray:
     return msg
 
 
-def _pose_array_points(msg: PoseArray, name: str) -> FloatArray:
-    pts = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses], dtype=np.float64).reshape(-1, 3)
+def _pose_array_points(msg: PoseArray | bytes, name: str) -> FloatArray:
+    """The poses' positions (n, 3) of a PoseArray or of its CDR bytes, finite."""
+    if isinstance(msg, bytes):
+        pts = _decoded(cdr.decode_pose_array, msg).positions
+    else:
+        pts = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses],
+                       dtype=np.float64).reshape(-1, 3)
     return _finite(f"{name}.poses", pts)
 
 
@@ -396,19 +415,33 @@ def footholds_to_msg(footholds_world: FloatArray, stamp: Time) -> PoseArray:
     return _points_to_pose_array(footholds_world, stamp)
 
 
-def footholds_from_msg(msg: PoseArray) -> FloatArray:
+def footholds_to_cdr(footholds_world: FloatArray, stamp: Time) -> bytes:
+    """``footholds_to_msg`` serialised."""
+    return cdr.encode_pose_array(stamp_key(stamp), WORLD, footholds_world)
+
+
+def footholds_from_msg(msg: PoseArray | bytes) -> FloatArray:
     pts = _pose_array_points(msg, "footholds")
     if pts.shape != (4, 3):
-        raise MessageError(f"footholds has {len(msg.poses)} poses, expected 4 (leg order LF, RF, LH, RH)")
+        raise MessageError(f"footholds has {len(pts)} poses, expected 4 (leg order LF, RF, LH, RH)")
     return pts
 
 
-def zmp_plan_to_msg(current_zmp: FloatArray, zmp_plan: FloatArray, ground_height_m: float, stamp: Time) -> PoseArray:
+def _zmp_points(current_zmp: FloatArray, zmp_plan: FloatArray, ground_height_m: float) -> FloatArray:
     pts = np.vstack([current_zmp.reshape(1, 2), zmp_plan.reshape(-1, 2)])
-    return _points_to_pose_array(np.column_stack([pts, np.full(len(pts), ground_height_m)]), stamp)
+    return np.column_stack([pts, np.full(len(pts), ground_height_m)])
 
 
-def zmp_plan_from_msg(msg: PoseArray) -> tuple[FloatArray, FloatArray, float]:
+def zmp_plan_to_msg(current_zmp: FloatArray, zmp_plan: FloatArray, ground_height_m: float, stamp: Time) -> PoseArray:
+    return _points_to_pose_array(_zmp_points(current_zmp, zmp_plan, ground_height_m), stamp)
+
+
+def zmp_plan_to_cdr(current_zmp: FloatArray, zmp_plan: FloatArray, ground_height_m: float, stamp: Time) -> bytes:
+    """``zmp_plan_to_msg`` serialised."""
+    return cdr.encode_pose_array(stamp_key(stamp), WORLD, _zmp_points(current_zmp, zmp_plan, ground_height_m))
+
+
+def zmp_plan_from_msg(msg: PoseArray | bytes) -> tuple[FloatArray, FloatArray, float]:
     """-> (current ZMP p0 (2,), plan p1..pN (N, 2), ground height)."""
     pts = _pose_array_points(msg, "zmp_plan")
     if len(pts) < 1:
@@ -438,23 +471,41 @@ def swing_to_msg(references: dict[Leg, FootReference], stamp: Time, dt_s: float)
     return msg
 
 
-def swing_from_msg(msg: MultiDOFJointTrajectory) -> dict[Leg, FootReference]:
-    if len(msg.points) != 1:
-        raise MessageError(f"swing_references has {len(msg.points)} points, expected 1")
-    point = msg.points[0]
-    n = len(msg.joint_names)
-    if not (len(point.transforms) == len(point.velocities) == len(point.accelerations) == n):
+def swing_to_cdr(references: dict[Leg, FootReference], stamp: Time, dt_s: float) -> bytes:
+    """``swing_to_msg`` serialised."""
+    refs = list(references.items())
+    rows = [np.array([getattr(ref, f) for _, ref in refs], dtype=np.float64).reshape(-1, 3)
+            for f in ("position", "velocity", "acceleration")]
+    return cdr.encode_multi_dof_point(stamp_key(stamp), WORLD, tuple(FOOT_FRAME_NAMES[int(leg)] for leg, _ in refs),
+                                      *rows, int(round(dt_s * 1e9)))
+
+
+def swing_from_msg(msg: MultiDOFJointTrajectory | bytes) -> dict[Leg, FootReference]:
+    """/trajectory_generator/swing_references (a message or its CDR bytes) -> the swing-foot references."""
+    if isinstance(msg, bytes):
+        data = _decoded(cdr.decode_multi_dof_trajectory, msg)
+        names, points = data.joint_names, [(p.transforms[:, :3], p.velocities[:, :3], p.accelerations[:, :3])
+                                           for p in data.points]
+    else:
+        names = tuple(msg.joint_names)
+        points = [(np.array([_vec(t.translation) for t in p.transforms]).reshape(-1, 3),
+                   np.array([_vec(t.linear) for t in p.velocities]).reshape(-1, 3),
+                   np.array([_vec(t.linear) for t in p.accelerations]).reshape(-1, 3)) for p in msg.points]
+    if len(points) != 1:
+        raise MessageError(f"swing_references has {len(points)} points, expected 1")
+    positions, velocities, accelerations = points[0]
+    n = len(names)
+    if not (len(positions) == len(velocities) == len(accelerations) == n):
         raise MessageError("swing_references point must have one transform, velocity and acceleration per foot")
+    positions = _finite("swing position", positions)
+    velocities = _finite("swing velocity", velocities)
+    accelerations = _finite("swing acceleration", accelerations)
     out: dict[Leg, FootReference] = {}
-    for i, name in enumerate(msg.joint_names):
+    for i, name in enumerate(names):
         if name not in FOOT_FRAME_NAMES:
             raise MessageError(f"swing_references.joint_names[{i}]={name!r} is not a FOOT frame")
-        leg = LEGS[FOOT_FRAME_NAMES.index(name)]
-        out[leg] = FootReference(
-            _finite("swing position", _vec(point.transforms[i].translation)),
-            _finite("swing velocity", _vec(point.velocities[i].linear)),
-            _finite("swing acceleration", _vec(point.accelerations[i].linear)),
-        )
+        out[LEGS[FOOT_FRAME_NAMES.index(name)]] = FootReference(positions[i].copy(), velocities[i].copy(),
+                                                                accelerations[i].copy())
     return out
 
 
@@ -477,16 +528,35 @@ def base_reference_to_msgs(x_d: FloatArray, acc_d: FloatArray, stamp: Time) -> t
     return odom, accel
 
 
-def base_reference_from_msgs(odom: Odometry, accel: AccelStamped) -> tuple[FloatArray, FloatArray]:
-    """-> (X_d (12,), feed-forward acceleration (6,))."""
-    p = odom.pose.pose
-    quat = _finite("base_reference orientation", np.array([p.orientation.x, p.orientation.y, p.orientation.z,
-                                                            p.orientation.w]))
-    x_d = np.empty(12)
-    x_d[0:3] = (p.position.x, p.position.y, p.position.z)
-    x_d[3:6] = orientation_rpy(quat)
-    x_d[6:9] = _vec(odom.twist.twist.linear)
-    x_d[9:12] = _vec(odom.twist.twist.angular)
-    acc = np.r_[_vec(accel.accel.linear), _vec(accel.accel.angular)]
-    return _finite("base_reference", x_d), _finite("base_acceleration", acc)
+_BASE_REFERENCE_CDR = cdr.OdometryEncoder(WORLD, "base_reference")
 
+
+def base_reference_to_cdr(x_d: FloatArray, acc_d: FloatArray, stamp: Time) -> tuple[bytes, bytes]:
+    """``base_reference_to_msgs`` serialised."""
+    key = stamp_key(stamp)
+    odom = _BASE_REFERENCE_CDR.encode(key, x_d[0:3], desired_orientation_xyzw(*x_d[3:6]), x_d[6:9], x_d[9:12])
+    return odom, cdr.encode_vector6_stamped(key, WORLD, acc_d[0:3], acc_d[3:6])
+
+
+def base_reference_from_msgs(odom: Odometry | bytes, accel: AccelStamped | bytes) -> tuple[FloatArray, FloatArray]:
+    """-> (X_d (12,), feed-forward acceleration (6,)), from the messages or their CDR bytes."""
+    if isinstance(odom, bytes):
+        o = _decoded(cdr.decode_odometry, odom)
+        position, quat, linear, angular = o.position, o.orientation_xyzw, o.linear, o.angular
+    else:
+        p = odom.pose.pose
+        position = np.array([p.position.x, p.position.y, p.position.z])
+        quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+        linear, angular = _vec(odom.twist.twist.linear), _vec(odom.twist.twist.angular)
+    if isinstance(accel, bytes):
+        a = _decoded(lambda data: cdr.decode_vector6_stamped(data, "AccelStamped"), accel)
+        acc = np.r_[a.linear, a.angular]
+    else:
+        acc = np.r_[_vec(accel.accel.linear), _vec(accel.accel.angular)]
+    quat = _finite("base_reference orientation", quat)
+    x_d = np.empty(12)
+    x_d[0:3] = position
+    x_d[3:6] = orientation_rpy(quat)
+    x_d[6:9] = linear
+    x_d[9:12] = angular
+    return _finite("base_reference", x_d), _finite("base_acceleration", acc)

@@ -159,10 +159,10 @@ class FootstepMpcNode(GraphNode):
             "mpc_us": plan.mpc.solve_time_us if plan.mpc is not None else 0.0,
         })
         self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s))
-        self._cmd_pub.publish(cv.command_to_msg(plan.command, stamp))
-        self._zmp_pub.publish(cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world,
+        self._cmd_pub.publish(cv.command_to_cdr(plan.command, stamp))
+        self._zmp_pub.publish(cv.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
                                                  plan.ground_height_m, stamp))
-        self._foothold_pub.publish(cv.footholds_to_msg(plan.footholds_world, stamp))
+        self._foothold_pub.publish(cv.footholds_to_cdr(plan.footholds_world, stamp))
         self.last_mpc_us = plan.mpc.solve_time_us if plan.mpc is not None else float("nan")
 
     def diagnostic_values(self) -> dict[str, float]:

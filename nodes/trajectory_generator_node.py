@@ -79,7 +79,7 @@ class TrajectoryGeneratorNode(GraphNode):
             self.reject("cycle_input", f"skipping cycle (no references for this stamp): {exc}")
             return
         # Lockstep: the state's stamp (= the plan's); realtime: the plan's (its gait phase).
-        stamp = msgs[msgs_schema.FOOTHOLDS].header.stamp
+        stamp = cv.header_stamp(msgs[msgs_schema.FOOTHOLDS])
         time_s = cv.time_from_msg(stamp)
         elapsed_s = None if self.mode == "lockstep" or self._last_s is None else time_s - self._last_s
         self._last_s = time_s
@@ -89,7 +89,7 @@ class TrajectoryGeneratorNode(GraphNode):
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
         reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
-        self._swing_pub.publish(cv.swing_to_msg(reference.swing_references, stamp, self.dt))
-        odom, accel = cv.base_reference_to_msgs(reference.base_state_desired, reference.base_acceleration_desired, stamp)
+        self._swing_pub.publish(cv.swing_to_cdr(reference.swing_references, stamp, self.dt))
+        odom, accel = cv.base_reference_to_cdr(reference.base_state_desired, reference.base_acceleration_desired, stamp)
         self._acc_pub.publish(accel)
         self._base_pub.publish(odom)

@@ -107,3 +107,85 @@ def test_state_as_messages_or_bytes_gives_one_pinocchio_state(robot) -> None:
     assert cv.header_stamp(odom) == cv.header_stamp(odom_msg) == odom_msg.header.stamp
     with pytest.raises(cv.MessageError, match="both be messages or both be CDR bytes"):
         cv.pinocchio_from_state(robot, joints, odom_msg)
+
+
+def _plan_messages(seed: int, time_s: float, swing_legs: tuple):
+    """Random plan and reference values of one cycle, and the (topic, message, CDR bytes) the nodes send."""
+    from anymal_lqr.planning.planner import VelocityCommand
+    from anymal_lqr.planning.swing import FootReference
+
+    rng = np.random.default_rng(seed)
+    stamp = cv.time_to_msg(time_s)
+    command = VelocityCommand(*rng.normal(size=3))
+    footholds, zmp0, zmp_plan, ground = rng.normal(size=(4, 3)), rng.normal(size=2), rng.normal(size=(5, 2)), 0.013
+    swing = {leg: FootReference(*rng.normal(size=(3, 3))) for leg in swing_legs}
+    x_d, acc = rng.normal(size=12), rng.normal(size=6)
+    x_d[3:6] = rng.uniform(-1.0, 1.0, 3)  # roll, pitch, yaw within the range orientation_rpy gives back
+    odom_msg, accel_msg = cv.base_reference_to_msgs(x_d, acc, stamp)
+    odom_cdr, accel_cdr = cv.base_reference_to_cdr(x_d, acc, stamp)
+    return [
+        (cv.command_to_msg(command, stamp), cv.command_to_cdr(command, stamp)),
+        (cv.footholds_to_msg(footholds, stamp), cv.footholds_to_cdr(footholds, stamp)),
+        (cv.zmp_plan_to_msg(zmp0, zmp_plan, ground, stamp), cv.zmp_plan_to_cdr(zmp0, zmp_plan, ground, stamp)),
+        (cv.swing_to_msg(swing, stamp, 0.0025), cv.swing_to_cdr(swing, stamp, 0.0025)),
+        (odom_msg, odom_cdr),
+        (accel_msg, accel_cdr),
+    ]
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("swing_legs", [(), ("LF", "RH"), ("LF", "RF", "LH", "RH")])
+def test_plan_topics_as_cdr_equal_the_messages_both_ways(seed, swing_legs) -> None:
+    """The plan and reference topics the nodes publish as bytes: rclpy reads our bytes as the message the
+    conversions build, and every decoder gives the same values from rclpy's bytes, from ours and from the
+    message (bit for bit: lockstep's equivalence rests on it)."""
+    from anymal_lqr.model import Leg
+
+    legs = tuple(Leg[name] for name in swing_legs)
+    for time_s in (0.0, 0.0025, 1999.9975):
+        pairs = _plan_messages(seed, time_s, legs)
+        for msg, data in pairs:
+            assert deserialize_message(data, type(msg)) == msg, type(msg).__name__
+            assert cv.raw_stamp_key(data) == cv.stamp_key(msg.header.stamp)
+        (cmd, cmd_b), (feet, feet_b), (zmp, zmp_b), (swing, swing_b), (odom, odom_b), (accel, accel_b) = pairs
+        for as_msg, as_cdr in ((cmd, cmd_b), (cmd, serialize_message(cmd))):
+            assert cv.command_from_stamped(as_cdr) == cv.command_from_stamped(as_msg)
+        for as_cdr in (feet_b, serialize_message(feet)):
+            np.testing.assert_array_equal(cv.footholds_from_msg(as_cdr), cv.footholds_from_msg(feet))
+        for as_cdr in (zmp_b, serialize_message(zmp)):
+            for got, want in zip(cv.zmp_plan_from_msg(as_cdr), cv.zmp_plan_from_msg(zmp), strict=True):
+                np.testing.assert_array_equal(got, want)
+        for as_cdr in (swing_b, serialize_message(swing)):
+            got, want = cv.swing_from_msg(as_cdr), cv.swing_from_msg(swing)
+            assert list(got) == list(want) == list(legs)
+            for leg in legs:
+                for field in ("position", "velocity", "acceleration"):
+                    np.testing.assert_array_equal(getattr(got[leg], field), getattr(want[leg], field))
+        for o, a in ((odom_b, accel_b), (serialize_message(odom), serialize_message(accel))):
+            for got, want in zip(cv.base_reference_from_msgs(o, a), cv.base_reference_from_msgs(odom, accel),
+                                 strict=True):
+                np.testing.assert_array_equal(got, want)
+
+
+def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
+    """Truncated or non-CDR plan bytes, too many poses, a NaN or a wrong pose count: MessageError, as for messages."""
+    pairs = _plan_messages(0, 1.0, ())
+    (_, cmd_b), (_, feet_b), (_, zmp_b), (_, swing_b), (_, odom_b), (_, accel_b) = pairs
+    with pytest.raises(cv.MessageError, match="TwistStamped: truncated"):
+        cv.command_from_stamped(cmd_b[:-8])
+    with pytest.raises(cv.MessageError, match="PoseArray: not little-endian CDR"):
+        cv.footholds_from_msg(b"\x00\x00\x00\x00" + feet_b[4:])
+    with pytest.raises(cv.MessageError, match="expected 4"):
+        cv.footholds_from_msg(cv.footholds_to_cdr(np.zeros((3, 3)), cv.time_to_msg(0.0)))
+    huge = bytearray(feet_b)
+    huge[24:28] = (10**6).to_bytes(4, "little")  # the pose count, after stamp (8) and "odom" (4 + 5, padded)
+    with pytest.raises(cv.MessageError, match="more than the 64 allowed"):
+        cv.footholds_from_msg(bytes(huge))
+    with pytest.raises(cv.MessageError, match="zmp_plan.poses"):
+        cv.zmp_plan_from_msg(cv.zmp_plan_to_cdr(np.array([np.nan, 0.0]), np.zeros((5, 2)), 0.0, cv.time_to_msg(0.0)))
+    with pytest.raises(cv.MessageError, match="MultiDOFJointTrajectory: truncated"):
+        cv.swing_from_msg(swing_b[:-4])
+    with pytest.raises(cv.MessageError, match="AccelStamped: truncated"):
+        cv.base_reference_from_msgs(odom_b, accel_b[:20])
+    with pytest.raises(cdr.CdrError, match=r"must be \(n, 3\)"):
+        cdr.encode_pose_array(0, "odom", np.zeros(3))
