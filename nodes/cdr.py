@@ -358,6 +358,33 @@ def encode_multi_dof_point(stamp_ns: int, frame_id: str, joint_names: tuple[str,
     return bytes(buf)
 
 
+def _float64_array_template(dims: tuple[tuple[str, int, int], ...], data_offset: int, count: int) -> _Template:
+    writer = _Writer()
+    writer.u32(len(dims))
+    for label, size, stride in dims:
+        writer.string(label)
+        writer.u32(size)
+        writer.u32(stride)
+    writer.u32(data_offset)
+    writer.u32(count)
+    return _Template(writer, [(writer.doubles(count), count)])
+
+
+def encode_float64_array(dims: tuple[tuple[str, int, int], ...], data_offset: int, data: FloatArray) -> bytes:
+    """std_msgs/Float64MultiArray: layout ``dims`` (label, size, stride) and ``data_offset``, then ``data``."""
+    flat = np.asarray(data, dtype=np.float64).reshape(-1)
+    template = _template(("float64_array", dims, data_offset, flat.size),
+                         lambda: _float64_array_template(dims, data_offset, flat.size))
+    buf = bytearray(template._bytes)  # no header: no stamp to write
+    np.frombuffer(buf, dtype="<f8", count=flat.size, offset=template.offset(0))[:] = flat
+    return bytes(buf)
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """rosgraph_msgs/Clock."""
+    return ENCAPSULATION_CDR_LE + _STAMP.pack(*_stamp_parts(stamp_ns))
+
+
 @dataclass(frozen=True)
 class Vector6StampedData:
     """The fields of a TwistStamped or AccelStamped (``decode_vector6_stamped``)."""

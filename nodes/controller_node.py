@@ -266,8 +266,8 @@ class ControllerNode(GraphNode):
         if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
             return
         self._last_gain_s = stamp_s
-        self._gain_pub.publish(cv.gain_to_msg(out.gain, stamp_s))
-        self._forces_pub.publish(cv.contact_forces_to_msg(
+        self._gain_pub.publish(cv.gain_to_cdr(out.gain, stamp_s))
+        self._forces_pub.publish(cv.contact_forces_to_cdr(
             out.qp.contact_forces, reference.phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
 
     def diagnostic_level(self) -> bytes:

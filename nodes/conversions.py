@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
@@ -200,6 +201,11 @@ def state_to_cdr(state: RobotState, time_s: float, applied_torque: FloatArray) -
     return joints, odom
 
 
+def clock_to_cdr(time_s: float) -> bytes:
+    """rosgraph_msgs/Clock of ``time_s``, serialised."""
+    return cdr.encode_clock(time_to_key(time_s))
+
+
 def torque_to_cdr(torque: FloatArray, stamp: Time) -> bytes:
     """``torque_to_msg`` serialised."""
     return _TORQUE_CDR.encode(stamp_key(stamp), (), (), torque)
@@ -245,8 +251,22 @@ def _state_and_body_velocity_from_cdr(joints: bytes, odom: bytes) -> tuple[Robot
 
 
 def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[FloatArray, FloatArray]:
-    """``pinocchio_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
-    return _pinocchio(robot, *_state_and_body_velocity_from_cdr(joints, odom))
+    """``pinocchio_from_msgs`` of serialised (/joint_states, /odom), validated the same way.
+
+    A state in ``JOINT_NAMES`` order with finite values and a unit quaternion (every state the emulator
+    sends) is assembled directly, without the intermediate ``RobotState``: that took more of a planner
+    node's cycle than its stage (py-spy). Anything else takes the general path, whose errors name the field."""
+    j = _decoded(cdr.decode_joint_state, joints)
+    o = _decoded(cdr.decode_odometry, odom)
+    if (j.names == JOINT_NAMES and len(j.position) == len(j.velocity) == len(JOINT_NAMES)
+            and np.isfinite(np.concatenate((j.position, j.velocity, o.position, o.orientation_xyzw, o.linear,
+                                            o.angular))).all()
+            and abs(float(np.linalg.norm(o.orientation_xyzw)) - 1.0) <= QUATERNION_NORM_TOLERANCE):
+        q = np.concatenate((o.position, o.orientation_xyzw, robot.joints_to_pinocchio(j.position)))
+        v = np.concatenate((o.linear, o.angular, robot.joints_to_pinocchio(j.velocity)))
+        return q, v
+    state = _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
+    return _pinocchio(robot, state, o.linear)
 
 
 def state_from_cdr(joints: bytes, odom: bytes) -> RobotState:
@@ -326,23 +346,45 @@ def command_from_stamped(msg: TwistStamped | bytes) -> VelocityCommand:
 
 
 # ---------------------------------------------------------------------------------------------- arrays
-def _labelled_array(stamp_s: float, values: FloatArray, dims: list[tuple[str, int, int]]) -> Float64MultiArray:
-    msg = Float64MultiArray()
-    msg.layout.data_offset = 1
-    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
-    msg.data = [float(stamp_s), *np.asarray(values, dtype=np.float64).ravel().tolist()]
-    return msg
+@dataclass(frozen=True)
+class _ArrayLayout:
+    """A Float64MultiArray's layout: (label, size, stride) per dimension and data_offset; element 0 of its
+    data is the stamp (see the schema)."""
+
+    dims: tuple[tuple[str, int, int], ...]
+    data_offset: int
+
+    def to_msg(self, stamp_s: float, values: FloatArray) -> Float64MultiArray:
+        msg = Float64MultiArray()
+        msg.layout.data_offset = self.data_offset
+        msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in self.dims]
+        msg.data = [float(stamp_s), *np.asarray(values, dtype=np.float64).ravel().tolist()]
+        return msg
+
+    def to_cdr(self, stamp_s: float, values: FloatArray) -> bytes:
+        """``to_msg`` serialised."""
+        return cdr.encode_float64_array(self.dims, self.data_offset,
+                                        np.r_[float(stamp_s), np.asarray(values, dtype=np.float64).ravel()])
 
 
-def gait_phase_to_msg(phase: GaitPhase, stamp_s: float) -> Float64MultiArray:
-    values = np.array([
+_GAIT_PHASE_LAYOUT = _ArrayLayout((("gait_phase", GAIT_PHASE_SIZE, GAIT_PHASE_SIZE),), 0)
+
+
+def _gait_phase_values(phase: GaitPhase) -> FloatArray:
+    return np.array([
         *phase.stance.astype(np.float64), float(phase.support_sign), phase.remaining_swing_s, phase.swing_elapsed_s,
         float(phase.step_index), math.nan if phase.transition_fraction is None else phase.transition_fraction,
         phase.swing_duration_s, float(GAIT_CODES.index(phase.gait)),
     ])
-    msg = _labelled_array(stamp_s, values, [("gait_phase", GAIT_PHASE_SIZE, GAIT_PHASE_SIZE)])
-    msg.layout.data_offset = 0
-    return msg
+
+
+def gait_phase_to_msg(phase: GaitPhase, stamp_s: float) -> Float64MultiArray:
+    return _GAIT_PHASE_LAYOUT.to_msg(stamp_s, _gait_phase_values(phase))
+
+
+def gait_phase_to_cdr(phase: GaitPhase, stamp_s: float) -> bytes:
+    """``gait_phase_to_msg`` serialised."""
+    return _GAIT_PHASE_LAYOUT.to_cdr(stamp_s, _gait_phase_values(phase))
 
 
 def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase]:
@@ -361,12 +403,18 @@ def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase]:
     return float(d[0]), phase
 
 
+_GAIN_LAYOUT = _ArrayLayout(
+    (("generalized_force: base x y z wx wy wz, then joint_order", GAIN_ROWS, GAIN_ROWS * GAIN_COLS),
+     ("state: x y z roll pitch yaw vx vy vz wx wy wz", GAIN_COLS, GAIN_COLS)), 1)
+
+
 def gain_to_msg(gain: FloatArray, stamp_s: float) -> Float64MultiArray:
-    return _labelled_array(
-        stamp_s, gain,
-        [("generalized_force: base x y z wx wy wz, then joint_order", GAIN_ROWS, GAIN_ROWS * GAIN_COLS),
-         ("state: x y z roll pitch yaw vx vy vz wx wy wz", GAIN_COLS, GAIN_COLS)],
-    )
+    return _GAIN_LAYOUT.to_msg(stamp_s, gain)
+
+
+def gain_to_cdr(gain: FloatArray, stamp_s: float) -> bytes:
+    """``gain_to_msg`` serialised."""
+    return _GAIN_LAYOUT.to_cdr(stamp_s, gain)
 
 
 def gain_from_msg(msg: Float64MultiArray) -> tuple[float, FloatArray]:
@@ -376,16 +424,27 @@ def gain_from_msg(msg: Float64MultiArray) -> tuple[float, FloatArray]:
     return float(d[0]), d[1:].reshape(GAIN_ROWS, GAIN_COLS)
 
 
+_CONTACT_FORCES_LAYOUT = _ArrayLayout((("leg: LF RF LH RH", len(LEGS), 3 * len(LEGS)),
+                                       ("force_odom: fx fy fz [N]", 3, 3)), 2)
+
+
+def _contact_force_values(forces: FloatArray, stance: NDArray[np.bool_], friction_coefficient: float) -> FloatArray:
+    per_leg = np.full((len(LEGS), 3), np.nan)
+    per_leg[np.asarray(stance, dtype=bool)] = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
+    return np.r_[friction_coefficient, per_leg.ravel()]
+
+
 def contact_forces_to_msg(forces: FloatArray, stance: NDArray[np.bool_], friction_coefficient: float,
                           stamp_s: float) -> Float64MultiArray:
     """Stance forces (k, 3) in leg order of the stance legs -> the 4x3 /controller/contact_forces layout
     (NaN rows for swing legs, mu at element 1)."""
-    per_leg = np.full((len(LEGS), 3), np.nan)
-    per_leg[np.asarray(stance, dtype=bool)] = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
-    msg = _labelled_array(stamp_s, np.r_[friction_coefficient, per_leg.ravel()],
-                          [("leg: LF RF LH RH", len(LEGS), 3 * len(LEGS)), ("force_odom: fx fy fz [N]", 3, 3)])
-    msg.layout.data_offset = 2
-    return msg
+    return _CONTACT_FORCES_LAYOUT.to_msg(stamp_s, _contact_force_values(forces, stance, friction_coefficient))
+
+
+def contact_forces_to_cdr(forces: FloatArray, stance: NDArray[np.bool_], friction_coefficient: float,
+                          stamp_s: float) -> bytes:
+    """``contact_forces_to_msg`` serialised."""
+    return _CONTACT_FORCES_LAYOUT.to_cdr(stamp_s, _contact_force_values(forces, stance, friction_coefficient))
 
 
 # ---------------------------------------------------------------------------------------------- plans

@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rosgraph_msgs.msg import Clock as ClockMsg
 
 import msgs_schema
 from anymal_lqr.model import NUM_JOINTS, RobotModel
@@ -246,7 +245,7 @@ class EmulatorNode(GraphNode):
         joints, odom = cv.state_to_cdr(self.faults.measured_state(self.state), t, self.applied)
         imu = self.faults.measured_imu(self.sim.imu())
         if self.step_index % self._clock_every == 0:
-            self._clock_pub.publish(ClockMsg(clock=cv.time_to_msg(t)))
+            self._clock_pub.publish(cv.clock_to_cdr(t))
         if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read
             self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
                                                 imu.linear_acceleration_body, t))

@@ -158,7 +158,7 @@ class FootstepMpcNode(GraphNode):
             "footstep_plan_us": (time.perf_counter() - start) * 1e6,
             "mpc_us": plan.mpc.solve_time_us if plan.mpc is not None else 0.0,
         })
-        self._phase_pub.publish(cv.gait_phase_to_msg(plan.phase, time_s))
+        self._phase_pub.publish(cv.gait_phase_to_cdr(plan.phase, time_s))
         self._cmd_pub.publish(cv.command_to_cdr(plan.command, stamp))
         self._zmp_pub.publish(cv.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
                                                  plan.ground_height_m, stamp))

@@ -35,6 +35,27 @@ def test_encoded_state_and_torque_read_back_by_rclpy_equal_the_messages(robot, s
 
 
 @pytest.mark.parametrize("seed", range(4))
+def test_state_bytes_in_joint_order_give_to_pinocchio_bit_for_bit(robot, seed) -> None:
+    """The emulator's own bytes (JOINT_NAMES order: the direct assembly) and rclpy's bytes of the same
+    messages give robot.to_pinocchio(state) exactly; a state in another joint order gives the same (q, v)."""
+    state, torque = _random_state(robot, seed)
+    q_ref, v_ref = robot.to_pinocchio(state)
+    joints_msg, odom_msg = cv.state_to_msgs(state, 2.5, torque)
+    for joints, odom in (cv.state_to_cdr(state, 2.5, torque), (serialize_message(joints_msg), serialize_message(odom_msg))):
+        q, v = cv.pinocchio_from_cdr(robot, joints, odom)
+        np.testing.assert_array_equal(q, q_ref)
+        np.testing.assert_array_equal(v, v_ref)
+    order = np.random.default_rng(seed).permutation(12)
+    joints_msg.name = [JOINT_NAMES[i] for i in order]
+    for field in ("position", "velocity", "effort"):
+        values = list(getattr(joints_msg, field))
+        setattr(joints_msg, field, [values[i] for i in order])
+    q, v = cv.pinocchio_from_cdr(robot, serialize_message(joints_msg), serialize_message(odom_msg))
+    np.testing.assert_array_equal(q, q_ref)
+    np.testing.assert_array_equal(v, v_ref)
+
+
+@pytest.mark.parametrize("seed", range(4))
 def test_decoding_rclpy_bytes_gives_what_the_message_path_gives(robot, seed) -> None:
     state, torque = _random_state(robot, seed)
     joints_msg, odom_msg = cv.state_to_msgs(state, 3.1425, torque)
@@ -189,3 +210,32 @@ def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
         cv.base_reference_from_msgs(odom_b, accel_b[:20])
     with pytest.raises(cdr.CdrError, match=r"must be \(n, 3\)"):
         cdr.encode_pose_array(0, "odom", np.zeros(3))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_arrays_and_clock_as_cdr_are_read_by_rclpy_as_the_messages(seed) -> None:
+    """gait phase (pace transition fraction and NaN alike), LQR gain, contact forces (NaN rows) and /clock:
+    rclpy reads our bytes as the messages the conversions build (NaN compared as NaN)."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
+
+    from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
+
+    rng = np.random.default_rng(seed)
+    time_s = float(rng.uniform(0.0, 2000.0))
+    phase = GaitScheduler(GaitConfig()).phase(time_s)
+    stance = rng.random(4) > 0.5
+    gain = rng.normal(size=(18, 12))
+    forces = rng.normal(size=(int(stance.sum()), 3))
+    cases = [
+        (cv.gait_phase_to_msg(phase, time_s), cv.gait_phase_to_cdr(phase, time_s)),
+        (cv.gain_to_msg(gain, time_s), cv.gain_to_cdr(gain, time_s)),
+        (cv.contact_forces_to_msg(forces, stance, 0.6, time_s), cv.contact_forces_to_cdr(forces, stance, 0.6, time_s)),
+    ]
+    for msg, data in cases:
+        back = deserialize_message(data, Float64MultiArray)
+        assert back.layout == msg.layout
+        np.testing.assert_array_equal(np.asarray(back.data), np.asarray(msg.data))  # NaN == NaN here
+    assert cv.gait_phase_from_msg(deserialize_message(cases[0][1], Float64MultiArray))[0] == time_s
+    clock = deserialize_message(cv.clock_to_cdr(time_s), Clock)
+    assert cv.time_from_msg(clock.clock) == cv.time_from_msg(cv.time_to_msg(time_s))
