@@ -380,6 +380,24 @@ def encode_float64_array(dims: tuple[tuple[str, int, int], ...], data_offset: in
     return bytes(buf)
 
 
+IMU_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9
+"""orientation, its covariance, angular_velocity, its covariance, linear_acceleration, its covariance."""
+
+
+def encode_imu(stamp_ns: int, frame_id: str, orientation_xyzw: FloatArray, angular_velocity: FloatArray,
+               linear_acceleration: FloatArray) -> bytes:
+    """sensor_msgs/Imu with zero covariances."""
+    def build() -> _Template:
+        writer = _header_writer(frame_id)
+        return _Template(writer, [(writer.doubles(IMU_DOUBLES), IMU_DOUBLES)])
+
+    buf, (doubles,) = _template(("imu", frame_id), build).fill(stamp_ns)
+    doubles[0:4] = orientation_xyzw
+    doubles[13:16] = angular_velocity
+    doubles[25:28] = linear_acceleration
+    return bytes(buf)
+
+
 def encode_clock(stamp_ns: int) -> bytes:
     """rosgraph_msgs/Clock."""
     return ENCAPSULATION_CDR_LE + _STAMP.pack(*_stamp_parts(stamp_ns))

@@ -284,6 +284,11 @@ def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray
     return msg
 
 
+def imu_to_cdr(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> bytes:
+    """``imu_to_msg`` serialised."""
+    return cdr.encode_imu(time_to_key(time_s), BASE, orientation_xyzw, gyro, accel)
+
+
 def imu_from_msg(msg: Imu) -> ImuReading:
     """/imu/data -> ``ImuReading``; a non-finite field or a non-unit orientation raises MessageError."""
     quat = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w])

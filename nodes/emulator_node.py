@@ -247,7 +247,7 @@ class EmulatorNode(GraphNode):
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(cv.clock_to_cdr(t))
         if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read
-            self._imu_pub.publish(cv.imu_to_msg(imu.orientation_xyzw, imu.angular_velocity_body,
+            self._imu_pub.publish(cv.imu_to_cdr(imu.orientation_xyzw, imu.angular_velocity_body,
                                                 imu.linear_acceleration_body, t))
         self._odom_pub.publish(odom)
         self._joint_pub.publish(joints)

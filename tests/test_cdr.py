@@ -214,9 +214,10 @@ def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_arrays_and_clock_as_cdr_are_read_by_rclpy_as_the_messages(seed) -> None:
-    """gait phase (pace transition fraction and NaN alike), LQR gain, contact forces (NaN rows) and /clock:
+    """gait phase (pace transition fraction and NaN alike), LQR gain, contact forces (NaN rows), /imu/data and /clock:
     rclpy reads our bytes as the messages the conversions build (NaN compared as NaN)."""
     from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Imu
     from std_msgs.msg import Float64MultiArray
 
     from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
@@ -237,5 +238,10 @@ def test_arrays_and_clock_as_cdr_are_read_by_rclpy_as_the_messages(seed) -> None
         assert back.layout == msg.layout
         np.testing.assert_array_equal(np.asarray(back.data), np.asarray(msg.data))  # NaN == NaN here
     assert cv.gait_phase_from_msg(deserialize_message(cases[0][1], Float64MultiArray))[0] == time_s
+    orientation = rng.normal(size=4)
+    orientation /= np.linalg.norm(orientation)
+    gyro, accel = rng.normal(size=3), rng.normal(size=3)
+    imu = deserialize_message(cv.imu_to_cdr(orientation, gyro, accel, time_s), Imu)
+    assert imu == cv.imu_to_msg(orientation, gyro, accel, time_s)
     clock = deserialize_message(cv.clock_to_cdr(time_s), Clock)
     assert cv.time_from_msg(clock.clock) == cv.time_from_msg(cv.time_to_msg(time_s))
