@@ -118,9 +118,24 @@ class RobotState:
         return np.array([c * vw[0] + s * vw[1], -s * vw[0] + c * vw[1], yaw_rate])
 
 
+_last_rotation: tuple[tuple[float, ...], FloatArray] | None = None
+"""(quaternion x, y, z, w as floats, its rotation matrix) of the last ``base_rotation_from_q`` call; replaced
+as one tuple, so a thread never sees one quaternion with another's matrix."""
+
+
 def base_rotation_from_q(q: FloatArray) -> FloatArray:
-    """Body -> world rotation of Pinocchio's free-flyer configuration q (quaternion x, y, z, w in q[3:7])."""
-    return pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+    """Body -> world rotation of Pinocchio's free-flyer configuration q (quaternion x, y, z, w in q[3:7]).
+
+    A control cycle asks for the rotation of one q six times; the last result is kept and copied when
+    the quaternion is the same (its values, bit for bit), which costs a tenth of the Pinocchio call."""
+    global _last_rotation
+    key = (float(q[3]), float(q[4]), float(q[5]), float(q[6]))
+    last = _last_rotation
+    if last is not None and last[0] == key:
+        return last[1].copy()
+    rotation = pin.Quaternion(key[3], key[0], key[1], key[2]).toRotationMatrix()
+    _last_rotation = (key, rotation)
+    return rotation.copy()
 
 
 def urdf_path() -> str:

@@ -241,9 +241,9 @@ class ConstraintQp:
         solution = np.linalg.lstsq(kkt, np.r_[hessian @ tau_m, b], rcond=None)[0]
         polished = solution[:NUM_JOINTS]
         rows = c @ polished
-        feasible = (np.all(rows <= upper + POLISH_AGREEMENT) and np.all(rows >= lower - POLISH_AGREEMENT)
-                    and np.all(np.abs(polished) <= self._limit + POLISH_AGREEMENT))
-        if feasible and np.all(np.isfinite(polished)) and np.max(np.abs(polished - tau)) <= POLISH_AGREEMENT:
+        feasible = ((rows <= upper + POLISH_AGREEMENT).all() and (rows >= lower - POLISH_AGREEMENT).all()
+                    and (np.abs(polished) <= self._limit + POLISH_AGREEMENT).all())
+        if feasible and np.isfinite(polished).all() and np.max(np.abs(polished - tau)) <= POLISH_AGREEMENT:
             return polished
         return tau
 
@@ -273,7 +273,7 @@ class ConstraintQp:
         self._relaxed.solve()
         tau = np.asarray(self._relaxed.results.x[:n], dtype=np.float64).copy()
         solved = self._relaxed.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-        return tau if solved and np.all(np.isfinite(tau)) else None
+        return tau if solved and np.isfinite(tau).all() else None
 
     def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
         """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints."""
@@ -282,12 +282,12 @@ class ConstraintQp:
         minv = np.linalg.inv(terms.mass_matrix)
         force_map = contact_force_map(terms, minv)
         c, lower, upper = self.constraint_rows(force_map)
-        finite_motion = bool(np.all(np.isfinite(motion_torque)))
+        finite_motion = bool(np.isfinite(motion_torque).all())
         tau_m = motion_torque if finite_motion else np.zeros(NUM_JOINTS)
         tol = 1e-9
-        rows_ok = np.all(c @ tau_m <= upper + tol) and np.all(c @ tau_m >= lower - tol)
+        rows_ok = (c @ tau_m <= upper + tol).all() and (c @ tau_m >= lower - tol).all()
         relaxed = False
-        if finite_motion and rows_ok and np.all(np.abs(tau_m) <= cfg.torque_limit_nm):
+        if finite_motion and rows_ok and (np.abs(tau_m) <= cfg.torque_limit_nm).all():
             tau, ok, active = tau_m.copy(), True, False
         else:
             qp = self._qp
@@ -301,7 +301,7 @@ class ConstraintQp:
             qp.solve()
             tau = np.asarray(qp.results.x, dtype=np.float64).copy()
             solved = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-            solved = bool(solved and np.all(np.isfinite(tau)))
+            solved = bool(solved and np.isfinite(tau).all())
             if solved:
                 tau = self.polish(hessian, tau_m, c, lower, upper, tau)
             ok = solved and finite_motion

@@ -296,7 +296,7 @@ class WholeBodyController:
         +-torque_limit_nm are clipped. Both are counted.
         """
         limit = self.config.qp.torque_limit_nm
-        non_finite = not bool(np.all(np.isfinite(joint_torque)))
+        non_finite = not bool(np.isfinite(joint_torque).all())
         if non_finite:
             self.non_finite_torques += 1
             qd = np.where(np.isfinite(joint_velocity), joint_velocity, 0.0)
@@ -366,7 +366,7 @@ class WholeBodyController:
             self.predictor.record(self.robot.joints_to_pinocchio(joint_torque))
         return ControllerOutput(
             joint_torque=joint_torque,
-            motion_torque=self.robot.joints_from_pinocchio(motion_pin) if np.all(np.isfinite(motion_pin))
+            motion_torque=self.robot.joints_from_pinocchio(motion_pin) if np.isfinite(motion_pin).all()
             else np.zeros(NUM_JOINTS),
             gain=gain,
             base_state=x,

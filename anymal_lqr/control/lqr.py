@@ -80,7 +80,7 @@ def solve_lqr(a: FloatArray, b: FloatArray, q: FloatArray, r: FloatArray) -> Lqr
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise LqrError(f"continuous ARE failed: {exc}") from exc
     gain = np.linalg.solve(r, b.T @ s)
-    if not np.all(np.isfinite(gain)):
+    if not np.isfinite(gain).all():
         raise LqrError("LQR gain is not finite")
     eig = closed_loop_eigenvalues(a, b, gain)
     if np.max(eig.real) >= 0.0:

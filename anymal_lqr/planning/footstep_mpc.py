@@ -286,7 +286,9 @@ class FootstepMpc:
                 p = self._fallback(self._g[axis], zmp[axis])
             plan[:, axis] = p
             predicted[:, axis] = self._c[axis] + self._g_map @ p
-            steps = np.diff(p, prepend=zmp[axis])
+            steps = np.empty(n)  # np.diff(p, prepend=p0), without its argument handling (same subtractions)
+            steps[0] = p[0] - zmp[axis]
+            np.subtract(p[1:], p[:-1], out=steps[1:])
             if axis == 1 and cfg.pacing_offset_m > 0.0:
                 steps = steps - sign * self._ref_plus
             velocity_error = predicted[:, axis] - vel_des[axis]

@@ -414,7 +414,7 @@ class FootstepPlanner:
             com_velocity_heading = heading.T @ com.velocity[:2]
             if cfg.kind is PlannerKind.ROBUST and plan_dt > 0.0:
                 error = desired_vel_heading - com_velocity_heading
-                if np.all(np.isfinite(error)):
+                if np.isfinite(error).all():
                     desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
             fraction = phase.transition_fraction
             mpc = gait_planner.mpc if fraction is None else gait_planner.transition_mpc
