@@ -50,6 +50,8 @@ ACTIVE_TOLERANCE = 1e-7
 """A row within this of its bound at ProxQP's solution (eps 1e-9) is active in ``ConstraintQp.polish`` [N or N m]."""
 POLISH_AGREEMENT = 1e-6
 """``ConstraintQp.polish`` keeps its point only within this of ProxQP's, and this feasible [N m, N]."""
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+"""Looked up once: proxsuite resolves each attribute through a module ``__getattr__``."""
 SLACK_WEIGHT = 1e4
 """Penalty on the relaxed QP's contact-row slack [per N^2], relative to the mean diagonal of H."""
 
@@ -272,7 +274,7 @@ class ConstraintQp:
             self._relaxed.update(H=h, g=g, C=c_relaxed, l=lower, u=upper, l_box=box_low, u_box=box_up)
         self._relaxed.solve()
         tau = np.asarray(self._relaxed.results.x[:n], dtype=np.float64).copy()
-        solved = self._relaxed.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        solved = self._relaxed.results.info.status == _SOLVED
         return tau if solved and np.isfinite(tau).all() else None
 
     def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
@@ -300,7 +302,7 @@ class ConstraintQp:
                 qp.update(H=hessian, g=g, C=c, l=lower, u=upper, l_box=-self._limit, u_box=self._limit)
             qp.solve()
             tau = np.asarray(qp.results.x, dtype=np.float64).copy()
-            solved = qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+            solved = qp.results.info.status == _SOLVED
             solved = bool(solved and np.isfinite(tau).all())
             if solved:
                 tau = self.polish(hessian, tau_m, c, lower, upper, tau)

@@ -114,6 +114,10 @@ class FootstepMpcSolution:
     cost: float = math.nan
 
 
+_SOLVED = proxsuite.proxqp.PROXQP_SOLVED
+"""Looked up once: proxsuite resolves each attribute through a module ``__getattr__`` (~5 us a lookup)."""
+
+
 def _vector2(name: str, value: ArrayLike) -> FloatArray:
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -281,7 +285,7 @@ class FootstepMpc:
             info = qp.results.info
             iterations += int(info.iter)
             p = np.array(qp.results.x, dtype=np.float64)
-            if info.status != proxsuite.proxqp.PROXQP_SOLVED or not math.isfinite(float(p.sum())):
+            if info.status != _SOLVED or not math.isfinite(float(p.sum())):
                 status_ok = False
                 p = self._fallback(self._g[axis], zmp[axis])
             plan[:, axis] = p
