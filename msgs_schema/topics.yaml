@@ -11,6 +11,12 @@
 #                  Float64MultiArray messages carry it as element 0 ("stamp_s") because they have no header.
 #   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth;
 #                  realtime_reliability: the reliability in realtime mode (depth 1 then) if it differs.
+#                  sensor: the 400 Hz state streams; plan: the plan and references of every cycle. Both are
+#                  best-effort in realtime, where every reader takes the newest message (a lost one is a
+#                  skipped cycle, counted); a reliable writer's acknowledgements cost a 400 Hz publisher CPU
+#                  that 2 cores do not have (realtime, footstep_mpc at 400 Hz, 10 s runs: deadline misses
+#                  median 25.7 % of 5 runs reliable, 18.0 % of 7 best-effort; footstep_mpc CPU per cycle
+#                  0.74 -> 0.67 ms in alternating pairs; at 50 Hz no difference, 2-3 % either way).
 
 frames:
   world: odom
@@ -21,6 +27,7 @@ joint_order: [LF_HAA, LF_HFE, LF_KFE, RF_HAA, RF_HFE, RF_KFE, LH_HAA, LH_HFE, LH
 qos_profiles:
   sensor: {reliability: reliable, durability: volatile, depth: 10, realtime_reliability: best_effort}
   state: {reliability: reliable, durability: volatile, depth: 10}
+  plan: {reliability: reliable, durability: volatile, depth: 10, realtime_reliability: best_effort}
   latched: {reliability: reliable, durability: transient_local, depth: 1}
   command: {reliability: reliable, durability: volatile, depth: 10}
 
@@ -97,7 +104,7 @@ topics:
 
   - name: /footstep_mpc/gait_phase
     type: std_msgs/msg/Float64MultiArray
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: footstep_mpc
     subscribers: [trajectory_generator, controller, emulator, bridge]
@@ -109,7 +116,7 @@ topics:
 
   - name: /footstep_mpc/command
     type: geometry_msgs/msg/TwistStamped
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: footstep_mpc
     subscribers: [trajectory_generator, bridge]
@@ -117,7 +124,7 @@ topics:
 
   - name: /footstep_mpc/zmp_plan
     type: geometry_msgs/msg/PoseArray
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: footstep_mpc
     subscribers: [trajectory_generator]
@@ -127,7 +134,7 @@ topics:
 
   - name: /footstep_mpc/footholds
     type: geometry_msgs/msg/PoseArray
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: footstep_mpc
     subscribers: [trajectory_generator, bridge]
@@ -137,7 +144,7 @@ topics:
 
   - name: /trajectory_generator/swing_references
     type: trajectory_msgs/msg/MultiDOFJointTrajectory
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: trajectory_generator
     subscribers: [controller]
@@ -148,7 +155,7 @@ topics:
 
   - name: /trajectory_generator/base_reference
     type: nav_msgs/msg/Odometry
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: trajectory_generator
     subscribers: [controller]
@@ -160,7 +167,7 @@ topics:
 
   - name: /trajectory_generator/base_acceleration
     type: geometry_msgs/msg/AccelStamped
-    qos: state
+    qos: plan
     rate_hz: 400
     publisher: trajectory_generator
     subscribers: [controller]

@@ -112,11 +112,13 @@ def test_sample_state_never_mixes_stamps(context, robot) -> None:
         node.destroy_node()
 
 
-def test_realtime_qos_of_the_sensor_streams_is_best_effort_and_everything_else_unchanged() -> None:
+def test_realtime_qos_of_the_400hz_streams_is_best_effort_and_everything_else_unchanged() -> None:
     from rclpy.qos import ReliabilityPolicy
 
     sensor = [t for t in SCHEMA.topics.values() if t.qos_spec.realtime_reliability is not None]
-    assert {t.name for t in sensor} >= {msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.CLOCK}
+    assert {t.name for t in sensor} >= {msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.CLOCK,
+                                        msgs_schema.FOOTHOLDS, msgs_schema.BASE_REFERENCE}
+    assert msgs_schema.DIAGNOSTICS not in {t.name for t in sensor}  # the launcher waits for the last ones
     for topic in SCHEMA.topics.values():
         lockstep, realtime = topic.qos("lockstep"), topic.qos("realtime")
         assert lockstep.depth == topic.qos_spec.depth
