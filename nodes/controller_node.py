@@ -43,6 +43,7 @@ from anymal_lqr.control.safe_mode import SafeStand, SafeStandConfig
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_reference
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
 from nodes.sampling import cycle_key
 
@@ -115,9 +116,9 @@ class ControllerNode(GraphNode):
     def _reference(self, msgs: dict[str, Any]) -> tuple[float, LocomotionReference] | None:
         """(stamp_s, reference) from the four reference messages of one stamp, None if they are invalid."""
         try:
-            stamp_s, phase = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
-            swing = cv.swing_from_msg(msgs[msgs_schema.SWING_REFERENCES])
-            x_d, acc_d = cv.base_reference_from_msgs(msgs[msgs_schema.BASE_REFERENCE],
+            stamp_s, phase = pm.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
+            swing = pm.swing_from_msg(msgs[msgs_schema.SWING_REFERENCES])
+            x_d, acc_d = pm.base_reference_from_msgs(msgs[msgs_schema.BASE_REFERENCE],
                                                      msgs[msgs_schema.BASE_ACCELERATION])
         except cv.MessageError as exc:
             self.reject("reference", f"skipping references: {exc}")
@@ -266,8 +267,8 @@ class ControllerNode(GraphNode):
         if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
             return
         self._last_gain_s = stamp_s
-        self._gain_pub.publish(cv.gain_to_cdr(out.gain, stamp_s))
-        self._forces_pub.publish(cv.contact_forces_to_cdr(
+        self._gain_pub.publish(pm.gain_to_cdr(out.gain, stamp_s))
+        self._forces_pub.publish(pm.contact_forces_to_cdr(
             out.qp.contact_forces, reference.phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
 
     def diagnostic_level(self) -> bytes:

@@ -35,6 +35,7 @@ from anymal_lqr.sim.emulator import MujocoEmulator
 from anymal_lqr.sim.faults import FaultInjector
 from anymal_lqr.sim.loop import SlipMeter, cycle_time_s, initial_state
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import GraphNode, NodeStartupError
 
 LOCKSTEP_TIMER_S = 0.02
@@ -152,7 +153,7 @@ class EmulatorNode(GraphNode):
 
     def _on_phase(self, msg: Any) -> None:
         try:
-            _, phase = cv.gait_phase_from_msg(msg)
+            _, phase = pm.gait_phase_from_msg(msg)
         except cv.MessageError:
             return
         self.stance = phase.stance

@@ -29,6 +29,7 @@ from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import CommandLimits
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
 from nodes.sampling import cycle_key
 
@@ -158,11 +159,11 @@ class FootstepMpcNode(GraphNode):
             "footstep_plan_us": (time.perf_counter() - start) * 1e6,
             "mpc_us": plan.mpc.solve_time_us if plan.mpc is not None else 0.0,
         })
-        self._phase_pub.publish(cv.gait_phase_to_cdr(plan.phase, time_s))
+        self._phase_pub.publish(pm.gait_phase_to_cdr(plan.phase, time_s))
         self._cmd_pub.publish(cv.command_to_cdr(plan.command, stamp))
-        self._zmp_pub.publish(cv.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
+        self._zmp_pub.publish(pm.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
                                                  plan.ground_height_m, stamp))
-        self._foothold_pub.publish(cv.footholds_to_cdr(plan.footholds_world, stamp))
+        self._foothold_pub.publish(pm.footholds_to_cdr(plan.footholds_world, stamp))
         self.last_mpc_us = plan.mpc.solve_time_us if plan.mpc is not None else float("nan")
 
     def diagnostic_values(self) -> dict[str, float]:

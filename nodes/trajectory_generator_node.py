@@ -22,6 +22,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import GraphNode
 from nodes.sampling import cycle_key
 
@@ -71,9 +72,9 @@ class TrajectoryGeneratorNode(GraphNode):
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
             q, v = cv.pinocchio_from_state(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
-            _, phase = cv.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
-            current_zmp, zmp_plan, ground = cv.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
-            footholds = cv.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
+            _, phase = pm.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
+            current_zmp, zmp_plan, ground = pm.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
+            footholds = pm.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
             command = cv.command_from_stamped(msgs[msgs_schema.MPC_COMMAND])
         except cv.MessageError as exc:
             self.reject("cycle_input", f"skipping cycle (no references for this stamp): {exc}")
@@ -89,7 +90,7 @@ class TrajectoryGeneratorNode(GraphNode):
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
         reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
-        self._swing_pub.publish(cv.swing_to_cdr(reference.swing_references, stamp, self.dt))
-        odom, accel = cv.base_reference_to_cdr(reference.base_state_desired, reference.base_acceleration_desired, stamp)
+        self._swing_pub.publish(pm.swing_to_cdr(reference.swing_references, stamp, self.dt))
+        odom, accel = pm.base_reference_to_cdr(reference.base_state_desired, reference.base_acceleration_desired, stamp)
         self._acc_pub.publish(accel)
         self._base_pub.publish(odom)

@@ -15,6 +15,7 @@ from test_conversions import _random_state as random_state
 from anymal_lqr.model import JOINT_NAMES, RobotModel
 from nodes import cdr
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 
 
 def _random_state(robot: RobotModel, seed: int):
@@ -142,13 +143,13 @@ def _plan_messages(seed: int, time_s: float, swing_legs: tuple):
     swing = {leg: FootReference(*rng.normal(size=(3, 3))) for leg in swing_legs}
     x_d, acc = rng.normal(size=12), rng.normal(size=6)
     x_d[3:6] = rng.uniform(-1.0, 1.0, 3)  # roll, pitch, yaw within the range orientation_rpy gives back
-    odom_msg, accel_msg = cv.base_reference_to_msgs(x_d, acc, stamp)
-    odom_cdr, accel_cdr = cv.base_reference_to_cdr(x_d, acc, stamp)
+    odom_msg, accel_msg = pm.base_reference_to_msgs(x_d, acc, stamp)
+    odom_cdr, accel_cdr = pm.base_reference_to_cdr(x_d, acc, stamp)
     return [
         (cv.command_to_msg(command, stamp), cv.command_to_cdr(command, stamp)),
-        (cv.footholds_to_msg(footholds, stamp), cv.footholds_to_cdr(footholds, stamp)),
-        (cv.zmp_plan_to_msg(zmp0, zmp_plan, ground, stamp), cv.zmp_plan_to_cdr(zmp0, zmp_plan, ground, stamp)),
-        (cv.swing_to_msg(swing, stamp, 0.0025), cv.swing_to_cdr(swing, stamp, 0.0025)),
+        (pm.footholds_to_msg(footholds, stamp), pm.footholds_to_cdr(footholds, stamp)),
+        (pm.zmp_plan_to_msg(zmp0, zmp_plan, ground, stamp), pm.zmp_plan_to_cdr(zmp0, zmp_plan, ground, stamp)),
+        (pm.swing_to_msg(swing, stamp, 0.0025), pm.swing_to_cdr(swing, stamp, 0.0025)),
         (odom_msg, odom_cdr),
         (accel_msg, accel_cdr),
     ]
@@ -172,18 +173,18 @@ def test_plan_topics_as_cdr_equal_the_messages_both_ways(seed, swing_legs) -> No
         for as_msg, as_cdr in ((cmd, cmd_b), (cmd, serialize_message(cmd))):
             assert cv.command_from_stamped(as_cdr) == cv.command_from_stamped(as_msg)
         for as_cdr in (feet_b, serialize_message(feet)):
-            np.testing.assert_array_equal(cv.footholds_from_msg(as_cdr), cv.footholds_from_msg(feet))
+            np.testing.assert_array_equal(pm.footholds_from_msg(as_cdr), pm.footholds_from_msg(feet))
         for as_cdr in (zmp_b, serialize_message(zmp)):
-            for got, want in zip(cv.zmp_plan_from_msg(as_cdr), cv.zmp_plan_from_msg(zmp), strict=True):
+            for got, want in zip(pm.zmp_plan_from_msg(as_cdr), pm.zmp_plan_from_msg(zmp), strict=True):
                 np.testing.assert_array_equal(got, want)
         for as_cdr in (swing_b, serialize_message(swing)):
-            got, want = cv.swing_from_msg(as_cdr), cv.swing_from_msg(swing)
+            got, want = pm.swing_from_msg(as_cdr), pm.swing_from_msg(swing)
             assert list(got) == list(want) == list(legs)
             for leg in legs:
                 for field in ("position", "velocity", "acceleration"):
                     np.testing.assert_array_equal(getattr(got[leg], field), getattr(want[leg], field))
         for o, a in ((odom_b, accel_b), (serialize_message(odom), serialize_message(accel))):
-            for got, want in zip(cv.base_reference_from_msgs(o, a), cv.base_reference_from_msgs(odom, accel),
+            for got, want in zip(pm.base_reference_from_msgs(o, a), pm.base_reference_from_msgs(odom, accel),
                                  strict=True):
                 np.testing.assert_array_equal(got, want)
 
@@ -195,19 +196,19 @@ def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
     with pytest.raises(cv.MessageError, match="TwistStamped: truncated"):
         cv.command_from_stamped(cmd_b[:-8])
     with pytest.raises(cv.MessageError, match="PoseArray: not little-endian CDR"):
-        cv.footholds_from_msg(b"\x00\x00\x00\x00" + feet_b[4:])
+        pm.footholds_from_msg(b"\x00\x00\x00\x00" + feet_b[4:])
     with pytest.raises(cv.MessageError, match="expected 4"):
-        cv.footholds_from_msg(cv.footholds_to_cdr(np.zeros((3, 3)), cv.time_to_msg(0.0)))
+        pm.footholds_from_msg(pm.footholds_to_cdr(np.zeros((3, 3)), cv.time_to_msg(0.0)))
     huge = bytearray(feet_b)
     huge[24:28] = (10**6).to_bytes(4, "little")  # the pose count, after stamp (8) and "odom" (4 + 5, padded)
     with pytest.raises(cv.MessageError, match="more than the 64 allowed"):
-        cv.footholds_from_msg(bytes(huge))
+        pm.footholds_from_msg(bytes(huge))
     with pytest.raises(cv.MessageError, match="zmp_plan.poses"):
-        cv.zmp_plan_from_msg(cv.zmp_plan_to_cdr(np.array([np.nan, 0.0]), np.zeros((5, 2)), 0.0, cv.time_to_msg(0.0)))
+        pm.zmp_plan_from_msg(pm.zmp_plan_to_cdr(np.array([np.nan, 0.0]), np.zeros((5, 2)), 0.0, cv.time_to_msg(0.0)))
     with pytest.raises(cv.MessageError, match="MultiDOFJointTrajectory: truncated"):
-        cv.swing_from_msg(swing_b[:-4])
+        pm.swing_from_msg(swing_b[:-4])
     with pytest.raises(cv.MessageError, match="AccelStamped: truncated"):
-        cv.base_reference_from_msgs(odom_b, accel_b[:20])
+        pm.base_reference_from_msgs(odom_b, accel_b[:20])
     with pytest.raises(cdr.CdrError, match=r"must be \(n, 3\)"):
         cdr.encode_pose_array(0, "odom", np.zeros(3))
 
@@ -229,15 +230,15 @@ def test_arrays_and_clock_as_cdr_are_read_by_rclpy_as_the_messages(seed) -> None
     gain = rng.normal(size=(18, 12))
     forces = rng.normal(size=(int(stance.sum()), 3))
     cases = [
-        (cv.gait_phase_to_msg(phase, time_s), cv.gait_phase_to_cdr(phase, time_s)),
-        (cv.gain_to_msg(gain, time_s), cv.gain_to_cdr(gain, time_s)),
-        (cv.contact_forces_to_msg(forces, stance, 0.6, time_s), cv.contact_forces_to_cdr(forces, stance, 0.6, time_s)),
+        (pm.gait_phase_to_msg(phase, time_s), pm.gait_phase_to_cdr(phase, time_s)),
+        (pm.gain_to_msg(gain, time_s), pm.gain_to_cdr(gain, time_s)),
+        (pm.contact_forces_to_msg(forces, stance, 0.6, time_s), pm.contact_forces_to_cdr(forces, stance, 0.6, time_s)),
     ]
     for msg, data in cases:
         back = deserialize_message(data, Float64MultiArray)
         assert back.layout == msg.layout
         np.testing.assert_array_equal(np.asarray(back.data), np.asarray(msg.data))  # NaN == NaN here
-    assert cv.gait_phase_from_msg(deserialize_message(cases[0][1], Float64MultiArray))[0] == time_s
+    assert pm.gait_phase_from_msg(deserialize_message(cases[0][1], Float64MultiArray))[0] == time_s
     orientation = rng.normal(size=4)
     orientation /= np.linalg.norm(orientation)
     gyro, accel = rng.normal(size=3), rng.normal(size=3)

@@ -13,6 +13,7 @@ from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
 from anymal_lqr.planning.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.planning.swing import FootReference
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 
 
 def _random_state(robot: RobotModel, seed: int):
@@ -91,7 +92,7 @@ def test_gait_phase_round_trip() -> None:
     scheduler = GaitScheduler(GaitConfig(gait="pace", swing_duration_s=0.22))
     for t in (0.1, 0.61, 1.0, 3.3):
         phase = scheduler.phase(t)
-        stamp, back = cv.gait_phase_from_msg(cv.gait_phase_to_msg(phase, t))
+        stamp, back = pm.gait_phase_from_msg(pm.gait_phase_to_msg(phase, t))
         assert stamp == t and back.swing_duration_s == 0.22 and back.gait is phase.gait
         assert np.array_equal(back.stance, phase.stance)
         assert back.swing_legs == tuple(sorted(phase.swing_legs))
@@ -105,12 +106,12 @@ def test_plan_and_reference_round_trips() -> None:
     rng = np.random.default_rng(3)
     stamp = cv.time_to_msg(0.5)
     footholds = rng.normal(size=(4, 3))
-    assert np.array_equal(cv.footholds_from_msg(cv.footholds_to_msg(footholds, stamp)), footholds)
+    assert np.array_equal(pm.footholds_from_msg(pm.footholds_to_msg(footholds, stamp)), footholds)
     p0, plan = rng.normal(size=2), rng.normal(size=(3, 2))
-    p0_b, plan_b, ground = cv.zmp_plan_from_msg(cv.zmp_plan_to_msg(p0, plan, 0.0077, stamp))
+    p0_b, plan_b, ground = pm.zmp_plan_from_msg(pm.zmp_plan_to_msg(p0, plan, 0.0077, stamp))
     assert np.array_equal(p0_b, p0) and np.array_equal(plan_b, plan) and ground == 0.0077
     swing = {Leg.RF: FootReference(*rng.normal(size=(3, 3))), Leg.LH: FootReference(*rng.normal(size=(3, 3)))}
-    back = cv.swing_from_msg(cv.swing_to_msg(swing, stamp, 0.0025))
+    back = pm.swing_from_msg(pm.swing_to_msg(swing, stamp, 0.0025))
     assert set(back) == set(swing)
     for leg, ref in swing.items():
         assert np.array_equal(back[leg].position, ref.position)
@@ -118,10 +119,10 @@ def test_plan_and_reference_round_trips() -> None:
     x_d = rng.normal(size=12)
     x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, 0.7))
     acc = rng.normal(size=6)
-    x_b, acc_b = cv.base_reference_from_msgs(*cv.base_reference_to_msgs(x_d, acc, stamp))
+    x_b, acc_b = pm.base_reference_from_msgs(*pm.base_reference_to_msgs(x_d, acc, stamp))
     assert np.array_equal(x_b, x_d) and np.array_equal(acc_b, acc)
     gain = rng.normal(size=(18, 12))
-    t, gain_b = cv.gain_from_msg(cv.gain_to_msg(gain, 0.5))
+    t, gain_b = pm.gain_from_msg(pm.gain_to_msg(gain, 0.5))
     assert t == 0.5 and np.array_equal(gain_b, gain)
     command = VelocityCommand(0.3, -0.1, 0.2)
     assert cv.command_from_stamped(cv.command_to_msg(command, stamp)) == command
@@ -148,8 +149,8 @@ def test_malformed_messages_are_rejected(robot) -> None:
     odom.twist.twist.angular.x = math.inf
     with pytest.raises(cv.MessageError, match="twist.angular"):
         cv.state_from_msgs(joints, odom)
-    bad = cv.footholds_to_msg(np.zeros((3, 3)), cv.time_to_msg(0.0))
+    bad = pm.footholds_to_msg(np.zeros((3, 3)), cv.time_to_msg(0.0))
     with pytest.raises(cv.MessageError, match="footholds"):
-        cv.footholds_from_msg(bad)
+        pm.footholds_from_msg(bad)
     with pytest.raises(cv.MessageError, match="gait_phase"):
-        cv.gait_phase_from_msg(cv.gain_to_msg(np.zeros((18, 12)), 0.0))
+        pm.gait_phase_from_msg(pm.gain_to_msg(np.zeros((18, 12)), 0.0))

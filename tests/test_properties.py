@@ -33,6 +33,7 @@ from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.emulator import ImuReading
 from anymal_lqr.sim.loop import CommandLimits, initial_state
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import GraphNode, NodeStartupError
 
 FAST = settings(max_examples=60, deadline=None, derandomize=True)
@@ -121,13 +122,13 @@ def gait_phases(draw) -> GaitPhase:
 @given(phase=gait_phases(), stamp=st.floats(0.0, 1e6), gain=vectors(18 * 12).map(lambda g: g.reshape(18, 12)))
 def test_gait_phase_and_gain_round_trip(phase: GaitPhase, stamp: float, gain) -> None:
     """Gait phase and LQR gain Float64MultiArrays give back every field and the stamp exactly."""
-    got_stamp, got = cv.gait_phase_from_msg(cv.gait_phase_to_msg(phase, stamp))
+    got_stamp, got = pm.gait_phase_from_msg(pm.gait_phase_to_msg(phase, stamp))
     assert got_stamp == stamp
     np.testing.assert_array_equal(got.stance, phase.stance)
     for name in ("swing_legs", "support_sign", "remaining_swing_s", "swing_elapsed_s", "step_index",
                  "transition_fraction", "swing_duration_s", "gait"):
         assert getattr(got, name) == getattr(phase, name), name
-    got_stamp, got_gain = cv.gain_from_msg(cv.gain_to_msg(gain, stamp))
+    got_stamp, got_gain = pm.gain_from_msg(pm.gain_to_msg(gain, stamp))
     assert got_stamp == stamp
     np.testing.assert_array_equal(got_gain, gain)
 
@@ -140,13 +141,13 @@ def test_gait_phase_and_gain_round_trip(phase: GaitPhase, stamp: float, gain) ->
 def test_plan_and_swing_messages_round_trip(footholds, zmp0, plan, ground, swing, refs) -> None:
     """Footholds, the ZMP plan and the swing references round-trip exactly (swing legs by FOOT frame name)."""
     stamp = cv.time_to_msg(0.5)
-    np.testing.assert_array_equal(cv.footholds_from_msg(cv.footholds_to_msg(footholds, stamp)), footholds)
-    got0, got_plan, got_ground = cv.zmp_plan_from_msg(cv.zmp_plan_to_msg(zmp0, plan, ground, stamp))
+    np.testing.assert_array_equal(pm.footholds_from_msg(pm.footholds_to_msg(footholds, stamp)), footholds)
+    got0, got_plan, got_ground = pm.zmp_plan_from_msg(pm.zmp_plan_to_msg(zmp0, plan, ground, stamp))
     np.testing.assert_array_equal(got0, zmp0)
     np.testing.assert_array_equal(got_plan, plan)
     assert got_ground == ground
     references = {leg: FootReference(*refs[int(leg)]) for leg in swing}
-    back = cv.swing_from_msg(cv.swing_to_msg(references, stamp, 0.0025))
+    back = pm.swing_from_msg(pm.swing_to_msg(references, stamp, 0.0025))
     assert set(back) == set(references)
     for leg, ref in references.items():
         for name in ("position", "velocity", "acceleration"):
@@ -160,8 +161,8 @@ def test_base_reference_round_trips(position, rp, yaw, rest, acc) -> None:
     """X_d (Euler angles with |roll|, |pitch| <= 1.4 rad, yaw in (-pi, pi)) and the feed-forward acceleration
     survive the Odometry/AccelStamped pair: angles to 1e-9 (via a quaternion), the rest exactly."""
     x_d = np.r_[position, rp, yaw, rest]
-    odom, accel = cv.base_reference_to_msgs(x_d, acc, cv.time_to_msg(0.0))
-    got, got_acc = cv.base_reference_from_msgs(odom, accel)
+    odom, accel = pm.base_reference_to_msgs(x_d, acc, cv.time_to_msg(0.0))
+    got, got_acc = pm.base_reference_from_msgs(odom, accel)
     np.testing.assert_array_equal(got[[0, 1, 2, 6, 7, 8, 9, 10, 11]], x_d[[0, 1, 2, 6, 7, 8, 9, 10, 11]])
     np.testing.assert_allclose(got[3:6], x_d[3:6], atol=1e-9)
     np.testing.assert_array_equal(got_acc, acc)

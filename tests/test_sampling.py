@@ -16,6 +16,7 @@ import msgs_schema
 from anymal_lqr.model import NUM_JOINTS
 from anymal_lqr.sim.loop import initial_state
 from nodes import conversions as cv
+from nodes import plan_messages as pm
 from nodes.base import STATE_SAMPLE_HISTORY, GraphNode
 from nodes.sampling import SampledCallbackGroup, TopicSampler, cycle_key
 
@@ -212,11 +213,11 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
                                        VelocityCommand(0.5, 0.0, 0.0))
     stamp = cv.time_to_msg(plan_s)
     plan_msgs = {
-        msgs_schema.GAIT_PHASE: cv.gait_phase_to_msg(plan.phase, plan_s),
+        msgs_schema.GAIT_PHASE: pm.gait_phase_to_msg(plan.phase, plan_s),
         msgs_schema.MPC_COMMAND: cv.command_to_msg(plan.command, stamp),
-        msgs_schema.ZMP_PLAN: cv.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world, plan.ground_height_m,
+        msgs_schema.ZMP_PLAN: pm.zmp_plan_to_msg(plan.current_zmp_world, plan.zmp_plan_world, plan.ground_height_m,
                                                  stamp),
-        msgs_schema.FOOTHOLDS: cv.footholds_to_msg(plan.footholds_world, stamp),
+        msgs_schema.FOOTHOLDS: pm.footholds_to_msg(plan.footholds_world, stamp),
     }
 
     def expected_x_d(state: Any) -> np.ndarray:
@@ -242,7 +243,7 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
         node._on_plan(plan_msgs)
         published = node._base_pub.last_msg
         assert published is not None and cycle_key(published) == cycle_key(plan_msgs[msgs_schema.FOOTHOLDS])
-        x_d, _ = cv.base_reference_from_msgs(published, node._acc_pub.last_msg)
+        x_d, _ = pm.base_reference_from_msgs(published, node._acc_pub.last_msg)
         np.testing.assert_allclose(x_d, expected_x_d(plan_state), rtol=0, atol=1e-12)
         assert np.abs(x_d - expected_x_d(newer_state)).max() > 1e-3  # the newest state gives another reference
         # A plan whose state is no longer kept is skipped and counted, never planned from another state.
