@@ -1,4 +1,6 @@
-"""Message <-> core-type conversions: the only place that knows both ROS messages and anymal_lqr types.
+"""Message <-> core-type conversions of time, the robot state, the velocity command and the IMU; with
+``nodes.plan_messages`` (the plan and reference topics) the only place that knows both ROS messages and
+anymal_lqr types.
 
 Layouts follow ``msgs_schema/topics.yaml``. Every ``*_from_msg`` validates what it reads and raises
 ``MessageError`` naming the topic field, so bad data never reaches the core.
