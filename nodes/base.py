@@ -56,7 +56,7 @@ RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, 
                                  msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE,
                                  msgs_schema.BASE_ACCELERATION}
 """Every header-first 400 Hz topic a cycle reads, taken as CDR bytes by ``subscribe_cycle`` and
-``subscribe_sampled_cycle`` and published as bytes (``conversions.*_to_cdr``): building, serialising and
+``subscribe_sampled_cycle`` and published as bytes (``plan_messages.*_to_cdr``): building, serialising and
 deserialising the plan's PoseArrays and the swing trajectory through rclpy's Python objects cost some
 100-200 us each per cycle (measured), the CDR written and read with NumPy a few us."""
 REALTIME_SWITCH_INTERVAL_S = 0.0005

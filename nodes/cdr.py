@@ -71,11 +71,37 @@ def _stamp_parts(stamp_ns: int) -> tuple[int, int]:
     return stamp_ns // NS_PER_S, stamp_ns % NS_PER_S
 
 
-def _put(buf: bytearray, offset: int, values: FloatArray, count: int, name: str) -> None:
+def _put(view: FloatArray, values: FloatArray, name: str) -> None:
     array = np.asarray(values, dtype=np.float64).reshape(-1)
-    if array.size != count:
-        raise CdrError(f"{name} has {array.size} values, the encoder was built for {count}")
-    np.frombuffer(buf, dtype="<f8", count=count, offset=offset)[:] = array
+    if array.size != view.size:
+        raise CdrError(f"{name} has {array.size} values, the encoder was built for {view.size}")
+    view[:] = array
+
+
+class _Template:
+    """The bytes of one message layout with its doubles zeroed, written once; ``fill`` copies it, puts the
+    stamp (a header-first message) and returns the copy with a float64 view of each block of doubles."""
+
+    def __init__(self, writer: _Writer, blocks: list[tuple[int, int]]) -> None:
+        self._bytes = bytes(writer.buf)
+        self._blocks = blocks  # (byte offset, count of doubles)
+
+    def fill(self, stamp_ns: int | None) -> tuple[bytearray, list[FloatArray]]:
+        buf = bytearray(self._bytes)
+        if stamp_ns is not None:
+            _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
+        return buf, [np.frombuffer(buf, dtype="<f8", count=count, offset=offset) for offset, count in self._blocks]
+
+    def offset(self, block: int) -> int:
+        return self._blocks[block][0]
+
+
+def _header_writer(frame_id: str) -> _Writer:
+    """A writer holding a std_msgs/Header: a zero stamp (``_Template.fill`` writes it) and ``frame_id``."""
+    writer = _Writer()
+    writer.buf.extend(bytes(_STAMP.size))
+    writer.string(frame_id)
+    return writer
 
 
 class JointStateEncoder:
@@ -83,26 +109,23 @@ class JointStateEncoder:
     effort either has one value per name or is empty (``sizes``), as in a torque command."""
 
     def __init__(self, frame_id: str, names: tuple[str, ...], sizes: tuple[int, int, int]) -> None:
-        writer = _Writer()
-        writer.buf.extend(bytes(_STAMP.size))
-        writer.string(frame_id)
+        writer = _header_writer(frame_id)
         writer.u32(len(names))
         for name in names:
             writer.string(name)
         self.sizes = sizes
-        self._offsets = []
+        blocks = []
         for count in sizes:
             writer.u32(count)
-            self._offsets.append(writer.doubles(count))
-        self._template = bytes(writer.buf)
+            blocks.append((writer.doubles(count), count))
+        self._template = _Template(writer, blocks)
 
     def encode(self, stamp_ns: int, position: FloatArray, velocity: FloatArray, effort: FloatArray) -> bytes:
-        buf = bytearray(self._template)
-        _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
-        for field, values, offset, count in zip(("position", "velocity", "effort"), (position, velocity, effort),
-                                                self._offsets, self.sizes, strict=True):
-            if count:
-                _put(buf, offset, values, count, f"JointState.{field}")
+        buf, views = self._template.fill(stamp_ns)
+        for field, values, view in zip(("position", "velocity", "effort"), (position, velocity, effort), views,
+                                       strict=True):
+            if view.size:
+                _put(view, values, f"JointState.{field}")
         return bytes(buf)
 
 
@@ -110,18 +133,13 @@ class OdometryEncoder:
     """nav_msgs/Odometry with fixed frames and zero covariances."""
 
     def __init__(self, frame_id: str, child_frame_id: str) -> None:
-        writer = _Writer()
-        writer.buf.extend(bytes(_STAMP.size))
-        writer.string(frame_id)
+        writer = _header_writer(frame_id)
         writer.string(child_frame_id)
-        self._offset = writer.doubles(ODOMETRY_DOUBLES)
-        self._template = bytes(writer.buf)
+        self._template = _Template(writer, [(writer.doubles(ODOMETRY_DOUBLES), ODOMETRY_DOUBLES)])
 
     def encode(self, stamp_ns: int, position: FloatArray, orientation_xyzw: FloatArray, linear: FloatArray,
                angular: FloatArray) -> bytes:
-        buf = bytearray(self._template)
-        _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
-        doubles = np.frombuffer(buf, dtype="<f8", count=ODOMETRY_DOUBLES, offset=self._offset)
+        buf, (doubles,) = self._template.fill(stamp_ns)
         doubles[0:3] = position
         doubles[3:7] = orientation_xyzw
         doubles[43:46] = linear
@@ -152,12 +170,14 @@ class _Reader:
         self.pos += 4
         return int(value)
 
-    def stamp_ns(self) -> int:
+    def stamp_ns(self, field: str = "header.stamp") -> int:
+        """A builtin_interfaces Time or Duration (int32 sec, uint32 nanosec) [ns]."""
+        self.align(4)
         self._need(_STAMP.size)
         sec, nanosec = _STAMP.unpack_from(self.data, self.pos)
         self.pos += _STAMP.size
         if nanosec >= NS_PER_S:
-            raise CdrError(f"{self.what}: header.stamp.nanosec={nanosec} is not below 1e9")
+            raise CdrError(f"{self.what}: {field}.nanosec={nanosec} is not below 1e9")
         return sec * NS_PER_S + nanosec
 
     def string(self) -> str:
@@ -253,30 +273,6 @@ def _rows(values: FloatArray, columns: int, name: str) -> FloatArray:
     if array.ndim != 2 or array.shape[1] != columns:
         raise CdrError(f"{name} must be (n, {columns}), got shape {array.shape}")
     return array
-
-
-class _Template:
-    """The bytes of one message layout with its doubles zeroed, written once; ``fill`` copies it, puts the
-    stamp and returns the copy with a float64 view of each block of doubles."""
-
-    def __init__(self, writer: _Writer, blocks: list[tuple[int, int]]) -> None:
-        self._bytes = bytes(writer.buf)
-        self._blocks = blocks  # (byte offset, count of doubles)
-
-    def fill(self, stamp_ns: int) -> tuple[bytearray, list[FloatArray]]:
-        buf = bytearray(self._bytes)
-        _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
-        return buf, [np.frombuffer(buf, dtype="<f8", count=count, offset=offset) for offset, count in self._blocks]
-
-    def offset(self, block: int) -> int:
-        return self._blocks[block][0]
-
-
-def _header_writer(frame_id: str) -> _Writer:
-    writer = _Writer()
-    writer.buf.extend(bytes(_STAMP.size))
-    writer.string(frame_id)
-    return writer
 
 
 _templates: dict[tuple[object, ...], _Template] = {}
@@ -375,8 +371,8 @@ def encode_float64_array(dims: tuple[tuple[str, int, int], ...], data_offset: in
     flat = np.asarray(data, dtype=np.float64).reshape(-1)
     template = _template(("float64_array", dims, data_offset, flat.size),
                          lambda: _float64_array_template(dims, data_offset, flat.size))
-    buf = bytearray(template._bytes)  # no header: no stamp to write
-    np.frombuffer(buf, dtype="<f8", count=flat.size, offset=template.offset(0))[:] = flat
+    buf, (doubles,) = template.fill(None)  # no header: no stamp to write
+    doubles[:] = flat
     return bytes(buf)
 
 
@@ -470,9 +466,6 @@ def decode_multi_dof_trajectory(data: bytes) -> MultiDofTrajectoryData:
         transforms = reader.doubles(7 * reader.sequence_count("transforms", MAX_POSES)).reshape(-1, 7)
         velocities = reader.doubles(6 * reader.sequence_count("velocities", MAX_POSES)).reshape(-1, 6)
         accelerations = reader.doubles(6 * reader.sequence_count("accelerations", MAX_POSES)).reshape(-1, 6)
-        reader.align(4)
-        reader._need(_STAMP.size)
-        sec, nanosec = _STAMP.unpack_from(reader.data, reader.pos)
-        reader.pos += _STAMP.size
-        points.append(MultiDofPointData(transforms, velocities, accelerations, sec * NS_PER_S + nanosec))
+        time_from_start_ns = reader.stamp_ns("time_from_start")
+        points.append(MultiDofPointData(transforms, velocities, accelerations, time_from_start_ns))
     return MultiDofTrajectoryData(stamp_ns, frame_id, names, tuple(points))

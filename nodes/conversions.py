@@ -237,11 +237,12 @@ def joints_from_cdr(data: bytes, field: str = "effort") -> tuple[int, FloatArray
     return msg.stamp_ns, _joint_values(msg.names, getattr(msg, field), field)
 
 
-def _state_and_body_velocity_from_cdr(joints: bytes, odom: bytes) -> tuple[RobotState, FloatArray]:
-    j = _decoded(cdr.decode_joint_state, joints)
-    o = _decoded(cdr.decode_odometry, odom)
-    state = _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
-    return state, o.linear
+def _decoded_state(joints: bytes, odom: bytes) -> tuple[cdr.JointStateData, cdr.OdometryData]:
+    return _decoded(cdr.decode_joint_state, joints), _decoded(cdr.decode_odometry, odom)
+
+
+def _robot_state_of(j: cdr.JointStateData, o: cdr.OdometryData) -> RobotState:
+    return _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
 
 
 def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[FloatArray, FloatArray]:
@@ -250,8 +251,7 @@ def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[F
     A state in ``JOINT_NAMES`` order with finite values and a unit quaternion (every state the emulator
     sends) is assembled directly, without the intermediate ``RobotState``: that took more of a planner
     node's cycle than its stage (py-spy). Anything else takes the general path, whose errors name the field."""
-    j = _decoded(cdr.decode_joint_state, joints)
-    o = _decoded(cdr.decode_odometry, odom)
+    j, o = _decoded_state(joints, odom)
     if (j.names == JOINT_NAMES and len(j.position) == len(j.velocity) == len(JOINT_NAMES)
             and np.isfinite(np.concatenate((j.position, j.velocity, o.position, o.orientation_xyzw, o.linear,
                                             o.angular))).all()
@@ -259,13 +259,12 @@ def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[F
         q = np.concatenate((o.position, o.orientation_xyzw, robot.joints_to_pinocchio(j.position)))
         v = np.concatenate((o.linear, o.angular, robot.joints_to_pinocchio(j.velocity)))
         return q, v
-    state = _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
-    return _pinocchio(robot, state, o.linear)
+    return _pinocchio(robot, _robot_state_of(j, o), o.linear)
 
 
 def state_from_cdr(joints: bytes, odom: bytes) -> RobotState:
     """``state_from_msgs`` of serialised (/joint_states, /odom), validated the same way."""
-    return _state_and_body_velocity_from_cdr(joints, odom)[0]
+    return _robot_state_of(*_decoded_state(joints, odom))
 
 
 def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> Imu:
