@@ -187,8 +187,8 @@ class RunRecorder:
     # -------------------------------------------------------------------- progress
     @property
     def run_time_s(self) -> float:
-        """Simulated time reached: the newest state message, or the last recorded state."""
-        return max(self.sim_time_s, self.last_key / 1e9 if self.last_key > 0 else 0.0)
+        """Simulated time reached: the newest state message's stamp (every recorded state's is among them)."""
+        return self.sim_time_s
 
     @property
     def finished(self) -> bool:
