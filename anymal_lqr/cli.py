@@ -13,11 +13,18 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from anymal_lqr.errors import AnymalLqrError, ConfigError  # noqa: E402
-from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_friction  # noqa: E402
+from anymal_lqr.params import (  # noqa: E402
+    DEFAULT_PARAMS_PATH,
+    load_parameter_file,
+    locomotion_parameters,
+    with_friction,
+    with_hardware,
+)
 from anymal_lqr.planning.gait import GaitName  # noqa: E402
 from anymal_lqr.planning.planner import PlannerKind, VelocityCommand  # noqa: E402
 from anymal_lqr.runtime import strict_json  # noqa: E402
-from anymal_lqr.sim.loop import CommandLimits, Push, SimulationConfig  # noqa: E402
+from anymal_lqr.sim.hardware import HardwareProfile  # noqa: E402
+from anymal_lqr.sim.loop import CommandLimits, Push, SimulationConfig, StateSource  # noqa: E402
 
 PROGRESS_MIN_DURATION_S = 3.0
 
@@ -58,6 +65,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--numerics", default=None, choices=["fast", "reference"],
                      help="fast: analytic derivatives + warm-started Newton-Kleinman; reference: the paper's central "
                      "differences + a fresh CARE every cycle (default: the parameter file's, fast)")
+    run.add_argument("--hardware", default=None, choices=[h.value for h in HardwareProfile],
+                     help="emulated hardware: ideal (exact state, instant torque) or anymal (ANYmal B's IMU, encoders "
+                          "and series-elastic actuators; params/anymal_lqr.yaml hardware.*) (default: the parameter "
+                          "file's hardware_profile, ideal)")
+    run.add_argument("--state-source", default=None, choices=[s.value for s in StateSource],
+                     help="what the planner and controller read: ground_truth or estimator (the contact-aided "
+                          "Kalman filter on the emulated sensors) (default: estimator with --hardware anymal, else "
+                          "the parameter file's state_source, ground_truth)")
     run.add_argument("--quiet", action="store_true", help="no progress bar; print only the report")
 
     bench = sub.add_parser(
@@ -195,6 +210,9 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
     elif args.numerics == "fast":
         controller = controller.fast_path()
     planner = params.planner if args.planner is None else replace(params.planner, kind=args.planner)
+    if args.hardware is not None:
+        params = with_hardware(params, args.hardware)
+    state_source = args.state_source or ("estimator" if args.hardware == "anymal" else params.state_source)
     return SimulationConfig(
         duration_s=args.duration,
         command=VelocityCommand(args.vx, args.vy, args.yaw_rate),
@@ -203,6 +221,8 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
         planner=planner,
         controller=controller,
         emulator=params.emulator,
+        estimator=params.estimator,
+        state_source=state_source,
     )
 
 

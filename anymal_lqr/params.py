@@ -18,6 +18,7 @@ import yaml
 from anymal_lqr.control.constraint_qp import ConstraintQpConfig
 from anymal_lqr.control.controller import ControllerConfig
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.estimation.state_estimator import EstimatorConfig
 from anymal_lqr.planning.footstep_mpc import FootstepMpcConfig
 from anymal_lqr.planning.gait import GaitConfig, GaitName
 from anymal_lqr.planning.planner import FootholdConfig, PlannerConfig, VelocityIntegralConfig
@@ -25,13 +26,15 @@ from anymal_lqr.planning.step_timing import StepTimingConfig
 from anymal_lqr.planning.swing import SwingConfig
 from anymal_lqr.sim.emulator import EmulatorConfig
 from anymal_lqr.sim.faults import FaultConfig
+from anymal_lqr.sim.hardware import HardwareConfig, HardwareProfile
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
-NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator")
+NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator", "state_estimator")
 TOOL_NODE_NAMES = ("bridge",)
 """Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote.zenoh_link``)."""
 SHARED_PARAMETERS = frozenset(
-    {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2"}
+    {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2",
+     "state_source"}
 )
 """Parameter names (without a gait prefix) that every node receives and only some read."""
 WILDCARD = "/**"
@@ -138,6 +141,11 @@ class LocomotionParameters:
     emulator: EmulatorConfig
     faults: FaultConfig = field(default_factory=FaultConfig)
     """Faults the emulator injects (``fault_*`` parameters of the emulator; off by default)."""
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    state_source: str = "ground_truth"
+    """What the planner and controller read: ``ground_truth`` or ``estimator`` (``anymal_lqr.sim.loop.StateSource``)."""
+    anymal_hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    """The ``hardware.*`` values: what ``hardware_profile: anymal`` (or ``--hardware anymal``) applies."""
 
 
 def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = None) -> LocomotionParameters:
@@ -145,7 +153,7 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
     shared_params = params.node("footstep_mpc")
     gait_name = GaitName.parse(gait if gait is not None else shared_params.get("gait", "trot"))
     readers = {n: _Reader(n, params.node(n), gait_name) for n in NODE_NAMES}
-    mpc_r, traj_r, ctrl_r, emu_r = (readers[n] for n in NODE_NAMES)
+    mpc_r, traj_r, ctrl_r, emu_r, est_r = (readers[n] for n in NODE_NAMES)
     defaults_mpc = FootstepMpcConfig()
     defaults_gait = GaitConfig()
     period = mpc_r.get("control_period_s", 0.0025)
@@ -215,17 +223,37 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         control_period_s=period,
     )
     e = EmulatorConfig()
+    h = HardwareConfig()
+    anymal_hardware = HardwareConfig(**{
+        k.name: emu_r.get(f"hardware.{k.name}", getattr(h, k.name)) for k in fields(HardwareConfig) if k.name != "seed"
+    })
+    profile = HardwareProfile.parse(emu_r.get("hardware_profile", HardwareProfile.IDEAL.value))
     emulator = EmulatorConfig(
         control_period_s=period,
         substeps=emu_r.get("substeps", e.substeps),
         ground_friction=emu_r.get("ground_friction", e.ground_friction),
         torque_limit_nm=emu_r.get("torque_limit_nm", e.torque_limit_nm),
+        hardware=anymal_hardware if profile is HardwareProfile.ANYMAL else HardwareConfig.ideal(),
     )
+    ec = EstimatorConfig()
+    estimator = EstimatorConfig(**{
+        k.name: est_r.get("estimator_gravity_mps2" if k.name == "gravity_mps2" else k.name, getattr(ec, k.name))
+        for k in fields(EstimatorConfig)
+    })
+    state_source = mpc_r.get("state_source", "ground_truth")
     f = FaultConfig()
     faults = FaultConfig(**{k.name: emu_r.get(f"fault_{k.name}", getattr(f, k.name)) for k in fields(FaultConfig)})
     for r in readers.values():
         r.check_unused()
-    return LocomotionParameters(planner, controller, emulator, faults)
+    return LocomotionParameters(planner, controller, emulator, faults, estimator, state_source, anymal_hardware)
+
+
+def with_hardware(params: LocomotionParameters, profile: str | HardwareProfile) -> LocomotionParameters:
+    """Same parameters with the emulator's hardware model set to ``profile`` (``ideal`` or ``anymal``: the
+    file's ``hardware.*`` values)."""
+    chosen = HardwareProfile.parse(profile)
+    hardware = params.anymal_hardware if chosen is HardwareProfile.ANYMAL else HardwareConfig.ideal()
+    return replace(params, emulator=replace(params.emulator, hardware=hardware))
 
 
 _CONTROLLER_FLOATS = (

@@ -14,6 +14,8 @@
       transition_steps: 8           # ours: trot steps that narrow the stance before pacing (Fig. 10)
     com_height_m: 0.42              # z_CoM (the MPC and the CoM reference use it)
     gravity_mps2: 9.8               # |g|
+    state_source: ground_truth      # ours: what the planner and controller read: ground_truth (the emulator's
+                                    # exact state) | estimator (anymal_lqr/estimation, from the emulated sensors)
 
 footstep_mpc:
   ros__parameters:
@@ -103,6 +105,37 @@ emulator:
     fault_base_linear_velocity_noise_mps: 0.0   # std on /odom linear velocity [m/s]
     fault_base_angular_velocity_noise_radps: 0.0  # std on /odom and /imu/data angular velocity [rad/s]
     fault_accelerometer_noise_mps2: 0.0         # std on /imu/data linear acceleration [m/s^2]
+    # Emulated hardware (issue 17, anymal_lqr/sim/hardware.py, which gives the sources): hardware_profile
+    # ideal (exact sensors, instant torque) | anymal (the values below). `anymal-lqr run --hardware` sets it.
+    hardware_profile: ideal
+    hardware:
+      gyro_noise_density_radps_sqrthz: 1.745e-4   # 0.01 deg/s/sqrt(Hz), Xsens MTi-100 (MT0605P)
+      gyro_bias_radps: 4.85e-5                    # 10 deg/h in-run bias stability, MTi-100
+      accel_noise_density_mps2_sqrthz: 5.88e-4    # 60 ug/sqrt(Hz), MTi-100
+      accel_bias_mps2: 1.47e-4                    # 15 ug in-run bias stability, MTi-100
+      orientation_error_rad: 4.36e-3              # 0.25 deg dynamic roll/pitch accuracy, MTi-100
+      orientation_error_correlation_s: 2.0        # ours: correlation time of that error [s]
+      encoder_bits: 16                            # ANYdrive absolute output encoder (Hutter et al., IROS 2016)
+      joint_velocity_noise_radps: 0.02            # ours: the encoder differentiated at 400 Hz, filtered
+      actuator_bandwidth_hz: 70.0                 # ANYdrive torque control bandwidth "> 70 Hz" (Hutter et al. 2016)
+      actuator_delay_cycles: 1                    # ours: the command reaches the drives one cycle later
+
+state_estimator:                    # contact-aided linear KF (anymal_lqr/estimation/state_estimator.py); all ours
+  ros__parameters:
+    accel_noise_mps2_sqrthz: 0.5      # process noise of the base velocity [m/s^2/sqrt(Hz)]
+    position_noise_m_sqrts: 1.0e-3    # process noise of the base position [m/sqrt(s)]
+    stance_foot_noise_mps_sqrthz: 0.01  # a stance foot's drift [m/s/sqrt(Hz)]
+    swing_foot_noise_mps_sqrthz: 5.0  # a swing foot, unmodelled [m/s/sqrt(Hz)]
+    kinematic_position_noise_m: 0.005 # foot position from the leg kinematics [m]
+    kinematic_velocity_noise_mps: 0.05  # base velocity from one stance leg [m/s]
+    foot_height_noise_m: 0.005        # a stance foot's height on flat ground [m]
+    contact_settle_s: 0.02            # trust a foot this long after it entered stance [s]
+    contact_gate_chi2: 16.27          # drop a stance foot's velocity beyond this chi^2 (3 dof, 99.9 %)
+    estimator_gravity_mps2: 9.81      # |g| of the accelerometer model (MuJoCo's)
+    max_joint_step_rad: 0.2           # a larger change within one cycle is a jump: input rejected [rad]
+    max_orientation_step_rad: 0.2     # same for the IMU orientation [rad]
+    initial_velocity_std_mps: 0.1     # prior at start-up
+    initial_position_std_m: 0.01
 
 bridge:                             # optional zenoh bridge (anymal-lqr-launch --bridge; README "Remote operator")
   ros__parameters:

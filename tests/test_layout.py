@@ -26,6 +26,7 @@ LAYER_OF = {
     "anymal_lqr.projected_dynamics": 0,
     "anymal_lqr.planning": 1,
     "anymal_lqr.control": 2,
+    "anymal_lqr.estimation": 2,
     "anymal_lqr.sim": 3,
     "anymal_lqr.bags": 4,
     "anymal_lqr.remote": 4,

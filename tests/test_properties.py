@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
 
+from anymal_lqr.estimation.measurements import ImuReading
 from anymal_lqr.model import LEGS, RobotState
 from anymal_lqr.params import (
     PARAMETER_SPECS,
@@ -30,7 +31,6 @@ from anymal_lqr.planning.gait import GaitName, GaitPhase
 from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.planning.swing import FootReference
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from anymal_lqr.sim.emulator import ImuReading
 from anymal_lqr.sim.loop import CommandLimits, initial_state
 from nodes import conversions as cv
 from nodes import plan_messages as pm

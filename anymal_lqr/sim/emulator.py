@@ -50,13 +50,14 @@ from MuJoCo's (w, x, y, z) to (x, y, z, w).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from anymal_lqr.errors import ConfigError, ModelError
+from anymal_lqr.estimation.measurements import ImuReading, JointReading
 from anymal_lqr.model import (
     FOOT_SPHERE_RADIUS_M,
     JOINT_NAMES,
@@ -67,6 +68,7 @@ from anymal_lqr.model import (
     RobotModel,
     RobotState,
 )
+from anymal_lqr.sim.hardware import ActuatorModel, HardwareConfig, SensorModel
 
 FloatArray = NDArray[np.float64]
 
@@ -132,6 +134,8 @@ class EmulatorConfig:
     """Seed of the heightfield's random heights."""
     feet: str = "sphere"
     """``sphere`` (ANYmal B's point feet) or ``adaptive`` (passive-ankle flat feet, see the module doc)."""
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    """Sensor and actuator model (``anymal_lqr.sim.hardware``; default ideal: exact state, instant torque)."""
 
     def __post_init__(self) -> None:
         for name in ("control_period_s", "ground_friction", "torque_limit_nm"):
@@ -147,6 +151,8 @@ class EmulatorConfig:
             raise ConfigError(f"EmulatorConfig.substeps={self.substeps!r} must be an int >= 1")
         if self.substeps < 1:
             raise ConfigError(f"EmulatorConfig.substeps={self.substeps!r} must be an int >= 1")
+        if not isinstance(self.hardware, HardwareConfig):
+            raise ConfigError(f"EmulatorConfig.hardware={self.hardware!r} is not a HardwareConfig")
 
     @property
     def passive_dofs(self) -> int:
@@ -159,15 +165,11 @@ class EmulatorConfig:
 
 
 @dataclass(frozen=True)
-class ImuReading:
-    """IMU-like measurement of the base (site at the base frame origin, axes of the base frame)."""
+class Measurement:
+    """One cycle's sensor readings (``MujocoEmulator.measure``)."""
 
-    orientation_xyzw: FloatArray
-    """Base orientation, body to world, (x, y, z, w)."""
-    angular_velocity_body: FloatArray
-    """Gyro: base angular velocity in the base frame [rad/s]."""
-    linear_acceleration_body: FloatArray
-    """Accelerometer: proper acceleration (a - g) in the base frame [m/s^2]; +9.81 z at rest, level."""
+    imu: ImuReading
+    joints: JointReading
 
 
 @dataclass(frozen=True)
@@ -362,6 +364,11 @@ class MujocoEmulator:
         self._xfrc_nonzero = False
         self._forward_current = False
         self._ground_friction = config.ground_friction
+        hw = config.hardware
+        self.actuators = (None if hw.ideal_actuators else
+                          ActuatorModel(hw, config.substeps, config.timestep_s, NUM_JOINTS))
+        self._imu_sums = np.zeros(6)  # gyro, accel summed over the substeps of a step (sensor model only)
+        self._measurement: Measurement | None = None
         self.reset()
 
     # ---------------------------------------------------------------- model layout
@@ -478,6 +485,11 @@ class MujocoEmulator:
         self._xfrc_nonzero = False
         mujoco.mj_forward(self.model, self.data)
         self._forward_current = True
+        hw = self.config.hardware
+        self.sensors = None if hw.ideal_sensors else SensorModel(hw, self.config.control_period_s)
+        if self.actuators is not None:
+            self.actuators.reset()
+        self._measurement = None
         return self.state()
 
     def step(self, joint_torque_nm: FloatArray) -> RobotState:
@@ -489,13 +501,24 @@ class MujocoEmulator:
             raise ConfigError(f"joint_torque_nm={tau} is not finite")
         limit = self.config.torque_limit_nm
         m, d = self.model, self.data
-        d.ctrl[:NUM_JOINTS] = np.clip(tau, -limit, limit)  # actuator i drives JOINT_NAMES[i]
+        command = np.clip(tau, -limit, limit)
+        substep_torques = self.actuators.substep_torques(command) if self.actuators is not None else None
+        d.ctrl[:NUM_JOINTS] = command  # actuator i drives JOINT_NAMES[i]
         dt = m.opt.timestep
-        for _ in range(self.config.substeps):
+        sums = self._imu_sums if self.sensors is not None else None
+        if sums is not None:
+            sums[:] = 0.0
+        for k in range(self.config.substeps):
+            if substep_torques is not None:
+                d.ctrl[:NUM_JOINTS] = substep_torques[k]
             if self._pushes or self._xfrc_nonzero:
                 self._apply_pushes(d.time, dt)
             mujoco.mj_step(m, d)
+            if sums is not None:  # the sensors of the state this substep started from
+                sums[0:3] += d.sensordata[self._sens_gyro]
+                sums[3:6] += d.sensordata[self._sens_accel]
         self._forward_current = False
+        self._measurement = None
         return self.state()
 
     def _apply_pushes(self, t: float, dt: float) -> None:
@@ -554,6 +577,35 @@ class MujocoEmulator:
             angular_velocity_body=s[self._sens_gyro].copy(),
             linear_acceleration_body=s[self._sens_accel].copy(),
         )
+
+    def measure(self) -> Measurement:
+        """What the robot's sensors report for the current state (``EmulatorConfig.hardware``).
+
+        Ideal sensors: the exact ``imu()`` and joint state. With the sensor model: the IMU's mean gyro and
+        accelerometer over the last step's substeps and the unit's orientation output, each with its
+        noise, and the encoder readings. The first call after a step draws the noise; later calls until
+        the next step return the same measurement."""
+        if self._measurement is None:
+            state = self.state()
+            if self.sensors is None:
+                imu = self.imu()
+                joints = JointReading(state.joint_position, state.joint_velocity)
+            else:
+                exact = self.imu()
+                if self.data.time > 0.0:
+                    n = self.config.substeps
+                    exact = ImuReading(exact.orientation_xyzw, self._imu_sums[0:3] / n, self._imu_sums[3:6] / n)
+                imu = self.sensors.measure_imu(exact)
+                joints = self.sensors.measure_joints(state.joint_position, state.joint_velocity)
+            self._measurement = Measurement(imu, joints)
+        return self._measurement
+
+    @property
+    def applied_torque(self) -> FloatArray:
+        """The joint torque acting now (canonical order) [N m]: the actuator model's, else the last command."""
+        if self.actuators is not None:
+            return self.actuators.applied_torque
+        return self.data.ctrl[:NUM_JOINTS].copy()
 
     def foot_contacts(self) -> FootContacts:
         self._ensure_forward()

@@ -31,8 +31,8 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.estimation.measurements import ImuReading
 from anymal_lqr.model import RobotState
-from anymal_lqr.sim.emulator import ImuReading
 
 FloatArray = NDArray[np.float64]
 MAX_DELAY_CYCLES = 10

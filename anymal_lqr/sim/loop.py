@@ -7,9 +7,10 @@ control (LQR in projected inverse dynamics + constraint QP), and advance the phy
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -17,7 +18,9 @@ from numpy.typing import NDArray
 
 from anymal_lqr.control.controller import ControllerConfig, ControllerOutput
 from anymal_lqr.control.cycle import ControlCycle, CycleOutput, StageTimes, stage_percentiles
-from anymal_lqr.errors import ConfigError
+from anymal_lqr.errors import ConfigError, parse_choice
+from anymal_lqr.estimation.accuracy import AccuracyMeter, EstimationAccuracy
+from anymal_lqr.estimation.state_estimator import Estimate, EstimatorConfig, EstimatorInput, StateEstimator
 from anymal_lqr.model import NUM_JOINTS, RobotModel, RobotState
 from anymal_lqr.planning.planner import LocomotionReference, PlannerConfig, VelocityCommand
 from anymal_lqr.runtime import Percentiles, limit_blas_threads
@@ -98,6 +101,17 @@ class CommandLimits:
         )
 
 
+class StateSource(str, enum.Enum):
+    """What the planner and the controller read: the emulator's exact state or the state estimator's."""
+
+    GROUND_TRUTH = "ground_truth"
+    ESTIMATOR = "estimator"
+
+    @classmethod
+    def parse(cls, value: str | StateSource) -> StateSource:
+        return parse_choice(cls, value, "state_source")
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """Attributes:
@@ -116,8 +130,11 @@ class SimulationConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
     limits: CommandLimits = field(default_factory=CommandLimits)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    state_source: StateSource = StateSource.GROUND_TRUTH
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "state_source", StateSource.parse(self.state_source))
         if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
             raise ConfigError(f"duration_s={self.duration_s} must be in (0, 3600] s")
         if abs(self.planner.control_period_s - self.emulator.control_period_s) > 1e-12:
@@ -158,6 +175,13 @@ class SimulationReport:
     command: dict[str, float]
     friction: float
     seed: int
+    hardware: str = "ideal"
+    """``ideal`` or ``emulated`` (the emulator's sensor and actuator model is on)."""
+    state_source: str = "ground_truth"
+    estimation: EstimationAccuracy | None = None
+    """The estimate against the ground truth (``state_source`` estimator only)."""
+    estimator_rejections: dict[str, int] | None = None
+    """Inputs the estimator rejected, by kind, and the contact rows its gate dropped (``contact_gate``)."""
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -173,6 +197,8 @@ class CycleRecord:
     reference: LocomotionReference
     output: ControllerOutput
     times: StageTimes
+    estimate: Estimate | None = None
+    """The state estimator's output of this cycle (None when the loop reads the ground truth)."""
 
 
 class SlipMeter:
@@ -227,7 +253,8 @@ class LocomotionLoop:
         limit_blas_threads()
         self.config = config
         self.robot = robot if robot is not None else RobotModel()
-        self.emulator = MujocoEmulator(config.emulator, self.robot)
+        emulator = replace(config.emulator, hardware=config.emulator.hardware.with_seed(config.seed))
+        self.emulator = MujocoEmulator(emulator, self.robot)
         self.cycle_compute = ControlCycle(config.planner, config.controller, self.robot)
         self.planner = self.cycle_compute.planner
         self.controller = self.cycle_compute.controller
@@ -240,6 +267,19 @@ class LocomotionLoop:
         self.slip = SlipMeter(self.emulator)
         self.cycle = 0
         self.period_ns = int(round(self.dt * 1e9))
+        self.estimator = (StateEstimator(config.estimator, self.robot, self.dt)
+                          if config.state_source is StateSource.ESTIMATOR else None)
+        self.estimate: Estimate | None = None
+        self._stance = np.ones(4, dtype=bool)  # the last gait phase's stance set (standing at start)
+
+    def measured_state(self, time_s: float) -> RobotState:
+        """The state the planner and controller get this cycle: the exact one, or the estimator's from the
+        emulated sensors and the previous cycle's stance set."""
+        if self.estimator is None:
+            return self.state
+        m = self.emulator.measure()
+        self.estimate = self.estimator.update(EstimatorInput(time_s, m.imu, m.joints, self._stance))
+        return self.estimate.state
 
     def set_command(self, command: VelocityCommand) -> None:
         self.target_command = self.config.limits.clamp(command)
@@ -251,12 +291,14 @@ class LocomotionLoop:
 
     def step(self) -> CycleRecord:
         time_s = self.next_time_s()
-        return self.apply(time_s, self.cycle_compute.run(time_s, self.state, self.command))
+        return self.apply(time_s, self.cycle_compute.run(time_s, self.measured_state(time_s), self.command))
 
     def apply(self, time_s: float, result: CycleOutput) -> CycleRecord:
         """Send ``result``'s torques (computed for ``time_s`` from ``state``) and advance the physics."""
         self.cycle += 1
-        record = CycleRecord(time_s, self.state, self.command, result.reference, result.output, result.times)
+        record = CycleRecord(time_s, self.state, self.command, result.reference, result.output, result.times,
+                             self.estimate)
+        self._stance = result.reference.phase.stance
         self.state = self.emulator.step(result.output.joint_torque)
         self.slip.update(result.reference.phase.stance, self.dt)
         return record
@@ -280,10 +322,13 @@ def run_simulation(
     stage_samples: list[StageTimes] = []
     max_ratio = 0.0
     qp_failures = 0
+    accuracy = AccuracyMeter() if loop.estimator is not None else None
     try:
         for _ in range(cycles):
             record = loop.step()
             out = record.output
+            if accuracy is not None and record.estimate is not None:
+                accuracy.add(record.estimate.state, record.state)
             stage_samples.append(record.times)
             metrics.add_torque(out.joint_torque)
             max_ratio = max(max_ratio, out.qp.max_friction_ratio)
@@ -323,4 +368,9 @@ def run_simulation(
         command={"vx": cmd.vx, "vy": cmd.vy, "yaw_rate": cmd.yaw_rate},
         friction=config.emulator.ground_friction,
         seed=config.seed,
+        hardware="ideal" if config.emulator.hardware.is_ideal else "emulated",
+        state_source=config.state_source.value,
+        estimation=accuracy.result() if accuracy is not None else None,
+        estimator_rejections=(None if loop.estimator is None else
+                              {**loop.estimator.input_rejections, "contact_gate": loop.estimator.rejected_contacts}),
     )

@@ -1,0 +1,302 @@
+"""Contact-aided linear Kalman filter of the floating base: base position and velocity from the
+accelerometer and stance-leg kinematics, orientation and angular velocity from the IMU.
+
+The design follows the linear filter of MIT Cheetah 3 (Bledt et al., "MIT Cheetah 3: design and
+control of a robust, dynamic quadruped robot", IROS 2018), itself the linear part of Bloesch et al.'s
+foot-point filter ("State estimation for legged robots: consistent fusion of leg kinematics and IMU",
+RSS 2012), in the world frame:
+
+* state x = [p (3), v (3), p_foot_1..4 (12)]: base position and linear velocity, and the four foot
+  positions, all in the world (odom) frame;
+* predict: p += v dt + a dt^2 / 2, v += a dt with a = R f_imu + g (R the IMU's orientation, f the
+  accelerometer's specific force); a stance foot stays where it is (process noise
+  ``stance_foot_noise_mps_sqrthz``), a swing foot is free (``swing_foot_noise_mps_sqrthz``);
+* update, every foot: p_foot_i - p = R r_i(q) (forward kinematics of the measured joints);
+  stance feet in trusted contact also: v = -R (omega x r_i + J_i(q) qd) (the foot does not move) and
+  p_foot_i,z = 0 (flat ground at the odom frame's z = 0; on uneven ground this makes the height
+  relative to the footholds).
+
+Contact comes from the gait schedule (``stance``, the planner's last gait phase). A foot is trusted from
+``contact_settle_s`` after it entered stance (impacts and late touchdowns), and its velocity and height
+rows are gated: a chi-squared test of the velocity innovation (3 dof) above ``contact_gate_chi2`` drops
+them for that cycle (a foot wrongly marked in contact, a slipping foot), counted in ``rejected_contacts``.
+
+Bad input (non-finite values, a wrong length, a quaternion that is not unit, a stamp that does not
+advance, a jump of the joints or of the orientation within one cycle) is not used: the estimator keeps
+its last good estimate, counts the reason (``input_rejections``) and reports ``held``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.estimation.kalman import EstimationError, LinearKalmanFilter
+from anymal_lqr.estimation.measurements import ImuReading, JointReading
+from anymal_lqr.model import NUM_JOINTS, RobotModel, RobotState
+
+FloatArray = NDArray[np.float64]
+STATE_SIZE = 18
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise densities and contact trust of the filter (all ours unless noted).
+
+    Attributes:
+        accel_noise_mps2_sqrthz: process noise of the base velocity: the accelerometer's noise plus
+            what the model leaves out (impacts, the IMU's averaging) [m/s^2/sqrt(Hz)].
+        position_noise_m_sqrts: process noise of the base position [m/sqrt(s)].
+        stance_foot_noise_mps_sqrthz: a stance foot's drift (slip allowance) [m/s/sqrt(Hz)].
+        swing_foot_noise_mps_sqrthz: a swing foot's motion, unmodelled [m/s/sqrt(Hz)].
+        kinematic_position_noise_m: std of the foot position from kinematics [m].
+        kinematic_velocity_noise_mps: std of the base velocity from one stance leg [m/s].
+        foot_height_noise_m: std of a stance foot's height on flat ground [m].
+        contact_settle_s: a foot is trusted this long after it entered stance [s].
+        contact_gate_chi2: velocity innovations with a larger squared Mahalanobis distance are dropped.
+        gravity_mps2: |g| (MuJoCo's default) [m/s^2].
+        max_joint_step_rad: a larger joint change within one cycle is a jump (rejected input) [rad].
+        max_orientation_step_rad: a larger orientation change within one cycle is a jump [rad].
+        initial_velocity_std_mps / initial_position_std_m: the prior's std.
+    """
+
+    accel_noise_mps2_sqrthz: float = 0.5
+    position_noise_m_sqrts: float = 1e-3
+    stance_foot_noise_mps_sqrthz: float = 0.01
+    swing_foot_noise_mps_sqrthz: float = 5.0
+    kinematic_position_noise_m: float = 0.005
+    kinematic_velocity_noise_mps: float = 0.05
+    foot_height_noise_m: float = 0.005
+    contact_settle_s: float = 0.02
+    contact_gate_chi2: float = 16.27  # chi-squared, 3 dof, 99.9 %
+    gravity_mps2: float = 9.81
+    max_joint_step_rad: float = 0.2
+    max_orientation_step_rad: float = 0.2
+    initial_velocity_std_mps: float = 0.1
+    initial_position_std_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            minimum_ok = value >= 0.0 if f.name == "contact_settle_s" else value > 0.0
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                    and minimum_ok):
+                bound = ">= 0" if f.name == "contact_settle_s" else "> 0"
+                raise ConfigError(f"estimator.{f.name}={value!r} must be finite and {bound}")
+
+
+@dataclass(frozen=True)
+class EstimatorInput:
+    """One cycle's measurements (canonical joint order) and the scheduled stance set."""
+
+    stamp_s: float
+    imu: ImuReading
+    joints: JointReading
+    stance: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why an input was not used: ``kind`` (shape, non_finite, stale, quaternion, jump) and a message."""
+
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Attributes:
+    state: the estimated robot state (joints as measured).
+    position_std_m / velocity_std_mps: sqrt of the covariance diagonal of p and v.
+    trusted_feet: (4,) feet whose contact rows were used this cycle.
+    held: the input was rejected and this is the last good estimate.
+    reason: why the input was rejected ("" when it was not).
+    """
+
+    state: RobotState
+    position_std_m: FloatArray
+    velocity_std_mps: FloatArray
+    trusted_feet: NDArray[np.bool_]
+    held: bool = False
+    reason: str = ""
+
+
+def _rotation_from_xyzw(quaternion_xyzw: FloatArray) -> FloatArray:
+    x, y, z, w = quaternion_xyzw
+    return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+
+class StateEstimator:
+    """The filter of the module docstring, one ``update`` per control cycle."""
+
+    def __init__(self, config: EstimatorConfig, robot: RobotModel, dt: float) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ConfigError(f"estimator dt={dt} must be finite and > 0")
+        self.config = config
+        self.robot = robot
+        self.dt = dt
+        self._data = robot.create_data()
+        self._q_local = np.zeros(19)
+        self._q_local[6] = 1.0  # base at the origin, identity orientation: kinematics in the base frame
+        self.filter: LinearKalmanFilter | None = None
+        self._last: Estimate | None = None
+        self._last_stamp = -math.inf
+        self._last_input: EstimatorInput | None = None
+        self._stance_since = np.full(4, math.inf)
+        self._previous_stance = np.zeros(4, dtype=bool)
+        self.rejected_contacts = 0
+        """Contact rows dropped by the gate (a foot wrongly marked in contact, or slipping)."""
+        self.input_rejections: Counter[str] = Counter()
+        """Rejected inputs by ``Rejection.kind``."""
+        g = config.gravity_mps2
+        self._gravity = np.array([0.0, 0.0, -g])
+
+    # ------------------------------------------------------------------ kinematics
+    def leg_kinematics(self, joint_position: FloatArray, joint_velocity: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(4, 3) foot positions in the base frame and (4, 3) foot velocities relative to the base (base
+        frame, from the joints alone)."""
+        model, data = self.robot.model, self._data
+        q = self._q_local
+        q[7:] = self.robot.joints_to_pinocchio(joint_position)
+        qd = self.robot.joints_to_pinocchio(joint_velocity)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        positions = np.empty((4, 3))
+        velocities = np.empty((4, 3))
+        for i, fid in enumerate(self.robot.foot_frame_ids):
+            positions[i] = data.oMf[fid].translation
+            velocities[i] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3, 6:] @ qd
+        return positions, velocities
+
+    # ------------------------------------------------------------------ input checks
+    def check_input(self, measurement: EstimatorInput) -> Rejection | None:
+        """None if the input may be used, else why it may not."""
+        imu, joints = measurement.imu, measurement.joints
+        arrays = (("orientation", imu.orientation_xyzw, 4), ("angular velocity", imu.angular_velocity_body, 3),
+                  ("linear acceleration", imu.linear_acceleration_body, 3),
+                  ("joint position", joints.position_rad, NUM_JOINTS),
+                  ("joint velocity", joints.velocity_radps, NUM_JOINTS), ("stance", measurement.stance, 4))
+        for name, value, size in arrays:
+            if np.shape(value) != (size,):
+                return Rejection("shape", f"{name} has shape {np.shape(value)}, expected ({size},)")
+            if name != "stance" and not np.isfinite(value).all():
+                return Rejection("non_finite", f"{name} is not finite")
+        if not math.isfinite(measurement.stamp_s):
+            return Rejection("non_finite", "stamp is not finite")
+        if measurement.stamp_s <= self._last_stamp:
+            return Rejection("stale", f"stale stamp {measurement.stamp_s:.6f} s (last {self._last_stamp:.6f} s)")
+        norm = float(np.linalg.norm(imu.orientation_xyzw))
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            return Rejection("quaternion", f"orientation quaternion has norm {norm:.6f}, expected 1")
+        previous = self._last_input
+        if previous is not None:
+            step = float(np.max(np.abs(joints.position_rad - previous.joints.position_rad)))
+            if step > self.config.max_joint_step_rad:
+                return Rejection("jump", f"joint position jumped by {step:.3f} rad in one cycle")
+            dot = abs(float(np.dot(imu.orientation_xyzw, previous.imu.orientation_xyzw))) / norm
+            angle = 2.0 * math.acos(min(1.0, dot))
+            if angle > self.config.max_orientation_step_rad:
+                return Rejection("jump", f"orientation jumped by {angle:.3f} rad in one cycle")
+        return None
+
+    # ------------------------------------------------------------------ the filter
+    def _initialise(self, rotation: FloatArray, feet_base: FloatArray) -> None:
+        """Prior: base above the origin at the height that puts the feet on the ground, at rest."""
+        cfg = self.config
+        feet_world_rel = feet_base @ rotation.T
+        x = np.zeros(STATE_SIZE)
+        x[2] = -float(np.mean(feet_world_rel[:, 2]))
+        x[6:] = (x[0:3] + feet_world_rel).reshape(-1)
+        p = np.diag(np.r_[np.full(3, cfg.initial_position_std_m**2), np.full(3, cfg.initial_velocity_std_mps**2),
+                          np.full(12, cfg.initial_position_std_m**2)])
+        self.filter = LinearKalmanFilter(x, p)
+
+    def update(self, measurement: EstimatorInput) -> Estimate:
+        rejection = self.check_input(measurement)
+        if rejection is not None:
+            self.input_rejections[rejection.kind] += 1
+            if self._last is None:
+                raise EstimationError(f"the estimator's first input is invalid: {rejection.message}")
+            last = self._last
+            return Estimate(last.state, last.position_std_m, last.velocity_std_mps, np.zeros(4, dtype=bool),
+                            True, rejection.message)
+        cfg, dt = self.config, self.dt
+        imu, joints = measurement.imu, measurement.joints
+        stance = np.asarray(measurement.stance, dtype=bool)
+        rotation = _rotation_from_xyzw(imu.orientation_xyzw)
+        feet_base, feet_velocity_base = self.leg_kinematics(joints.position_rad, joints.velocity_radps)
+        t = measurement.stamp_s
+        entered = stance & ~self._previous_stance
+        self._stance_since[entered] = t
+        self._stance_since[~stance] = math.inf
+        self._previous_stance = stance.copy()
+        if self.filter is None:
+            self._initialise(rotation, feet_base)
+            self._stance_since[stance] = -math.inf  # standing at start-up: trusted at once
+        kf = self.filter
+        assert kf is not None
+        # Predict.
+        acc = rotation @ imu.linear_acceleration_body + self._gravity
+        f = np.eye(STATE_SIZE)
+        f[0:3, 3:6] = dt * np.eye(3)
+        u = np.zeros(STATE_SIZE)
+        u[0:3] = 0.5 * dt * dt * acc
+        u[3:6] = dt * acc
+        q_diag = np.empty(STATE_SIZE)
+        q_diag[0:3] = cfg.position_noise_m_sqrts**2 * dt
+        q_diag[3:6] = cfg.accel_noise_mps2_sqrthz**2 * dt
+        for i in range(4):
+            density = cfg.stance_foot_noise_mps_sqrthz if stance[i] else cfg.swing_foot_noise_mps_sqrthz
+            q_diag[6 + 3 * i: 9 + 3 * i] = density**2 * dt
+        kf.predict(f, u, np.diag(q_diag))
+        # Kinematic foot positions, every foot.
+        omega = imu.angular_velocity_body
+        h_rows, y_rows, r_diag = [], [], []
+        for i in range(4):
+            h = np.zeros((3, STATE_SIZE))
+            h[:, 0:3] = -np.eye(3)
+            h[:, 6 + 3 * i: 9 + 3 * i] = np.eye(3)
+            h_rows.append(h)
+            y_rows.append(rotation @ feet_base[i])
+            r_diag.append(np.full(3, cfg.kinematic_position_noise_m**2))
+        # Stance feet in trusted contact: base velocity and foot height, gated.
+        trusted = stance & (t - self._stance_since >= cfg.contact_settle_s - 1e-12)
+        r_velocity = cfg.kinematic_velocity_noise_mps**2 * np.eye(3)
+        h_velocity = np.zeros((3, STATE_SIZE))
+        h_velocity[:, 3:6] = np.eye(3)
+        for i in np.flatnonzero(trusted):
+            velocity = -rotation @ (np.cross(omega, feet_base[i]) + feet_velocity_base[i])
+            if kf.innovation(h_velocity, velocity, r_velocity).mahalanobis_squared > cfg.contact_gate_chi2:
+                trusted[i] = False
+                self.rejected_contacts += 1
+                continue
+            h_rows.append(h_velocity)
+            y_rows.append(velocity)
+            r_diag.append(np.full(3, cfg.kinematic_velocity_noise_mps**2))
+            h = np.zeros((1, STATE_SIZE))
+            h[0, 8 + 3 * i] = 1.0
+            h_rows.append(h)
+            y_rows.append(np.zeros(1))
+            r_diag.append(np.full(1, cfg.foot_height_noise_m**2))
+        kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
+        state = RobotState(
+            base_position_world=kf.x[0:3].copy(),
+            base_quaternion_xyzw=np.asarray(imu.orientation_xyzw, dtype=np.float64),
+            base_linear_velocity_world=kf.x[3:6].copy(),
+            base_angular_velocity_body=np.asarray(omega, dtype=np.float64),
+            joint_position=np.asarray(joints.position_rad, dtype=np.float64),
+            joint_velocity=np.asarray(joints.velocity_radps, dtype=np.float64),
+        )
+        diag = np.sqrt(np.diagonal(kf.p))
+        estimate = Estimate(state, diag[0:3].copy(), diag[3:6].copy(), trusted)
+        self._last = estimate
+        self._last_stamp = t
+        self._last_input = measurement
+        return estimate
