@@ -22,9 +22,9 @@ from sensor_msgs.msg import Imu, JointState
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.estimation.measurements import ImuReading
 from anymal_lqr.model import JOINT_NAMES, RobotModel, RobotState
 from anymal_lqr.planning.planner import VelocityCommand
-from anymal_lqr.sim.emulator import ImuReading
 from nodes import cdr
 
 FloatArray = NDArray[np.float64]
