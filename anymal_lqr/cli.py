@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a launcher report (anymal-lqr-launch --report FILE) whose per-node CPU is tabled against "
                       "the in-process stages; repeat for several runs")
 
-    from anymal_lqr.experiments.report import ALL_NAMES
+    from anymal_lqr.experiments.report import ALL_NAMES, DEFAULT_VARIANTS
 
     scen = sub.add_parser(
         "scenario",
@@ -119,22 +119,28 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--output-dir", type=Path, default=Path("out/scenarios"), help="JSON and figures (default: out/scenarios)")
     scen.add_argument("--planner", choices=[k.value for k in PlannerKind], default=None,
                       help="footstep planner (default: the parameter file's, robust)")
+    scen.add_argument("--hardware", choices=[h.value for h in HardwareProfile], default=None,
+                      help="emulated hardware; anymal also walks on the state estimator (default: the parameter "
+                           "file's, ideal)")
     scen.add_argument("--quiet", action="store_true", help="no progress bars")
 
     rep = sub.add_parser(
         "report",
         help="run every scenario and regenerate docs/results.md with its figures",
         description="Run every implemented scenario and regenerate DOCS_DIR/results.md (paper value | LQR | impedance "
-        "| pass/fail per claim) and DOCS_DIR/figures/results/*.png. About 30 min; --quick in a few minutes.",
+        "| pass/fail per claim) and DOCS_DIR/figures/results/*.png. About 40 min per variant; --quick in a few "
+        "minutes.",
     )
     rep.add_argument("--quick", action="store_true", help="smaller sweeps (a smoke run)")
     rep.add_argument("--jobs", type=int, default=None, help="parallel simulations (default: all cores)")
     rep.add_argument("--docs-dir", type=Path, default=Path("docs"), help="where results.md goes (default: docs)")
     rep.add_argument("--only", default=None, metavar="NAME[,NAME]",
-                     help="re-run only these scenarios and take the others from out/scenarios/PLANNER/*.json")
-    rep.add_argument("--planners", default="robust,paper", metavar="PLANNER[,PLANNER]",
-                     help="footstep planners to run, the main columns first, the others beside them "
-                     "(default: robust,paper; each about 20 min)")
+                     help="re-run only these scenarios and take the others from out/scenarios/VARIANT/*.json")
+    rep.add_argument("--variants", default=DEFAULT_VARIANTS, metavar="VARIANT[,VARIANT]",
+                     help="column groups, the main one first: a footstep planner (robust, paper), optionally on "
+                     "emulated ANYmal hardware with the state estimator (robust-anymal)")
+    rep.add_argument("--reuse", default="", metavar="VARIANT[,VARIANT]",
+                     help="take these variants' results from out/scenarios/VARIANT/*.json without re-running any")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
 
     from anymal_lqr.remote import operator
@@ -292,28 +298,31 @@ def scenario_main(args: argparse.Namespace) -> int:
         if args.command == "scenario":
             results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
                                     progress=not args.quiet,
-                                    planner=PlannerKind.parse(args.planner) if args.planner else None)
+                                    planner=PlannerKind.parse(args.planner) if args.planner else None,
+                                    hardware=HardwareProfile.parse(args.hardware) if args.hardware else None)
         else:
-            from anymal_lqr.experiments.report import load_results
+            from anymal_lqr.experiments.report import Variant, load_results
             from anymal_lqr.experiments.scenarios import SCENARIOS
 
-            planners = [PlannerKind.parse(p.strip()) for p in args.planners.split(",") if p.strip()]
-            if not planners or len(set(planners)) != len(planners):
-                raise ConfigError(f"--planners {args.planners!r} must name distinct planners from "
-                                  f"{[k.value for k in PlannerKind]}")
+            variants = [Variant.parse(v) for v in args.variants.split(",") if v.strip()]
+            if not variants or len({v.name for v in variants}) != len(variants):
+                raise ConfigError(f"--variants {args.variants!r} must name distinct variants (PLANNER or "
+                                  "PLANNER-anymal)")
             rerun = list(SCENARIOS) if args.only is None else [n.strip() for n in args.only.split(",")]
-            by_planner: dict[str, list] = {}
+            skip = {Variant.parse(v).name for v in args.reuse.split(",") if v.strip()}
+            by_variant: dict[str, list] = {}
             figures_rel: dict[str, str] = {}
-            for i, planner in enumerate(planners):
-                figures_rel[planner.value] = "figures/results" if i == 0 else f"figures/results_{planner.value}"
-                out_dir = Path("out/scenarios") / planner.value
-                fresh = {r.name: r for r in run_scenarios(rerun, args.quick, args.jobs, out_dir,
-                                                          args.docs_dir / figures_rel[planner.value],
-                                                          progress=not args.quiet, planner=planner)}
+            for i, variant in enumerate(variants):
+                figures_rel[variant.name] = "figures/results" if i == 0 else f"figures/results_{variant.name}"
+                out_dir = Path("out/scenarios") / variant.name
+                fresh = {r.name: r for r in run_scenarios(rerun if variant.name not in skip else [], args.quick,
+                                                          args.jobs, out_dir, args.docs_dir / figures_rel[variant.name],
+                                                          progress=not args.quiet, planner=variant.planner,
+                                                          hardware=variant.hardware)}
                 kept = {r.name: r for r in load_results([n for n in SCENARIOS if n not in fresh], out_dir)}
-                by_planner[planner.value] = [fresh.get(n) or kept[n] for n in SCENARIOS]
-            results = by_planner[planners[0].value]
-            write_results_markdown(by_planner, args.docs_dir / "results.md", figures_rel, args.quick)
+                by_variant[variant.name] = [fresh.get(n) or kept[n] for n in SCENARIOS]
+            results = by_variant[variants[0].name]
+            write_results_markdown(by_variant, args.docs_dir / "results.md", figures_rel, args.quick)
             print(f"anymal-lqr: wrote {args.docs_dir / 'results.md'}", file=sys.stderr)
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)

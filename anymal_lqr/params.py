@@ -27,6 +27,7 @@ from anymal_lqr.planning.swing import SwingConfig
 from anymal_lqr.sim.emulator import EmulatorConfig
 from anymal_lqr.sim.faults import FaultConfig
 from anymal_lqr.sim.hardware import HardwareConfig, HardwareProfile
+from anymal_lqr.sim.loop import StateSource
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
 NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator", "state_estimator")
@@ -240,7 +241,8 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         k.name: est_r.get("estimator_gravity_mps2" if k.name == "gravity_mps2" else k.name, getattr(ec, k.name))
         for k in fields(EstimatorConfig)
     })
-    state_source = mpc_r.get("state_source", "ground_truth")
+    source = next((r.params["state_source"] for r in readers.values() if "state_source" in r.params), "ground_truth")
+    state_source = StateSource.parse(source).value
     f = FaultConfig()
     faults = FaultConfig(**{k.name: emu_r.get(f"fault_{k.name}", getattr(f, k.name)) for k in fields(FaultConfig)})
     for r in readers.values():
@@ -289,6 +291,23 @@ _SHARED_SPECS = (
     ParameterSpec("gravity_mps2", "|g| of the LIPM [m/s^2]", 1.0, 20.0),
     *(ParameterSpec(f"{g}.swing_duration_s", f"T_s for {g} [s]", 0.05, 2.0) for g in ("trot", "pace")),
     ParameterSpec("pace.transition_steps", "trot steps that narrow the stance before pacing", 0, 100),
+    ParameterSpec("state_source", "what the planner and controller read on /odom: ground_truth (the emulator "
+                                  "publishes its exact state) or estimator (the state_estimator node's)"),
+)
+_HARDWARE_SPECS = (
+    ParameterSpec("hardware_profile", "emulated hardware: ideal (exact sensors, instant torque) or anymal (hardware.*)"),
+    ParameterSpec("hardware.gyro_noise_density_radps_sqrthz", "anymal: gyro white noise [rad/s/sqrt(Hz)]", 0.0, 1.0),
+    ParameterSpec("hardware.gyro_bias_radps", "anymal: std of the constant gyro bias [rad/s]", 0.0, 1.0),
+    ParameterSpec("hardware.accel_noise_density_mps2_sqrthz", "anymal: accelerometer white noise [m/s^2/sqrt(Hz)]",
+                  0.0, 10.0),
+    ParameterSpec("hardware.accel_bias_mps2", "anymal: std of the constant accelerometer bias [m/s^2]", 0.0, 10.0),
+    ParameterSpec("hardware.orientation_error_rad", "anymal: std of the IMU's roll/pitch output error [rad]", 0.0, 0.5),
+    ParameterSpec("hardware.orientation_error_correlation_s", "anymal: correlation time of that error [s]", 1e-3, 1e4),
+    ParameterSpec("hardware.encoder_bits", "anymal: joint encoder resolution 2 pi / 2^bits (0: exact)", 0, 32),
+    ParameterSpec("hardware.joint_velocity_noise_radps", "anymal: std of joint velocity noise [rad/s]", 0.0, 10.0),
+    ParameterSpec("hardware.actuator_bandwidth_hz", "anymal: first-order torque lag of the SEAs (0: none) [Hz]",
+                  0.0, 1e4),
+    ParameterSpec("hardware.actuator_delay_cycles", "anymal: cycles from a command to its lag", 0, 10),
 )
 PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     "footstep_mpc": _SHARED_SPECS + (
@@ -351,7 +370,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("qp_torque_regularization", "eps on ||tau - tau_m||^2 in the acceleration objective",
                       1e-12, 1e3),
     ),
-    "emulator": _SHARED_SPECS + (
+    "emulator": _SHARED_SPECS + _HARDWARE_SPECS + (
         ParameterSpec("substeps", "MuJoCo steps per control period", 1, 100),
         ParameterSpec("ground_friction", "MuJoCo ground/foot friction", 1e-3, 5.0),
         ParameterSpec("torque_limit_nm", "actuator clamp [N m]", 1e-3, 1e3),
@@ -369,6 +388,23 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
               ("base_angular_velocity_noise_radps", "/odom and /imu/data angular velocity [rad/s]", 10.0),
               ("accelerometer_noise_mps2", "/imu/data linear acceleration [m/s^2]", 50.0),
           )),
+    ),
+    "state_estimator": _SHARED_SPECS + (
+        ParameterSpec("accel_noise_mps2_sqrthz", "process noise of the base velocity [m/s^2/sqrt(Hz)]", 1e-9, 1e3),
+        ParameterSpec("position_noise_m_sqrts", "process noise of the base position [m/sqrt(s)]", 1e-9, 10.0),
+        ParameterSpec("stance_foot_noise_mps_sqrthz", "a stance foot's drift [m/s/sqrt(Hz)]", 1e-9, 10.0),
+        ParameterSpec("swing_foot_noise_mps_sqrthz", "a swing foot's unmodelled motion [m/s/sqrt(Hz)]", 1e-9, 1e3),
+        ParameterSpec("kinematic_position_noise_m", "std of a foot position from kinematics [m]", 1e-9, 1.0),
+        ParameterSpec("kinematic_velocity_noise_mps", "std of the base velocity from one stance leg [m/s]", 1e-9, 10.0),
+        ParameterSpec("foot_height_noise_m", "std of a stance foot's height on flat ground [m]", 1e-9, 1.0),
+        ParameterSpec("contact_settle_s", "a foot is trusted this long after it entered stance [s]", 0.0, 1.0),
+        ParameterSpec("contact_gate_chi2", "a stance foot's velocity beyond this chi^2 (3 dof) is dropped", 1e-3, 1e12),
+        ParameterSpec("estimator_gravity_mps2", "|g| of the accelerometer model [m/s^2]", 1.0, 20.0),
+        ParameterSpec("max_joint_step_rad", "a larger joint change within one cycle is a jump [rad]", 1e-6, 10.0),
+        ParameterSpec("max_orientation_step_rad", "a larger orientation change within one cycle is a jump [rad]",
+                      1e-6, 3.2),
+        ParameterSpec("initial_velocity_std_mps", "prior std of the base velocity [m/s]", 1e-9, 10.0),
+        ParameterSpec("initial_position_std_m", "prior std of the base and foot positions [m]", 1e-9, 10.0),
     ),
     "bridge": (
         ParameterSpec("namespace", "zenoh key prefix: topic /odom is the key <namespace>/odom"),

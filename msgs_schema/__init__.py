@@ -16,6 +16,8 @@ import yaml
 SCHEMA_PATH = Path(__file__).with_name("topics.yaml")
 MODES = ("lockstep", "realtime")
 """The graph's timing modes; a topic's QoS can depend on it (``realtime_reliability``)."""
+STATE_SOURCES = ("ground_truth", "estimator")
+"""Where /odom comes from (the ``state_source`` parameter); some publishers depend on it."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,15 @@ class Topic:
     publishers: tuple[str, ...]
     subscribers: tuple[str, ...]
     semantics: str
+    publisher_state_source: tuple[tuple[str, str], ...] = ()
+    """(node, state source) pairs: that publisher publishes the topic only with that ``state_source``."""
+
+    def published_with(self, node: str, state_source: str) -> bool:
+        """Whether ``node`` publishes this topic in a graph with ``state_source``."""
+        if node not in self.publishers:
+            return False
+        only = dict(self.publisher_state_source).get(node)
+        return only is None or only == state_source
 
     @property
     def msg_class(self) -> Any:
@@ -78,8 +89,11 @@ class Schema:
     world_frame: str
     base_frame: str
 
-    def published_by(self, node: str) -> list[Topic]:
-        return [t for t in self.topics.values() if node in t.publishers]
+    def published_by(self, node: str, state_source: str | None = None) -> list[Topic]:
+        """Topics ``node`` may publish; with ``state_source``, the ones it does publish in such a graph."""
+        if state_source is None:
+            return [t for t in self.topics.values() if node in t.publishers]
+        return [t for t in self.topics.values() if t.published_with(node, state_source)]
 
     def subscribed_by(self, node: str) -> list[Topic]:
         return [t for t in self.topics.values() if node in t.subscribers]
@@ -90,8 +104,9 @@ class Schema:
 
 NODE_NAMES = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
 """The nodes of the graph (``teleop`` is a user tool, not part of the launched graph)."""
-OPTIONAL_NODE_NAMES = ("bridge",)
-"""Nodes a launch may add to the graph: ``bridge`` (zenoh link to a remote operator)."""
+OPTIONAL_NODE_NAMES = ("bridge", "state_estimator")
+"""Nodes a launch may add to the graph: ``bridge`` (zenoh link to a remote operator), ``state_estimator``
+(with ``state_source: estimator``)."""
 
 
 @cache
@@ -109,6 +124,7 @@ def load(path: str | None = None) -> Schema:
             publishers=tuple(pubs) if isinstance(pubs, list) else (pubs,),
             subscribers=tuple(t["subscribers"]),
             semantics=" ".join(str(t["semantics"]).split()),
+            publisher_state_source=tuple(sorted((t.get("publisher_state_source") or {}).items())),
         )
     return Schema(
         topics=topics,
@@ -124,6 +140,7 @@ CLOCK = "/clock"
 JOINT_STATES = "/joint_states"
 IMU = "/imu/data"
 ODOM = "/odom"
+GROUND_TRUTH_ODOM = "/emulator/ground_truth/odom"
 CMD_VEL = "/cmd_vel"
 GAIT = "/gait"
 PUSH = "/emulator/push"

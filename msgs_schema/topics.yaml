@@ -9,6 +9,7 @@
 #   frames         odom (world, z up, REP-105), base (ANYmal's base link)
 #   stamps         header.stamp is the simulated time of the robot state a message was computed from;
 #                  Float64MultiArray messages carry it as element 0 ("stamp_s") because they have no header.
+#   publisher_state_source  node: source, for a publisher that publishes the topic only with that state_source.
 #   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth;
 #                  realtime_reliability: the reliability in realtime mode (depth 1 then) if it differs.
 #                  sensor: the 400 Hz state streams; plan: the plan and references of every cycle. Both are
@@ -47,18 +48,20 @@ topics:
     qos: sensor
     rate_hz: 400
     publisher: emulator
-    subscribers: [footstep_mpc, trajectory_generator, controller]
+    subscribers: [footstep_mpc, trajectory_generator, controller, state_estimator]
     semantics: >-
       name in joint_order; position [rad], velocity [rad/s], effort = torque applied by the actuators [N m].
-      header.stamp = simulated time of the state; header.frame_id = base.
+      header.stamp = simulated time of the state; header.frame_id = base. state_source ground_truth: the exact
+      joint state; estimator: the encoders' readings (the emulator's hardware model).
 
   - name: /imu/data
     type: sensor_msgs/msg/Imu
     qos: sensor
     rate_hz: 400
     publisher: emulator
-    subscribers: []
+    subscribers: [state_estimator]
     semantics: >-
+      The IMU as the emulator's hardware model reports it (exact with hardware_profile ideal).
       frame_id base. orientation base->odom; angular_velocity in base [rad/s]; linear_acceleration = proper
       acceleration in base [m/s^2] (+9.81 z at rest). Covariances unknown (-1 in element 0).
       Realtime mode: published only while it has a subscriber.
@@ -67,11 +70,25 @@ topics:
     type: nav_msgs/msg/Odometry
     qos: sensor
     rate_hz: 400
-    publisher: emulator
+    publisher: [emulator, state_estimator]
+    publisher_state_source: {emulator: ground_truth, state_estimator: estimator}
     subscribers: [footstep_mpc, trajectory_generator, controller, bridge]
     semantics: >-
-      Ground-truth base state. header.frame_id odom, child_frame_id base. pose = base pose in odom;
-      twist.linear and twist.angular in base (REP-105), [m/s], [rad/s].
+      The base state the planner and controller use. state_source ground_truth: the emulator's exact state;
+      estimator: the state_estimator node's estimate (from /imu/data, /joint_states and the previous cycle's
+      gait phase; the emulator does not publish it then). header.frame_id odom, child_frame_id base.
+      pose = base pose in odom; twist.linear and twist.angular in base (REP-105), [m/s], [rad/s].
+
+  - name: /emulator/ground_truth/odom
+    type: nav_msgs/msg/Odometry
+    qos: sensor
+    rate_hz: 400
+    publisher: emulator
+    publisher_state_source: {emulator: estimator}
+    subscribers: []
+    semantics: >-
+      The emulator's exact base state, published with state_source estimator (with ground_truth it is /odom).
+      The launcher's report compares the estimate with it. Same fields and frames as /odom.
 
   - name: /cmd_vel
     type: geometry_msgs/msg/Twist
@@ -107,9 +124,10 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, controller, emulator, bridge]
+    subscribers: [trajectory_generator, controller, emulator, state_estimator, bridge]
     semantics: >-
-      The emulator reads it only to measure stance-foot slip. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
+      The emulator reads it only to measure stance-foot slip; the state_estimator takes the stance set of the
+      previous cycle's phase as the feet in contact. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
       stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of Eq. 9),
       remaining_swing_s (t0), swing_elapsed_s, step_index, transition_fraction (NaN outside the pace
       transition), swing_duration_s].

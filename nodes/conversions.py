@@ -267,6 +267,13 @@ def state_from_cdr(joints: bytes, odom: bytes) -> RobotState:
     return _robot_state_of(*_decoded_state(joints, odom))
 
 
+def base_state_from_cdr(odom: bytes) -> RobotState:
+    """The base of a serialised /odom as a ``RobotState`` (joints zero), validated as ``state_from_cdr``."""
+    o = _decoded(cdr.decode_odometry, odom)
+    return _robot_state(JOINT_NAMES, np.zeros(len(JOINT_NAMES)), np.zeros(len(JOINT_NAMES)), o.position,
+                        o.orientation_xyzw, o.linear, o.angular)
+
+
 def imu_to_msg(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray, time_s: float) -> Imu:
     msg = Imu()
     msg.header.stamp = time_to_msg(time_s)

@@ -2,6 +2,10 @@
 
 Publishes /clock, /joint_states, /imu/data, /odom; applies /controller/joint_command and pushes.
 
+The emulator core's hardware model (``hardware_profile``, ``anymal_lqr.sim.hardware``) makes /imu/data and,
+with ``state_source: estimator``, /joint_states what the robot's sensors report; the exact base state then
+goes to /emulator/ground_truth/odom and the state_estimator node publishes /odom.
+
 * lockstep: publishes the state of step k, waits for the command stamped k, then advances one
   control period. Deterministic; sim time only advances with commands.
 * realtime: a 400 Hz wall-clock loop (a thread of its own) steps the physics with the newest command,
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -57,7 +62,12 @@ class EmulatorNode(GraphNode):
             raise NodeStartupError(f"node emulator: parameter realtime_clock_period_s={clock_period} must be in "
                                    "[0, 0.1] s")
         self.robot = RobotModel()
-        self.sim = MujocoEmulator(self.params.emulator, self.robot)
+        config = self.params.emulator
+        self.sim = MujocoEmulator(replace(config, hardware=config.hardware.with_seed(int(self.extra["seed"]))),
+                                  self.robot)
+        self.estimating = self.params.state_source == "estimator"
+        """state_source estimator: /odom is the state_estimator's; the exact state goes to the ground-truth topic,
+        /joint_states carries the encoders' readings."""
         self.dt = self.params.emulator.control_period_s
         self.period_ns = int(round(self.dt * 1e9))
         self.state = self.sim.reset(
@@ -82,7 +92,7 @@ class EmulatorNode(GraphNode):
         self._clock_pub = self.publisher(msgs_schema.CLOCK)
         self._joint_pub = self.publisher(msgs_schema.JOINT_STATES)
         self._imu_pub = self.publisher(msgs_schema.IMU)
-        self._odom_pub = self.publisher(msgs_schema.ODOM)
+        self._odom_pub = self.publisher(msgs_schema.GROUND_TRUTH_ODOM if self.estimating else msgs_schema.ODOM)
         if self.mode == "lockstep":
             self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
             self._clock_every = 1
@@ -162,8 +172,8 @@ class EmulatorNode(GraphNode):
     def _graph_ready(self) -> bool:
         min_state = int(self.extra["min_state_subscribers"])
         min_odom = int(self.extra["min_odom_subscribers"])
-        for topic, needed in ((msgs_schema.JOINT_STATES, min_state), (msgs_schema.ODOM, min_odom if min_odom >= 0
-                                                                          else min_state)):
+        odom = msgs_schema.GROUND_TRUTH_ODOM if self.estimating else msgs_schema.ODOM
+        for topic, needed in ((msgs_schema.JOINT_STATES, min_state), (odom, min_odom if min_odom >= 0 else min_state)):
             if self.count_subscribers(topic) < needed:
                 return False
         return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
@@ -243,8 +253,15 @@ class EmulatorNode(GraphNode):
     def _publish_state(self) -> None:
         t = self.now_s
         # Serialised here (nodes.cdr): the same messages for every reader, without rclpy's conversion.
-        joints, odom = cv.state_to_cdr(self.faults.measured_state(self.state), t, self.applied)
-        imu = self.faults.measured_imu(self.sim.imu())
+        measured = self.sim.measure()
+        state = self.state
+        if self.estimating:  # the robot reports its encoders; the exact base goes to the ground-truth topic only
+            state = replace(state, joint_position=measured.joints.position_rad,
+                            joint_velocity=measured.joints.velocity_radps)
+        joints, odom = cv.state_to_cdr(self.faults.measured_state(state), t, self.applied)
+        if self.estimating:
+            odom = cv.state_to_cdr(self.state, t, self.applied)[1]
+        imu = self.faults.measured_imu(measured.imu)
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(cv.clock_to_cdr(t))
         if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read

@@ -10,6 +10,7 @@ from nodes.bridge_node import BridgeNode
 from nodes.controller_node import ControllerNode
 from nodes.emulator_node import EmulatorNode
 from nodes.footstep_mpc_node import FootstepMpcNode
+from nodes.state_estimator_node import StateEstimatorNode
 from nodes.trajectory_generator_node import TrajectoryGeneratorNode
 
 NODE_CLASSES = {
@@ -18,15 +19,22 @@ NODE_CLASSES = {
     "trajectory_generator": TrajectoryGeneratorNode,
     "controller": ControllerNode,
 }
-OPTIONAL_NODE_CLASSES = {"bridge": BridgeNode}
+OPTIONAL_NODE_CLASSES = {"bridge": BridgeNode, "state_estimator": StateEstimatorNode}
 """Nodes a launch may add (``msgs_schema.OPTIONAL_NODE_NAMES``); ``anymal-lqr-node`` runs them too."""
 
 
-def make_graph(context: Any, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
-    """All four nodes with ``overrides[node]`` as parameter overrides (e.g. {"footstep_mpc": {"command": [...]}})."""
-    overrides = overrides or {}
+def make_graph(context: Any, overrides: dict[str, dict[str, Any]] | None = None,
+               estimator: bool = False) -> dict[str, Any]:
+    """All four nodes with ``overrides[node]`` as parameter overrides (e.g. {"footstep_mpc": {"command": [...]}});
+    ``estimator``: also the state_estimator, with ``state_source: estimator`` for every node."""
+    overrides = {name: dict(values) for name, values in (overrides or {}).items()}
+    classes = dict(NODE_CLASSES)
+    if estimator:
+        classes = {"state_estimator": StateEstimatorNode, **classes}
+        for name in classes:
+            overrides.setdefault(name, {}).setdefault("state_source", "estimator")
     nodes = {}
-    for name, cls in NODE_CLASSES.items():
+    for name, cls in classes.items():
         params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
         nodes[name] = cls(context=context, parameter_overrides=params)
     return nodes

@@ -1,7 +1,7 @@
 """``anymal-lqr-node NAME [--ros-args ...]``: run one node of the graph, as ``ros2 run`` would.
 
 NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
-``anymal-lqr operator``). Parameters come from
+``anymal-lqr operator``) and state_estimator (with ``state_source: estimator``). Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
 shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (the message names it) or a missing robot model.
 """
@@ -16,7 +16,7 @@ import threading
 import time
 
 SHUTDOWN_FLUSH_S = 0.1
-USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge} [--ros-args ...]"
+USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge,state_estimator} [--ros-args ...]"
 
 
 def main(argv: list[str] | None = None) -> int:

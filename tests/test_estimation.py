@@ -152,7 +152,7 @@ def test_bad_input_is_counted_and_the_last_good_estimate_held(robot: RobotModel,
         good = est.update(_standing_input(robot, k * DT))
     bad = corrupt(_standing_input(robot, 5 * DT))
     out = est.update(bad)
-    assert out.held and out.reason
+    assert out.held and out.rejection is not None and out.rejection.kind == kind
     assert est.input_rejections[kind] == 1
     np.testing.assert_array_equal(out.state.base_position_world, good.state.base_position_world)
     np.testing.assert_array_equal(out.state.base_linear_velocity_world, good.state.base_linear_velocity_world)

@@ -18,6 +18,7 @@ from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 import msgs_schema
+from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_hardware
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.sim.metrics import LocomotionMetrics
@@ -52,8 +53,8 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float, each: Calla
 
 
 
-def _start(context, executor_cls, overrides=None):
-    nodes = make_graph(context, overrides)
+def _start(context, executor_cls, overrides=None, estimator=False):
+    nodes = make_graph(context, overrides, estimator)
     executor = executor_cls(context=context)
     for node in nodes.values():
         executor.add_node(node)
@@ -66,12 +67,15 @@ def _stop(nodes, executor) -> None:
         node.destroy_node()
 
 
-def test_lockstep_graph_reproduces_the_in_process_loop(context) -> None:
+@pytest.mark.parametrize("estimator", [False, True], ids=["ground_truth", "estimator_on_anymal_hardware"])
+def test_lockstep_graph_reproduces_the_in_process_loop(context, estimator) -> None:
     """Over 2 s of simulated trot at 0.5 m/s the lockstep graph gives the same base positions and joint
-    torques as `anymal-lqr run` (in-process loop, same command and seed) to 1e-9."""
+    torques as `anymal-lqr run` (in-process loop, same command and seed) to 1e-9; also with the state_estimator
+    node and the emulated ANYmal hardware (`anymal-lqr run --hardware anymal`)."""
     duration = 2.0
+    emulator_overrides = {"seed": 7, **({"hardware_profile": "anymal"} if estimator else {})}
     nodes, executor = _start(context, SingleThreadedExecutor,
-                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": {"seed": 7}})
+                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": emulator_overrides}, estimator)
     emulator = nodes["emulator"]
     torques, positions = [], []
     advance = emulator._advance
@@ -86,7 +90,13 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context) -> None:
         assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=240.0)
     finally:
         _stop(nodes, executor)
-    loop = LocomotionLoop(SimulationConfig(duration_s=duration, command=VelocityCommand(0.5, 0.0, 0.0), seed=7))
+    params = locomotion_parameters(load_parameter_file())
+    if estimator:
+        params = with_hardware(params, "anymal")
+    loop = LocomotionLoop(SimulationConfig(duration_s=duration, command=VelocityCommand(0.5, 0.0, 0.0), seed=7,
+                                           planner=params.planner, controller=params.controller,
+                                           emulator=params.emulator, estimator=params.estimator,
+                                           state_source="estimator" if estimator else "ground_truth"))
     ref_torques, ref_positions = [], []
     for _ in range(len(torques)):
         record = loop.step()
@@ -102,6 +112,9 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context) -> None:
         assert 0.0 < diag[f"{stage}_median"] <= diag["controller_us_median"], (stage, diag)
     assert 0.0 < nodes["footstep_mpc"].diagnostic_snapshot()["mpc_us_median"]
     assert 0.0 < nodes["trajectory_generator"].diagnostic_snapshot()["references_us_median"]
+    if estimator:
+        assert loop.estimator is not None and not loop.emulator.config.hardware.is_ideal
+        assert 0.0 < nodes["state_estimator"].diagnostic_snapshot()["estimator_us_median"]
 
 
 @pytest.mark.parametrize("executor_cls", [SingleThreadedExecutor, MultiThreadedExecutor])
@@ -153,7 +166,7 @@ def test_running_graph_matches_the_schema(context) -> None:
         return {t: types[0] for t, types in getter(name, "/") if t not in ignored}
 
     def expected(kind: str, name: str) -> dict[str, str]:
-        topics = SCHEMA.published_by(name) if kind == "pub" else SCHEMA.subscribed_by(name)
+        topics = SCHEMA.published_by(name, "ground_truth") if kind == "pub" else SCHEMA.subscribed_by(name)
         return {t.name: t.type for t in topics}
 
     def all_match() -> bool:

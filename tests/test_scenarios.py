@@ -118,6 +118,20 @@ def test_unknown_scenario_is_a_clear_error(tmp_path):
         run_scenarios(["moonwalk"], quick=True, jobs=1, output_dir=tmp_path, figures_dir=tmp_path, progress=False)
 
 
+def test_variants_name_a_planner_and_optionally_the_emulated_hardware():
+    from anymal_lqr.errors import ConfigError
+    from anymal_lqr.experiments.report import Variant
+
+    assert Variant.parse("robust").hardware is None and Variant.parse("robust").name == "robust"
+    v = Variant.parse("paper-anymal")
+    assert v.planner.value == "paper" and v.hardware is not None and v.name == "paper-anymal"
+    assert "emulated anymal hardware" in v.label
+    with pytest.raises(ConfigError, match="variant 'fast-anymal'"):
+        Variant.parse("fast-anymal")
+    with pytest.raises(ConfigError, match="variant 'robust-hexapod'"):
+        Variant.parse("robust-hexapod")
+
+
 def test_last_before_failure_stops_at_the_first_failure():
     from anymal_lqr.experiments.scenarios import last_before_failure
 
@@ -144,6 +158,6 @@ def test_results_markdown_puts_each_planners_values_beside_the_same_claim(tmp_pa
             if line.startswith("| push-recovery")}
     assert rows["area"][3:9] == ["0.5", "0.6", "**fail**", "0.25", "0.125", "pass"]
     assert rows["rate"][3:9] == ["0.91", "0.8", "pass", "-", "-", "-"]
-    assert "LQR, paper planner" in path.read_text()
+    assert "LQR, paper |" in path.read_text()
     assert "* push-recovery (robust planner): 1 s, at commit abc1234" in path.read_text()
     assert "* push-recovery (paper planner): 1 s, at commit unknown" in path.read_text()

@@ -116,16 +116,19 @@ class Estimate:
     state: the estimated robot state (joints as measured).
     position_std_m / velocity_std_mps: sqrt of the covariance diagonal of p and v.
     trusted_feet: (4,) feet whose contact rows were used this cycle.
-    held: the input was rejected and this is the last good estimate.
-    reason: why the input was rejected ("" when it was not).
+    rejection: why the input was rejected (None when it was used); then this is the last good estimate.
     """
 
     state: RobotState
     position_std_m: FloatArray
     velocity_std_mps: FloatArray
     trusted_feet: NDArray[np.bool_]
-    held: bool = False
-    reason: str = ""
+    rejection: Rejection | None = None
+
+    @property
+    def held(self) -> bool:
+        """The input was rejected and this is the last good estimate."""
+        return self.rejection is not None
 
 
 def _rotation_from_xyzw(quaternion_xyzw: FloatArray) -> FloatArray:
@@ -157,6 +160,11 @@ class StateEstimator:
         """Rejected inputs by ``Rejection.kind``."""
         g = config.gravity_mps2
         self._gravity = np.array([0.0, 0.0, -g])
+
+    @property
+    def last(self) -> Estimate | None:
+        """The last good estimate (None before the first)."""
+        return self._last
 
     # ------------------------------------------------------------------ kinematics
     def leg_kinematics(self, joint_position: FloatArray, joint_velocity: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -226,7 +234,7 @@ class StateEstimator:
                 raise EstimationError(f"the estimator's first input is invalid: {rejection.message}")
             last = self._last
             return Estimate(last.state, last.position_std_m, last.velocity_std_mps, np.zeros(4, dtype=bool),
-                            True, rejection.message)
+                            rejection)
         cfg, dt = self.config, self.dt
         imu, joints = measurement.imu, measurement.joints
         stance = np.asarray(measurement.stance, dtype=bool)

@@ -1,28 +1,61 @@
 """``anymal-lqr scenario`` and ``anymal-lqr report``: run the Section IV scenarios, write their JSON and
 figures, and regenerate ``docs/results.md`` (paper value | LQR | impedance baseline | pass/fail, for
-the default footstep planner and, beside it, for the paper's)."""
+the main variant and, beside it, for the others).
+
+A variant is a footstep planner with, optionally, the emulated hardware: ``robust``, ``paper``, and
+``robust-anymal`` (the robust planner on emulated ANYmal hardware, walking on the state estimator)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments import suite
-from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, planner_for_runs
+from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, runs_with
 from anymal_lqr.planning.planner import PlannerKind
 from anymal_lqr.runtime import strict_json
+from anymal_lqr.sim.hardware import HardwareProfile
 
 ALL_NAMES = tuple(SCENARIOS) + tuple(suite.NOT_YET)
+DEFAULT_VARIANTS = "robust,paper,robust-anymal"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A column group of ``docs/results.md``: a footstep planner and the emulated hardware (None: ideal)."""
+
+    planner: PlannerKind
+    hardware: HardwareProfile | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Variant:
+        planner, _, hardware = text.strip().partition("-")
+        try:
+            return cls(PlannerKind.parse(planner),
+                       HardwareProfile.parse(hardware) if hardware and hardware != "ideal" else None)
+        except ConfigError:
+            raise ConfigError(f"variant {text!r} must be PLANNER or PLANNER-anymal with PLANNER one of "
+                              f"{[k.value for k in PlannerKind]}") from None
+
+    @property
+    def name(self) -> str:
+        return self.planner.value + (f"-{self.hardware.value}" if self.hardware is not None else "")
+
+    @property
+    def label(self) -> str:
+        hw = "" if self.hardware is None else f", emulated {self.hardware.value} hardware + state estimator"
+        return f"{self.planner.value} planner{hw}"
 
 
 def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, figures_dir: Path,
-                  progress: bool = True, planner: PlannerKind | None = None) -> list[ScenarioResult]:
-    """Run ``names`` (or every implemented one for ``["all"]``) with footstep planner ``planner`` (None:
-    the parameter file's); write ``output_dir/NAME.json``."""
+                  progress: bool = True, planner: PlannerKind | None = None,
+                  hardware: HardwareProfile | None = None) -> list[ScenarioResult]:
+    """Run ``names`` (or every implemented one for ``["all"]``) with footstep planner ``planner`` and emulated
+    hardware ``hardware`` (None: the parameter file's); write ``output_dir/NAME.json``."""
     if names == ["all"]:
         names = list(SCENARIOS)
     unknown = [n for n in names if n not in SCENARIOS]
@@ -38,10 +71,12 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(desc=name if planner is None else f"{name} ({planner.value} planner)", unit="run", leave=False)
+            what = ", ".join(x for x in (planner and f"{planner.value} planner", hardware and f"{hardware.value} hardware")
+                             if x)
+            bar = tqdm(desc=f"{name} ({what})" if what else name, unit="run", leave=False)
         start = time.monotonic()
         try:
-            with planner_for_runs(planner):
+            with runs_with(planner, hardware):
                 result = SCENARIOS[name](quick=quick, jobs=jobs, figures_dir=figures_dir,
                                          progress=bar.update if bar is not None else None)
         finally:
@@ -50,6 +85,7 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         result.details["wall_time_s"] = time.monotonic() - start
         result.details["quick"] = quick
         result.details["planner"] = planner.value if planner is not None else None
+        result.details["hardware"] = hardware.value if hardware is not None else None
         result.details["commit"] = source_commit()
         (output_dir / f"{name}.json").write_text(strict_json(asdict(result)) + "\n")
         results.append(result)
@@ -92,20 +128,25 @@ def _cell(value: object) -> str:
 
 def write_results_markdown(results: dict[str, list[ScenarioResult]], path: Path, figures_rel: dict[str, str],
                            quick: bool) -> None:
-    """``results`` maps planner name -> results, the main one first; the others get columns beside it."""
+    """``results`` maps variant name (``Variant.name``) -> results, the main one first; the others get columns
+    beside it."""
     main, *others = results
+    label = {name: Variant.parse(name).label for name in results}
     lines = [
         "# Results: the paper's Section IV in simulation",
         "",
         f"Generated by `anymal-lqr report{' --quick' if quick else ''}` (do not edit by hand). Main columns: the "
-        f"`{main}` footstep planner" + "".join(f"; beside them, the `{o}` planner" for o in others) + ". "
+        f"{label[main]}" + "".join(f"; beside them, the {label[o]}" for o in others) + ". "
         "`robust` is ours (velocity integral and step-timing adaptation, `anymal_lqr/planning/planner.py`), "
-        "`paper` is Eqs. (5)-(10) as published. Every run is seeded (seed 0) and deterministic; the LQR controller "
+        "`paper` is Eqs. (5)-(10) as published. Emulated `anymal` hardware (`anymal_lqr/sim/hardware.py`): "
+        "ANYmal B's IMU, encoders and 70 Hz series-elastic actuators a cycle late, with the planner and controller "
+        "on the state estimator's output (`anymal_lqr/estimation/`); the other columns read the exact state and "
+        "apply torques at once. Every run is seeded (seed 0) and deterministic; the LQR controller "
         "and the impedance baseline run the same scenarios. Definitions (tracking, recovery, touchdowns) are in "
         "`anymal_lqr/experiments/scenarios.py`.",
         "",
         "| scenario | claim | paper | LQR | impedance | pass (LQR vs paper) | "
-        + "".join(f"LQR, {o} planner | impedance, {o} planner | pass, {o} planner | " for o in others) + "figure |",
+        + "".join(f"LQR, {o} | impedance, {o} | pass, {o} | " for o in others) + "figure |",
         "| --- | --- | --- | --- | --- | --- | " + "--- | --- | --- | " * len(others) + "--- |",
     ]
 
@@ -125,15 +166,15 @@ def write_results_markdown(results: dict[str, list[ScenarioResult]], path: Path,
             lines.append(row + f"{figs} |")
     for name, why in suite.NOT_YET.items():
         lines.append(f"| {name} | - | - | - | - | **not run**: {why} | " + "- | - | - | " * len(others) + "- |")
-    lines += ["", f"## Figures ({main} planner; the {', '.join(others) or 'other'} planner's are in "
+    lines += ["", f"## Figures ({label[main]}; those of {', '.join(others) or 'the others'} are in "
               + ", ".join(f"`docs/{figures_rel[o]}`" for o in others) + ")", ""]
     for r in results[main]:
         for f in r.figures:
             lines += [f"### {r.name}: {f}", "", f"![{f}]({figures_rel[main]}/{f})", ""]
     lines += ["## Run times", "", "Each scenario's wall time and the commit its runs were made at (a scenario re-run "
               "with `--only` keeps the others' earlier results).", ""]
-    for planner, rs in results.items():
-        lines += [f"* {r.name} ({planner} planner): {r.details['wall_time_s']:.0f} s, at commit "
+    for variant, rs in results.items():
+        lines += [f"* {r.name} ({label[variant]}): {r.details['wall_time_s']:.0f} s, at commit "
                   f"{r.details.get('commit', 'unknown')}" for r in rs]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

@@ -30,10 +30,17 @@ from typing import Any
 import numpy as np
 
 from anymal_lqr.control.controller import BaseControllerKind
-from anymal_lqr.params import LocomotionParameters, load_parameter_file, locomotion_parameters, with_friction
+from anymal_lqr.params import (
+    LocomotionParameters,
+    load_parameter_file,
+    locomotion_parameters,
+    with_friction,
+    with_hardware,
+)
 from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import PlannerKind, VelocityCommand
-from anymal_lqr.sim.loop import CommandLimits, LocomotionLoop, Push, SimulationConfig
+from anymal_lqr.sim.hardware import HardwareProfile
+from anymal_lqr.sim.loop import CommandLimits, LocomotionLoop, Push, SimulationConfig, StateSource
 from anymal_lqr.sim.metrics import has_fallen
 
 CONTROLLERS = (BaseControllerKind.LQR, BaseControllerKind.IMPEDANCE)
@@ -67,6 +74,8 @@ class RunSpec:
     seed: int = 0
     planner: PlannerKind | None = None
     """Footstep planner (None: the parameter file's)."""
+    hardware: HardwareProfile | None = None
+    """Emulated hardware (None: the parameter file's); ``anymal`` also walks on the state estimator."""
 
 
 @dataclass
@@ -89,6 +98,10 @@ class RunTrace:
 
 def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
     params = locomotion_parameters(load_parameter_file(params_path), spec.gait)
+    if spec.hardware is not None:
+        params = with_hardware(params, spec.hardware)
+        params = replace(params, state_source=StateSource.ESTIMATOR.value if spec.hardware is HardwareProfile.ANYMAL
+                         else params.state_source)
     if spec.friction is not None:
         params = with_friction(params, spec.friction)
     planner = params.planner if spec.planner is None else replace(params.planner, kind=spec.planner)
@@ -100,7 +113,8 @@ def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
         )
     emulator = replace(params.emulator, terrain_amplitude_m=spec.terrain_amplitude_m, terrain_seed=spec.seed,
                        feet=spec.feet)
-    return LocomotionParameters(planner, replace(params.controller, kind=spec.controller), emulator)
+    return replace(params, planner=planner, controller=replace(params.controller, kind=spec.controller),
+                   emulator=emulator)
 
 
 def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
@@ -109,6 +123,7 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     config = SimulationConfig(
         duration_s=spec.duration_s, command=spec.command, pushes=spec.pushes, seed=spec.seed,
         planner=params.planner, controller=params.controller, emulator=params.emulator, limits=WIDE_LIMITS,
+        estimator=params.estimator, state_source=params.state_source,
     )
     loop = LocomotionLoop(config)
     if spec.gait_switch is not None:
@@ -157,28 +172,31 @@ def _simulate_star(args: tuple[RunSpec, str | None]) -> RunTrace:
     return simulate(*args)
 
 
-_PLANNER_OVERRIDE: list[PlannerKind] = []
+_OVERRIDES: list[dict[str, object]] = []
 
 
 @contextmanager
-def planner_for_runs(kind: PlannerKind | None) -> Iterator[None]:
-    """Within this block ``run_all`` runs every spec with footstep planner ``kind`` (None: as given)."""
-    if kind is None:
-        yield
-        return
-    _PLANNER_OVERRIDE.append(PlannerKind.parse(kind))
+def runs_with(planner: PlannerKind | None = None, hardware: HardwareProfile | None = None) -> Iterator[None]:
+    """Within this block ``run_all`` runs every spec with footstep planner ``planner`` and emulated hardware
+    ``hardware`` (None: as the spec gives)."""
+    override: dict[str, object] = {}
+    if planner is not None:
+        override["planner"] = PlannerKind.parse(planner)
+    if hardware is not None:
+        override["hardware"] = HardwareProfile.parse(hardware)
+    _OVERRIDES.append(override)
     try:
         yield
     finally:
-        _PLANNER_OVERRIDE.pop()
+        _OVERRIDES.pop()
 
 
 def run_all(specs: Sequence[RunSpec], params_path: str | None = None, jobs: int | None = None,
             progress: Callable[[int], None] | None = None) -> list[RunTrace]:
     """Simulate ``specs`` on ``jobs`` processes (default: all cores), in order of ``specs``; inside
-    ``planner_for_runs`` with that planner."""
-    if _PLANNER_OVERRIDE:
-        specs = [replace(s, planner=_PLANNER_OVERRIDE[-1]) for s in specs]
+    ``runs_with`` with that planner and hardware."""
+    if _OVERRIDES and _OVERRIDES[-1]:
+        specs = [replace(s, **_OVERRIDES[-1]) for s in specs]
     jobs = jobs or os.cpu_count() or 1
     work = [(s, params_path) for s in specs]
     if jobs <= 1 or len(work) <= 1:

@@ -172,6 +172,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--quiet", action="store_true", help="no progress bar and no launcher notes on stderr"
     )
     parser.add_argument(
+        "--hardware", choices=["ideal", "anymal"], default=None,
+        help="the emulator's hardware model: ideal (exact sensors, instant torque) or anymal (ANYmal B's IMU, "
+             "encoders and series-elastic actuators, params hardware.*) (default: the parameter file's "
+             "hardware_profile)")
+    parser.add_argument(
+        "--state-source", choices=list(msgs_schema.STATE_SOURCES), default=None,
+        help="what the planner and controller read on /odom: ground_truth (the emulator's exact state) or "
+             "estimator (adds the state_estimator node; the truth goes to /emulator/ground_truth/odom) "
+             "(default: estimator with --hardware anymal, else the parameter file's state_source)")
+    parser.add_argument(
         "--bridge",
         action="store_true",
         help="also run the zenoh bridge node (parameters: the 'bridge' section of --params), for "
@@ -251,6 +261,12 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"--params {args.params} is not a file")
     params = locomotion_parameters(load_parameter_file(params_path), args.gait)
     launch = LaunchDescription.load(args.launch_file)
+    state_source = args.state_source or ("estimator" if args.hardware == "anymal" else params.state_source)
+    if state_source == "estimator":
+        launch = launch.with_estimator()
+    elif "state_estimator" in launch.names:
+        raise LaunchError(f"{args.launch_file} launches state_estimator but the state source is ground_truth: "
+                          "use --state-source estimator (or state_source: estimator in --params)")
     if args.bridge or args.bridge_param:
         launch = launch.with_bridge(parse_bridge_params(args.bridge_param))
     respawn = [n.strip() for n in args.respawn.split(",") if n.strip()]
@@ -289,6 +305,8 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         real_time_factor=float(args.real_time_factor),
         max_catch_up_s=float(args.max_catch_up_s),
         record=record,
+        state_source=state_source,
+        hardware=args.hardware,
     )
 
 

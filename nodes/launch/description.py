@@ -57,6 +57,15 @@ class LaunchDescription:
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
 
+    def with_estimator(self) -> LaunchDescription:
+        """This description with the state_estimator started just before the emulator (kept if listed)."""
+        if "state_estimator" in self.names:
+            return self
+        entries = list(self.nodes)
+        at = self.names.index("emulator") if "emulator" in self.names else len(entries)
+        entries.insert(at, NodeEntry("state_estimator", ()))
+        return LaunchDescription(tuple(entries))
+
     def with_bridge(self, ros_args: tuple[str, ...] = ()) -> LaunchDescription:
         """This description with the bridge started just before the emulator (kept if already listed; the
         ``ros_args`` are appended to its entry)."""
@@ -132,6 +141,8 @@ class LaunchConfig:
     real_time_factor: float = 1.0
     max_catch_up_s: float = 0.0
     record: RecordConfig | None = None  # --record: the bag to write
+    state_source: str = "ground_truth"  # /odom from the emulator or from the state_estimator node
+    hardware: str | None = None  # --hardware: the emulator's hardware_profile (None: the parameter file's)
 
     @property
     def total_cycles(self) -> int:

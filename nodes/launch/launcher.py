@@ -239,7 +239,8 @@ class Launcher:
             started.append(entry.name)
         self._wait_for_publishers(cfg.launch.names, deadline, "the graph")
         topics = sum(
-            1 for t in msgs_schema.load().topics.values() if set(t.publishers) & set(cfg.launch.names)
+            1 for t in msgs_schema.load().topics.values()
+            if any(t.published_with(n, cfg.state_source) for n in cfg.launch.names)
         )
         self.console.note(
             f"graph running: {topics} topics have their publishers "

@@ -69,6 +69,11 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
     ]
     if config.gait is not None:
         argv += ["-p", f"gait:={config.gait}"]
+    # Node-qualified: a plain -p does not override a value of the parameter file's node section.
+    if entry.name != "bridge":
+        argv += ["-p", f"{entry.name}:state_source:={config.state_source}"]
+    if entry.name == "emulator" and config.hardware is not None:
+        argv += ["-p", f"emulator:hardware_profile:={config.hardware}"]
     if entry.name == "footstep_mpc":
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
@@ -81,12 +86,13 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
             recorded = config.record is not None and topic in config.record.topics
             return len(set(schema[topic].subscribers) & set(config.launch.names)) + 1 + int(recorded)
 
+        emulator_odom = msgs_schema.GROUND_TRUTH_ODOM if config.state_source == "estimator" else msgs_schema.ODOM
         argv += [
             "-p", f"seed:={config.seed}",
             "-p", f"real_time_factor:={_float_param(config.real_time_factor)}",
             "-p", f"realtime_max_catch_up_s:={_float_param(config.max_catch_up_s)}",
             "-p", f"min_state_subscribers:={listeners(msgs_schema.JOINT_STATES)}",
-            "-p", f"min_odom_subscribers:={listeners(msgs_schema.ODOM)}",
+            "-p", f"min_odom_subscribers:={listeners(emulator_odom)}",
         ]
     return argv
 

@@ -4,7 +4,9 @@ topics (no control logic).
 Its node ``launcher`` (own rclpy Context, same domain) tells when every schema topic that a launched node
 publishes has its publishers, then records:
 
-* /odom + /joint_states of the same stamp -> ``anymal_lqr.sim.metrics.LocomotionMetrics`` (as ``anymal-lqr run``),
+* /odom + /joint_states of the same stamp -> ``anymal_lqr.sim.metrics.LocomotionMetrics`` (as ``anymal-lqr run``);
+  with ``state_source: estimator`` the emulator's /emulator/ground_truth/odom instead, and /odom (the estimate)
+  against it -> ``anymal_lqr.estimation.accuracy.AccuracyMeter`` (the report's ``estimation``),
 * /controller/joint_command -> largest commanded torque; the states' stamps -> simulated time,
 * /diagnostics -> the latest values of each node (cycle times, QP/LQR failures, slip, deadline misses).
 
@@ -19,10 +21,13 @@ import time
 from typing import Any
 
 import msgs_schema
+from anymal_lqr.estimation.accuracy import AccuracyMeter
 from anymal_lqr.runtime import json_safe
 from anymal_lqr.sim.metrics import LocomotionMetrics
 from nodes.launch.description import LaunchConfig
 
+KEPT_GROUND_TRUTH = 64
+"""Ground-truth odometry kept by stamp for the estimate that comes after it (bounded memory)."""
 LOST_FINAL_STATE_WAIT_S = 0.5  # a message of the last state came, its pair never did (realtime drops)
 RECORDER_QUEUE_DEPTH = 1000
 REALTIME_SAMPLE_PERIOD_S = 0.1
@@ -58,6 +63,11 @@ class RunRecorder:
         self.diagnostics: dict[str, dict[str, float]] = {}
         self.diagnostics_wall: dict[str, float] = {}
         self._pending: dict[int, dict[str, Any]] = {}
+        estimating = config.state_source == "estimator"
+        self.state_odom = msgs_schema.GROUND_TRUTH_ODOM if estimating else msgs_schema.ODOM
+        """The odometry the metrics read: the emulator's exact state."""
+        self.accuracy = AccuracyMeter() if estimating else None
+        self._ground_truth: dict[int, bytes] = {}
         qos = {name: topic.qos(config.mode) for name, topic in self.schema.topics.items()}
         for profile in qos.values():
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
@@ -67,9 +77,12 @@ class RunRecorder:
             # Every state and command, as CDR bytes (no rclpy deserialisation; nodes.cdr decodes them). The
             # simulated time comes from the states' stamps: a /clock subscription would be a third 400 Hz
             # stream taken from the emulator, which every lockstep step waits for.
-            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+            for topic in (self.state_odom, msgs_schema.JOINT_STATES):
                 sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic],
                     raw=True)
+            if estimating:
+                sub(self.schema[msgs_schema.ODOM].msg_class, msgs_schema.ODOM, self._on_estimate,
+                    qos[msgs_schema.ODOM], raw=True)
             sub(
                 self.schema[msgs_schema.JOINT_COMMAND].msg_class,
                 msgs_schema.JOINT_COMMAND,
@@ -87,11 +100,16 @@ class RunRecorder:
             from nodes.sampling import SampledCallbackGroup, TopicSampler
 
             group = SampledCallbackGroup()
-            for topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND):
+            topics = [self.state_odom, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND]
+            if estimating:
+                topics.append(msgs_schema.ODOM)
+            for topic in topics:
                 latest = self.schema[topic].qos(config.mode)
-                latest.depth = 1
+                # The estimate comes a hop after the ground truth: keep enough truth to find its stamp.
+                latest.depth = KEPT_GROUND_TRUTH if estimating and topic == self.state_odom else 1
                 self._samplers[topic] = TopicSampler(
-                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group, raw=True))
+                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group, raw=True),
+                    latest.depth)
             self.node.create_timer(REALTIME_SAMPLE_PERIOD_S, self._sample,
                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
         sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
@@ -101,7 +119,7 @@ class RunRecorder:
         """Schema topics lacking some of their launched publishers (topics only teleop publishes: exempt)."""
         missing = []
         for name, topic in self.schema.topics.items():
-            expected = len(set(topic.publishers) & set(launched))
+            expected = sum(topic.published_with(n, self.config.state_source) for n in set(launched))
             if expected and self.node.count_publishers(name) < expected:
                 missing.append(name)
         return missing
@@ -120,12 +138,38 @@ class RunRecorder:
                 continue
             if topic == msgs_schema.JOINT_COMMAND:
                 self._on_command(msg)
+            elif topic == msgs_schema.ODOM and self.accuracy is not None:
+                self._on_estimate(msg)
+            elif topic == self.state_odom and self.accuracy is not None:
+                for truth in sampler.recent:  # every kept one, for the estimate's stamp
+                    self._keep_ground_truth(truth)
+                self._on_state(topic, msg)
             else:
                 self._on_state(topic, msg)
+
+    def _keep_ground_truth(self, msg: bytes) -> None:
+        self._ground_truth[self._cv.raw_stamp_key(msg)] = msg
+        while len(self._ground_truth) > KEPT_GROUND_TRUTH:
+            self._ground_truth.pop(min(self._ground_truth))
+
+    def _on_estimate(self, msg: bytes) -> None:
+        """/odom from the state estimator: compared with the ground truth of its stamp."""
+        assert self.accuracy is not None
+        key = self._cv.raw_stamp_key(msg)
+        truth = self._ground_truth.get(key)
+        if truth is None or key == 0 or key > self.end_key or self.finished:
+            return
+        try:
+            self.accuracy.add(self._cv.base_state_from_cdr(msg), self._cv.base_state_from_cdr(truth))
+        except self._cv.MessageError as exc:
+            self.bad_messages += 1
+            self.node.get_logger().error(f"ignoring an estimate at {key / 1e9:.4f} s: {exc}")
 
     def _on_state(self, topic: str, msg: bytes) -> None:
         """One of a state's two messages (CDR bytes); the state is recorded once both are in."""
         key = self._cv.raw_stamp_key(msg)
+        if topic == msgs_schema.GROUND_TRUTH_ODOM and self.accuracy is not None and not self._samplers:
+            self._keep_ground_truth(msg)
         self._sim_time_reached(key / 1e9)
         bucket = self._pending.setdefault(key, {})
         bucket[topic] = msg
@@ -144,7 +188,7 @@ class RunRecorder:
         if key == 0 or key <= self.last_key or past_end or self.finished:
             return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
         try:
-            state = self._cv.state_from_cdr(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
+            state = self._cv.state_from_cdr(bucket[msgs_schema.JOINT_STATES], bucket[self.state_odom])
         except self._cv.MessageError as exc:
             self.bad_messages += 1
             self.node.get_logger().error(f"ignoring state at {key / 1e9:.4f} s: {exc}")
@@ -256,6 +300,8 @@ class RunRecorder:
             "node_skipped_states": {name: skipped(diag[name]) for name in cfg.launch.names
                                     if "states_processed" in diag.get(name, {})},
             "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
+            "state_source": cfg.state_source,
+            "estimation": self.accuracy.result().to_dict() if self.accuracy is not None else None,
             "mode": cfg.mode,
             "command": {"vx": cfg.command.vx, "vy": cfg.command.vy, "yaw_rate": cfg.command.yaw_rate},
             "gait": cfg.gait_resolved,

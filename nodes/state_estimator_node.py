@@ -1,0 +1,157 @@
+"""state_estimator: the contact-aided Kalman filter (anymal_lqr.estimation.state_estimator) as a node.
+
+Inputs: /imu/data and /joint_states of one cycle, and the gait phase (its stance set are the feet in contact).
+Output: /odom (nav_msgs/Odometry, odom -> base, REP-105), stamped with the state's time, 400 Hz. It runs
+with ``state_source: estimator``, when the emulator publishes its exact state on /emulator/ground_truth/odom
+instead of /odom.
+
+The feet in contact for the state of cycle k are the stance set of the gait phase of cycle k-1 (the phase of
+k is planned from this node's estimate of k), as in ``anymal-lqr run``; the first state uses all four feet.
+
+* lockstep: a state is estimated once its IMU and joint messages are in and the phase of the previous cycle
+  has come (deterministic, bit-identical to the in-process loop).
+* realtime: each /joint_states starts an estimate in the node's trigger thread (the IMU of its stamp is
+  taken, ``nodes.sampling``); the contact set is the newest gait phase's.
+
+Bad input (non-finite, wrong length, non-unit quaternion, a stamp that does not advance, a jump) is counted
+(``rejected_estimator_<kind>`` in /diagnostics, rate-limited warning) and the last good estimate is published
+again with the new stamp, so the controller keeps a state. An IMU that stops while joint states come is
+stale: no /odom is published for those states, and the controller's own input checks take it to its safe
+mode (``anymal_lqr.control.safe_mode``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+import msgs_schema
+from anymal_lqr.estimation.kalman import EstimationError
+from anymal_lqr.estimation.measurements import ImuReading, JointReading
+from anymal_lqr.estimation.state_estimator import EstimatorInput, StateEstimator
+from anymal_lqr.model import JOINT_NAMES, NUM_JOINTS, RobotModel, RobotState
+from nodes import cdr
+from nodes import conversions as cv
+from nodes import plan_messages as pm
+from nodes.base import GraphNode
+from nodes.sampling import cycle_key
+
+KEPT_PHASES = 64
+"""Lockstep: gait phases kept by stamp, to find the previous cycle's (bounded memory)."""
+
+
+class StateEstimatorNode(GraphNode):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("state_estimator", **kwargs)
+        self.robot = RobotModel()
+        self.dt = self.params.planner.control_period_s
+        self.period_ns = int(round(self.dt * 1e9))
+        self.estimator = StateEstimator(self.params.estimator, self.robot, self.dt)
+        self._odom_pub = self.publisher(msgs_schema.ODOM)
+        self._phases: dict[int, np.ndarray] = {}
+        self._first_key: int | None = None
+        self._waiting: tuple[int, dict[str, Any]] | None = None
+        self._latest_stance = np.ones(4, dtype=bool)
+        if self.mode == "lockstep":
+            self.subscribe_cycle((msgs_schema.IMU, msgs_schema.JOINT_STATES), self._on_state)
+            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+        else:
+            self._phase = self.sampler(msgs_schema.GAIT_PHASE)
+            self.subscribe_sampled_cycle(msgs_schema.JOINT_STATES, (msgs_schema.IMU,),
+                                         lambda msgs: self.timed(lambda: self._on_state(msgs)))
+            self.start_trigger_loop()
+
+    # ------------------------------------------------------------------ inputs
+    def _on_phase(self, msg: Any) -> None:
+        try:
+            key = cycle_key(msg)
+            _, phase = pm.gait_phase_from_msg(msg)
+        except cv.MessageError as exc:
+            self.reject("phase", f"gait phase ignored: {exc}")
+            return
+        self._phases[key] = np.asarray(phase.stance, dtype=bool)
+        while len(self._phases) > KEPT_PHASES:
+            self._phases.pop(min(self._phases))
+        if self._waiting is not None and self._waiting[0] - self.period_ns == key:
+            _, msgs = self._waiting
+            self._waiting = None
+            self.timed(lambda: self._estimate(msgs, self._phases[key]))
+
+    def _on_state(self, msgs: dict[str, Any]) -> None:
+        key = cycle_key(msgs[msgs_schema.JOINT_STATES])
+        if self.mode == "realtime":
+            phase = self._phase.take()
+            if phase is not None:
+                try:
+                    self._latest_stance = np.asarray(pm.gait_phase_from_msg(phase)[1].stance, dtype=bool)
+                except cv.MessageError as exc:
+                    self.reject("phase", f"gait phase ignored: {exc}")
+            self._estimate(msgs, self._latest_stance)
+            return
+        if self._first_key is None:
+            self._first_key = key
+        if key == self._first_key:
+            self._estimate(msgs, np.ones(4, dtype=bool))
+            return
+        stance = self._phases.get(key - self.period_ns)
+        if stance is None:  # the previous cycle's phase is still on its way
+            self._waiting = (key, msgs)
+            return
+        self._estimate(msgs, stance)
+
+    # ------------------------------------------------------------------ the estimate
+    def _estimate(self, msgs: dict[str, Any], stance: np.ndarray) -> None:
+        stamp_ns = cycle_key(msgs[msgs_schema.JOINT_STATES])
+        self.skipped_states.note(stamp_ns)
+        try:
+            joints = _joint_reading(msgs[msgs_schema.JOINT_STATES])
+        except (cv.MessageError, cdr.CdrError) as exc:
+            self._hold(stamp_ns, "estimator_joint_names", f"holding the last estimate: {exc}")
+            return
+        start = time.perf_counter()
+        try:
+            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, _imu_reading(msgs[msgs_schema.IMU]),
+                                                            joints, stance))
+        except EstimationError as exc:  # the very first input is invalid: nothing to hold yet
+            self.reject("estimator_first_input", f"no estimate yet: {exc}")
+            return
+        self.record_stages({"estimator_us": (time.perf_counter() - start) * 1e6})
+        if estimate.rejection is not None:
+            self.reject(f"estimator_{estimate.rejection.kind}", f"holding the last estimate: {estimate.rejection.message}")
+        self._publish(stamp_ns, estimate.state)
+
+    def _hold(self, stamp_ns: int, kind: str, text: str) -> None:
+        self.reject(kind, text)
+        last = self.estimator.last
+        if last is not None:
+            self._publish(stamp_ns, last.state)
+
+    def _publish(self, stamp_ns: int, state: RobotState) -> None:
+        _, odom = cv.state_to_cdr(state, stamp_ns / 1e9, _NO_TORQUE)
+        self._odom_pub.publish(odom)
+
+    def diagnostic_values(self) -> dict[str, float]:
+        return {"estimator_rejected_contacts": float(self.estimator.rejected_contacts)}
+
+
+_NO_TORQUE = np.zeros(NUM_JOINTS)
+
+
+def _joint_reading(data: bytes) -> JointReading:
+    """Positions and velocities of a raw /joint_states in canonical order, not checked for finiteness or length
+    (the estimator checks them and counts what it rejects). Names that are not ``JOINT_NAMES`` raise MessageError."""
+    j = cdr.decode_joint_state(data)
+    if j.names == JOINT_NAMES:
+        return JointReading(j.position, j.velocity)
+    if sorted(j.names) != sorted(JOINT_NAMES) or not len(j.position) == len(j.velocity) == len(JOINT_NAMES):
+        raise cv.MessageError(f"JointState names {list(j.names)} are not the joints {list(JOINT_NAMES)}")
+    order = [j.names.index(n) for n in JOINT_NAMES]
+    return JointReading(j.position[order], j.velocity[order])
+
+
+def _imu_reading(msg: Any) -> ImuReading:
+    """/imu/data as read, unchecked (the estimator checks it)."""
+    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
+    return ImuReading(np.array([o.x, o.y, o.z, o.w]), np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))
