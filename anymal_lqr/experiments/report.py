@@ -166,8 +166,8 @@ def write_results_markdown(results: dict[str, list[ScenarioResult]], path: Path,
             lines.append(row + f"{figs} |")
     for name, why in suite.NOT_YET.items():
         lines.append(f"| {name} | - | - | - | - | **not run**: {why} | " + "- | - | - | " * len(others) + "- |")
-    lines += ["", f"## Figures ({label[main]}; those of {', '.join(others) or 'the others'} are in "
-              + ", ".join(f"`docs/{figures_rel[o]}`" for o in others) + ")", ""]
+    elsewhere = "".join(f"; {o}: `docs/{figures_rel[o]}`" for o in others)
+    lines += ["", f"## Figures ({label[main]}{elsewhere})", ""]
     for r in results[main]:
         for f in r.figures:
             lines += [f"### {r.name}: {f}", "", f"![{f}]({figures_rel[main]}/{f})", ""]
