@@ -405,6 +405,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
                       1e-6, 3.2),
         ParameterSpec("initial_velocity_std_mps", "prior std of the base velocity [m/s]", 1e-9, 10.0),
         ParameterSpec("initial_position_std_m", "prior std of the base and foot positions [m]", 1e-9, 10.0),
+        ParameterSpec("imu_timeout_s", "an IMU reading this much older than the joint state is stale [s]", 1e-4, 1.0),
     ),
     "bridge": (
         ParameterSpec("namespace", "zenoh key prefix: topic /odom is the key <namespace>/odom"),

@@ -78,6 +78,9 @@ topics:
       estimator: the state_estimator node's estimate (from /imu/data, /joint_states and the previous cycle's
       gait phase; the emulator does not publish it then). header.frame_id odom, child_frame_id base.
       pose = base pose in odom; twist.linear and twist.angular in base (REP-105), [m/s], [rad/s].
+      Covariances: zero from the emulator; from the estimator the diagonals of the position and linear-velocity
+      variances, and -1 on the orientation's diagonal when its IMU is stale (not measured, as REP-145's -1):
+      the controller then stands in its safe mode.
 
   - name: /emulator/ground_truth/odom
     type: nav_msgs/msg/Odometry

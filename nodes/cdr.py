@@ -34,6 +34,9 @@ _DOUBLE = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
 NS_PER_S = 1_000_000_000
 ODOMETRY_DOUBLES = 3 + 4 + 36 + 3 + 3 + 36
+_POSE_COVARIANCE_DIAGONAL = 7 + 7 * np.arange(6)
+"""Indices of the pose covariance's diagonal (x, y, z, rotation about x, y, z) among an Odometry's doubles."""
+_TWIST_COVARIANCE_DIAGONAL = 49 + 7 * np.arange(6)
 """pose.pose.position, pose.pose.orientation, pose.covariance, twist.twist.linear, .angular, twist.covariance."""
 
 
@@ -130,7 +133,7 @@ class JointStateEncoder:
 
 
 class OdometryEncoder:
-    """nav_msgs/Odometry with fixed frames and zero covariances."""
+    """nav_msgs/Odometry with fixed frames; covariances zero unless their diagonals are given."""
 
     def __init__(self, frame_id: str, child_frame_id: str) -> None:
         writer = _header_writer(frame_id)
@@ -138,12 +141,17 @@ class OdometryEncoder:
         self._template = _Template(writer, [(writer.doubles(ODOMETRY_DOUBLES), ODOMETRY_DOUBLES)])
 
     def encode(self, stamp_ns: int, position: FloatArray, orientation_xyzw: FloatArray, linear: FloatArray,
-               angular: FloatArray) -> bytes:
+               angular: FloatArray, pose_variance: FloatArray | None = None,
+               twist_variance: FloatArray | None = None) -> bytes:
         buf, (doubles,) = self._template.fill(stamp_ns)
         doubles[0:3] = position
         doubles[3:7] = orientation_xyzw
         doubles[43:46] = linear
         doubles[46:49] = angular
+        if pose_variance is not None:
+            doubles[_POSE_COVARIANCE_DIAGONAL] = pose_variance
+        if twist_variance is not None:
+            doubles[_TWIST_COVARIANCE_DIAGONAL] = twist_variance
         return bytes(buf)
 
 
@@ -234,6 +242,9 @@ class OdometryData:
     orientation_xyzw: FloatArray
     linear: FloatArray
     angular: FloatArray
+    pose_variance: FloatArray
+    """The pose covariance's diagonal (x, y, z, rotation about x, y, z)."""
+    twist_variance: FloatArray
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -257,7 +268,7 @@ def decode_odometry(data: bytes) -> OdometryData:
     child_frame_id = reader.string()
     doubles = reader.doubles(ODOMETRY_DOUBLES)
     return OdometryData(stamp_ns, frame_id, child_frame_id, doubles[0:3], doubles[3:7], doubles[43:46],
-                        doubles[46:49])
+                        doubles[46:49], doubles[_POSE_COVARIANCE_DIAGONAL], doubles[_TWIST_COVARIANCE_DIAGONAL])
 
 
 # ---------------------------------------------------------------------------------------------- the plan topics

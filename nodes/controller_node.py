@@ -17,7 +17,8 @@ friction ratio, safe mode).
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
 Safe mode (``anymal_lqr.control.safe_mode.SafeStand``): when the references stop coming (the planner nodes
-died or hang) the controller lowers the swing feet and stands. It engages in realtime when the newest
+died or hang), or the state estimator marks its orientation as not measured (a stale IMU,
+``conversions.UNMEASURED_VARIANCE``), the controller lowers the swing feet and stands. It engages in realtime when the newest
 references are older than ``reference_timeout_s`` of simulated time, in lockstep when a state's
 references have not come within ``reference_wait_s`` of wall time (then each further state is
 controlled as it comes). It is left as soon as references within ``reference_timeout_s`` of the
@@ -92,6 +93,8 @@ class ControllerNode(GraphNode):
         self._newest_state_s = -1.0
         self._pending: _State | None = None
         """The newest state not controlled yet (lockstep: waiting for its references; realtime: start-up)."""
+        self._estimated = self.params.state_source == "estimator"
+        """/odom is the state estimator's: an orientation it marks as not measured sends the robot to the safe stand."""
         self._torque_pub = self.publisher(msgs_schema.JOINT_COMMAND)
         self._gain_pub = self.publisher(msgs_schema.LQR_GAIN)
         self._forces_pub = self.publisher(msgs_schema.CONTACT_FORCES)
@@ -175,6 +178,10 @@ class ControllerNode(GraphNode):
             return
         state = _State(q, v, stamp, cv.stamp_key(stamp), time.monotonic())
         self._newest_state_s = max(self._newest_state_s, cv.time_from_msg(stamp))
+        if self._estimated and not cv.orientation_measured(odom):
+            self.timed(lambda: self._control_safe(state, "the state estimate's orientation is not measured "
+                                                         "(stale IMU)"))
+            return
         if self.mode == "lockstep":
             self._pending = state
             self._control_pending_lockstep()

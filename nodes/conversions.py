@@ -195,6 +195,32 @@ def state_to_cdr(state: RobotState, time_s: float, applied_torque: FloatArray) -
     return joints, odom
 
 
+UNMEASURED_VARIANCE = -1.0
+"""A pose-covariance diagonal entry of -1: that quantity is not measured (REP-145's convention for
+sensor_msgs/Imu). The state estimator writes it for the orientation when its IMU is stale."""
+
+
+def estimate_to_cdr(state: RobotState, time_s: float, position_std_m: FloatArray, velocity_std_mps: FloatArray,
+                    orientation_measured: bool) -> bytes:
+    """/odom of a state estimate: ``state_to_cdr``'s base with the estimate's variances on the covariance diagonals
+    (position, and the linear velocity in the base frame), the orientation's -1 if it is not measured."""
+    rotation = state.base_rotation
+    pose_variance = np.zeros(6)
+    pose_variance[0:3] = np.square(position_std_m)
+    if not orientation_measured:
+        pose_variance[3:6] = UNMEASURED_VARIANCE
+    twist_variance = np.zeros(6)
+    twist_variance[0:3] = np.diagonal(rotation.T @ np.diag(np.square(velocity_std_mps)) @ rotation)
+    return _ODOM_CDR.encode(time_to_key(time_s), state.base_position_world, state.base_quaternion_xyzw,
+                            rotation.T @ state.base_linear_velocity_world, state.base_angular_velocity_body,
+                            pose_variance, twist_variance)
+
+
+def orientation_measured(odom: bytes) -> bool:
+    """False if a serialised /odom marks its orientation as not measured (``UNMEASURED_VARIANCE``)."""
+    return not bool(np.any(_decoded(cdr.decode_odometry, odom).pose_variance[3:6] < 0.0))
+
+
 def clock_to_cdr(time_s: float) -> bytes:
     """rosgraph_msgs/Clock of ``time_s``, serialised."""
     return cdr.encode_clock(time_to_key(time_s))

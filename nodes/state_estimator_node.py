@@ -10,14 +10,16 @@ k is planned from this node's estimate of k), as in ``anymal-lqr run``; the firs
 
 * lockstep: a state is estimated once its IMU and joint messages are in and the phase of the previous cycle
   has come (deterministic, bit-identical to the in-process loop).
-* realtime: each /joint_states starts an estimate in the node's trigger thread (the IMU of its stamp is
-  taken, ``nodes.sampling``); the contact set is the newest gait phase's.
+* realtime: each /joint_states starts an estimate in the node's trigger thread with the newest IMU reading
+  (``nodes.sampling``; the estimator checks its age) and the newest gait phase's contact set.
 
 Bad input (non-finite, wrong length, non-unit quaternion, a stamp that does not advance, a jump) is counted
 (``rejected_estimator_<kind>`` in /diagnostics, rate-limited warning) and the last good estimate is published
-again with the new stamp, so the controller keeps a state. An IMU that stops while joint states come is
-stale: no /odom is published for those states, and the controller's own input checks take it to its safe
-mode (``anymal_lqr.control.safe_mode``).
+again with the new stamp, so the controller keeps a state. /odom's covariance diagonals carry the estimate's
+position and velocity variances. An IMU reading older than ``imu_timeout_s`` (realtime: the IMU stopped while
+joint states come) is stale: the held estimate is published with its orientation variances -1 ("not
+measured", ``conversions.UNMEASURED_VARIANCE``), and the controller stands in its safe mode until the IMU is
+back (``anymal_lqr.control.safe_mode``). Lockstep waits for the IMU message of every state.
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ import numpy as np
 import msgs_schema
 from anymal_lqr.estimation.kalman import EstimationError
 from anymal_lqr.estimation.measurements import ImuReading, JointReading
-from anymal_lqr.estimation.state_estimator import EstimatorInput, StateEstimator
-from anymal_lqr.model import JOINT_NAMES, NUM_JOINTS, RobotModel, RobotState
+from anymal_lqr.estimation.state_estimator import Estimate, EstimatorInput, StateEstimator
+from anymal_lqr.model import JOINT_NAMES, RobotModel
 from nodes import cdr
 from nodes import conversions as cv
 from nodes import plan_messages as pm
@@ -59,8 +61,9 @@ class StateEstimatorNode(GraphNode):
             self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
         else:
             self._phase = self.sampler(msgs_schema.GAIT_PHASE)
-            self.subscribe_sampled_cycle(msgs_schema.JOINT_STATES, (msgs_schema.IMU,),
-                                         lambda msgs: self.timed(lambda: self._on_state(msgs)))
+            self._imu = self.sampler(msgs_schema.IMU)
+            self._last_key = -1
+            self.add_trigger(self.sampler(msgs_schema.JOINT_STATES, raw=True), self._on_joints_realtime)
             self.start_trigger_loop()
 
     # ------------------------------------------------------------------ inputs
@@ -79,17 +82,30 @@ class StateEstimatorNode(GraphNode):
             self._waiting = None
             self.timed(lambda: self._estimate(msgs, self._phases[key]))
 
-    def _on_state(self, msgs: dict[str, Any]) -> None:
-        key = cycle_key(msgs[msgs_schema.JOINT_STATES])
-        if self.mode == "realtime":
-            phase = self._phase.take()
-            if phase is not None:
-                try:
-                    self._latest_stance = np.asarray(pm.gait_phase_from_msg(phase)[1].stance, dtype=bool)
-                except cv.MessageError as exc:
-                    self.reject("phase", f"gait phase ignored: {exc}")
-            self._estimate(msgs, self._latest_stance)
+    def _on_joints_realtime(self, joints: bytes) -> None:
+        """Realtime: each new joint state with the newest IMU reading (its own stamp: the estimator judges if it
+        is stale) and the newest gait phase's stance set."""
+        key = cycle_key(joints)
+        if not self.accept_newer(msgs_schema.JOINT_STATES, key, self._last_key):
             return
+        self._last_key = key
+        phase = self._phase.take()
+        if phase is not None:
+            try:
+                self._latest_stance = np.asarray(pm.gait_phase_from_msg(phase)[1].stance, dtype=bool)
+            except cv.MessageError as exc:
+                self.reject("phase", f"gait phase ignored: {exc}")
+        self._imu.take()
+        imu = self._imu.latest
+        if imu is None:
+            self.reject("estimator_no_imu", "no /imu/data yet: no estimate")
+            return
+        self.timed(lambda: self._estimate({msgs_schema.JOINT_STATES: joints, msgs_schema.IMU: imu},
+                                          self._latest_stance))
+
+    def _on_state(self, msgs: dict[str, Any]) -> None:
+        """Lockstep: the IMU and joint state of one stamp, estimated once the previous cycle's phase is in."""
+        key = cycle_key(msgs[msgs_schema.JOINT_STATES])
         if self._first_key is None:
             self._first_key = key
         if key == self._first_key:
@@ -112,31 +128,30 @@ class StateEstimatorNode(GraphNode):
             return
         start = time.perf_counter()
         try:
-            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, _imu_reading(msgs[msgs_schema.IMU]),
-                                                            joints, stance))
+            imu_msg = msgs[msgs_schema.IMU]
+            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, _imu_reading(imu_msg), joints, stance,
+                                                            cycle_key(imu_msg) / 1e9))
         except EstimationError as exc:  # the very first input is invalid: nothing to hold yet
             self.reject("estimator_first_input", f"no estimate yet: {exc}")
             return
         self.record_stages({"estimator_us": (time.perf_counter() - start) * 1e6})
-        if estimate.rejection is not None:
-            self.reject(f"estimator_{estimate.rejection.kind}", f"holding the last estimate: {estimate.rejection.message}")
-        self._publish(stamp_ns, estimate.state)
+        rejection = estimate.rejection
+        if rejection is not None:
+            self.reject(f"estimator_{rejection.kind}", f"holding the last estimate: {rejection.message}")
+        self._publish(stamp_ns, estimate, orientation_measured=rejection is None or rejection.kind != "stale_imu")
 
     def _hold(self, stamp_ns: int, kind: str, text: str) -> None:
         self.reject(kind, text)
         last = self.estimator.last
         if last is not None:
-            self._publish(stamp_ns, last.state)
+            self._publish(stamp_ns, last, orientation_measured=True)
 
-    def _publish(self, stamp_ns: int, state: RobotState) -> None:
-        _, odom = cv.state_to_cdr(state, stamp_ns / 1e9, _NO_TORQUE)
-        self._odom_pub.publish(odom)
+    def _publish(self, stamp_ns: int, estimate: Estimate, orientation_measured: bool) -> None:
+        self._odom_pub.publish(cv.estimate_to_cdr(estimate.state, stamp_ns / 1e9, estimate.position_std_m,
+                                                  estimate.velocity_std_mps, orientation_measured))
 
     def diagnostic_values(self) -> dict[str, float]:
         return {"estimator_rejected_contacts": float(self.estimator.rejected_contacts)}
-
-
-_NO_TORQUE = np.zeros(NUM_JOINTS)
 
 
 def _joint_reading(data: bytes) -> JointReading:

@@ -136,6 +136,7 @@ state_estimator:                    # contact-aided linear KF (anymal_lqr/estima
     max_orientation_step_rad: 0.2     # same for the IMU orientation [rad]
     initial_velocity_std_mps: 0.1     # prior at start-up
     initial_position_std_m: 0.01
+    imu_timeout_s: 0.02               # an IMU reading this much older than the joint state is stale [s]
 
 bridge:                             # optional zenoh bridge (anymal-lqr-launch --bridge; README "Remote operator")
   ros__parameters:

@@ -143,6 +143,7 @@ def _standing_input(robot: RobotModel, t: float) -> EstimatorInput:
     ("shape", lambda i: replace(i, joints=JointReading(i.joints.position_rad[:11], i.joints.velocity_radps))),
     ("quaternion", lambda i: replace(i, imu=replace(i.imu, orientation_xyzw=np.array([0.0, 0.0, 0.0, 1.2])))),
     ("stale", lambda i: replace(i, stamp_s=i.stamp_s - 2 * DT)),
+    ("stale_imu", lambda i: replace(i, imu_stamp_s=i.stamp_s - 0.05)),
     ("jump", lambda i: replace(i, joints=JointReading(i.joints.position_rad + 0.5, i.joints.velocity_radps))),
 ])
 def test_bad_input_is_counted_and_the_last_good_estimate_held(robot: RobotModel, kind: str, corrupt) -> None:
@@ -242,3 +243,158 @@ def test_ideal_hardware_measures_the_exact_state() -> None:
     np.testing.assert_array_equal(m.joints.position_rad, state.joint_position)
     np.testing.assert_array_equal(m.imu.orientation_xyzw, emu.imu().orientation_xyzw)
     np.testing.assert_array_equal(m.imu.linear_acceleration_body, emu.imu().linear_acceleration_body)
+
+
+# ----------------------------------------------------------------------------- the node shells
+def _spin_until(executor, done, timeout_s: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    return done()
+
+
+@pytest.fixture
+def ros(context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    sender = rclpy.create_node("test_sender", context=context)
+    executor.add_node(sender)
+    yield executor, sender
+    executor.shutdown()
+    sender.destroy_node()
+
+
+def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(ros, robot: RobotModel) -> None:
+    """Realtime node: a NaN gyro and a non-unit quaternion are counted in /diagnostics (``rejected_estimator_*``)
+    and the last estimate is published again; an IMU that stops makes the /odom orientation 'not measured'."""
+    from rclpy.parameter import Parameter
+
+    import msgs_schema
+    from nodes import cdr
+    from nodes import conversions as cv
+    from nodes.state_estimator_node import StateEstimatorNode
+
+    executor, sender = ros
+    node = StateEstimatorNode(context=sender.context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("state_source", value="estimator"),
+        Parameter("use_sim_time", value=False)])
+    executor.add_node(node)
+    schema = msgs_schema.load()
+    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime"))
+            for t in (msgs_schema.IMU, msgs_schema.JOINT_STATES)}
+    odoms: list[bytes] = []
+    sub = sender.create_subscription(schema[msgs_schema.ODOM].msg_class, msgs_schema.ODOM, odoms.append,
+                                     schema[msgs_schema.ODOM].qos("realtime"), raw=True)
+    state = robot.standing_state()
+    try:
+        assert _spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
+                           and sub.get_publisher_count() > 0, 20.0)
+
+        def send(k: int, imu_k: int | None = None, corrupt=None) -> None:
+            t = k * DT
+            joints, _ = cv.state_to_msgs(state, t, np.zeros(NUM_JOINTS))
+            imu = cv.imu_to_msg(state.base_quaternion_xyzw, np.zeros(3), np.array([0.0, 0.0, 9.81]),
+                                (k if imu_k is None else imu_k) * DT)
+            if corrupt is not None:
+                corrupt(imu)
+            if imu_k is None or corrupt is not None:
+                pubs[msgs_schema.IMU].publish(imu)
+            _spin_until(executor, lambda: False, 0.02)
+            pubs[msgs_schema.JOINT_STATES].publish(joints)
+            count = len(odoms)
+            assert _spin_until(executor, lambda: len(odoms) > count, 10.0), k
+
+        for k in range(1, 6):
+            send(k)
+        good = cdr.decode_odometry(odoms[-1])
+
+        def nan_gyro(msg):
+            msg.angular_velocity.x = float("nan")
+
+        def long_quaternion(msg):
+            msg.orientation.w *= 1.2
+
+        send(6, corrupt=nan_gyro)
+        send(7, corrupt=long_quaternion)
+        held = cdr.decode_odometry(odoms[-1])
+        np.testing.assert_array_equal(held.position, good.position)
+        assert held.stamp_ns == int(round(7 * DT * 1e9))
+        assert cv.orientation_measured(odoms[-1])
+        diag = node.diagnostic_snapshot()
+        assert diag["rejected_estimator_non_finite"] == 1.0 and diag["rejected_estimator_quaternion"] == 1.0
+        send(8)
+        assert cv.orientation_measured(odoms[-1])
+        for k in range(9, 9 + 12):  # the IMU stopped after state 8: stale beyond imu_timeout_s (8 cycles)
+            send(k, imu_k=8)
+        assert not cv.orientation_measured(odoms[-1])
+        assert node.diagnostic_snapshot()["rejected_estimator_stale_imu"] >= 1.0
+        send(30)  # the IMU is back
+        assert cv.orientation_measured(odoms[-1])
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros, robot: RobotModel) -> None:
+    """An /odom whose orientation is marked not measured (stale IMU) sends the controller to its safe stand."""
+    from rclpy.parameter import Parameter
+
+    import msgs_schema
+    from nodes import conversions as cv
+    from nodes.controller_node import ControllerNode
+
+    executor, sender = ros
+    node = ControllerNode(context=sender.context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("state_source", value="estimator"),
+        Parameter("use_sim_time", value=False)])
+    executor.add_node(node)
+    schema = msgs_schema.load()
+    topics = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES,
+              msgs_schema.BASE_ACCELERATION, msgs_schema.BASE_REFERENCE)
+    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime")) for t in topics}
+    torques: list[bytes] = []
+    sender.create_subscription(schema[msgs_schema.JOINT_COMMAND].msg_class, msgs_schema.JOINT_COMMAND, torques.append,
+                               schema[msgs_schema.JOINT_COMMAND].qos("realtime"), raw=True)
+    from anymal_lqr.planning.planner import LocomotionPlanner, VelocityCommand
+    from anymal_lqr.projected_dynamics import ProjectedDynamics
+    from nodes import plan_messages as pm
+
+    planner = LocomotionPlanner(locomotion_parameters(load_parameter_file()).planner, robot)
+    dynamics = ProjectedDynamics(robot)
+    state = robot.standing_state()
+    try:
+        assert _spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 20.0)
+
+        def send(k: int, measured: bool) -> None:
+            t = k * DT
+            q, v = robot.to_pinocchio(state)
+            feet = dynamics.foot_positions(q)
+            ref = planner.references.update(planner.footsteps.plan(t, q, v, feet, VelocityCommand()), q, v, feet)
+            stamp = cv.time_to_msg(t)
+            pubs[msgs_schema.GAIT_PHASE].publish(pm.gait_phase_to_msg(ref.phase, t))
+            pubs[msgs_schema.SWING_REFERENCES].publish(pm.swing_to_cdr(ref.swing_references, stamp, DT))
+            odom_ref, accel = pm.base_reference_to_cdr(ref.base_state_desired, ref.base_acceleration_desired, stamp)
+            pubs[msgs_schema.BASE_ACCELERATION].publish(accel)
+            pubs[msgs_schema.BASE_REFERENCE].publish(odom_ref)
+            _spin_until(executor, lambda: False, 0.02)
+            joints, _ = cv.state_to_cdr(state, t, np.zeros(NUM_JOINTS))
+            pubs[msgs_schema.ODOM].publish(cv.estimate_to_cdr(state, t, np.full(3, 0.01), np.full(3, 0.01), measured))
+            pubs[msgs_schema.JOINT_STATES].publish(joints)
+            count = len(torques)
+            assert _spin_until(executor, lambda: len(torques) > count, 10.0), k
+
+        for k in range(1, 4):
+            send(k, measured=True)
+        assert not node.safe.active
+        send(4, measured=False)
+        assert node.safe.active and node.safe_mode_engagements == 1
+        for k in range(5, 8):
+            send(k, measured=True)
+        assert not node.safe.active
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()

@@ -22,7 +22,8 @@ rows are gated: a chi-squared test of the velocity innovation (3 dof) above ``co
 them for that cycle (a foot wrongly marked in contact, a slipping foot), counted in ``rejected_contacts``.
 
 Bad input (non-finite values, a wrong length, a quaternion that is not unit, a stamp that does not
-advance, a jump of the joints or of the orientation within one cycle) is not used: the estimator keeps
+advance, an IMU reading older than ``imu_timeout_s``, a jump of the joints or of the orientation within one
+cycle) is not used: the estimator keeps
 its last good estimate, counts the reason (``input_rejections``) and reports ``held``.
 """
 
@@ -65,6 +66,7 @@ class EstimatorConfig:
         max_joint_step_rad: a larger joint change within one cycle is a jump (rejected input) [rad].
         max_orientation_step_rad: a larger orientation change within one cycle is a jump [rad].
         initial_velocity_std_mps / initial_position_std_m: the prior's std.
+        imu_timeout_s: an IMU reading older than this (against the joint state's stamp) is stale [s].
     """
 
     accel_noise_mps2_sqrthz: float = 0.5
@@ -81,6 +83,7 @@ class EstimatorConfig:
     max_orientation_step_rad: float = 0.2
     initial_velocity_std_mps: float = 0.1
     initial_position_std_m: float = 0.01
+    imu_timeout_s: float = 0.02
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -94,17 +97,20 @@ class EstimatorConfig:
 
 @dataclass(frozen=True)
 class EstimatorInput:
-    """One cycle's measurements (canonical joint order) and the scheduled stance set."""
+    """One cycle's measurements (canonical joint order) and the scheduled stance set.
+
+    ``imu_stamp_s``: when the IMU reading was taken (None: at ``stamp_s``, the joint state's time)."""
 
     stamp_s: float
     imu: ImuReading
     joints: JointReading
     stance: NDArray[np.bool_]
+    imu_stamp_s: float | None = None
 
 
 @dataclass(frozen=True)
 class Rejection:
-    """Why an input was not used: ``kind`` (shape, non_finite, stale, quaternion, jump) and a message."""
+    """Why an input was not used: ``kind`` (shape, non_finite, stale, stale_imu, quaternion, jump) and a message."""
 
     kind: str
     message: str
@@ -200,6 +206,10 @@ class StateEstimator:
             return Rejection("non_finite", "stamp is not finite")
         if measurement.stamp_s <= self._last_stamp:
             return Rejection("stale", f"stale stamp {measurement.stamp_s:.6f} s (last {self._last_stamp:.6f} s)")
+        imu_stamp = measurement.stamp_s if measurement.imu_stamp_s is None else measurement.imu_stamp_s
+        if not math.isfinite(imu_stamp) or measurement.stamp_s - imu_stamp > self.config.imu_timeout_s + 1e-12:
+            return Rejection("stale_imu", f"the IMU reading is {(measurement.stamp_s - imu_stamp) * 1e3:.1f} ms older "
+                                          f"than the joint state (imu_timeout_s {self.config.imu_timeout_s} s)")
         norm = float(np.linalg.norm(imu.orientation_xyzw))
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             return Rejection("quaternion", f"orientation quaternion has norm {norm:.6f}, expected 1")
