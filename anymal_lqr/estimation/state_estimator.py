@@ -13,8 +13,9 @@ RSS 2012), in the world frame:
   ``stance_foot_noise_mps_sqrthz``), a swing foot is free (``swing_foot_noise_mps_sqrthz``);
 * update, every foot: p_foot_i - p = R r_i(q) (forward kinematics of the measured joints);
   stance feet in trusted contact also: v = -R (omega x r_i + J_i(q) qd) (the foot does not move) and
-  p_foot_i,z = 0 (flat ground at the odom frame's z = 0; on uneven ground this makes the height
-  relative to the footholds).
+  p_foot_i,z = h_foot (flat ground at the odom frame's z = 0; h_foot is the FOOT frame's height above the
+  ground when its sphere touches it, ``RobotModel.foot_frame_height_on_ground_m``; on uneven ground this
+  makes the height relative to the footholds).
 
 Contact comes from the gait schedule (``stance``, the planner's last gait phase). A foot is trusted from
 ``contact_settle_s`` after it entered stance (impacts and late touchdowns), and its velocity and height
@@ -166,6 +167,7 @@ class StateEstimator:
         """Rejected inputs by ``Rejection.kind``."""
         g = config.gravity_mps2
         self._gravity = np.array([0.0, 0.0, -g])
+        self._foot_height = robot.foot_frame_height_on_ground_m
 
     @property
     def last(self) -> Estimate | None:
@@ -230,7 +232,7 @@ class StateEstimator:
         cfg = self.config
         feet_world_rel = feet_base @ rotation.T
         x = np.zeros(STATE_SIZE)
-        x[2] = -float(np.mean(feet_world_rel[:, 2]))
+        x[2] = self._foot_height - float(np.mean(feet_world_rel[:, 2]))
         x[6:] = (x[0:3] + feet_world_rel).reshape(-1)
         p = np.diag(np.r_[np.full(3, cfg.initial_position_std_m**2), np.full(3, cfg.initial_velocity_std_mps**2),
                           np.full(12, cfg.initial_position_std_m**2)])
@@ -301,7 +303,7 @@ class StateEstimator:
             h = np.zeros((1, STATE_SIZE))
             h[0, 8 + 3 * i] = 1.0
             h_rows.append(h)
-            y_rows.append(np.zeros(1))
+            y_rows.append(np.full(1, self._foot_height))
             r_diag.append(np.full(1, cfg.foot_height_noise_m**2))
         kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
         state = RobotState(

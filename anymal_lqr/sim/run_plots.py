@@ -29,6 +29,9 @@ class RunRecorder:
     touchdowns: list[tuple[int, FloatArray]] = field(default_factory=list)
     zmp_xy: list[FloatArray] = field(default_factory=list)
     last_gain: FloatArray | None = None
+    estimated_velocity_heading: list[FloatArray] = field(default_factory=list)
+    """The state estimator's (``--state-source estimator``), beside MuJoCo's; empty otherwise."""
+    estimated_height_m: list[float] = field(default_factory=list)
     _stance_prev: NDArray[np.bool_] | None = None
 
     def add(self, record: CycleRecord) -> None:
@@ -37,6 +40,9 @@ class RunRecorder:
         self.velocity_heading.append(state.heading_velocity())
         self.command.append(np.array([record.command.vx, record.command.vy, record.command.yaw_rate]))
         self.base_height_m.append(float(state.base_position_world[2]))
+        if record.estimate is not None:
+            self.estimated_velocity_heading.append(record.estimate.state.heading_velocity())
+            self.estimated_height_m.append(float(record.estimate.state.base_position_world[2]))
         self.roll_pitch_rad.append(record.output.base_state[3:5].copy())
         self.max_torque_nm.append(float(np.max(np.abs(record.output.joint_torque))))
         self.friction_ratio.append(record.output.qp.max_friction_ratio)
@@ -67,11 +73,16 @@ class RunRecorder:
         for k, color in zip(range(3), ("C0", "C1", "C2")):
             ax.plot(t, vel[:, k], color=color, lw=0.8, label=f"{names[k]} (MuJoCo)")
             ax.plot(t, cmd[:, k], color=color, lw=1.5, ls="--", label=f"{names[k]} command")
+            if self.estimated_velocity_heading:
+                est = np.asarray(self.estimated_velocity_heading)
+                ax.plot(t, est[:, k], color=color, lw=0.6, ls=":", label=f"{names[k]} (estimate)")
         ax.set_title("Base velocity in the heading frame")
         ax.set_xlabel("time [s]")
         ax.legend(fontsize=7, ncol=2)
         ax = axes[0, 1]
         ax.plot(t, self.base_height_m, label="base height [m]")
+        if self.estimated_height_m:
+            ax.plot(t, self.estimated_height_m, "C0", lw=0.6, ls=":", label="base height, estimate [m]")
         ax2 = ax.twinx()
         rp = np.asarray(self.roll_pitch_rad)
         ax2.plot(t, rp[:, 0], "C1", lw=0.8, label="roll [rad]")
