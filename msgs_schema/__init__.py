@@ -42,6 +42,8 @@ class Topic:
     subscribers: tuple[str, ...]
     semantics: str
     publisher_state_source: tuple[tuple[str, str], ...] = ()
+    derived: bool = False
+    """Never on the wire: the bag recorder computes it from the topics it records (/tf, /robot_description)."""
     """(node, state source) pairs: that publisher publishes the topic only with that ``state_source``."""
 
     def published_with(self, node: str, state_source: str) -> bool:
@@ -125,6 +127,7 @@ def load(path: str | None = None) -> Schema:
             subscribers=tuple(t["subscribers"]),
             semantics=" ".join(str(t["semantics"]).split()),
             publisher_state_source=tuple(sorted((t.get("publisher_state_source") or {}).items())),
+            derived=bool(t.get("derived", False)),
         )
     return Schema(
         topics=topics,
@@ -136,6 +139,9 @@ def load(path: str | None = None) -> Schema:
 
 
 # Topic names, so code refers to them symbolically (checked against the YAML on import).
+TF = "/tf"
+TF_STATIC = "/tf_static"
+ROBOT_DESCRIPTION = "/robot_description"
 CLOCK = "/clock"
 JOINT_STATES = "/joint_states"
 IMU = "/imu/data"

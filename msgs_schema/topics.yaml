@@ -10,6 +10,7 @@
 #   stamps         header.stamp is the simulated time of the robot state a message was computed from;
 #                  Float64MultiArray messages carry it as element 0 ("stamp_s") because they have no header.
 #   publisher_state_source  node: source, for a publisher that publishes the topic only with that state_source.
+#   derived        true: not on the wire; the bag recorder writes it from the topics it records.
 #   qos            reliability: reliable|best_effort, durability: volatile|transient_local, history depth;
 #                  realtime_reliability: the reliability in realtime mode (depth 1 then) if it differs.
 #                  sensor: the 400 Hz state streams; plan: the plan and references of every cycle. Both are
@@ -234,7 +235,7 @@ topics:
     type: diagnostic_msgs/msg/DiagnosticArray
     qos: state
     rate_hz: 10
-    publisher: [emulator, footstep_mpc, trajectory_generator, controller, bridge]
+    publisher: [emulator, footstep_mpc, trajectory_generator, controller, state_estimator, bridge]
     subscribers: [bridge]
     semantics: >-
       One DiagnosticStatus per node (name = node name): cycle wall time median/p99 [ms] (cycle_ms_*), the CPU time
@@ -244,3 +245,38 @@ topics:
       node's stages of anymal_lqr.control.cycle.StageTimes (footstep_mpc: footstep_plan_us, mpc_us;
       trajectory_generator: references_us; controller: dynamics_us, linearization_us, riccati_us,
       constraint_qp_us, controller_us).
+
+  # Derived topics: never on the wire. The bag recorder computes them from what it records (nodes publish nothing
+  # more), so that viewers (Foxglove, rviz2 with `ros2 bag play`) can draw the robot (anymal_lqr/bags/transforms.py).
+  - name: /tf
+    type: tf2_msgs/msg/TFMessage
+    qos: sensor
+    rate_hz: 400
+    publisher: bag_recorder
+    subscribers: []
+    derived: true
+    semantics: >-
+      One message per recorded state (the /odom and /joint_states of one stamp), every transform stamped with
+      it: odom -> base from /odom, and each revolute joint's parent link -> child link (URDF link names) at the
+      /joint_states positions, by Pinocchio's forward kinematics.
+
+  - name: /tf_static
+    type: tf2_msgs/msg/TFMessage
+    qos: latched
+    rate_hz: 0
+    publisher: bag_recorder
+    subscribers: []
+    derived: true
+    semantics: The URDF's fixed joints (parent link -> child link), one message at the start of the bag, stamp 0.
+
+  - name: /robot_description
+    type: std_msgs/msg/String
+    qos: latched
+    rate_hz: 0
+    publisher: bag_recorder
+    subscribers: []
+    derived: true
+    semantics: >-
+      ANYmal B's URDF (example-robot-data) with each link's visual geometry replaced by its own collision
+      primitives (boxes, cylinders, spheres of the real link dimensions), so that any viewer draws it without
+      the mesh package; one message at the start of the bag.

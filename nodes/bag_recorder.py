@@ -94,7 +94,11 @@ class BagRecorder:
         self.clock_ns = 0
         self.received = 0
         self.bad_clock = 0
-        topics = set(config.topics) | {msgs_schema.CLOCK}
+        self.bad_states = 0
+        self.viewer = _ViewerTopics(self.writer, config.topics)
+        topics = {t for t in config.topics if not schema[t].derived} | {msgs_schema.CLOCK}
+        if self.viewer.wants_states:
+            topics |= {msgs_schema.ODOM, msgs_schema.JOINT_STATES}
         for name in sorted(topics):
             spec = schema[name]
             qos = spec.qos(mode)
@@ -114,7 +118,16 @@ class BagRecorder:
                 self.clock_ns = max(self.clock_ns, stamp_ns_from_cdr(data))
             except BagError:
                 self.bad_clock += 1
-        if self.writer.closed or topic not in self.writer.counts:
+        if self.writer.closed:
+            return
+        if self.viewer.wants_states and topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+            try:
+                self.viewer.on_state_message(topic, data, self.clock_ns)
+            except (BagError, ValueError) as exc:
+                self.bad_states += 1
+                if self.bad_states == 1:
+                    self.node.get_logger().warning(f"/tf: a state message could not be used: {exc}")
+        if topic not in self.writer.counts:
             return
         self.received += 1
         self.writer.write(topic, self.clock_ns, data)
@@ -135,6 +148,57 @@ class BagRecorder:
         if self.node is not None:
             self.node.destroy_node()
             self.node = None
+
+
+class _ViewerTopics:
+    """The derived topics of the schema (/tf, /tf_static, /robot_description) a recording asked for.
+
+    /robot_description and /tf_static are written when the recorder starts; /tf once per state, when the
+    /odom and /joint_states of one stamp are both in (``anymal_lqr.bags.transforms``)."""
+
+    KEPT_STATES = 64
+
+    def __init__(self, writer: BagWriter, topics: Sequence[str]) -> None:
+        from anymal_lqr.bags.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
+        from anymal_lqr.model import RobotModel
+
+        self.writer = writer
+        self.wants_states = msgs_schema.TF in topics
+        self._pending: dict[int, dict[str, bytes]] = {}
+        self._last_key = -1
+        if not ({msgs_schema.TF, msgs_schema.TF_STATIC, msgs_schema.ROBOT_DESCRIPTION} & set(topics)):
+            return
+        self.tree = TransformTree()
+        if msgs_schema.ROBOT_DESCRIPTION in topics:
+            writer.write(msgs_schema.ROBOT_DESCRIPTION, 0, string_cdr(primitive_urdf()))
+        if msgs_schema.TF_STATIC in topics:
+            static = self.tree.static_transforms()
+            writer.write(msgs_schema.TF_STATIC, 0,
+                         TfMessageEncoder([(t.parent, t.child) for t in static]).encode(static, 0))
+        if self.wants_states:
+            from nodes import conversions as cv
+
+            self._cv = cv
+            moving = self.tree.transforms(RobotModel().standing_state())
+            self._encoder = TfMessageEncoder([(t.parent, t.child) for t in moving])
+
+    def on_state_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        key = stamp_ns_from_cdr(data)
+        if key <= self._last_key:
+            return  # a re-sent state already written
+        bucket = self._pending.setdefault(key, {})
+        bucket[topic] = data
+        if len(bucket) < 2:
+            while len(self._pending) > self.KEPT_STATES:
+                self._pending.pop(min(self._pending))
+            return
+        del self._pending[key]
+        try:
+            state = self._cv.state_from_cdr(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
+        except self._cv.MessageError as exc:
+            raise ValueError(str(exc)) from None
+        self._last_key = key
+        self.writer.write(msgs_schema.TF, log_time_ns, self._encoder.encode(self.tree.transforms(state), key))
 
 
 # ---------------------------------------------------------------------------------------------- standalone

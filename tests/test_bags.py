@@ -88,6 +88,18 @@ def first_decoded(bag: Path, topic: str) -> Any:
     raise AssertionError(f"no message on {topic}")
 
 
+def _stamps(bag: Path, topic: str) -> set[int]:
+    """The distinct header stamps [ns] of ``topic`` in the bag (mcap-ros2-support)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        return {d.header.stamp.sec * 1_000_000_000 + d.header.stamp.nanosec
+                for _s, _c, _m, d in reader.iter_decoded_messages(topics=[topic])}
+
+
 def cli(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [PY, "-m", "anymal_lqr.cli", *args],
@@ -148,7 +160,12 @@ def test_lockstep_bag_holds_every_published_message(recorded: RecordedRun) -> No
     schema = msgs_schema.load()
     assert set(counts) == set(schema.topics)
     for topic in schema.topics:
-        assert counts[topic] == recorded.published.get(topic, 0), topic
+        if not schema[topic].derived:
+            assert counts[topic] == recorded.published.get(topic, 0), topic
+    # The derived viewer topics: one /tf per distinct state stamp, one /tf_static and /robot_description.
+    odom_stamps = _stamps(recorded.bag, msgs_schema.ODOM)
+    assert counts[msgs_schema.TF] == len(odom_stamps) > 0
+    assert counts[msgs_schema.TF_STATIC] == counts[msgs_schema.ROBOT_DESCRIPTION] == 1
     period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
     assert (
         counts[msgs_schema.ODOM] >= RUN_S / period_s
@@ -157,9 +174,9 @@ def test_lockstep_bag_holds_every_published_message(recorded: RecordedRun) -> No
     recording = recorded.report["recording"]
     assert recording["lost_total"] == 0
     for topic, entry in recording["topics"].items():
-        assert entry["recorded"] == counts[topic] and entry["published"] == recorded.published.get(
-            topic, 0
-        ), topic
+        assert entry["recorded"] == counts[topic], topic
+        if not schema[topic].derived:
+            assert entry["published"] == recorded.published.get(topic, 0), topic
 
 
 @pytest.mark.slow
@@ -321,11 +338,13 @@ def test_signal_closes_the_bag_with_every_message(sig: int, code: int, tmp_path:
     published, nodes = published_counts(err)
     assert nodes == set(msgs_schema.NODE_NAMES)
     counts, _ = mcap_counts_and_types(bag)
+    schema = msgs_schema.load()
     mismatched = {
         t: (published.get(t, 0), counts[t])
-        for t in msgs_schema.load().topics
-        if counts[t] != published.get(t, 0)
+        for t in schema.topics
+        if not schema[t].derived and counts[t] != published.get(t, 0)
     }
+    assert counts[msgs_schema.TF] == len(_stamps(bag, msgs_schema.ODOM)) > 0  # one /tf per recorded state
     assert not mismatched, f"(published, recorded): {mismatched}\n{err[-3000:]}"
     assert (bag / "metadata.yaml").is_file()
 
@@ -371,8 +390,13 @@ def test_realtime_drops_are_counted_as_published_minus_recorded(tmp_path: Path) 
     counts, _ = mcap_counts_and_types(bag)
     recording = json.loads(report_path.read_text())["recording"]
     total = 0
-    for topic in msgs_schema.load().topics:
+    schema = msgs_schema.load()
+    for topic in schema.topics:
         entry = recording["topics"][topic]
+        assert entry["recorded"] == counts[topic], topic
+        if schema[topic].derived:  # written by the recorder itself: nothing to lose
+            assert entry["lost"] == 0 and entry["published"] is None, topic
+            continue
         assert entry["published"] == published.get(topic, 0), topic
         assert entry["recorded"] == counts[topic], topic
         assert entry["lost"] == published.get(topic, 0) - counts[topic] >= 0, topic

@@ -165,6 +165,9 @@ class Launcher:
         for name, count in recorded.items():
             publishers = [p for p in self.nodes.processes if p.name in schema[name].publishers]
             published: int | None = None
+            if schema[name].derived:
+                topics[name] = {"published": None, "recorded": count, "lost": 0, "derived": True}
+                continue  # written by the recorder itself from the states it recorded (msgs_schema: derived)
             if any(p.respawned for p in publishers):
                 published = None  # the killed process's counts are unknown
             elif publishers and all(p.published is not None for p in publishers):
