@@ -168,11 +168,46 @@ class StateEstimator:
         g = config.gravity_mps2
         self._gravity = np.array([0.0, 0.0, -g])
         self._foot_height = robot.foot_frame_height_on_ground_m
+        # The model's constant matrices (module docstring): F, and H and R of each kind of row.
+        self._f = np.eye(STATE_SIZE)
+        self._f[0:3, 3:6] = dt * np.eye(3)
+        self._h_feet = np.zeros((12, STATE_SIZE))
+        for i in range(4):
+            self._h_feet[3 * i: 3 * i + 3, 0:3] = -np.eye(3)
+            self._h_feet[3 * i: 3 * i + 3, 6 + 3 * i: 9 + 3 * i] = np.eye(3)
+        self._r_feet = np.full(12, config.kinematic_position_noise_m**2)
+        self._h_velocity = np.zeros((3, STATE_SIZE))
+        self._h_velocity[:, 3:6] = np.eye(3)
+        self._r_velocity_diag = np.full(3, config.kinematic_velocity_noise_mps**2)
+        self._r_velocity = np.diag(self._r_velocity_diag)
+        self._h_height = [np.zeros((1, STATE_SIZE)) for _ in range(4)]
+        for i, h in enumerate(self._h_height):
+            h[0, 8 + 3 * i] = 1.0
+        self._y_height = np.full(1, self._foot_height)
+        self._r_height = np.full(1, config.foot_height_noise_m**2)
+        self._noise_by_stance: dict[bytes, FloatArray] = {}
 
     @property
     def last(self) -> Estimate | None:
         """The last good estimate (None before the first)."""
         return self._last
+
+    def _process_noise(self, stance: NDArray[np.bool_]) -> FloatArray:
+        """Q of the predict step for this stance set (stance feet drift, swing feet are free), cached."""
+        key = stance.tobytes()
+        q = self._noise_by_stance.get(key)
+        if q is None:
+            cfg, dt = self.config, self.dt
+            diag = np.empty(STATE_SIZE)
+            diag[0:3] = cfg.position_noise_m_sqrts**2 * dt
+            diag[3:6] = cfg.accel_noise_mps2_sqrthz**2 * dt
+            for i in range(4):
+                density = cfg.stance_foot_noise_mps_sqrthz if stance[i] else cfg.swing_foot_noise_mps_sqrthz
+                diag[6 + 3 * i: 9 + 3 * i] = density**2 * dt
+            q = np.diag(diag)
+            q.setflags(write=False)
+            self._noise_by_stance[key] = q
+        return q
 
     # ------------------------------------------------------------------ kinematics
     def leg_kinematics(self, joint_position: FloatArray, joint_velocity: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -264,47 +299,29 @@ class StateEstimator:
         assert kf is not None
         # Predict.
         acc = rotation @ imu.linear_acceleration_body + self._gravity
-        f = np.eye(STATE_SIZE)
-        f[0:3, 3:6] = dt * np.eye(3)
         u = np.zeros(STATE_SIZE)
         u[0:3] = 0.5 * dt * dt * acc
         u[3:6] = dt * acc
-        q_diag = np.empty(STATE_SIZE)
-        q_diag[0:3] = cfg.position_noise_m_sqrts**2 * dt
-        q_diag[3:6] = cfg.accel_noise_mps2_sqrthz**2 * dt
-        for i in range(4):
-            density = cfg.stance_foot_noise_mps_sqrthz if stance[i] else cfg.swing_foot_noise_mps_sqrthz
-            q_diag[6 + 3 * i: 9 + 3 * i] = density**2 * dt
-        kf.predict(f, u, np.diag(q_diag))
+        kf.predict(self._f, u, self._process_noise(stance))
         # Kinematic foot positions, every foot.
         omega = imu.angular_velocity_body
-        h_rows, y_rows, r_diag = [], [], []
-        for i in range(4):
-            h = np.zeros((3, STATE_SIZE))
-            h[:, 0:3] = -np.eye(3)
-            h[:, 6 + 3 * i: 9 + 3 * i] = np.eye(3)
-            h_rows.append(h)
-            y_rows.append(rotation @ feet_base[i])
-            r_diag.append(np.full(3, cfg.kinematic_position_noise_m**2))
+        h_rows = [self._h_feet]
+        y_rows = [rotation @ feet_base[i] for i in range(4)]
+        r_diag = [self._r_feet]
         # Stance feet in trusted contact: base velocity and foot height, gated.
         trusted = stance & (t - self._stance_since >= cfg.contact_settle_s - 1e-12)
-        r_velocity = cfg.kinematic_velocity_noise_mps**2 * np.eye(3)
-        h_velocity = np.zeros((3, STATE_SIZE))
-        h_velocity[:, 3:6] = np.eye(3)
+        gate_covariance = kf.p[3:6, 3:6] + self._r_velocity  # H P H^T + R of a velocity row block
+        relative = np.cross(omega, feet_base) + feet_velocity_base  # each foot's velocity relative to the base
         for i in np.flatnonzero(trusted):
-            velocity = -rotation @ (np.cross(omega, feet_base[i]) + feet_velocity_base[i])
-            if kf.innovation(h_velocity, velocity, r_velocity).mahalanobis_squared > cfg.contact_gate_chi2:
+            velocity = -rotation @ relative[i]
+            residual = velocity - kf.x[3:6]
+            if float(residual @ np.linalg.solve(gate_covariance, residual)) > cfg.contact_gate_chi2:
                 trusted[i] = False
                 self.rejected_contacts += 1
                 continue
-            h_rows.append(h_velocity)
-            y_rows.append(velocity)
-            r_diag.append(np.full(3, cfg.kinematic_velocity_noise_mps**2))
-            h = np.zeros((1, STATE_SIZE))
-            h[0, 8 + 3 * i] = 1.0
-            h_rows.append(h)
-            y_rows.append(np.full(1, self._foot_height))
-            r_diag.append(np.full(1, cfg.foot_height_noise_m**2))
+            h_rows += (self._h_velocity, self._h_height[i])
+            y_rows += (velocity, self._y_height)
+            r_diag += (self._r_velocity_diag, self._r_height)
         kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
         state = RobotState(
             base_position_world=kf.x[0:3].copy(),
