@@ -7,10 +7,11 @@ the contact forces the constraint QP plans, and diagnostics (timing, QP and LQR 
 friction ratio, safe mode).
 
 * lockstep: one control step per cycle, once the state and all four references of that stamp are in.
-* realtime: one control step per new state, with the newest complete set of references carried
+* realtime: one control step per new state (its later message: /joint_states, or with ``state_source:
+  estimator`` the estimator's /odom), with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planning.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
-  Each /joint_states message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
+  Each such message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
   no executor dispatch) and /odom (published just before it) is taken then (``nodes.sampling.TopicSampler``);
   each base reference likewise brings in the other three reference topics of its stamp (same thread,
   handled before a state that waits with it). K and
@@ -102,15 +103,18 @@ class ControllerNode(GraphNode):
             self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
             self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         else:
-            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY, raw=True)
+            # A cycle starts with the state's later message: /joint_states after the emulator's /odom, or the
+            # state estimator's /odom after the /joint_states it was estimated from.
+            self._trigger_topic, self._paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if self._estimated
+                                                       else (msgs_schema.JOINT_STATES, msgs_schema.ODOM))
+            self._paired = self.sampler(self._paired_topic, STATE_SAMPLE_HISTORY, raw=True)
             # The trajectory generator publishes the base reference last: it starts a reference cycle.
             self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
                                          msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
                                          self._on_reference)
             self._last_state_key = -1
             self.superseded_states = 0
-            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY, raw=True)
-            self.add_trigger(self._joints, self._on_joints_realtime)
+            self.add_trigger(self.sampler(self._trigger_topic, STATE_SAMPLE_HISTORY, raw=True), self._on_state_realtime)
             self.start_trigger_loop()  # one thread: references first when both are waiting
         if self.mode == "lockstep":
             self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -150,23 +154,24 @@ class ControllerNode(GraphNode):
             pending, self._pending = self._pending, None
             self.timed(lambda: self._control_held(pending))
 
-    def _on_joints_realtime(self, joints: bytes) -> None:
-        """Realtime cycle: this /joint_states with its /odom (taken now), both as CDR bytes (``nodes.cdr``)."""
-        key = cycle_key(joints)
-        if not self.accept_newer(msgs_schema.JOINT_STATES, key, self._last_state_key):
+    def _on_state_realtime(self, msg: bytes) -> None:
+        """Realtime cycle: the state's later message with its other one of the same stamp (taken now), both as CDR
+        bytes (``nodes.cdr``)."""
+        key = cycle_key(msg)
+        if not self.accept_newer(self._trigger_topic, key, self._last_state_key):
             return
-        self._odom.take()
-        newest = self._odom.latest
+        self._paired.take()
+        newest = self._paired.latest
         if newest is not None and cycle_key(newest) > key:
             self.superseded_states += 1  # behind: the next state is already half in; control that one
             return
-        odom = self._odom.with_key(key)
-        if odom is None:
-            self.reject("unmatched_state", f"no /odom of the /joint_states stamp {key * 1e-9:.4f} s: no command "
-                                           "for it")
+        paired = self._paired.with_key(key)
+        if paired is None:
+            self.reject("unmatched_state", f"no {self._paired_topic} of the {self._trigger_topic} stamp "
+                                           f"{key * 1e-9:.4f} s: no command for it")
             return
         self._last_state_key = key
-        self._on_state({msgs_schema.JOINT_STATES: joints, msgs_schema.ODOM: odom})
+        self._on_state({self._trigger_topic: msg, self._paired_topic: paired})
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]

@@ -382,8 +382,9 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
             pubs[msgs_schema.BASE_REFERENCE].publish(odom_ref)
             _spin_until(executor, lambda: False, 0.02)
             joints, _ = cv.state_to_cdr(state, t, np.zeros(NUM_JOINTS))
+            pubs[msgs_schema.JOINT_STATES].publish(joints)  # the estimate comes after the joints it is made from
+            _spin_until(executor, lambda: False, 0.01)
             pubs[msgs_schema.ODOM].publish(cv.estimate_to_cdr(state, t, np.full(3, 0.01), np.full(3, 0.01), measured))
-            pubs[msgs_schema.JOINT_STATES].publish(joints)
             count = len(torques)
             assert _spin_until(executor, lambda: len(torques) > count, 10.0), k
 
