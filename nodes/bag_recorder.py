@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,7 +157,9 @@ class _ViewerTopics:
     /robot_description and /tf_static are written when the recorder starts; /tf once per state, when the
     /odom and /joint_states of one stamp are both in (``anymal_lqr.bags.transforms``)."""
 
-    KEPT_STATES = 64
+    KEPT_STATES = 4 * RECORDER_QUEUE_DEPTH
+    """Half-complete states kept: the executor takes each topic's queue in a burst (up to its depth) before the
+    other's, so one message of a state can wait that long for its pair."""
 
     def __init__(self, writer: BagWriter, topics: Sequence[str]) -> None:
         from anymal_lqr.bags.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
@@ -165,7 +168,8 @@ class _ViewerTopics:
         self.writer = writer
         self.wants_states = msgs_schema.TF in topics
         self._pending: dict[int, dict[str, bytes]] = {}
-        self._last_key = -1
+        self._written: set[int] = set()
+        self._written_order: deque[int] = deque()
         if not ({msgs_schema.TF, msgs_schema.TF_STATIC, msgs_schema.ROBOT_DESCRIPTION} & set(topics)):
             return
         self.tree = TransformTree()
@@ -184,7 +188,7 @@ class _ViewerTopics:
 
     def on_state_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
         key = stamp_ns_from_cdr(data)
-        if key <= self._last_key:
+        if key in self._written:
             return  # a re-sent state already written
         bucket = self._pending.setdefault(key, {})
         bucket[topic] = data
@@ -197,7 +201,10 @@ class _ViewerTopics:
             state = self._cv.state_from_cdr(bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM])
         except self._cv.MessageError as exc:
             raise ValueError(str(exc)) from None
-        self._last_key = key
+        self._written.add(key)
+        self._written_order.append(key)
+        if len(self._written_order) > self.KEPT_STATES:
+            self._written.discard(self._written_order.popleft())
         self.writer.write(msgs_schema.TF, log_time_ns, self._encoder.encode(self.tree.transforms(state), key))
 
 
