@@ -163,7 +163,6 @@ class _ViewerTopics:
 
     def __init__(self, writer: BagWriter, topics: Sequence[str]) -> None:
         from anymal_lqr.bags.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
-        from anymal_lqr.model import RobotModel
 
         self.writer = writer
         self.wants_states = msgs_schema.TF in topics
@@ -183,8 +182,7 @@ class _ViewerTopics:
             from nodes import conversions as cv
 
             self._cv = cv
-            moving = self.tree.transforms(RobotModel().standing_state())
-            self._encoder = TfMessageEncoder([(t.parent, t.child) for t in moving])
+            self._encoder = TfMessageEncoder(self.tree.dynamic_frames)
 
     def on_state_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
         key = stamp_ns_from_cdr(data)

@@ -315,13 +315,17 @@ def imu_to_cdr(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray
     return cdr.encode_imu(time_to_key(time_s), BASE, orientation_xyzw, gyro, accel)
 
 
-def imu_from_msg(msg: Imu) -> ImuReading:
-    """/imu/data -> ``ImuReading``; a non-finite field or a non-unit orientation raises MessageError."""
+def imu_from_msg(msg: Imu, checked: bool = True) -> ImuReading:
+    """/imu/data -> ``ImuReading``; a non-finite field or a non-unit orientation raises MessageError, unless
+    ``checked`` is False (the state estimator checks its input itself and counts what it rejects)."""
     quat = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w])
+    gyro, accel = _vec(msg.angular_velocity), _vec(msg.linear_acceleration)
+    if not checked:
+        return ImuReading(quat, gyro, accel)
     return ImuReading(
         orientation_xyzw=_unit_quaternion("Imu.orientation", quat),
-        angular_velocity_body=_finite("Imu.angular_velocity", _vec(msg.angular_velocity)),
-        linear_acceleration_body=_finite("Imu.linear_acceleration", _vec(msg.linear_acceleration)),
+        angular_velocity_body=_finite("Imu.angular_velocity", gyro),
+        linear_acceleration_body=_finite("Imu.linear_acceleration", accel),
     )
 
 

@@ -31,7 +31,7 @@ import numpy as np
 
 import msgs_schema
 from anymal_lqr.estimation.kalman import EstimationError
-from anymal_lqr.estimation.measurements import ImuReading, JointReading
+from anymal_lqr.estimation.measurements import JointReading
 from anymal_lqr.estimation.state_estimator import Estimate, EstimatorInput, StateEstimator
 from anymal_lqr.model import JOINT_NAMES, RobotModel
 from nodes import cdr
@@ -129,7 +129,7 @@ class StateEstimatorNode(GraphNode):
         start = time.perf_counter()
         try:
             imu_msg = msgs[msgs_schema.IMU]
-            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, _imu_reading(imu_msg), joints, stance,
+            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, cv.imu_from_msg(imu_msg, checked=False), joints, stance,
                                                             cycle_key(imu_msg) / 1e9))
         except EstimationError as exc:  # the very first input is invalid: nothing to hold yet
             self.reject("estimator_first_input", f"no estimate yet: {exc}")
@@ -164,9 +164,3 @@ def _joint_reading(data: bytes) -> JointReading:
         raise cv.MessageError(f"JointState names {list(j.names)} are not the joints {list(JOINT_NAMES)}")
     order = [j.names.index(n) for n in JOINT_NAMES]
     return JointReading(j.position[order], j.velocity[order])
-
-
-def _imu_reading(msg: Any) -> ImuReading:
-    """/imu/data as read, unchecked (the estimator checks it)."""
-    o, w, a = msg.orientation, msg.angular_velocity, msg.linear_acceleration
-    return ImuReading(np.array([o.x, o.y, o.z, o.w]), np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]))

@@ -110,6 +110,8 @@ class TransformTree:
             raise ValueError(f"URDF revolute joints {sorted(by_name)} are not the robot's {list(JOINT_NAMES)}")
         joints = [by_name[n] for n in JOINT_NAMES]  # canonical joint order
         self.moving = [(p, c) for p, c, *_ in joints]
+        self.dynamic_frames = [(WORLD_FRAME, BASE_FRAME), *self.moving]
+        """(parent, child) of each transform ``transforms`` returns, in order."""
         self._origins = np.array([j[2] for j in joints])
         self._origin_rotations = np.array([j[3] for j in joints])
         self._axes = np.array([j[4] for j in joints])

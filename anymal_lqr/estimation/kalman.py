@@ -8,8 +8,6 @@ batch least-squares (MAP) solution over the whole trajectory (``tests/test_estim
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -20,19 +18,6 @@ FloatArray = NDArray[np.float64]
 
 class EstimationError(AnymalLqrError):
     """A filter step could not be taken (a covariance that is not positive definite)."""
-
-
-@dataclass(frozen=True)
-class Innovation:
-    """y - H x before an update and its covariance S = H P H^T + R."""
-
-    residual: FloatArray
-    covariance: FloatArray
-
-    @property
-    def mahalanobis_squared(self) -> float:
-        """r^T S^-1 r: chi-squared with len(r) degrees of freedom if the model holds."""
-        return float(self.residual @ np.linalg.solve(self.covariance, self.residual))
 
 
 class LinearKalmanFilter:
@@ -49,9 +34,6 @@ class LinearKalmanFilter:
     def predict(self, f: FloatArray, u: FloatArray, q: FloatArray) -> None:
         self.x = f @ self.x + u
         self.p = f @ self.p @ f.T + q
-
-    def innovation(self, h: FloatArray, y: FloatArray, r: FloatArray) -> Innovation:
-        return Innovation(y - h @ self.x, h @ self.p @ h.T + r)
 
     def update(self, h: FloatArray, y: FloatArray, r: FloatArray) -> None:
         if h.shape[0] == 0:

@@ -150,10 +150,10 @@ class ActuatorModel:
         """The torque acting now (the last substep's) [N m]."""
         return self._applied.copy()
 
-    def reset(self, torque: FloatArray | None = None) -> None:
-        start = np.zeros_like(self._applied) if torque is None else np.asarray(torque, dtype=np.float64).copy()
-        self._applied = start.copy()
-        self._pending = deque([start.copy() for _ in range(self.config.actuator_delay_cycles)])
+    def reset(self) -> None:
+        """Zero torque applied and pending (the state after ``MujocoEmulator.reset``)."""
+        self._applied = np.zeros_like(self._applied)
+        self._pending = deque([np.zeros_like(self._applied) for _ in range(self.config.actuator_delay_cycles)])
 
     def substep_torques(self, command: FloatArray) -> list[FloatArray]:
         self._pending.append(np.asarray(command, dtype=np.float64).copy())
