@@ -258,9 +258,10 @@ class EmulatorNode(GraphNode):
         if self.estimating:  # the robot reports its encoders; the exact base goes to the ground-truth topic only
             state = replace(state, joint_position=measured.joints.position_rad,
                             joint_velocity=measured.joints.velocity_radps)
-        joints, odom = cv.state_to_cdr(self.faults.measured_state(state), t, self.applied)
+        applied = self.sim.applied_torque  # what acts on the joints: the SEA model's lagged torque, if on
+        joints, odom = cv.state_to_cdr(self.faults.measured_state(state), t, applied)
         if self.estimating:
-            odom = cv.state_to_cdr(self.state, t, self.applied)[1]
+            odom = cv.state_to_cdr(self.state, t, applied)[1]
         imu = self.faults.measured_imu(measured.imu)
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(cv.clock_to_cdr(t))
