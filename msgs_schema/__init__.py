@@ -42,9 +42,11 @@ class Topic:
     subscribers: tuple[str, ...]
     semantics: str
     publisher_state_source: tuple[tuple[str, str], ...] = ()
-    derived: bool = False
-    """Never on the wire: the bag recorder computes it from the topics it records (/tf, /robot_description)."""
     """(node, state source) pairs: that publisher publishes the topic only with that ``state_source``."""
+    derived: bool = False
+    """The bag recorder computes it from the topics it records and never subscribes to it (/tf,
+    /robot_description, /viewer/plan_markers)."""
+
 
     def published_with(self, node: str, state_source: str) -> bool:
         """Whether ``node`` publishes this topic in a graph with ``state_source``."""
@@ -84,12 +86,24 @@ class Topic:
 
 
 @dataclass(frozen=True)
+class FoxgloveChannel:
+    """A channel of the viewer node's Foxglove WebSocket stream (not a ROS topic): ``schema`` is Foxglove's
+    (``foxglove.FrameTransforms``, protobuf) or a JSON schema's name (encoding ``json``)."""
+
+    name: str
+    schema: str
+    encoding: str
+    rate_hz: float
+    semantics: str
+
+@dataclass(frozen=True)
 class Schema:
     topics: dict[str, Topic]
     leg_order: tuple[str, ...]
     joint_order: tuple[str, ...]
     world_frame: str
     base_frame: str
+    foxglove_channels: tuple[FoxgloveChannel, ...] = ()
 
     def published_by(self, node: str, state_source: str | None = None) -> list[Topic]:
         """Topics ``node`` may publish; with ``state_source``, the ones it does publish in such a graph."""
@@ -106,9 +120,9 @@ class Schema:
 
 NODE_NAMES = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
 """The nodes of the graph (``teleop`` is a user tool, not part of the launched graph)."""
-OPTIONAL_NODE_NAMES = ("bridge", "state_estimator")
+OPTIONAL_NODE_NAMES = ("bridge", "state_estimator", "viewer")
 """Nodes a launch may add to the graph: ``bridge`` (zenoh link to a remote operator), ``state_estimator``
-(with ``state_source: estimator``)."""
+(with ``state_source: estimator``), ``viewer`` (plan markers and the Foxglove stream)."""
 
 
 @cache
@@ -135,6 +149,11 @@ def load(path: str | None = None) -> Schema:
         joint_order=tuple(raw["joint_order"]),
         world_frame=raw["frames"]["world"],
         base_frame=raw["frames"]["base"],
+        foxglove_channels=tuple(
+            FoxgloveChannel(c["name"], c["schema"], c["encoding"], float(c["rate_hz"]),
+                            " ".join(str(c["semantics"]).split()))
+            for c in raw.get("foxglove_channels", ())
+        ),
     )
 
 
@@ -161,11 +180,12 @@ JOINT_COMMAND = "/controller/joint_command"
 LQR_GAIN = "/controller/lqr_gain"
 CONTACT_FORCES = "/controller/contact_forces"
 DIAGNOSTICS = "/diagnostics"
+PLAN_MARKERS = "/viewer/plan_markers"
 
 _missing = {
     n for n in (CLOCK, JOINT_STATES, IMU, ODOM, CMD_VEL, GAIT, PUSH, GAIT_PHASE, MPC_COMMAND, ZMP_PLAN, FOOTHOLDS,
                 SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, CONTACT_FORCES,
-                DIAGNOSTICS)
+                DIAGNOSTICS, TF, TF_STATIC, ROBOT_DESCRIPTION, PLAN_MARKERS)
 } - set(load().topics)
 if _missing:
     raise RuntimeError(f"msgs_schema/topics.yaml lacks topics {sorted(_missing)}")

@@ -247,7 +247,7 @@ topics:
       constraint_qp_us, controller_us).
 
   # Derived topics: never on the wire. The bag recorder computes them from what it records (nodes publish nothing
-  # more), so that viewers (Foxglove, rviz2 with `ros2 bag play`) can draw the robot (anymal_lqr/bags/transforms.py).
+  # more), so that viewers (Foxglove, rviz2 with `ros2 bag play`) can draw the robot (anymal_lqr.viewer.transforms.py).
   - name: /tf
     type: tf2_msgs/msg/TFMessage
     qos: sensor
@@ -280,3 +280,49 @@ topics:
       ANYmal B's URDF (example-robot-data) with each link's visual geometry replaced by its own collision
       primitives (boxes, cylinders, spheres of the real link dimensions), so that any viewer draws it without
       the mesh package; one message at the start of the bag.
+
+  - name: /viewer/plan_markers
+    type: visualization_msgs/msg/MarkerArray
+    qos: state
+    rate_hz: 20
+    publisher: [viewer, bag_recorder]
+    subscribers: []
+    derived: true
+    semantics: >-
+      The plan of one cycle as markers in odom (anymal_lqr/viewer/plan_scene.py), after a DELETEALL marker:
+      namespaces footholds (Eq. (10), swing legs), zmp_plan (p0..pN, Eqs. (5)-(9)), swing_path (the rest of each
+      swing as the trajectory generator will make it if the foothold stays), support_polygon (stance feet),
+      contact_forces (the constraint QP's stance forces, 2 mm per N) and friction_pyramids (the QP's 8-sided
+      pyramids, 0.1 m high). header.stamp = the plan's state time. The bag recorder writes it for the states
+      stamped on the 20 Hz grid of simulated time (with the newest contact forces recorded by then); the viewer
+      node (anymal-lqr-launch --viewer or --foxglove) publishes it live every 1/rate_hz of wall time.
+
+# The viewer node's Foxglove WebSocket stream (anymal-lqr-launch --foxglove [PORT], foxglove-sdk): channels, not
+# ROS topics. Open it in Foxglove with docs/foxglove_layout.json.
+foxglove_channels:
+  - name: /tf
+    schema: foxglove.FrameTransforms
+    encoding: protobuf
+    rate_hz: 20
+    semantics: >-
+      odom -> base (/odom) and every URDF joint's parent link -> child link at the newest state: the same
+      transforms as a bag's /tf and /tf_static.
+  - name: /viewer/robot
+    schema: foxglove.SceneUpdate
+    encoding: protobuf
+    rate_hz: 1
+    semantics: >-
+      ANYmal B's links as their collision primitives (boxes, cylinders, spheres of the URDF), each entity in its
+      link's frame; re-sent every second so that a viewer that connects later draws the robot too.
+  - name: /viewer/plan
+    schema: foxglove.SceneUpdate
+    encoding: protobuf
+    rate_hz: 20
+    semantics: The markers of /viewer/plan_markers as one scene entity per namespace, frame odom.
+  - name: /viewer/velocity
+    schema: anymal_lqr.Velocity
+    encoding: json
+    rate_hz: 20
+    semantics: >-
+      {stamp_s, commanded: {vx, vy, yaw_rate}, measured: {vx, vy, yaw_rate}}: the MPC's ramped command
+      (/footstep_mpc/command) against the measured base velocity (/odom), both in the heading frame [m/s, rad/s].

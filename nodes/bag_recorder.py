@@ -48,11 +48,14 @@ class RecordConfig:
     path: the bag directory to create (must not exist).
     storage: ``mcap`` (default, as Jazzy) or ``sqlite3``.
     topics: schema topic names to record.
+    params: the graph's parameter file (the swing parameters the plan markers draw with; default: the
+        project's params/anymal_lqr.yaml).
     """
 
     path: Path
     storage: str = "mcap"
     topics: tuple[str, ...] = ()
+    params: Path | None = None
 
     def __post_init__(self) -> None:
         if self.storage not in STORAGES:
@@ -69,14 +72,16 @@ class RecordConfig:
 
     @classmethod
     def parse(
-        cls, path: str | Path, storage: str = "mcap", topics: str | Sequence[str] | None = None
+        cls, path: str | Path, storage: str = "mcap", topics: str | Sequence[str] | None = None,
+        params: str | Path | None = None,
     ) -> RecordConfig:
         """From CLI values: ``topics`` None/empty records every schema topic; a string is comma-separated."""
         if isinstance(topics, str):
             names = tuple(t.strip() for t in topics.split(",") if t.strip())
         else:
             names = tuple(topics or ())
-        return cls(Path(path).expanduser().absolute(), storage, names or tuple(msgs_schema.load().topics))
+        return cls(Path(path).expanduser().absolute(), storage, names or tuple(msgs_schema.load().topics),
+                   Path(params).expanduser().absolute() if params is not None else None)
 
 
 class BagRecorder:
@@ -96,10 +101,13 @@ class BagRecorder:
         self.received = 0
         self.bad_clock = 0
         self.bad_states = 0
-        self.viewer = _ViewerTopics(self.writer, config.topics)
+        self.bad_plans = 0
+        self.viewer = _ViewerTopics(self.writer, config.topics, config.params)
         topics = {t for t in config.topics if not schema[t].derived} | {msgs_schema.CLOCK}
         if self.viewer.wants_states:
             topics |= {msgs_schema.ODOM, msgs_schema.JOINT_STATES}
+        if self.viewer.wants_markers:
+            topics |= set(_MARKER_INPUTS)
         for name in sorted(topics):
             spec = schema[name]
             qos = spec.qos(mode)
@@ -128,6 +136,13 @@ class BagRecorder:
                 self.bad_states += 1
                 if self.bad_states == 1:
                     self.node.get_logger().warning(f"/tf: a state message could not be used: {exc}")
+        if self.viewer.wants_markers and topic in _MARKER_INPUTS:
+            try:
+                self.viewer.on_plan_message(topic, data, self.clock_ns)
+            except (BagError, ValueError) as exc:
+                self.bad_plans += 1
+                if self.bad_plans == 1:
+                    self.node.get_logger().warning(f"{msgs_schema.PLAN_MARKERS}: a plan message could not be used: {exc}")
         if topic not in self.writer.counts:
             return
         self.received += 1
@@ -151,21 +166,39 @@ class BagRecorder:
             self.node = None
 
 
+_MARKER_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.SWING_REFERENCES,
+                  msgs_schema.CONTACT_FORCES)
+
+
 class _ViewerTopics:
-    """The derived topics of the schema (/tf, /tf_static, /robot_description) a recording asked for.
+    """The derived topics of the schema (/tf, /tf_static, /robot_description, /viewer/plan_markers) a recording
+    asked for.
 
     /robot_description and /tf_static are written when the recorder starts; /tf once per state, when the
-    /odom and /joint_states of one stamp are both in (``anymal_lqr.bags.transforms``)."""
+    /odom and /joint_states of one stamp are both in (``anymal_lqr.viewer.transforms``); /viewer/plan_markers
+    for the first plan of each 50 ms of simulated time whose four plan topics are all in (lockstep: the states on
+    the 20 Hz grid), with the newest contact forces stamped at or before it (``anymal_lqr.viewer.plan_scene``)."""
 
     KEPT_STATES = 4 * RECORDER_QUEUE_DEPTH
     """Half-complete states kept: the executor takes each topic's queue in a burst (up to its depth) before the
     other's, so one message of a state can wait that long for its pair."""
 
-    def __init__(self, writer: BagWriter, topics: Sequence[str]) -> None:
-        from anymal_lqr.bags.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
+    def __init__(self, writer: BagWriter, topics: Sequence[str], params: Path | None = None) -> None:
+        from anymal_lqr.viewer.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
 
         self.writer = writer
         self.wants_states = msgs_schema.TF in topics
+        self.wants_markers = msgs_schema.PLAN_MARKERS in topics
+        if self.wants_markers:
+            from anymal_lqr.params import load_parameter_file, locomotion_parameters
+            from nodes.viewer_messages import LiftoffHeights
+
+            planner = locomotion_parameters(load_parameter_file(params)).planner
+            self._swing_config, self._period_s = planner.swing, planner.control_period_s
+            self._liftoff = LiftoffHeights()
+            self._plans: dict[int, dict[str, bytes]] = {}
+            self._forces: deque[tuple[int, bytes]] = deque(maxlen=RECORDER_QUEUE_DEPTH)
+            self._marker_interval = -1
         self._pending: dict[int, dict[str, bytes]] = {}
         self._written: set[int] = set()
         self._written_order: deque[int] = deque()
@@ -205,6 +238,43 @@ class _ViewerTopics:
             self._written.discard(self._written_order.popleft())
         self.writer.write(msgs_schema.TF, log_time_ns, self._encoder.encode(self.tree.transforms(state), key))
 
+    def on_plan_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        from nodes import cdr
+        from nodes import conversions as cv
+        from nodes.viewer_messages import MARKER_PERIOD_NS, plan_snapshot
+
+        try:
+            if topic in (msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES):  # no header: the stamp is data[0]
+                key = round(float(cdr.decode_float64_array_data(data)[0]) * 1e9)
+            else:
+                key = stamp_ns_from_cdr(data)
+        except (cdr.CdrError, IndexError) as exc:
+            raise ValueError(f"{topic}: {exc}") from None
+        if topic == msgs_schema.CONTACT_FORCES:
+            self._forces.append((key, data))
+            return
+        if key // MARKER_PERIOD_NS <= self._marker_interval:
+            return  # this 50 ms already has its markers
+        bucket = self._plans.setdefault(key, {})
+        bucket[topic] = data
+        if len(bucket) < 4:
+            while len(self._plans) > self.KEPT_STATES:
+                self._plans.pop(min(self._plans))
+            return
+        self._marker_interval = key // MARKER_PERIOD_NS
+        for old in [k for k in self._plans if k // MARKER_PERIOD_NS <= self._marker_interval]:
+            del self._plans[old]
+        forces = [f for f in self._forces if f[0] <= key]
+        try:
+            snapshot = plan_snapshot(bucket, max(forces)[1] if forces else None, self._liftoff, self._period_s)
+        except cv.MessageError as exc:
+            raise ValueError(str(exc)) from None
+        from anymal_lqr.viewer.plan_scene import plan_markers
+        from anymal_lqr.viewer.ros_markers import marker_array_cdr
+
+        self.writer.write(msgs_schema.PLAN_MARKERS, log_time_ns,
+                          marker_array_cdr(plan_markers(snapshot, self._swing_config), key))
+
 
 # ---------------------------------------------------------------------------------------------- standalone
 def build_parser() -> Any:
@@ -225,6 +295,14 @@ def build_parser() -> Any:
         default=None,
         metavar="TOPIC[,TOPIC]",
         help="topics to record (default: every schema topic)",
+    )
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="the graph's ROS 2 parameter file: the swing parameters /viewer/plan_markers draws the swing paths with "
+        "(default: the project's params/anymal_lqr.yaml)",
     )
     parser.add_argument(
         "--mode",
@@ -251,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        config = RecordConfig.parse(args.bag, args.storage, args.topics)
+        config = RecordConfig.parse(args.bag, args.storage, args.topics, args.params)
         domain = (
             args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
         )

@@ -480,3 +480,18 @@ def decode_multi_dof_trajectory(data: bytes) -> MultiDofTrajectoryData:
         time_from_start_ns = reader.stamp_ns("time_from_start")
         points.append(MultiDofPointData(transforms, velocities, accelerations, time_from_start_ns))
     return MultiDofTrajectoryData(stamp_ns, frame_id, names, tuple(points))
+
+
+MAX_ARRAY_VALUES = 4096
+"""A Float64MultiArray with more values (or dimensions) than this is refused before anything is allocated."""
+
+
+def decode_float64_array_data(data: bytes) -> FloatArray:
+    """The data of a std_msgs/Float64MultiArray's CDR bytes (the layout is read past, not checked)."""
+    reader = _Reader(data, "Float64MultiArray")
+    for _ in range(reader.sequence_count("layout.dim", MAX_POSES)):
+        reader.string()
+        reader.u32()
+        reader.u32()
+    reader.u32()  # data_offset
+    return reader.doubles(reader.sequence_count("data", MAX_ARRAY_VALUES))

@@ -75,9 +75,15 @@ def gait_phase_to_cdr(phase: GaitPhase, stamp_s: float) -> bytes:
     return _GAIT_PHASE_LAYOUT.to_cdr(stamp_s, _gait_phase_values(phase))
 
 
-def gait_phase_from_msg(msg: Float64MultiArray) -> tuple[float, GaitPhase]:
-    """-> (stamp_s, phase)."""
-    d = np.asarray(msg.data, dtype=np.float64)
+def _array_data(msg: Float64MultiArray | bytes) -> FloatArray:
+    if isinstance(msg, bytes):
+        return _decoded(cdr.decode_float64_array_data, msg)
+    return np.asarray(msg.data, dtype=np.float64)
+
+
+def gait_phase_from_msg(msg: Float64MultiArray | bytes) -> tuple[float, GaitPhase]:
+    """-> (stamp_s, phase), from the message or its CDR bytes."""
+    d = _array_data(msg)
     if d.shape != (GAIT_PHASE_SIZE,):
         raise MessageError(f"gait_phase has {d.size} elements, expected {GAIT_PHASE_SIZE}")
     stance = d[1:5] > 0.5
@@ -133,6 +139,14 @@ def contact_forces_to_cdr(forces: FloatArray, stance: NDArray[np.bool_], frictio
                           stamp_s: float) -> bytes:
     """``contact_forces_to_msg`` serialised."""
     return _CONTACT_FORCES_LAYOUT.to_cdr(stamp_s, _contact_force_values(forces, stance, friction_coefficient))
+
+
+def contact_forces_from_msg(msg: Float64MultiArray | bytes) -> tuple[float, float, FloatArray]:
+    """-> (stamp_s, friction coefficient, (4, 3) forces in leg order, NaN rows for swing legs)."""
+    d = _array_data(msg)
+    if d.size != 2 + 3 * len(LEGS):
+        raise MessageError(f"contact_forces has {d.size} elements, expected {2 + 3 * len(LEGS)}")
+    return float(d[0]), float(d[1]), d[2:].reshape(len(LEGS), 3).copy()
 
 
 # ---------------------------------------------------------------------------------------------- plans

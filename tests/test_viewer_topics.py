@@ -16,15 +16,15 @@ import pinocchio as pin
 import pytest
 
 import msgs_schema
-from anymal_lqr.bags.transforms import (
+from anymal_lqr.model import LEGS, RobotModel, urdf_path
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+from anymal_lqr.viewer.transforms import (
     TfMessageEncoder,
     TransformTree,
     primitive_urdf,
     tf_message_cdr_reference,
 )
-from anymal_lqr.model import LEGS, RobotModel, urdf_path
-from anymal_lqr.planning.planner import VelocityCommand
-from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL="egl")

@@ -148,3 +148,31 @@ class SwingTrajectory:
             self._vxy = vel[:2].copy()
             self._t = t_next
         return FootReference(pos, vel, acc)
+
+
+def planned_swing_path(config: SwingConfig, reference: FootReference, reference_time_s: float, swing_duration_s: float,
+                       liftoff_height_m: float, foothold_world: FloatArray, samples: int = 16) -> FloatArray:
+    """The rest of a swing as ``SwingTrajectory.sample`` will generate it if the foothold stays where it is:
+    (samples, 3) world positions from the reference at ``reference_time_s`` after lift-off (its position and
+    velocity) to touchdown. Horizontal: the Hermite segment to the foothold over the remaining time; vertical:
+    the lift-off -> apex -> foothold profile. For viewers (the plan markers), not for control."""
+    if samples < 2:
+        raise ValueError(f"samples={samples} must be >= 2")
+    remaining = swing_duration_s - reference_time_s
+    foothold = np.asarray(foothold_world, dtype=np.float64)
+    half = 0.5 * swing_duration_s
+    descent = min(half, config.max_descent_s)
+    apex = liftoff_height_m + config.apex_height_m
+    path = np.empty((samples, 3))
+    for i, t in enumerate(np.linspace(reference_time_s, swing_duration_s, samples)):
+        for k in range(2):
+            path[i, k] = (hermite(float(reference.position[k]), float(reference.velocity[k]), float(foothold[k]), 0.0,
+                                  remaining, t - reference_time_s)[0] if remaining > 1e-9 else foothold[k])
+        if t <= half:
+            path[i, 2] = hermite(liftoff_height_m, 0.0, apex, 0.0, half, t)[0]
+        elif t <= swing_duration_s - descent:
+            path[i, 2] = apex
+        else:
+            path[i, 2] = hermite(apex, 0.0, foothold[2] - config.touchdown_depth_m, 0.0, descent,
+                                 t - (swing_duration_s - descent))[0]
+    return path

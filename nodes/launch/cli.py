@@ -282,7 +282,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         from anymal_lqr.bags.storage import BagError
 
         try:
-            record = RecordConfig.parse(args.record, args.record_storage, args.record_topics)
+            record = RecordConfig.parse(args.record, args.record_storage, args.record_topics, params_path)
         except BagError as exc:
             raise LaunchError(f"--record: {exc}") from None
     elif args.record_topics is not None:

@@ -16,7 +16,9 @@ from __future__ import annotations
 import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -63,7 +65,7 @@ def _xyzw(rotation: FloatArray) -> FloatArray:
     return np.array([q.x, q.y, q.z, q.w])
 
 
-def _rpy_quaternion(rpy: FloatArray) -> FloatArray:
+def rpy_quaternion(rpy: FloatArray) -> FloatArray:
     """(x, y, z, w) of the URDF's fixed-axis roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""
     return _xyzw(pin.rpy.rpyToMatrix(*rpy))
 
@@ -97,12 +99,12 @@ class TransformTree:
             rpy = np.array([float(x) for x in (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()])
             if joint.get("type") == "fixed":
                 self.fixed.append((parent, child))
-                self._static.append(Transform(parent, child, xyz, _rpy_quaternion(rpy)))
+                self._static.append(Transform(parent, child, xyz, rpy_quaternion(rpy)))
             elif joint.get("type") in ("revolute", "continuous"):
                 axis_element = joint.find("axis")
                 axis = np.array([float(x) for x in (axis_element.get("xyz") if axis_element is not None
                                                     else "1 0 0").split()])
-                by_name[str(joint.get("name"))] = (parent, child, xyz, _rpy_quaternion(rpy), axis / np.linalg.norm(axis))
+                by_name[str(joint.get("name"))] = (parent, child, xyz, rpy_quaternion(rpy), axis / np.linalg.norm(axis))
             else:
                 raise ValueError(f"URDF joint {joint.get('name')} has type {joint.get('type')}: not supported")
         missing = [n for n in JOINT_NAMES if n not in by_name]
@@ -174,11 +176,17 @@ class TfMessageEncoder:
         return bytes(buf)
 
 
+@cache
+def jazzy_typestore() -> Any:
+    """rosbags' ROS 2 Jazzy typestore (message classes and their CDR)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
 def tf_message_cdr_reference(transforms: list[Transform], stamp_ns: int) -> bytes:
     """The same message serialised by rosbags (slow; the oracle of ``TfMessageEncoder``)."""
-    from anymal_lqr.bags.storage import typestore
-
-    store = typestore()
+    store = jazzy_typestore()
     types = store.types
     Time, Header = types["builtin_interfaces/msg/Time"], types["std_msgs/msg/Header"]
     Vector3, Quaternion = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
@@ -195,7 +203,5 @@ def tf_message_cdr_reference(transforms: list[Transform], stamp_ns: int) -> byte
 
 def string_cdr(text: str) -> bytes:
     """std_msgs/msg/String, serialised (CDR)."""
-    from anymal_lqr.bags.storage import typestore
-
-    store = typestore()
+    store = jazzy_typestore()
     return bytes(store.serialize_cdr(store.types["std_msgs/msg/String"](data=text), "std_msgs/msg/String"))
