@@ -31,7 +31,7 @@ from anymal_lqr.sim.loop import StateSource
 
 DEFAULT_PARAMS_PATH = Path(__file__).resolve().parent.parent / "params" / "anymal_lqr.yaml"
 NODE_NAMES = ("footstep_mpc", "trajectory_generator", "controller", "emulator", "state_estimator")
-TOOL_NODE_NAMES = ("bridge",)
+TOOL_NODE_NAMES = ("bridge", "viewer")
 """Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote.zenoh_link``)."""
 SHARED_PARAMETERS = frozenset(
     {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2",
@@ -407,6 +407,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("initial_position_std_m", "prior std of the base and foot positions [m]", 1e-9, 10.0),
         ParameterSpec("imu_timeout_s", "an IMU reading this much older than the joint state is stale [s]", 1e-4, 1.0),
     ),
+    "viewer": (),
     "bridge": (
         ParameterSpec("namespace", "zenoh key prefix: topic /odom is the key <namespace>/odom"),
         ParameterSpec("listen_endpoint", "zenoh listen endpoint, PROTOCOL/HOST:PORT (loopback by default)"),
@@ -423,6 +424,13 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
 
 
 SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
+    "viewer": {
+        "rate_hz": (20.0, "publish the plan markers (and the Foxglove stream) this often, wall time [Hz]"),
+        "params_file": ("", "parameter file whose swing parameters draw the swing paths ('' = params/anymal_lqr.yaml)"),
+        "foxglove": (False, "run a Foxglove WebSocket server (foxglove-sdk)"),
+        "foxglove_host": ("127.0.0.1", "address the Foxglove server listens on (loopback by default)"),
+        "foxglove_port": (8765, "TCP port of the Foxglove server (0: any free one)"),
+    },
     "footstep_mpc": {
         "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
         "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),

@@ -49,7 +49,7 @@ topics:
     qos: sensor
     rate_hz: 400
     publisher: emulator
-    subscribers: [footstep_mpc, trajectory_generator, controller, state_estimator]
+    subscribers: [footstep_mpc, trajectory_generator, controller, state_estimator, viewer]
     semantics: >-
       name in joint_order; position [rad], velocity [rad/s], effort = torque applied by the actuators [N m].
       header.stamp = simulated time of the state; header.frame_id = base. state_source ground_truth: the exact
@@ -73,7 +73,7 @@ topics:
     rate_hz: 400
     publisher: [emulator, state_estimator]
     publisher_state_source: {emulator: ground_truth, state_estimator: estimator}
-    subscribers: [footstep_mpc, trajectory_generator, controller, bridge]
+    subscribers: [footstep_mpc, trajectory_generator, controller, bridge, viewer]
     semantics: >-
       The base state the planner and controller use. state_source ground_truth: the emulator's exact state;
       estimator: the state_estimator node's estimate (from /imu/data, /joint_states and the previous cycle's
@@ -128,7 +128,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, controller, emulator, state_estimator, bridge]
+    subscribers: [trajectory_generator, controller, emulator, state_estimator, bridge, viewer]
     semantics: >-
       The emulator reads it only to measure stance-foot slip; the state_estimator takes the stance set of the
       previous cycle's phase as the feet in contact. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
@@ -141,7 +141,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, bridge]
+    subscribers: [trajectory_generator, bridge, viewer]
     semantics: The clamped and ramped velocity command the MPC used this cycle, heading frame (frame_id base).
 
   - name: /footstep_mpc/zmp_plan
@@ -149,7 +149,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator]
+    subscribers: [trajectory_generator, viewer]
     semantics: >-
       frame_id odom. poses[0] = current ZMP p0 (middle of the stance feet), poses[1..N] = optimal ZMPs p1..pN
       (Eqs. 5-9); position.z = mean stance-foot height (FOOT frames); orientation identity. Only p0 while standing.
@@ -159,7 +159,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, bridge]
+    subscribers: [trajectory_generator, bridge, viewer]
     semantics: >-
       frame_id odom. Four poses in leg order: the Eq. (10) foothold of each swing leg, the current FOOT-frame
       position of each stance leg; orientation identity.
@@ -169,7 +169,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: trajectory_generator
-    subscribers: [controller]
+    subscribers: [controller, viewer]
     semantics: >-
       frame_id odom. joint_names = FOOT frames of the swing legs (e.g. LF_FOOT); one point, one control period
       ahead (time_from_start 2.5 ms): transforms[i].translation = desired foot position [m], velocities[i].linear
@@ -223,7 +223,7 @@ topics:
     qos: state
     rate_hz: 400
     publisher: controller
-    subscribers: []
+    subscribers: [viewer]
     semantics: >-
       Stance contact forces the constraint QP plans at the commanded torques (lambda(tau), Eq. (12)), the
       ground's force on each foot in odom axes [N]: [stamp_s, friction_coefficient (mu of the controller's
@@ -235,7 +235,7 @@ topics:
     type: diagnostic_msgs/msg/DiagnosticArray
     qos: state
     rate_hz: 10
-    publisher: [emulator, footstep_mpc, trajectory_generator, controller, state_estimator, bridge]
+    publisher: [emulator, footstep_mpc, trajectory_generator, controller, state_estimator, bridge, viewer]
     subscribers: [bridge]
     semantics: >-
       One DiagnosticStatus per node (name = node name): cycle wall time median/p99 [ms] (cycle_ms_*), the CPU time

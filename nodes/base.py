@@ -268,6 +268,12 @@ class GraphNode(Node):
             qos.depth = depth  # realtime: always work on the newest data
         return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw, callback_group=callback_group)
 
+    @property
+    def uses_samplers(self) -> bool:
+        """Whether the node reads subscriptions itself (``sampler``): its executor must honour
+        ``SampledCallbackGroup`` (rclpy's Python executors do, the events executor does not)."""
+        return self._sampled_group is not None
+
     def sampler(self, topic: str, history: int = 1, raw: bool = False) -> TopicSampler:
         """A schema-checked subscription the node reads itself (``TopicSampler.take``), never dispatched;
         realtime: its reader keeps the newest ``history`` messages, as the sampler does. ``raw``: it keeps

@@ -12,6 +12,7 @@ from nodes.emulator_node import EmulatorNode
 from nodes.footstep_mpc_node import FootstepMpcNode
 from nodes.state_estimator_node import StateEstimatorNode
 from nodes.trajectory_generator_node import TrajectoryGeneratorNode
+from nodes.viewer_node import ViewerNode
 
 NODE_CLASSES = {
     "emulator": EmulatorNode,
@@ -19,7 +20,7 @@ NODE_CLASSES = {
     "trajectory_generator": TrajectoryGeneratorNode,
     "controller": ControllerNode,
 }
-OPTIONAL_NODE_CLASSES = {"bridge": BridgeNode, "state_estimator": StateEstimatorNode}
+OPTIONAL_NODE_CLASSES = {"bridge": BridgeNode, "state_estimator": StateEstimatorNode, "viewer": ViewerNode}
 """Nodes a launch may add (``msgs_schema.OPTIONAL_NODE_NAMES``); ``anymal-lqr-node`` runs them too."""
 
 

@@ -1,7 +1,7 @@
 """``anymal-lqr-node NAME [--ros-args ...]``: run one node of the graph, as ``ros2 run`` would.
 
 NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
-``anymal-lqr operator``) and state_estimator (with ``state_source: estimator``). Parameters come from
+``anymal-lqr operator``), state_estimator (with ``state_source: estimator``) and viewer (plan markers, Foxglove). Parameters come from
 ``--ros-args --params-file params/anymal_lqr.yaml -p name:=value``. Exit codes: 0 after a clean
 shutdown (Ctrl-C, SIGTERM), 2 for bad usage, an invalid or unknown parameter (the message names it) or a missing robot model.
 """
@@ -16,7 +16,7 @@ import threading
 import time
 
 SHUTDOWN_FLUSH_S = 0.1
-USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge,state_estimator} [--ros-args ...]"
+USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge,state_estimator,viewer} [--ros-args ...]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,11 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     # seconds in realtime mode. What the cycles allocate is still collected.
     gc.collect()
     gc.freeze()
-    if getattr(node, "mode", None) == "lockstep":
+    if getattr(node, "mode", None) == "lockstep" and not getattr(node, "uses_samplers", False):
         # rclpy's C++ events executor: its dispatch made a 10 s lockstep trot 1.3x as fast (real-time
-        # factor 0.136 -> 0.178, same results). Realtime keeps the Python executor: the nodes' samplers
-        # (nodes.sampling.SampledCallbackGroup) hide their subscriptions through Executor.can_execute,
-        # which the events executor does not consult, so it would take their messages itself.
+        # factor 0.136 -> 0.178, same results). Realtime, and a node that samples in lockstep too (the
+        # viewer), keep the Python executor: the samplers (nodes.sampling.SampledCallbackGroup) hide their
+        # subscriptions through Executor.can_execute, which the events executor does not consult, so it
+        # would take their messages itself.
         executor = EventsExecutor()
     else:
         executor = SingleThreadedExecutor()

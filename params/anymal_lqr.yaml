@@ -138,6 +138,13 @@ state_estimator:                    # contact-aided linear KF (anymal_lqr/estima
     initial_position_std_m: 0.01
     imu_timeout_s: 0.02               # an IMU reading this much older than the joint state is stale [s]
 
+viewer:                             # optional: plan markers and Foxglove (anymal-lqr-launch --viewer, --foxglove)
+  ros__parameters:
+    rate_hz: 20.0                   # ours: /viewer/plan_markers and the Foxglove stream, wall time [Hz]
+    foxglove: false                 # --foxglove [PORT] turns the WebSocket server on
+    foxglove_host: 127.0.0.1        # loopback only unless --foxglove-host says otherwise
+    foxglove_port: 8765             # Foxglove's default port
+
 bridge:                             # optional zenoh bridge (anymal-lqr-launch --bridge; README "Remote operator")
   ros__parameters:
     namespace: anymal               # zenoh keys <namespace>/<topic> (zenoh-bridge-ros2dds convention)

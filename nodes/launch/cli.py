@@ -33,6 +33,37 @@ from nodes.launch.launcher import EXIT_USAGE, Launcher
 
 MODES = msgs_schema.MODES
 MAX_DOMAIN_ID = 232  # Fast DDS port mapping limit
+DEFAULT_FOXGLOVE_PORT = 8765  # Foxglove's own default
+DEFAULT_FOXGLOVE_HOST = "127.0.0.1"
+
+
+def _port(text: str) -> int:
+    """argparse type of --foxglove PORT: a TCP port 1..65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port {text!r} is not an integer (a TCP port 1..65535)") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port {port} is not a TCP port 1..65535")
+    return port
+
+
+def check_foxglove_address(host: str, port: int) -> None:
+    """LaunchError naming ``host``:``port`` if the Foxglove server could not listen there (in use, or an address
+    this machine does not have), before any node starts."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        raise LaunchError(f"--foxglove-host {host}: not an address of this machine ({exc})") from None
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as probe:
+        try:
+            probe.bind(address)
+        except OSError as exc:
+            raise LaunchError(f"--foxglove {port}: cannot listen on {host}:{port} ({exc.strerror}); is another "
+                              "server using it? Choose another port, e.g. --foxglove 8766") from None
 
 
 def parse_command(text: str, limits: CommandLimits | None = None) -> VelocityCommand:
@@ -195,6 +226,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a bridge parameter, e.g. listen_endpoint:=tcp/127.0.0.1:7450 (repeatable; implies --bridge)",
     )
     parser.add_argument(
+        "--viewer",
+        action="store_true",
+        help=f"also run the viewer node: {msgs_schema.PLAN_MARKERS} (visualization_msgs/MarkerArray) live for rviz2, "
+        "at its rate_hz (20 Hz of wall time)",
+    )
+    parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=DEFAULT_FOXGLOVE_PORT,
+        default=None,
+        type=_port,
+        metavar="PORT",
+        help=f"also run the viewer node with a Foxglove WebSocket server on PORT (default {DEFAULT_FOXGLOVE_PORT}): "
+        "the robot, its transforms, the plan and commanded against measured velocity; open ws://HOST:PORT in "
+        "Foxglove with docs/foxglove_layout.json (implies --viewer)",
+    )
+    parser.add_argument(
+        "--foxglove-host",
+        default=DEFAULT_FOXGLOVE_HOST,
+        metavar="ADDR",
+        help=f"address the Foxglove server listens on (default {DEFAULT_FOXGLOVE_HOST}, loopback only; 0.0.0.0 "
+        "opens it to the network: anyone who reaches it sees the robot's data)",
+    )
+    parser.add_argument(
         "--record",
         type=Path,
         default=None,
@@ -268,7 +323,16 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         raise LaunchError(f"{args.launch_file} launches state_estimator but the state source is ground_truth: "
                           "use --state-source estimator (or state_source: estimator in --params)")
     if args.bridge or args.bridge_param:
-        launch = launch.with_bridge(parse_bridge_params(args.bridge_param))
+        launch = launch.with_optional("bridge", parse_bridge_params(args.bridge_param))
+    if args.foxglove is not None or args.viewer:
+        viewer_args = ["-p", f"params_file:={params_path}"]
+        if args.foxglove is not None:
+            check_foxglove_address(args.foxglove_host, args.foxglove)
+            viewer_args += ["-p", "foxglove:=true", "-p", f"foxglove_host:={args.foxglove_host}",
+                            "-p", f"foxglove_port:={args.foxglove}"]
+        launch = launch.with_optional("viewer", tuple(viewer_args), last=True)
+    elif args.foxglove_host != DEFAULT_FOXGLOVE_HOST:
+        raise LaunchError("--foxglove-host needs --foxglove [PORT]")
     respawn = [n.strip() for n in args.respawn.split(",") if n.strip()]
     for name in respawn:
         if name not in launch.names:

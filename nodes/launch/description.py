@@ -21,6 +21,9 @@ from nodes.bag_recorder import RecordConfig
 
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
 LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES
+WALL_CLOCK_NODES = ("viewer",)
+"""Optional nodes a launch adds without use_sim_time: the viewer ticks on the wall clock and takes its stamps
+from the messages, so a /clock subscription would only cost it a 400 Hz dispatch."""
 
 
 class LaunchError(AnymalLqrError):
@@ -66,16 +69,16 @@ class LaunchDescription:
         entries.insert(at, NodeEntry("state_estimator", ()))
         return LaunchDescription(tuple(entries))
 
-    def with_bridge(self, ros_args: tuple[str, ...] = ()) -> LaunchDescription:
-        """This description with the bridge started just before the emulator (kept if already listed; the
-        ``ros_args`` are appended to its entry)."""
-        if "bridge" in self.names:
+    def with_optional(self, name: str, ros_args: tuple[str, ...] = (), last: bool = False) -> LaunchDescription:
+        """This description with the optional node ``name`` (bridge, viewer) started just before the emulator, or
+        after it with ``last`` (kept if already listed; the ``ros_args`` are appended to its entry)."""
+        if name in self.names:
             return LaunchDescription(tuple(
-                replace(e, ros_args=e.ros_args + ros_args) if e.name == "bridge"
+                replace(e, ros_args=e.ros_args + ros_args) if e.name == name
                 else e for e in self.nodes))
         entries = list(self.nodes)
-        at = self.names.index("emulator") if "emulator" in self.names else len(entries)
-        entries.insert(at, NodeEntry("bridge", ros_args))
+        at = self.names.index("emulator") if "emulator" in self.names and not last else len(entries)
+        entries.insert(at, NodeEntry(name, ros_args, use_sim_time=name not in WALL_CLOCK_NODES))
         return LaunchDescription(tuple(entries))
 
     @classmethod

@@ -1,0 +1,190 @@
+"""The viewer node: live plan markers and the Foxglove WebSocket stream, read by clients we did not write.
+
+Oracles: a WebSocket client (``websockets``) speaking Foxglove's protocol decodes every channel with the schema the
+server advertised (protobuf's own decoder for Foxglove's schemas, ``json`` for the velocity); the transforms it
+receives name the robot's links. The markers' swing paths are checked against
+the trajectory generator's own future samples (``SwingTrajectory.sample``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+import msgs_schema
+from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory, planned_swing_path
+from anymal_lqr.viewer.plan_scene import friction_pyramid_triangles, support_polygon
+from nodes.base import NodeStartupError
+from nodes.graph import make_graph
+from nodes.viewer_node import ViewerNode
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_planned_swing_path_is_what_the_swing_trajectory_then_generates() -> None:
+    cfg = SwingConfig()
+    liftoff = np.array([0.3, 0.2, 0.01])
+    foothold = np.array([0.42, 0.23, 0.03])
+    dt, duration = 0.0025, 0.3
+    swing = SwingTrajectory(cfg, liftoff, duration)
+    refs = [swing.sample(k * dt, foothold, dt) for k in range(int(round(duration / dt)))]
+    k = 40  # the reference at (k + 1) dt after lift-off, as the topic carries it
+    path = planned_swing_path(cfg, refs[k], (k + 1) * dt, duration, liftoff[2], foothold, samples=int(round(duration / dt)) - k)
+    future = np.array([r.position for r in refs[k:]])
+    np.testing.assert_allclose(path, future, atol=1e-9)
+
+
+def test_support_polygon_and_friction_pyramid_geometry() -> None:
+    feet = np.array([[0.3, 0.2, 0.0], [-0.3, -0.2, 0.0], [0.3, -0.2, 0.0], [-0.3, 0.2, 0.0]])
+    ring = support_polygon(feet)
+    assert np.array_equal(ring[0], ring[-1]) and len(ring) == 5
+    # counter-clockwise: positive shoelace area equal to the rectangle's
+    area = 0.5 * sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(ring[:-1], ring[1:], strict=True))
+    assert area == pytest.approx(0.6 * 0.4)
+    tris = friction_pyramid_triangles(np.zeros(3), 0.5, 0.1).reshape(-1, 3, 3)
+    rim = tris[:, 1, :]
+    # every edge on the cone |f_t| = mu f_n; every face's midpoint inside it by cos(pi/8)
+    np.testing.assert_allclose(np.hypot(rim[:, 0], rim[:, 1]), 0.5 * rim[:, 2])
+    mid = 0.5 * (tris[:, 1, :2] + tris[:, 2, :2])
+    np.testing.assert_allclose(np.hypot(mid[:, 0], mid[:, 1]), 0.5 * 0.1 * np.cos(np.pi / 8))
+
+
+def _decoders(channels: list[dict]) -> dict[int, object]:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    out = {}
+    for ch in channels:
+        if ch["encoding"] == "json":
+            out[ch["id"]] = lambda data: json.loads(data)
+            continue
+        assert ch["encoding"] == "protobuf" and ch["schemaEncoding"] == "protobuf", ch
+        files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(ch["schema"]))
+        pool = descriptor_pool.DescriptorPool()
+        for f in files.file:
+            pool.Add(f)
+        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(ch["schemaName"]))
+        out[ch["id"]] = cls.FromString
+    return out
+
+
+async def _client(port: int, wanted: int, timeout_s: float) -> dict[str, list[object]]:
+    import websockets
+
+    received: dict[str, list[object]] = {}
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  max_size=None) as ws:
+        channels: dict[int, dict] = {}
+        decoders: dict[int, object] = {}
+        subscribed = False
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    for ch in msg["channels"]:
+                        channels[ch["id"]] = ch
+                    if {c["topic"] for c in channels.values()} >= {c.name for c in msgs_schema.load().foxglove_channels} \
+                            and not subscribed:
+                        decoders = _decoders(list(channels.values()))
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": cid, "channelId": cid} for cid in channels]}))
+                        subscribed = True
+                continue
+            assert frame[0] == 1, frame[:1]  # message data
+            sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = channels[sub_id]["topic"]
+            received.setdefault(topic, []).append(decoders[sub_id](bytes(frame[13:])))
+            if len(received) == len(msgs_schema.load().foxglove_channels) and all(
+                    len(v) >= wanted for k, v in received.items() if k != "/viewer/robot") \
+                    and len(received["/viewer/robot"]) >= 2:
+                break
+    return received
+
+
+@pytest.mark.slow
+def test_foxglove_client_decodes_every_channel_and_markers_are_published(context) -> None:
+    port = _free_port()
+    nodes = make_graph(context, {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}})
+    viewer = ViewerNode(context=context, parameter_overrides=[
+        Parameter("foxglove", value=True), Parameter("foxglove_port", value=port)])
+    executor = SingleThreadedExecutor(context=context)
+    for node in [*nodes.values(), viewer]:
+        executor.add_node(node)
+    result: dict[str, object] = {}
+
+    def run_client() -> None:
+        try:
+            result["received"] = asyncio.run(_client(port, wanted=10, timeout_s=90.0))
+        except Exception as exc:  # noqa: BLE001 - reported by the assertion below
+            result["error"] = exc
+
+    client = threading.Thread(target=run_client, daemon=True)
+    client.start()
+    try:
+        while client.is_alive():
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        executor.shutdown()
+        for node in [*nodes.values(), viewer]:
+            node.destroy_node()
+    assert "error" not in result, result.get("error")
+    received = result["received"]
+    names = {c.name for c in msgs_schema.load().foxglove_channels}
+    assert set(received) == names
+    assert all(len(received[n]) >= 10 for n in names - {"/viewer/robot"})
+    tf = received["/tf"][-1]
+    frames = {t.child_frame_id for t in tf.transforms}
+    assert {"base", "LF_FOOT", "RH_FOOT"} <= frames, frames
+    robot = received["/viewer/robot"][-1]
+    assert any(e.frame_id == "base" and e.cubes for e in robot.entities)
+    plan = received["/viewer/plan"][-1]
+    assert {e.id for e in plan.entities} >= {"plan/zmp_plan", "plan/support_polygon"}
+    velocity = received["/viewer/velocity"][-1]
+    assert velocity["commanded"]["vx"] > 0.0 and abs(velocity["measured"]["vx"]) < 2.0
+    assert viewer.markers_published >= 10
+
+
+def test_a_busy_foxglove_port_stops_the_viewer_naming_it(context) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(NodeStartupError, match=f"127.0.0.1:{port}"):
+            ViewerNode(context=context, parameter_overrides=[
+                Parameter("foxglove", value=True), Parameter("foxglove_port", value=port)])
+
+
+def test_launcher_refuses_a_busy_or_bad_foxglove_port() -> None:
+    import subprocess
+    import sys
+
+    LAUNCH = [sys.executable, "-c", "import sys; from nodes.launch.cli import main; sys.exit(main())"]
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run([*LAUNCH, "--foxglove", str(port), "--duration", "1"],
+                              capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and f"127.0.0.1:{port}" in proc.stderr, proc.stderr[-2000:]
+    proc = subprocess.run([*LAUNCH, "--foxglove", "70000"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "70000" in proc.stderr, proc.stderr[-2000:]
