@@ -49,7 +49,7 @@ topics:
     qos: sensor
     rate_hz: 400
     publisher: emulator
-    subscribers: [footstep_mpc, trajectory_generator, controller, state_estimator, viewer]
+    subscribers: [footstep_mpc, trajectory_generator, controller, state_estimator, bridge, viewer]
     semantics: >-
       name in joint_order; position [rad], velocity [rad/s], effort = torque applied by the actuators [N m].
       header.stamp = simulated time of the state; header.frame_id = base. state_source ground_truth: the exact
@@ -258,7 +258,8 @@ topics:
     semantics: >-
       One message per recorded state (the /odom and /joint_states of one stamp), every transform stamped with
       it: odom -> base from /odom, and each revolute joint's parent link -> child link (URDF link names) at the
-      /joint_states positions, by Pinocchio's forward kinematics.
+      /joint_states positions (the URDF's joint origins and axes, as robot_state_publisher). The operator's
+      --record bag (zenoh) has one for each forwarded /odom whose /joint_states of the same stamp came too.
 
   - name: /tf_static
     type: tf2_msgs/msg/TFMessage

@@ -2,12 +2,11 @@
 
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
 spun by the launcher's executor), or alone as ``python -m nodes.bag_recorder DIR`` (``anymal-lqr-record``).
-Messages are never deserialised: ``create_subscription(raw=True)`` hands over the CDR bytes and
-``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
+Messages are never deserialised: raw subscriptions keep the CDR bytes, ``BagRecorder.pump`` takes them (no
+executor dispatch per message) and ``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
 (simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
-recorded only if selected. The executor takes ready messages topic by topic, not in arrival order, so
-a message of cycle k may be logged at k + 1 when the recorder lags; the stamps inside the messages are
-exact, and the inspector plots those.
+recorded only if selected. ``pump`` takes the messages topic by topic, not in arrival order, so a message of
+cycle k may be logged at k + 1; the stamps inside the messages are exact, and the inspector plots those.
 
 Queues keep the last ``RECORDER_QUEUE_DEPTH`` messages per topic, so nothing is lost while the
 recorder keeps up; what it could not keep up with shows as published minus recorded in the
@@ -35,6 +34,8 @@ from anymal_lqr.bags.storage import (
 )
 
 RECORDER_QUEUE_DEPTH = 1000
+PUMP_PERIOD_S = 0.005
+"""How often the recorder takes what arrived (``BagRecorder.pump``): 2 lockstep states, 2 realtime ones."""
 DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long
 DRAIN_MAX_S = 3.0
 PUBLISHED_PREFIX = "published messages per topic: "
@@ -108,13 +109,31 @@ class BagRecorder:
             topics |= {msgs_schema.ODOM, msgs_schema.JOINT_STATES}
         if self.viewer.wants_markers:
             topics |= set(_MARKER_INPUTS)
-        for name in sorted(topics):
+        from nodes.sampling import SampledCallbackGroup
+
+        group = SampledCallbackGroup()  # never dispatched: ``pump`` takes what arrived, topic by topic
+        self._subscriptions: list[tuple[str, Any]] = []
+        for name in sorted(topics, key=lambda t: (t != msgs_schema.CLOCK, t)):  # /clock first: the log times
             spec = schema[name]
             qos = spec.qos(mode)
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
-            self.node.create_subscription(
-                spec.msg_class, name, lambda data, t=name: self._on_message(t, data), qos, raw=True
-            )
+            self._subscriptions.append((name, self.node.create_subscription(
+                spec.msg_class, name, lambda _data: None, qos, raw=True, callback_group=group)))
+
+    def pump(self) -> int:
+        """Take and record every message that arrived since the last call (each reader keeps up to
+        ``RECORDER_QUEUE_DEPTH``); the number taken. A take costs some 10 us, an executor dispatch of each
+        message 0.1-0.5 ms: call this every few milliseconds instead of spinning the node."""
+        taken = 0
+        for topic, sub in self._subscriptions:
+            with sub.handle:
+                while True:
+                    message = sub.handle.take_message(sub.msg_type, True)
+                    if message is None:
+                        break
+                    self._on_message(topic, message[0])
+                    taken += 1
+        return taken
 
     @property
     def counts(self) -> dict[str, int]:
@@ -149,14 +168,15 @@ class BagRecorder:
         self.writer.write(topic, self.clock_ns, data)
 
     def drain(self, spin_once: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
-        """Take what is still queued: call ``spin_once(timeout_s)`` until no message came for ``quiet_s``
-        (at most ``max_s``). Messages DDS already acknowledged wait in the reader's queue until taken."""
+        """Take what is still queued: ``pump`` (with ``spin_once(timeout_s)`` of the caller's executor in between)
+        until no message came for ``quiet_s`` (at most ``max_s``). Messages DDS already acknowledged wait in the
+        reader's queue until taken."""
         start = time.monotonic()
-        last_count, last_change = -1, start
+        last_change = start
         while time.monotonic() - start < max_s and time.monotonic() - last_change < quiet_s:
+            if self.pump():
+                last_change = time.monotonic()
             spin_once(0.02)
-            if self.received != last_count:
-                last_count, last_change = self.received, time.monotonic()
 
     def close(self) -> None:
         """Close the bag (metadata, MCAP footer) and destroy the node. Idempotent."""
@@ -356,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=PUMP_PERIOD_S)
+            recorder.pump()
     finally:
         recorder.drain(lambda timeout_s: executor.spin_once(timeout_sec=timeout_s))
         counts = recorder.counts

@@ -147,11 +147,17 @@ class ViewerNode(GraphNode):
             return
         from anymal_lqr.viewer.foxglove_scene import frame_transforms, plan_scene, robot_scene
 
-        if time.monotonic() - self._last_robot_scene >= ROBOT_SCENE_PERIOD_S:
+        # Only what a connected client subscribed to is built (has_sinks); the robot and the fixed joints' transforms
+        # (constant) once a second, so that a client that connects later gets them too.
+        static_due = time.monotonic() - self._last_robot_scene >= ROBOT_SCENE_PERIOD_S
+        if static_due:
             self._last_robot_scene = time.monotonic()
-            self._log("/viewer/robot", robot_scene(self._primitives, now_ns), now_ns)
-        if markers is not None:
+            if self._wanted("/viewer/robot"):
+                self._log("/viewer/robot", robot_scene(self._primitives, now_ns), now_ns)
+        if markers is not None and self._wanted("/viewer/plan"):
             self._log("/viewer/plan", plan_scene(markers, stamp_ns), now_ns)
+        if not (self._wanted("/tf") or self._wanted("/viewer/velocity")):
+            return
         pair = self.sample_state(self._joints, self._odom)
         if pair is None:
             return
@@ -161,7 +167,11 @@ class ViewerNode(GraphNode):
             self.reject("state", f"no transforms for this state: {exc}")
             return
         state_ns = cycle_key(pair[1])
-        self._log("/tf", frame_transforms(self._static + self.tree.transforms(state), state_ns), now_ns)
+        if self._wanted("/tf"):
+            moving = self.tree.transforms(state)
+            self._log("/tf", frame_transforms(self._static + moving if static_due else moving, state_ns), now_ns)
+        if not self._wanted("/viewer/velocity"):
+            return
         measured = state.heading_velocity()
         self._command.take()
         command = None
@@ -176,6 +186,9 @@ class ViewerNode(GraphNode):
                           else None),
             "measured": {"vx": float(measured[0]), "vy": float(measured[1]), "yaw_rate": float(measured[2])},
         }, now_ns)
+
+    def _wanted(self, channel: str) -> bool:
+        return self._channels[channel].has_sinks()
 
     def _log(self, channel: str, message: Any, log_time_ns: int) -> None:
         self._channels[channel].log(message, log_time=log_time_ns)

@@ -25,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 import msgs_schema
+from anymal_lqr.model import JOINT_NAMES
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.remote import zenoh_link
 from anymal_lqr.sim.loop import CommandLimits
@@ -60,7 +61,7 @@ class Robot:
         self.node = rclpy.create_node("test_robot", context=context, start_parameter_services=False)
         self.pubs = {
             t: self.node.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos())
-            for t in (msgs_schema.ODOM, msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE)
+            for t in (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.LQR_GAIN, msgs_schema.GAIT_PHASE)
         }
         self.twists: list[Any] = []
         self.gaits: list[str] = []
@@ -89,6 +90,13 @@ class Robot:
         odom.twist.twist.linear.x = 0.001 * self.n
         self.sent_odom[self.n * 2_500_000] = odom
         self.pubs[msgs_schema.ODOM].publish(odom)
+        joints = SCHEMA[msgs_schema.JOINT_STATES].msg_class()
+        joints.header = odom.header
+        joints.name = list(JOINT_NAMES)
+        joints.position = [0.01 * self.n + 0.1 * i for i in range(len(JOINT_NAMES))]
+        joints.velocity = [0.0] * len(JOINT_NAMES)
+        joints.effort = [0.0] * len(JOINT_NAMES)
+        self.pubs[msgs_schema.JOINT_STATES].publish(joints)
         gain = SCHEMA[msgs_schema.LQR_GAIN].msg_class(data=[self.n * 0.0025] + [float(self.n)] * 216)
         self.pubs[msgs_schema.LQR_GAIN].publish(gain)
         phase = SCHEMA[msgs_schema.GAIT_PHASE].msg_class(
@@ -472,7 +480,7 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
         "--summary",
         str(summary_path),
         "--topics",
-        f"{msgs_schema.ODOM},{msgs_schema.LQR_GAIN},{msgs_schema.GAIT_PHASE}",
+        f"{msgs_schema.ODOM},{msgs_schema.JOINT_STATES},{msgs_schema.LQR_GAIN},{msgs_schema.GAIT_PHASE}",
     ]
     assert spin_until(executor, lambda: bridge._cmd_pub.get_subscription_count() >= 1, 10.0)
     proc = subprocess.Popen(
@@ -518,16 +526,35 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     mcap_files = list(bag.glob("*.mcap"))
     assert len(mcap_files) == 1
     odom_in_bag = 0
+    stamps: dict[str, set[int]] = {msgs_schema.ODOM: set(), msgs_schema.JOINT_STATES: set()}
+    tf_base: dict[int, Any] = {}
+    once = {msgs_schema.TF_STATIC: 0, msgs_schema.ROBOT_DESCRIPTION: 0}
     with mcap_files[0].open("rb") as f:
         for _schema, channel, _message, decoded in make_reader(
             f, decoder_factories=[DecoderFactory()]
         ).iter_decoded_messages():
+            if channel.topic in once:
+                once[channel.topic] += 1
+            if channel.topic == msgs_schema.TF:
+                base = next(t for t in decoded.transforms if t.child_frame_id == "base")
+                tf_base[base.header.stamp.sec * 1_000_000_000 + base.header.stamp.nanosec] = base
+                continue
+            if channel.topic not in stamps:
+                continue
+            key = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
+            stamps[channel.topic].add(key)
             if channel.topic == msgs_schema.ODOM:
                 odom_in_bag += 1
-                key = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
                 assert decoded.twist.twist.linear.x == robot.sent_odom[key].twist.twist.linear.x
     assert odom_in_bag == summary["received"][odom_key]["count"] > 0
     assert summary["recorded_messages"] == sum(v["count"] for v in summary["received"].values())
+    # The viewer topics: once each, and one /tf per state whose /odom and /joint_states were both recorded, its
+    # odom -> base the sent /odom's pose.
+    assert once == {msgs_schema.TF_STATIC: 1, msgs_schema.ROBOT_DESCRIPTION: 1}
+    paired = stamps[msgs_schema.ODOM] & stamps[msgs_schema.JOINT_STATES]
+    assert set(tf_base) == paired and len(paired) > 0.5 * odom_in_bag
+    for key, base in tf_base.items():
+        assert base.transform.translation.z == robot.sent_odom[key].pose.pose.position.z
 
 
 def test_acl_ingress_rules_refuse_puts_that_reach_the_bridge(users_file: Path) -> None:

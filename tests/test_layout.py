@@ -30,7 +30,7 @@ LAYER_OF = {
     "anymal_lqr.sim": 3,
     "anymal_lqr.bags": 4,
     "anymal_lqr.remote": 4,
-    "anymal_lqr.viewer": 4,
+    "anymal_lqr.viewer": 3,
     "anymal_lqr.params": 5,
     "anymal_lqr.experiments": 6,
     "anymal_lqr.cli": 7,

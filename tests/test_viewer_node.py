@@ -22,7 +22,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 import msgs_schema
+from anymal_lqr.params import load_parameter_file, locomotion_parameters
+from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory, planned_swing_path
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.viewer.plan_scene import friction_pyramid_triangles, support_polygon
 from nodes.base import NodeStartupError
 from nodes.graph import make_graph
@@ -121,8 +124,21 @@ async def _client(port: int, wanted: int, timeout_s: float) -> dict[str, list[ob
 
 @pytest.mark.slow
 def test_foxglove_client_decodes_every_channel_and_markers_are_published(context) -> None:
+    """A client connects to the live server mid-run, decodes >= 10 messages of every channel and disconnects; the
+    lockstep graph's torques and base positions meanwhile stay those of the in-process loop to 1e-9 (the viewer
+    and its clients change nothing in the graph)."""
     port = _free_port()
-    nodes = make_graph(context, {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}})
+    nodes = make_graph(context, {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": {"seed": 7}})
+    emulator = nodes["emulator"]
+    torques, positions = [], []
+    advance = emulator._advance
+
+    def recording_advance() -> None:
+        torques.append(emulator.command.copy())
+        advance()
+        positions.append(emulator.state.base_position_world.copy())
+
+    emulator._advance = recording_advance
     viewer = ViewerNode(context=context, parameter_overrides=[
         Parameter("foxglove", value=True), Parameter("foxglove_port", value=port)])
     executor = SingleThreadedExecutor(context=context)
@@ -141,6 +157,9 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     try:
         while client.is_alive():
             executor.spin_once(timeout_sec=0.01)
+        disconnected_at_s = emulator.now_s
+        while emulator.now_s < disconnected_at_s + 0.25:  # the graph goes on after the client left
+            executor.spin_once(timeout_sec=0.01)
     finally:
         executor.shutdown()
         for node in [*nodes.values(), viewer]:
@@ -150,8 +169,7 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     names = {c.name for c in msgs_schema.load().foxglove_channels}
     assert set(received) == names
     assert all(len(received[n]) >= 10 for n in names - {"/viewer/robot"})
-    tf = received["/tf"][-1]
-    frames = {t.child_frame_id for t in tf.transforms}
+    frames = {t.child_frame_id for tf in received["/tf"] for t in tf.transforms}  # fixed joints: once a second
     assert {"base", "LF_FOOT", "RH_FOOT"} <= frames, frames
     robot = received["/viewer/robot"][-1]
     assert any(e.frame_id == "base" and e.cubes for e in robot.entities)
@@ -160,6 +178,17 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     velocity = received["/viewer/velocity"][-1]
     assert velocity["commanded"]["vx"] > 0.0 and abs(velocity["measured"]["vx"]) < 2.0
     assert viewer.markers_published >= 10
+    params = locomotion_parameters(load_parameter_file())
+    loop = LocomotionLoop(SimulationConfig(duration_s=len(torques) * params.planner.control_period_s, command=VelocityCommand(0.5, 0.0, 0.0),
+                                           seed=7, planner=params.planner, controller=params.controller,
+                                           emulator=params.emulator, estimator=params.estimator))
+    ref_torques, ref_positions = [], []
+    for _ in range(len(torques)):
+        record = loop.step()
+        ref_torques.append(record.output.joint_torque)
+        ref_positions.append(loop.state.base_position_world.copy())
+    assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
+    assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
 
 
 def test_a_busy_foxglove_port_stops_the_viewer_naming_it(context) -> None:

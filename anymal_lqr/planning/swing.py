@@ -150,6 +150,15 @@ class SwingTrajectory:
         return FootReference(pos, vel, acc)
 
 
+def _hermite_positions(p0: float, v0: float, p1: float, v1: float, duration: float, t: FloatArray) -> FloatArray:
+    """``hermite``'s position at each of the times ``t`` (clipped to [0, duration])."""
+    t = np.clip(t, 0.0, duration)
+    d = duration
+    a2 = (3.0 * (p1 - p0) - (2.0 * v0 + v1) * d) / d**2
+    a3 = (2.0 * (p0 - p1) + (v0 + v1) * d) / d**3
+    return p0 + v0 * t + a2 * t**2 + a3 * t**3
+
+
 def planned_swing_path(config: SwingConfig, reference: FootReference, reference_time_s: float, swing_duration_s: float,
                        liftoff_height_m: float, foothold_world: FloatArray, samples: int = 16) -> FloatArray:
     """The rest of a swing as ``SwingTrajectory.sample`` will generate it if the foothold stays where it is:
@@ -163,16 +172,14 @@ def planned_swing_path(config: SwingConfig, reference: FootReference, reference_
     half = 0.5 * swing_duration_s
     descent = min(half, config.max_descent_s)
     apex = liftoff_height_m + config.apex_height_m
+    t = np.linspace(reference_time_s, swing_duration_s, samples)
     path = np.empty((samples, 3))
-    for i, t in enumerate(np.linspace(reference_time_s, swing_duration_s, samples)):
-        for k in range(2):
-            path[i, k] = (hermite(float(reference.position[k]), float(reference.velocity[k]), float(foothold[k]), 0.0,
-                                  remaining, t - reference_time_s)[0] if remaining > 1e-9 else foothold[k])
-        if t <= half:
-            path[i, 2] = hermite(liftoff_height_m, 0.0, apex, 0.0, half, t)[0]
-        elif t <= swing_duration_s - descent:
-            path[i, 2] = apex
-        else:
-            path[i, 2] = hermite(apex, 0.0, foothold[2] - config.touchdown_depth_m, 0.0, descent,
-                                 t - (swing_duration_s - descent))[0]
+    for k in range(2):
+        path[:, k] = (_hermite_positions(float(reference.position[k]), float(reference.velocity[k]), float(foothold[k]),
+                                         0.0, remaining, t - reference_time_s) if remaining > 1e-9 else foothold[k])
+    rising, falling = t <= half, t > swing_duration_s - descent
+    path[:, 2] = apex
+    path[rising, 2] = _hermite_positions(liftoff_height_m, 0.0, apex, 0.0, half, t[rising])
+    path[falling & ~rising, 2] = _hermite_positions(apex, 0.0, float(foothold[2]) - config.touchdown_depth_m, 0.0,
+                                                    descent, t[falling & ~rising] - (swing_duration_s - descent))
     return path

@@ -301,25 +301,72 @@ class Telemetry:
 
 
 # ---------------------------------------------------------------------------------------------- recording
+KEPT_STATES = 16
+"""Received /odom and /joint_states kept to pair them by stamp (the bridge rate-limits each on its own)."""
+
+
 class BagRecorder:
-    """Writes received payloads, unchanged, to a ROS 2 bag (MCAP, rosbags' writer); timestamps: receipt [ns]."""
+    """Writes received payloads, unchanged, to a ROS 2 bag (MCAP, rosbags' writer); timestamps: receipt [ns].
+
+    Like the graph's recorder it adds what viewers need to draw the robot (``anymal_lqr.viewer.transforms``):
+    /robot_description and /tf_static at the start, and a /tf for each received /odom whose /joint_states of the
+    same stamp came too (the bridge forwards both; a state with only one of them gets no /tf)."""
 
     def __init__(self, path: Path) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
+
+        from anymal_lqr.viewer.transforms import TfMessageEncoder, TransformTree, primitive_urdf, string_cdr
 
         self.path = path
         self._writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self._connections: dict[str, Any] = {}
         self.messages = 0
+        self.transforms_written = 0
+        self._tree = TransformTree()
+        self._tf = TfMessageEncoder(self._tree.dynamic_frames)
+        self._states: dict[int, dict[str, Any]] = {}
+        now = time.time_ns()
+        self._write(msgs_schema.ROBOT_DESCRIPTION, now, string_cdr(primitive_urdf()))
+        static = self._tree.static_transforms()
+        self._write(msgs_schema.TF_STATIC, now, TfMessageEncoder([(t.parent, t.child) for t in static]).encode(static, 0))
 
-    def write(self, topic: str, msgtype: str, payload: bytes, stamp_ns: int) -> None:
+    def _write(self, topic: str, stamp_ns: int, payload: bytes) -> None:
         if topic not in self._connections:
             self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=zenoh_link.typestore()
+                topic, msgs_schema.load()[topic].type, typestore=zenoh_link.typestore()
             )
         self._writer.write(self._connections[topic], stamp_ns, payload)
+
+    def write(self, topic: str, msgtype: str, payload: bytes, stamp_ns: int, decoded: Any = None) -> None:
+        """Record ``payload``; ``decoded`` (its message) lets an /odom or /joint_states complete a /tf."""
+        self._write(topic, stamp_ns, payload)
         self.messages += 1
+        if decoded is not None and topic in (msgs_schema.ODOM, msgs_schema.JOINT_STATES):
+            self._pair(topic, decoded, stamp_ns)
+
+    def _pair(self, topic: str, msg: Any, stamp_ns: int) -> None:
+        key = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        bucket = self._states.setdefault(key, {})
+        bucket[topic] = msg
+        if len(bucket) < 2:
+            while len(self._states) > KEPT_STATES:
+                self._states.pop(min(self._states))
+            return
+        del self._states[key]
+        from anymal_lqr.model import JOINT_NAMES
+
+        joints, odom = bucket[msgs_schema.JOINT_STATES], bucket[msgs_schema.ODOM]
+        by_name = dict(zip(joints.name, joints.position, strict=False))
+        if set(JOINT_NAMES) - set(by_name):
+            return
+        pose = odom.pose.pose
+        transforms = self._tree.pose_transforms(
+            [pose.position.x, pose.position.y, pose.position.z],
+            [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w],
+            [by_name[n] for n in JOINT_NAMES])
+        self._write(msgs_schema.TF, stamp_ns, self._tf.encode(transforms, key))
+        self.transforms_written += 1
 
     def close(self) -> None:
         self._writer.close()
@@ -365,7 +412,8 @@ class OperatorLink:
             stats = self.stats[key]
             stats.add(len(payload), now)
             try:
-                self.telemetry.update(topic, zenoh_link.decode_cdr(payload, msgtype))
+                decoded = zenoh_link.decode_cdr(payload, msgtype)
+                self.telemetry.update(topic, decoded)
             except (zenoh_link.PayloadError, AttributeError, TypeError, IndexError) as exc:
                 stats.decode_errors += 1
                 if self._log.due(key, now):
@@ -375,7 +423,7 @@ class OperatorLink:
                     )
                 return
             if self.recorder is not None:
-                self.recorder.write(topic, msgtype, payload, time.time_ns())
+                self.recorder.write(topic, msgtype, payload, time.time_ns(), decoded)
 
     def bridge_listening(self) -> bool:
         """Whether the bridge's cmd_vel subscriber is known here: zenoh drops puts that match no subscriber."""
@@ -423,6 +471,7 @@ class OperatorLink:
             "gaits_sent": self.gaits_sent,
             "received": received,
             "recorded_messages": self.recorder.messages if self.recorder else 0,
+            "recorded_transforms": self.recorder.transforms_written if self.recorder else 0,
             "record_path": str(self.config.record_path) if self.config.record_path else None,
             "last": last,
         }

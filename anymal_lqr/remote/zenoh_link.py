@@ -215,6 +215,7 @@ class ForwardedTopic:
 
 DEFAULT_FORWARD = (
     ForwardedTopic("/odom", 50.0),
+    ForwardedTopic("/joint_states", 50.0),  # with /odom: the operator bag's /tf
     ForwardedTopic("/footstep_mpc/gait_phase", 50.0),
     ForwardedTopic("/footstep_mpc/footholds", 10.0),
     ForwardedTopic("/footstep_mpc/command", 10.0),

@@ -124,10 +124,16 @@ class TransformTree:
 
     def transforms(self, state: RobotState) -> list[Transform]:
         """odom -> base and every revolute joint's parent -> child at ``state``, canonical joint order."""
-        half = 0.5 * np.asarray(state.joint_position)
+        return self.pose_transforms(state.base_position_world, state.base_quaternion_xyzw, state.joint_position)
+
+    def pose_transforms(self, base_position_world: FloatArray, base_quaternion_xyzw: FloatArray,
+                        joint_position: FloatArray) -> list[Transform]:
+        """``transforms`` from the pose alone (the transforms do not depend on velocities)."""
+        half = 0.5 * np.asarray(joint_position, dtype=np.float64)
         motion = np.concatenate([self._axes * np.sin(half)[:, None], np.cos(half)[:, None]], axis=1)
         rotations = _quaternion_products(self._origin_rotations, motion)
-        base = Transform(WORLD_FRAME, BASE_FRAME, state.base_position_world.copy(), state.base_quaternion_xyzw.copy())
+        base = Transform(WORLD_FRAME, BASE_FRAME, np.array(base_position_world, dtype=np.float64),
+                         np.array(base_quaternion_xyzw, dtype=np.float64))
         return [base, *(Transform(p, c, self._origins[i], rotations[i]) for i, (p, c) in enumerate(self.moving))]
 
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
-from nodes.bag_recorder import BagRecorder
+from nodes.bag_recorder import PUMP_PERIOD_S, BagRecorder
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig
 from nodes.launch.processes import GraphProcesses, node_argv, stop_processes
@@ -67,6 +67,7 @@ class Launcher:
         self._started_wall = time.monotonic()
         self._last_supervise = 0.0
         self.bag: BagRecorder | None = None
+        self._last_pump = 0.0
 
     # -------------------------------------------------------------------- signals
     @contextlib.contextmanager
@@ -111,8 +112,6 @@ class Launcher:
                     return EXIT_USAGE, None
             self.executor = SingleThreadedExecutor(context=context)
             self.executor.add_node(recorder.node)
-            if self.bag is not None:
-                self.executor.add_node(self.bag.node)
             try:
                 try:
                     self.console.note(
@@ -151,7 +150,9 @@ class Launcher:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return
-            self.executor.spin_once(timeout_sec=remaining)
+            self.executor.spin_once(timeout_sec=min(remaining, PUMP_PERIOD_S))
+            if self.bag is not None:
+                self.bag.pump()
 
     def _close_bag(self) -> dict[str, Any]:
         """Drain what is still queued (``BagRecorder.drain``), close the bag, and compare its counts with
@@ -191,7 +192,10 @@ class Launcher:
 
     # -------------------------------------------------------------------- phases
     def _tick(self, timeout_s: float = 0.02) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
+        self.executor.spin_once(timeout_sec=min(timeout_s, PUMP_PERIOD_S) if self.bag is not None else timeout_s)
+        if self.bag is not None and time.monotonic() - self._last_pump >= PUMP_PERIOD_S:
+            self._last_pump = time.monotonic()
+            self.bag.pump()
         now = time.monotonic()
         if now - self._last_supervise >= SUPERVISE_PERIOD_S:
             self._last_supervise = now
