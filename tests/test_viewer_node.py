@@ -85,20 +85,31 @@ def _decoders(channels: list[dict]) -> dict[int, object]:
 
 
 async def _client(port: int, wanted: int, timeout_s: float) -> dict[str, list[object]]:
+    """Connect (retrying until the server is up, within ``timeout_s``), subscribe to every advertised channel and
+    decode until each has ``wanted`` messages (the robot 2) or the server closes."""
     import websockets
 
     received: dict[str, list[object]] = {}
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                                  max_size=None) as ws:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+    async with ws:
         channels: dict[int, dict] = {}
         decoders: dict[int, object] = {}
         subscribed = False
-        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except TimeoutError:
                 continue
+            except websockets.ConnectionClosed:
+                break
             if isinstance(frame, str):
                 msg = json.loads(frame)
                 if msg.get("op") == "advertise":
@@ -217,3 +228,31 @@ def test_launcher_refuses_a_busy_or_bad_foxglove_port() -> None:
     proc = subprocess.run([*LAUNCH, "--foxglove", "70000"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "70000" in proc.stderr, proc.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_launcher_foxglove_streams_a_lockstep_run(tmp_path) -> None:
+    """`anymal-lqr-launch --foxglove PORT` (the launcher's own parameter passing, the viewer's process): a client
+    gets >= 10 messages of every channel while a lockstep trot runs, and the run is not slowed into failure."""
+    import subprocess
+    import sys
+
+    from domain_coordinator import domain_id
+
+    port = _free_port()
+    with domain_id() as domain:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from nodes.launch.cli import main; sys.exit(main())",
+             "--mode", "lockstep", "--duration", "6", "--cmd", "0.5,0,0", "--foxglove", str(port),
+             "--domain-id", str(domain), "--quiet", "--report", str(tmp_path / "report.json")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            received = asyncio.run(_client(port, wanted=10, timeout_s=120.0))
+        finally:
+            _, err = proc.communicate(timeout=240)
+    assert proc.returncode == 0, err[-3000:]
+    names = {c.name for c in msgs_schema.load().foxglove_channels}
+    assert set(received) == names, (set(received), err[-2000:])
+    assert all(len(received[n]) >= 10 for n in names - {"/viewer/robot"}), {k: len(v) for k, v in received.items()}
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert not report["fell"] and "viewer" in report["node_cycle_ms"]

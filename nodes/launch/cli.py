@@ -325,11 +325,12 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
     if args.bridge or args.bridge_param:
         launch = launch.with_optional("bridge", parse_bridge_params(args.bridge_param))
     if args.foxglove is not None or args.viewer:
-        viewer_args = ["-p", f"params_file:={params_path}"]
+        # Node-qualified: a plain -p does not override a value of the parameter file's viewer section.
+        viewer_args = ["-p", f"viewer:params_file:={params_path}"]
         if args.foxglove is not None:
             check_foxglove_address(args.foxglove_host, args.foxglove)
-            viewer_args += ["-p", "foxglove:=true", "-p", f"foxglove_host:={args.foxglove_host}",
-                            "-p", f"foxglove_port:={args.foxglove}"]
+            viewer_args += ["-p", "viewer:foxglove:=true", "-p", f"viewer:foxglove_host:={args.foxglove_host}",
+                            "-p", f"viewer:foxglove_port:={args.foxglove}"]
         launch = launch.with_optional("viewer", tuple(viewer_args), last=True)
     elif args.foxglove_host != DEFAULT_FOXGLOVE_HOST:
         raise LaunchError("--foxglove-host needs --foxglove [PORT]")
