@@ -118,14 +118,15 @@ def robot_scene(primitives: list[LinkPrimitive], stamp_ns: int) -> fm.SceneUpdat
 
 def _arrow_orientation(direction: FloatArray) -> FloatArray:
     """(x, y, z, w) of the rotation that takes +x onto ``direction`` (Foxglove arrows point along +x)."""
-    d = direction / np.linalg.norm(direction)
-    axis = np.cross([1.0, 0.0, 0.0], d)
-    s = float(np.linalg.norm(axis))
-    c = float(d[0])
+    x, y, z = (float(v) for v in direction)
+    n = math.sqrt(x * x + y * y + z * z)
+    s = math.hypot(y, z) / n  # |(1, 0, 0) x d|, the axis being (0, -z, y) / |(y, z)|
+    c = x / n
     if s < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0]) if c > 0 else np.array([0.0, 0.0, 1.0, 0.0])
     half = 0.5 * math.atan2(s, c)
-    return np.r_[axis / s * math.sin(half), math.cos(half)]
+    k = math.sin(half) / math.hypot(y, z)
+    return np.array([0.0, -z * k, y * k, math.cos(half)])
 
 
 def plan_scene(markers: list[Marker], stamp_ns: int) -> fm.SceneUpdate:
