@@ -35,7 +35,7 @@ from anymal_lqr.bags.storage import (
 
 RECORDER_QUEUE_DEPTH = 1000
 PUMP_PERIOD_S = 0.005
-"""How often the recorder takes what arrived (``BagRecorder.pump``): 2 lockstep states, 2 realtime ones."""
+"""How often the recorder takes what arrived (``BagRecorder.pump``) [s]: every 2 states of the 400 Hz graph at real time."""
 DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long
 DRAIN_MAX_S = 3.0
 PUBLISHED_PREFIX = "published messages per topic: "

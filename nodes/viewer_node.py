@@ -197,7 +197,7 @@ class ViewerNode(GraphNode):
     def diagnostic_values(self) -> dict[str, float]:
         return {"markers_published": float(self.markers_published),
                 "foxglove_messages": float(self.foxglove_messages),
-                "foxglove_clients_port": float(self.server.port) if self.server is not None else -1.0}
+                "foxglove_port": float(self.server.port) if self.server is not None else -1.0}
 
     def destroy_node(self) -> None:
         if self.server is not None:

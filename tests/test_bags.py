@@ -676,3 +676,28 @@ def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) ->
     log_times = [m.log_time_ns for m in odoms]
     assert log_times == sorted(log_times)
     assert set(log_times) <= {0} | {(k + 1) * 2_500_000 for k in range(n)}  # 0: taken before any /clock
+
+
+@pytest.mark.slow
+def test_bag_commands_read_a_bag_without_the_viewer_topics(tmp_path: Path) -> None:
+    """A bag of the wire topics only (as recorded before /tf, /robot_description and /viewer/plan_markers
+    existed, or with --record-topics): info lists exactly those, and plot, export and video still work."""
+    schema = msgs_schema.load()
+    wire = [t for t in schema.topics if not schema[t].derived]
+    bag = tmp_path / "old"
+    with domain_coordinator.domain_id() as domain:
+        proc = subprocess.run(
+            [PY, "-m", "nodes.launch", "--domain-id", str(domain), "--duration", "1.5", "--cmd", "0.5,0,0",
+             "--record", str(bag), "--record-topics", ",".join(wire), "--quiet", "--timeout-s", "120"],
+            capture_output=True, text=True, timeout=180, cwd=ROOT, env=ENV)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    counts, _ = mcap_counts_and_types(bag)
+    assert set(counts) == set(wire)
+    info = cli("bag", "info", str(bag), "--json")
+    assert info.returncode == 0, info.stderr
+    assert {t["name"] for t in json.loads(info.stdout)["topics"]} == set(wire)
+    for args in (["plot", "--output-dir", str(tmp_path / "plots"), "--quiet"],
+                 ["export", "--output-dir", str(tmp_path / "csv")],
+                 ["video", "--output", str(tmp_path / "old.gif"), "--fps", "5", "--start", "0.5", "--end", "0.9"]):
+        done = cli("bag", args[0], str(bag), *args[1:])
+        assert done.returncode == 0, (args[0], done.stderr[-2000:])
