@@ -4,7 +4,7 @@ Every 1/``rate_hz`` s of wall time (its own thread, in lockstep and in realtime 
 of its inputs (sampled, no executor dispatch at 400 Hz) and
 
 * publishes /viewer/plan_markers (visualization_msgs/MarkerArray, ``anymal_lqr.viewer.plan_scene``) from the newest
-  plan whose four topics share a stamp, with the newest contact forces;
+  plan whose four topics share a stamp, with the newest contact forces, while the topic has a subscriber;
 * with ``foxglove: true``, logs the channels msgs_schema lists under ``foxglove_channels`` to a foxglove-sdk
   WebSocket server on ``foxglove_host``:``foxglove_port`` (loopback by default): /tf (the newest state's transform
   tree), /viewer/plan (the markers as a SceneUpdate), /viewer/velocity (the MPC's command against the measured
@@ -32,7 +32,7 @@ from nodes.base import RAW_TOPICS, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupE
 from nodes.sampling import cycle_key
 from nodes.viewer_messages import PLAN_TOPICS, LiftoffHeights, plan_snapshot
 
-PLAN_HISTORY = 8
+PLAN_HISTORY = 4
 """Plan messages kept per topic to find four of one stamp (the trajectory generator's come a hop later)."""
 ROBOT_SCENE_PERIOD_S = 1.0
 VELOCITY_SCHEMA = {
@@ -130,7 +130,9 @@ class ViewerNode(GraphNode):
 
     def _publish(self) -> None:
         now_ns = time.time_ns()
-        plan = self._newest_plan()
+        # Markers only for someone: a ROS subscriber of /viewer/plan_markers or a client of /viewer/plan.
+        to_ros = self._markers_pub.get_subscription_count() > 0
+        plan = self._newest_plan() if to_ros or (self.server is not None and self._wanted("/viewer/plan")) else None
         self._forces.take()
         markers = None
         if plan is not None:
@@ -141,8 +143,9 @@ class ViewerNode(GraphNode):
             else:
                 markers = plan_markers(snapshot, self.swing_config)
                 stamp_ns = round(snapshot.stamp_s * 1e9)
-                self._markers_pub.publish(marker_array_cdr(markers, stamp_ns))
-                self.markers_published += 1
+                if to_ros:
+                    self._markers_pub.publish(marker_array_cdr(markers, stamp_ns))
+                    self.markers_published += 1
         if self.server is None:
             return
         from anymal_lqr.viewer.foxglove_scene import frame_transforms, plan_scene, robot_scene

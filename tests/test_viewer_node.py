@@ -152,8 +152,15 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     emulator._advance = recording_advance
     viewer = ViewerNode(context=context, parameter_overrides=[
         Parameter("foxglove", value=True), Parameter("foxglove_port", value=port)])
+    import rclpy
+    from visualization_msgs.msg import MarkerArray
+
+    rviz = rclpy.create_node("test_rviz", context=context)  # a ROS subscriber of the live markers, as rviz2
+    arrays: list[MarkerArray] = []
+    rviz.create_subscription(MarkerArray, msgs_schema.PLAN_MARKERS, arrays.append,
+                             msgs_schema.load()[msgs_schema.PLAN_MARKERS].qos())
     executor = SingleThreadedExecutor(context=context)
-    for node in [*nodes.values(), viewer]:
+    for node in [*nodes.values(), viewer, rviz]:
         executor.add_node(node)
     result: dict[str, object] = {}
 
@@ -173,7 +180,7 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
             executor.spin_once(timeout_sec=0.01)
     finally:
         executor.shutdown()
-        for node in [*nodes.values(), viewer]:
+        for node in [*nodes.values(), viewer, rviz]:
             node.destroy_node()
     assert "error" not in result, result.get("error")
     received = result["received"]
@@ -188,7 +195,10 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     assert {e.id for e in plan.entities} >= {"plan/zmp_plan", "plan/support_polygon"}
     velocity = received["/viewer/velocity"][-1]
     assert velocity["commanded"]["vx"] > 0.0 and abs(velocity["measured"]["vx"]) < 2.0
-    assert viewer.markers_published >= 10
+    assert viewer.markers_published >= len(arrays) >= 10
+    assert arrays[-1].markers[0].action == 3  # DELETEALL first
+    assert {m.ns for m in arrays[-1].markers[1:]} >= {"zmp_plan", "support_polygon", "contact_forces",
+                                                     "friction_pyramids"}
     params = locomotion_parameters(load_parameter_file())
     loop = LocomotionLoop(SimulationConfig(duration_s=len(torques) * params.planner.control_period_s, command=VelocityCommand(0.5, 0.0, 0.0),
                                            seed=7, planner=params.planner, controller=params.controller,
