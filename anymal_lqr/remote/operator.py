@@ -338,7 +338,7 @@ class BagRecorder:
             )
         self._writer.write(self._connections[topic], stamp_ns, payload)
 
-    def write(self, topic: str, msgtype: str, payload: bytes, stamp_ns: int, decoded: Any = None) -> None:
+    def write(self, topic: str, payload: bytes, stamp_ns: int, decoded: Any = None) -> None:
         """Record ``payload``; ``decoded`` (its message) lets an /odom or /joint_states complete a /tf."""
         self._write(topic, stamp_ns, payload)
         self.messages += 1
@@ -423,7 +423,7 @@ class OperatorLink:
                     )
                 return
             if self.recorder is not None:
-                self.recorder.write(topic, msgtype, payload, time.time_ns(), decoded)
+                self.recorder.write(topic, payload, time.time_ns(), decoded)
 
     def bridge_listening(self) -> bool:
         """Whether the bridge's cmd_vel subscriber is known here: zenoh drops puts that match no subscriber."""
