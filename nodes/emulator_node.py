@@ -100,7 +100,12 @@ class EmulatorNode(GraphNode):
             self._command = self.sampler(msgs_schema.JOINT_COMMAND, raw=True)
             self._clock_every = max(1, int(round(clock_period / self.dt)))
         self.subscription(msgs_schema.PUSH, self._on_push)
-        self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+        if self.mode == "lockstep":
+            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+        else:
+            # Sampled by the physics thread (CDR bytes): dispatching every 400 Hz phase through the executor
+            # cost the emulator's main thread some 19 % of a core.
+            self._phase = self.sampler(msgs_schema.GAIT_PHASE, raw=True)
         self._created = time.monotonic()
         if self.mode == "realtime":
             # The 400 Hz physics clock: a thread of its own (no executor dispatch per step).
@@ -162,6 +167,7 @@ class EmulatorNode(GraphNode):
         self.get_logger().info(f"push {force.tolist()} N at t={self.now_s:.3f} s")
 
     def _on_phase(self, msg: Any) -> None:
+        """The gait phase's stance set, for the stance-foot slip metric (a message or its CDR bytes)."""
         try:
             _, phase = pm.gait_phase_from_msg(msg)
         except cv.MessageError:
@@ -195,6 +201,9 @@ class EmulatorNode(GraphNode):
                 self._publish_state()
         elif self.mode == "realtime":
             self._take_command()
+            phase = self._phase.take()
+            if phase is not None:
+                self._on_phase(phase)
             if self.command_time_s < self.now_s - self.dt - 1e-9:  # not computed from the previous state
                 self.deadline_misses += 1
             self._advance()
