@@ -2,7 +2,8 @@
 
 Robot -> operator: each topic of the parameter ``forward_topics`` (raw CDR subscription, only topics the schema
 lists the bridge as subscriber of) is put on the zenoh key ``<namespace>/<topic>``, at most
-``forward_rates_hz`` times per second of wall time; the rest is skipped and counted.
+``forward_rates_hz`` times per second of wall time; the rest is skipped and counted. /joint_states, when /odom is
+forwarded too, goes exactly with the forwarded /odom (the states of the same stamps), not by a limit of its own.
 
 Operator -> robot: every remote sample (the bridge subscribes to the two command keys, and to ``**``) goes through
 ``anymal_lqr.remote.zenoh_link.InboundFilter``: only ``<namespace>/cmd_vel`` (Twist) and ``<namespace>/gait`` (String) pass,
@@ -27,6 +28,8 @@ from nodes.base import SCHEMA, GraphNode, NodeStartupError
 DRAIN_PERIOD_S = 0.01
 DIAGNOSTICS_PERIOD_S = 1.0
 QUEUE_DEPTH = 100
+PAIR_WINDOW = 8
+"""/joint_states kept waiting for their /odom, and forwarded /odom stamps remembered (states)."""
 
 
 class BridgeNode(GraphNode):
@@ -58,6 +61,8 @@ class BridgeNode(GraphNode):
         self.forwarded = {f.topic: 0 for f in cfg.forward}
         self.skipped = {f.topic: 0 for f in cfg.forward}
         self._limiters = {f.topic: zenoh_link.RateLimiter(f.rate_hz, f.burst) for f in cfg.forward}
+        self._paired_keys: deque[int] = deque(maxlen=PAIR_WINDOW)
+        self._waiting_joints: dict[int, bytes] = {}
         self._cmd_pub = self.publisher(msgs_schema.CMD_VEL)
         self._gait_pub = self.publisher(msgs_schema.GAIT)
         try:
@@ -103,13 +108,46 @@ class BridgeNode(GraphNode):
     # --------------------------------------------------------------------------- robot -> operator
     def _forward(self, topic: str, data: bytes) -> None:
         start = time.perf_counter()
-        if self._limiters[topic].allow(time.monotonic()):
+        if topic == msgs_schema.JOINT_STATES and msgs_schema.ODOM in self._zenoh_pubs:
+            self._forward_paired(data)
+        elif self._limiters[topic].allow(time.monotonic()):
             self._zenoh_pubs[topic].put(data)
             self.forwarded[topic] += 1
+            if topic == msgs_schema.ODOM and msgs_schema.JOINT_STATES in self._zenoh_pubs:
+                self._odom_forwarded(data)
         else:
             self.skipped[topic] += 1
         self._cycle_ms.append((time.perf_counter() - start) * 1e3)
         self.cycles += 1
+
+    # /joint_states goes with /odom: exactly for the stamps of the forwarded /odom, whichever of the two came first,
+    # so that the operator gets whole states (its bag's /tf needs both) however the rate limit falls.
+    def _odom_forwarded(self, data: bytes) -> None:
+        try:
+            key = cv.raw_stamp_key(data)
+        except cv.MessageError:
+            return
+        self._paired_keys.append(key)
+        waiting = self._waiting_joints.pop(key, None)
+        if waiting is not None:
+            self._zenoh_pubs[msgs_schema.JOINT_STATES].put(waiting)
+            self.forwarded[msgs_schema.JOINT_STATES] += 1
+
+    def _forward_paired(self, data: bytes) -> None:
+        topic = msgs_schema.JOINT_STATES
+        try:
+            key = cv.raw_stamp_key(data)
+        except cv.MessageError:
+            self.skipped[topic] += 1
+            return
+        if key in self._paired_keys:
+            self._zenoh_pubs[topic].put(data)
+            self.forwarded[topic] += 1
+            return
+        self._waiting_joints[key] = data  # its /odom may still come, and pass the limit
+        while len(self._waiting_joints) > PAIR_WINDOW:
+            self._waiting_joints.pop(min(self._waiting_joints))
+            self.skipped[topic] += 1
 
     # --------------------------------------------------------------------------- operator -> robot
     def _on_remote(self, sample: Any) -> None:

@@ -151,7 +151,8 @@ bridge:                             # optional zenoh bridge (anymal-lqr-launch -
     listen_endpoint: tcp/127.0.0.1:7447   # loopback only; open it up only together with auth and ACL
     forward_topics: [/odom, /joint_states, /footstep_mpc/gait_phase, /footstep_mpc/footholds, /footstep_mpc/command,
                      /controller/lqr_gain, /diagnostics]
-    forward_rates_hz: [50.0, 50.0, 50.0, 10.0, 10.0, 10.0, 50.0]   # wall-time rate limits, one per topic [Hz];
+    forward_rates_hz: [50.0, 50.0, 50.0, 10.0, 10.0, 10.0, 50.0]   # wall-time rate limits, one per topic [Hz]
+                                    # (/joint_states goes with the forwarded /odom, its rate is unused);
                                     # /diagnostics passes a burst of one status per node
     cmd_vel_max_rate_hz: 50.0       # operator -> robot rate limits [Hz]; the operator sends 10 Hz
     gait_max_rate_hz: 2.0

@@ -552,7 +552,7 @@ def test_operator_without_rclpy_drives_records_and_measures(context: Any, tmp_pa
     # odom -> base the sent /odom's pose.
     assert once == {msgs_schema.TF_STATIC: 1, msgs_schema.ROBOT_DESCRIPTION: 1}
     paired = stamps[msgs_schema.ODOM] & stamps[msgs_schema.JOINT_STATES]
-    assert set(tf_base) == paired and len(paired) > 0.5 * odom_in_bag
+    assert set(tf_base) == paired and len(paired) >= 0.9 * odom_in_bag  # the bridge forwards them together
     for key, base in tf_base.items():
         assert base.transform.translation.z == robot.sent_odom[key].pose.pose.position.z
 
