@@ -14,6 +14,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Twist
+from lockstep_equivalence import assert_same_steps, loop_steps, record_emulator_steps
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -77,15 +78,7 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context, estimator) -> No
     nodes, executor = _start(context, SingleThreadedExecutor,
                              {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": emulator_overrides}, estimator)
     emulator = nodes["emulator"]
-    torques, positions = [], []
-    advance = emulator._advance
-
-    def recording_advance() -> None:
-        torques.append(emulator.command.copy())
-        advance()
-        positions.append(emulator.state.base_position_world.copy())
-
-    emulator._advance = recording_advance
+    graph_steps = record_emulator_steps(emulator)
     try:
         assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=240.0)
     finally:
@@ -97,15 +90,8 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context, estimator) -> No
                                            planner=params.planner, controller=params.controller,
                                            emulator=params.emulator, estimator=params.estimator,
                                            state_source="estimator" if estimator else "ground_truth"))
-    ref_torques, ref_positions = [], []
-    for _ in range(len(torques)):
-        record = loop.step()
-        ref_torques.append(record.output.joint_torque)
-        ref_positions.append(loop.state.base_position_world.copy())
-    assert len(torques) == int(round(duration / loop.dt))
-    assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
-    assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
-    assert np.max(np.abs(np.array(ref_torques))) > 1.0  # the comparison is not of zeros
+    assert len(graph_steps.torques) == int(round(duration / loop.dt))
+    assert_same_steps(graph_steps, loop_steps(loop, len(graph_steps.torques)))
     # Per-stage timing reaches the diagnostics; the controller's stages are parts of its step.
     diag = nodes["controller"].diagnostic_snapshot()
     for stage in ("linearization_us", "riccati_us", "constraint_qp_us"):

@@ -16,6 +16,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 import rclpy
+from lockstep_equivalence import assert_same_steps, loop_steps, record_emulator_steps
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -121,27 +122,13 @@ def test_reordered_joint_names_give_the_in_process_torques(context) -> None:
     perm = np.random.default_rng(2).permutation(12)
     publish = emulator._joint_pub.publish
     emulator._joint_pub.publish = lambda msg: publish(_permuted(msg, perm))
-    torques, positions = [], []
-    advance = emulator._advance
-
-    def recording_advance() -> None:
-        torques.append(emulator.command.copy())
-        advance()
-        positions.append(emulator.state.base_position_world.copy())
-
-    emulator._advance = recording_advance
+    graph_steps = record_emulator_steps(emulator)
     try:
         assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=240.0)
     finally:
         _stop(nodes, executor)
     loop = LocomotionLoop(SimulationConfig(duration_s=duration, command=VelocityCommand(*COMMAND), seed=7))
-    ref_torques, ref_positions = [], []
-    for _ in range(len(torques)):
-        ref_torques.append(loop.step().output.joint_torque)
-        ref_positions.append(loop.state.base_position_world.copy())
-    assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
-    assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
-    assert np.max(np.abs(ref_torques)) > 1.0
+    assert_same_steps(graph_steps, loop_steps(loop, len(graph_steps.torques)))
 
 
 def _corrupt_joints(msg):

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 import pytest
+from lockstep_equivalence import assert_same_steps, loop_steps, record_emulator_steps
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -64,6 +65,37 @@ def test_support_polygon_and_friction_pyramid_geometry() -> None:
     np.testing.assert_allclose(np.hypot(rim[:, 0], rim[:, 1]), 0.5 * rim[:, 2])
     mid = 0.5 * (tris[:, 1, :2] + tris[:, 2, :2])
     np.testing.assert_allclose(np.hypot(mid[:, 0], mid[:, 1]), 0.5 * 0.1 * np.cos(np.pi / 8))
+
+
+def test_marker_array_cdr_is_what_rosbags_writes_and_rclpy_reads() -> None:
+    """The field-by-field MarkerArray CDR equals rosbags' serialisation of the same markers, and rclpy's own
+    deserialiser reads it back (points, kinds, namespaces)."""
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from anymal_lqr.model import Leg
+    from anymal_lqr.planning.swing import FootReference
+    from anymal_lqr.viewer.plan_scene import PlanSnapshot, plan_markers
+    from anymal_lqr.viewer.ros_markers import marker_array_cdr, marker_array_cdr_reference
+
+    rng = np.random.default_rng(3)
+    feet = np.array([[0.3, 0.2, 0.0], [0.35, -0.2, 0.01], [-0.3, 0.2, 0.0], [-0.3, -0.2, 0.02]])
+    snapshot = PlanSnapshot(
+        1.2375, np.array([True, False, False, True]), feet, rng.normal(size=(4, 3)) * 0.1,
+        {Leg.RF: FootReference(feet[1] + 0.02, rng.normal(size=3), np.zeros(3)),
+         Leg.LH: FootReference(feet[2] + 0.03, rng.normal(size=3), np.zeros(3))},
+        0.12, 0.3, 0.0025, np.array([0.0, 0.005, 0.0, 0.0]),
+        np.array([[5.0, 1.0, 160.0], [np.nan] * 3, [np.nan] * 3, [-3.0, 2.0, 150.0]]), 0.6)
+    markers = plan_markers(snapshot, SwingConfig())
+    stamp_ns = 1_237_500_000
+    data = marker_array_cdr(markers, stamp_ns)
+    assert data == marker_array_cdr_reference(markers, stamp_ns)
+    decoded = deserialize_message(data, MarkerArray)
+    assert len(decoded.markers) == len(markers) + 1 and decoded.markers[0].action == 3
+    for ours, theirs in zip(markers, decoded.markers[1:], strict=True):
+        assert (theirs.ns, theirs.id, theirs.type) == (ours.namespace, ours.marker_id, int(ours.kind))
+        np.testing.assert_array_equal(np.array([[p.x, p.y, p.z] for p in theirs.points]), ours.points)
+        assert theirs.header.stamp.sec == 1 and theirs.header.stamp.nanosec == 237_500_000
 
 
 def _decoders(channels: list[dict]) -> dict[int, object]:
@@ -141,15 +173,7 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     port = _free_port()
     nodes = make_graph(context, {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": {"seed": 7}})
     emulator = nodes["emulator"]
-    torques, positions = [], []
-    advance = emulator._advance
-
-    def recording_advance() -> None:
-        torques.append(emulator.command.copy())
-        advance()
-        positions.append(emulator.state.base_position_world.copy())
-
-    emulator._advance = recording_advance
+    graph_steps = record_emulator_steps(emulator)
     viewer = ViewerNode(context=context, parameter_overrides=[
         Parameter("foxglove", value=True), Parameter("foxglove_port", value=port)])
     import rclpy
@@ -200,16 +224,10 @@ def test_foxglove_client_decodes_every_channel_and_markers_are_published(context
     assert {m.ns for m in arrays[-1].markers[1:]} >= {"zmp_plan", "support_polygon", "contact_forces",
                                                      "friction_pyramids"}
     params = locomotion_parameters(load_parameter_file())
-    loop = LocomotionLoop(SimulationConfig(duration_s=len(torques) * params.planner.control_period_s, command=VelocityCommand(0.5, 0.0, 0.0),
-                                           seed=7, planner=params.planner, controller=params.controller,
-                                           emulator=params.emulator, estimator=params.estimator))
-    ref_torques, ref_positions = [], []
-    for _ in range(len(torques)):
-        record = loop.step()
-        ref_torques.append(record.output.joint_torque)
-        ref_positions.append(loop.state.base_position_world.copy())
-    assert np.max(np.abs(np.array(torques) - np.array(ref_torques))) <= 1e-9
-    assert np.max(np.abs(np.array(positions) - np.array(ref_positions))) <= 1e-9
+    count = len(graph_steps.torques)
+    loop = LocomotionLoop(SimulationConfig(duration_s=count * params.planner.control_period_s,
+                                           command=VelocityCommand(0.5, 0.0, 0.0), seed=7))
+    assert_same_steps(graph_steps, loop_steps(loop, count))
 
 
 def test_a_busy_foxglove_port_stops_the_viewer_naming_it(context) -> None:
