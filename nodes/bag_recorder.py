@@ -180,6 +180,11 @@ class BagRecorder:
 
     def close(self) -> None:
         """Close the bag (metadata, MCAP footer) and destroy the node. Idempotent."""
+        if not self.writer.closed:
+            try:
+                self.viewer.flush()
+            except (BagError, ValueError) as exc:
+                self.node.get_logger().warning(f"{msgs_schema.PLAN_MARKERS}: the last plan could not be drawn: {exc}")
         self.writer.close()
         if self.node is not None:
             self.node.destroy_node()
@@ -197,7 +202,8 @@ class _ViewerTopics:
     /robot_description and /tf_static are written when the recorder starts; /tf once per state, when the
     /odom and /joint_states of one stamp are both in (``anymal_lqr.viewer.transforms``); /viewer/plan_markers
     for the first plan of each 50 ms of simulated time whose four plan topics are all in (lockstep: the states on
-    the 20 Hz grid), with the newest contact forces stamped at or before it (``anymal_lqr.viewer.plan_scene``)."""
+    the 20 Hz grid), once contact forces of its stamp or a later one came, with the newest stamped at or before
+    it (lockstep: its own cycle's; ``anymal_lqr.viewer.plan_scene``)."""
 
     KEPT_STATES = 4 * RECORDER_QUEUE_DEPTH
     """Half-complete states kept: the executor takes each topic's queue in a burst (up to its depth) before the
@@ -219,6 +225,8 @@ class _ViewerTopics:
             self._plans: dict[int, dict[str, bytes]] = {}
             self._forces: deque[tuple[int, bytes]] = deque(maxlen=RECORDER_QUEUE_DEPTH)
             self._marker_interval = -1
+            self._waiting: tuple[int, dict[str, bytes], int] | None = None
+            """A complete plan whose markers wait for the contact forces of its stamp."""
         self._pending: dict[int, dict[str, bytes]] = {}
         self._written: set[int] = set()
         self._written_order: deque[int] = deque()
@@ -260,8 +268,7 @@ class _ViewerTopics:
 
     def on_plan_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
         from nodes import cdr
-        from nodes import conversions as cv
-        from nodes.viewer_messages import MARKER_PERIOD_NS, plan_snapshot
+        from nodes.viewer_messages import MARKER_PERIOD_NS
 
         try:
             if topic in (msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES):  # no header: the stamp is data[0]
@@ -272,6 +279,8 @@ class _ViewerTopics:
             raise ValueError(f"{topic}: {exc}") from None
         if topic == msgs_schema.CONTACT_FORCES:
             self._forces.append((key, data))
+            if self._waiting is not None and key >= self._waiting[0]:
+                self._write_markers()
             return
         if key // MARKER_PERIOD_NS <= self._marker_interval:
             return  # this 50 ms already has its markers
@@ -284,6 +293,22 @@ class _ViewerTopics:
         self._marker_interval = key // MARKER_PERIOD_NS
         for old in [k for k in self._plans if k // MARKER_PERIOD_NS <= self._marker_interval]:
             del self._plans[old]
+        if self._waiting is not None:
+            self._write_markers()  # no forces came for it; the newest before it are used
+        self._waiting = (key, bucket, log_time_ns)
+        if any(stamp >= key for stamp, _ in self._forces):
+            self._write_markers()
+        # else: written when the controller's forces of this stamp (or a later one) come, so that a lockstep bag
+        # draws the forces of the plan's own cycle however the topics were taken
+
+    def _write_markers(self) -> None:
+        """Write the waiting plan's markers with the newest contact forces stamped at or before it."""
+        from nodes import conversions as cv
+        from nodes.viewer_messages import plan_snapshot
+
+        assert self._waiting is not None
+        key, bucket, log_time_ns = self._waiting
+        self._waiting = None
         forces = [f for f in self._forces if f[0] <= key]
         try:
             snapshot = plan_snapshot(bucket, max(forces)[1] if forces else None, self._liftoff, self._period_s)
@@ -294,6 +319,11 @@ class _ViewerTopics:
 
         self.writer.write(msgs_schema.PLAN_MARKERS, log_time_ns,
                           marker_array_cdr(plan_markers(snapshot, self._swing_config), key))
+
+    def flush(self) -> None:
+        """Write what waits for contact forces that will not come any more (the recording ends)."""
+        if getattr(self, "_waiting", None) is not None:
+            self._write_markers()
 
 
 # ---------------------------------------------------------------------------------------------- standalone

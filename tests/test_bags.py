@@ -701,3 +701,63 @@ def test_bag_commands_read_a_bag_without_the_viewer_topics(tmp_path: Path) -> No
                  ["video", "--output", str(tmp_path / "old.gif"), "--fps", "5", "--start", "0.5", "--end", "0.9"]):
         done = cli("bag", args[0], str(bag), *args[1:])
         assert done.returncode == 0, (args[0], done.stderr[-2000:])
+
+
+@pytest.mark.slow
+def test_plan_markers_draw_the_recorded_plan_of_their_stamp(recorded: RecordedRun) -> None:
+    """Every /viewer/plan_markers of the lockstep bag, read with mcap-ros2-support, against the recorded topics of
+    its stamp: one per 50 ms of simulated time (each grid state whose plan was recorded); the ZMP strip is /footstep_mpc/zmp_plan's poses, the foothold
+    spheres the swing legs' /footstep_mpc/footholds, and each force arrow 2 mm per N of that cycle's
+    /controller/contact_forces (0.002 is SceneConfig's force_scale_m_per_n)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from anymal_lqr.viewer.plan_scene import SceneConfig
+
+    def key(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    (mcap,) = recorded.bag.glob("*.mcap")
+    markers, zmp, footholds, forces, stance = {}, {}, {}, {}, {}
+    swing_stamps: set[int] = set()
+    with mcap.open("rb") as fh:
+        for _s, channel, _m, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=[msgs_schema.PLAN_MARKERS, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
+                        msgs_schema.CONTACT_FORCES, msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES]):
+            if channel.topic == msgs_schema.SWING_REFERENCES:
+                swing_stamps.add(key(msg.header.stamp))
+            elif channel.topic == msgs_schema.PLAN_MARKERS:
+                markers[key(msg.markers[0].header.stamp)] = msg.markers
+            elif channel.topic == msgs_schema.ZMP_PLAN:
+                zmp[key(msg.header.stamp)] = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses])
+            elif channel.topic == msgs_schema.FOOTHOLDS:
+                footholds[key(msg.header.stamp)] = np.array([[p.position.x, p.position.y, p.position.z]
+                                                             for p in msg.poses])
+            elif channel.topic == msgs_schema.CONTACT_FORCES:
+                forces[round(msg.data[0] * 1e9)] = np.asarray(msg.data[2:]).reshape(4, 3)
+            else:
+                stance[round(msg.data[0] * 1e9)] = np.asarray(msg.data[1:5]) > 0.5
+    period_ns = 50_000_000
+    # every grid state whose four plan topics were recorded (the last state's may not all be: the graph stops)
+    assert sorted(markers) == [k for k in sorted(zmp) if k % period_ns == 0
+                               and k in footholds and k in stance and k in swing_stamps]
+    scale = SceneConfig().force_scale_m_per_n
+    arrows = 0
+    for stamp, array in markers.items():
+        assert array[0].action == 3  # DELETEALL
+        by_ns: dict[str, list] = {}
+        for m in array[1:]:
+            by_ns.setdefault(m.ns, []).append(m)
+        strip = next(m for m in by_ns["zmp_plan"] if m.type == 7)
+        np.testing.assert_array_equal(np.array([[p.x, p.y, p.z] for p in strip.points]), zmp[stamp])
+        swing = {m.id for m in by_ns.get("footholds", [])}
+        assert swing == {i for i in range(4) if not stance[stamp][i]}
+        for m in by_ns.get("footholds", []):
+            np.testing.assert_array_equal([m.points[0].x, m.points[0].y, m.points[0].z], footholds[stamp][m.id])
+        if stamp not in forces:  # the run ended before the controller's forces of this state: drawn with older ones
+            continue
+        for m in by_ns.get("contact_forces", []):
+            tail, head = (np.array([p.x, p.y, p.z]) for p in m.points)
+            np.testing.assert_allclose((head - tail) / scale, forces[stamp][m.id], rtol=0, atol=1e-9)
+            arrows += 1
+    assert arrows >= len(markers)  # forces drawn, at least one stance foot per cycle
