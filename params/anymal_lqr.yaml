@@ -74,6 +74,7 @@ controller:
     r_swing_factor: 10.0            # R for swing legs is 10x
     linearization: analytic         # ours: analytic KKT derivatives | finite_difference (the paper's)
     riccati: newton_kleinman        # ours: warm-started Newton-Kleinman | care (a fresh CARE)
+    numerics: compiled              # ours: the two above in C++ (anymal_lqr.control._native) | python (oracle)
     fd_step: 1.0e-5                 # central-difference step of Eqs. (19)-(20) (finite_difference)
     swing_kp: 900.0                 # ours: swing Cartesian stiffness [1/s^2]
     swing_kd: 60.0                  # ours: swing Cartesian damping [1/s]

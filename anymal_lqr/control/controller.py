@@ -40,6 +40,7 @@ from anymal_lqr.control.base_linearization import (
     LinearizationMethod,
     cross3,
 )
+from anymal_lqr.control.compiled import CompiledBaseLinearizer, Numerics, newton_kleinman_compiled
 from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
 from anymal_lqr.control.latency import StatePredictor, validate_cycles
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
@@ -87,6 +88,8 @@ class ControllerConfig:
         r_swing_factor: R of swing-leg torques is this times r_stance (10).
         linearization: ``analytic`` (fast path, default) or ``finite_difference`` (the paper's).
         riccati: ``newton_kleinman`` (fast path, default) or ``care`` (a fresh CARE every cycle).
+        numerics: where the fast path's analytic linearisation and Newton-Kleinman steps run:
+            ``compiled`` (C++, default) or ``python`` (their oracle); ``anymal_lqr.control.compiled``.
         fd_step: central-difference step of the ``finite_difference`` linearisation (1e-5).
         swing_kp: swing-foot Cartesian stiffness, as an acceleration gain [1/s^2].
         swing_kd: swing-foot Cartesian damping [1/s].
@@ -105,6 +108,7 @@ class ControllerConfig:
     r_swing_factor: float = 10.0
     linearization: LinearizationMethod = LinearizationMethod.ANALYTIC
     riccati: RiccatiMethod = RiccatiMethod.NEWTON_KLEINMAN
+    numerics: Numerics = Numerics.COMPILED
     fd_step: float = 1e-5
     swing_kp: float = 900.0
     swing_kd: float = 60.0
@@ -121,6 +125,7 @@ class ControllerConfig:
         object.__setattr__(self, "kind", BaseControllerKind.parse(self.kind))
         object.__setattr__(self, "linearization", LinearizationMethod.parse(self.linearization))
         object.__setattr__(self, "riccati", RiccatiMethod.parse(self.riccati))
+        object.__setattr__(self, "numerics", Numerics.parse(self.numerics))
         for name in (
             "q_pose", "q_velocity", "r_stance", "r_swing_factor", "fd_step", "swing_kp", "swing_kd",
             "base_kp_linear", "base_kd_linear", "base_kp_angular", "base_kd_angular", "control_period_s",
@@ -193,11 +198,13 @@ class WholeBodyController:
         self.config = config
         self.robot = robot
         self.dynamics = ProjectedDynamics(robot)
-        self.linearizer: BaseDynamics | AnalyticBaseLinearizer = (
-            AnalyticBaseLinearizer(robot) if config.linearization is LinearizationMethod.ANALYTIC
-            else BaseDynamics(self.dynamics, config.fd_step)
-        )
-        self.lqr = LqrSolver(config.riccati)
+        compiled = config.numerics is Numerics.COMPILED
+        self.linearizer: BaseDynamics | AnalyticBaseLinearizer | CompiledBaseLinearizer
+        if config.linearization is LinearizationMethod.FINITE_DIFFERENCE:
+            self.linearizer = BaseDynamics(self.dynamics, config.fd_step)
+        else:
+            self.linearizer = CompiledBaseLinearizer(robot) if compiled else AnalyticBaseLinearizer(robot)
+        self.lqr = LqrSolver(config.riccati, newton_kleinman_compiled if compiled else None)
         self._state_weight = config.state_weight
         self._torque_weights: dict[bytes, FloatArray] = {}
         # Index arrays that cut each leg's 3x3 block out of the (4, 3, 18) foot Jacobians.

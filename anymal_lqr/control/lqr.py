@@ -16,6 +16,7 @@ controller is tau = K (X_d - X) + tau_d. K is recomputed every control cycle, by
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,8 +160,15 @@ class LqrSolver:
     switch it is the last K of that set.
     """
 
-    def __init__(self, method: RiccatiMethod | str = RiccatiMethod.NEWTON_KLEINMAN) -> None:
+    def __init__(
+        self,
+        method: RiccatiMethod | str = RiccatiMethod.NEWTON_KLEINMAN,
+        newton_kleinman_step: Callable[..., LqrSolution] | None = None,
+    ) -> None:
+        """``newton_kleinman_step``: the Newton-Kleinman solver (default ``newton_kleinman``; the controller
+        passes the compiled twin, ``compiled.newton_kleinman_compiled``)."""
         self.method = RiccatiMethod.parse(method)
+        self._newton_kleinman = newton_kleinman_step or newton_kleinman
         self._last_gain: dict[object, FloatArray] = {}
         self._previous_gain: FloatArray | None = None
         """K of the call before the last one, if that call had the same key as the last one."""
@@ -179,7 +187,7 @@ class LqrSolver:
         solution = None
         if start is not None:
             try:
-                solution = newton_kleinman(a, b, q, r, start)
+                solution = self._newton_kleinman(a, b, q, r, start)
             except LqrError:
                 self.fallbacks += 1
         if solution is None:

@@ -27,9 +27,10 @@ from anymal_lqr.control.cycle import STAGE_NAMES, ControlCycle, StageTimes, stag
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
-TARGET_MEDIAN_US = 500.0
-TARGET_P99_US = 1250.0
-TARGET_SPEEDUP = 8.0
+# The whole 400 Hz cycle near the hardware limit, with K still recomputed every cycle.
+TARGET_MEDIAN_US = 350.0
+TARGET_P99_US = 800.0
+TARGET_SPEEDUP = 10.0
 TARGET_MPC_MEDIAN_US = 50.0
 
 

@@ -1,0 +1,216 @@
+"""The compiled fast path (anymal_lqr.control._native) against its oracle, the Python fast path.
+
+Oracles: Pinocchio's Python bindings (the rigid-contact dynamics on the original model), the Python
+``AnalyticBaseLinearizer`` and ``lqr.newton_kleinman``, SciPy's Lyapunov solver and ``control.lqr``. The
+compiled code must reproduce them to 1e-9 relative, not approximate them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from itertools import product
+
+import control
+import numpy as np
+import pinocchio as pin
+import pytest
+import scipy.linalg
+
+from anymal_lqr.control.base_linearization import AnalyticBaseLinearizer
+from anymal_lqr.control.compiled import (
+    CompiledBaseLinearizer,
+    Numerics,
+    native_module,
+    newton_kleinman_compiled,
+)
+from anymal_lqr.control.controller import ControllerConfig, WholeBodyController
+from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod, newton_kleinman, solve_lqr
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.model import NV
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.projected_dynamics import ProjectedDynamics
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+
+TIGHT = 1e-9
+STANCE_SETS = [np.array(s, dtype=bool) for s in product((False, True), repeat=4)]
+
+
+def _relative(actual, expected) -> float:
+    scale = np.abs(expected).max()
+    assert scale > 0.0
+    return float(np.abs(np.asarray(actual) - expected).max() / scale)
+
+
+def _random_states(robot, count: int, seed: int):
+    """Configurations with tilted bases, bent legs and random velocities (not only the standing pose)."""
+    rng = np.random.default_rng(seed)
+    q_stand, _ = robot.to_pinocchio(robot.standing_state())
+    out = []
+    for _ in range(count):
+        q = q_stand.copy()
+        q[0:3] += rng.uniform(-0.2, 0.2, 3)
+        quat = pin.Quaternion(pin.rpy.rpyToMatrix(rng.uniform(-0.4, 0.4, 3) * np.array([1.0, 1.0, 4.0])))
+        q[3:7] = (quat.x, quat.y, quat.z, quat.w)
+        q[7:] += rng.uniform(-0.4, 0.4, 12)
+        v = rng.standard_normal(NV)
+        tau = np.r_[np.zeros(6), rng.uniform(-40.0, 40.0, 12)]
+        out.append((q, v, tau))
+    return out
+
+
+@pytest.fixture(scope="module")
+def compiled(robot) -> CompiledBaseLinearizer:
+    return CompiledBaseLinearizer(robot)
+
+
+def test_the_rebuilt_model_has_the_dynamics_of_pinocchios(robot, compiled):
+    """The C++ copy of the model: its rigid-contact qdd equals Pinocchio's Python constraintDynamics (and ABA
+    with no stance foot) on the original model, for all 16 stance sets."""
+    model = robot.model
+    settings = pin.ProximalSettings(1e-12, 0.0, 1)
+    for (q, v, tau), stance in zip(_random_states(robot, 16, seed=3), STANCE_SETS):
+        data = model.createData()
+        if not stance.any():
+            expected = pin.aba(model, data, q, v, tau)
+        else:
+            models = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, model.frames[f].parentJoint,
+                                               model.frames[f].placement, pin.LOCAL_WORLD_ALIGNED)
+                      for leg, f in enumerate(robot.foot_frame_ids) if stance[leg]]
+            datas = [m.createData() for m in models]
+            pin.initConstraintDynamics(model, data, models, datas)
+            expected = pin.constraintDynamics(model, data, q, v, tau, models, datas, settings)
+        assert _relative(compiled.forward_dynamics(q, v, tau, stance), expected) <= TIGHT, stance
+
+
+def test_compiled_linearization_equals_the_python_analytic_one(robot, compiled):
+    """A and B of Eq. (18) from C++ equal AnalyticBaseLinearizer's at random states for every stance set,
+    and the same linearizer gives the same result when called again (its per-stance workspaces are reused)."""
+    python = AnalyticBaseLinearizer(robot)
+    states = _random_states(robot, 32, seed=5)
+    for i, (q, v, tau) in enumerate(states):
+        stance = STANCE_SETS[i % 16]
+        expected = python.linearize(q, v, stance, tau)
+        got = compiled.linearize(q, v, stance, tau)
+        assert _relative(got.a_matrix, expected.a_matrix) <= TIGHT, (i, stance, "A")
+        assert _relative(got.b_matrix, expected.b_matrix) <= TIGHT, (i, stance, "B")
+    q, v, tau = states[0]
+    first = compiled.linearize(q, v, STANCE_SETS[9], tau)
+    compiled.linearize(*states[1][:2], STANCE_SETS[9], states[1][2])
+    again = compiled.linearize(q, v, STANCE_SETS[9], tau)
+    np.testing.assert_array_equal(first.a_matrix, again.a_matrix)
+    np.testing.assert_array_equal(first.b_matrix, again.b_matrix)
+
+
+def test_compiled_linearization_rejects_wrong_sizes(robot, compiled):
+    q, v, tau = _random_states(robot, 1, seed=1)[0]
+    with pytest.raises(ValueError, match="sizes"):
+        compiled.linearize(q[:-1], v, np.ones(4, dtype=bool), tau)
+    with pytest.raises(ValueError, match="stance"):
+        compiled.linearize(q, v, np.ones(3, dtype=bool), tau)
+
+
+def test_compiled_lyapunov_solve_matches_scipy():
+    rng = np.random.default_rng(2)
+    for n in (2, 5, 12):
+        a = rng.standard_normal((n, n)) - 3.0 * np.eye(n)
+        q = rng.standard_normal((n, n))
+        q = q @ q.T + np.eye(n)
+        expected = scipy.linalg.solve_continuous_lyapunov(a.T, -q)
+        assert _relative(native_module().solve_lyapunov(a, q), expected) <= TIGHT
+
+
+@pytest.fixture(scope="module")
+def trot_linearizations(robot):
+    """(A, B, R) of the controller along 1 s of a closed-loop trot, every 10th cycle with a swing leg."""
+    loop = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0)))
+    ctrl = loop.controller
+    python = AnalyticBaseLinearizer(robot)
+    samples = []
+    for cycle in range(int(1.0 / loop.dt)):
+        state = loop.state
+        record = loop.step()
+        if cycle % 10 or not record.reference.phase.swing_legs:
+            continue
+        q, v = robot.to_pinocchio(state)
+        stance = record.reference.phase.stance
+        tau0 = ProjectedDynamics.inverse_dynamics(ctrl.dynamics.compute(q, v, stance), np.zeros(NV))
+        lin = python.linearize(q, v, stance, tau0)
+        samples.append((lin.a_matrix, lin.b_matrix, ctrl.torque_weight(stance)))
+    assert len(samples) >= 20
+    return samples
+
+
+def test_compiled_newton_kleinman_equals_the_python_iteration_and_control_lqr(trot_linearizations):
+    """From the previous sample's K, the C++ iteration takes the same number of steps as lqr.newton_kleinman to
+    the same K and S (1e-9), which is python-control's LQR gain."""
+    q = ControllerConfig().state_weight
+    checked = 0
+    for (a0, b0, r0), (a1, b1, r1) in zip(trot_linearizations, trot_linearizations[1:]):
+        if not np.array_equal(r0, r1):
+            continue
+        start = solve_lqr(a0, b0, q, r0).gain
+        expected = newton_kleinman(a1, b1, q, r1, start)
+        got = newton_kleinman_compiled(a1, b1, q, r1, start)
+        assert got.method is RiccatiMethod.NEWTON_KLEINMAN
+        assert got.iterations == expected.iterations
+        assert _relative(got.gain, expected.gain) <= TIGHT
+        assert _relative(got.riccati, expected.riccati) <= TIGHT
+        k_control, _, _ = control.lqr(a1, b1, q, r1)
+        assert _relative(got.gain, k_control) <= 1e-6
+        checked += 1
+    assert checked >= 5
+
+
+def test_compiled_newton_kleinman_raises_as_the_python_one():
+    """A non-stabilising start and a step cap reached: LqrError, as lqr.newton_kleinman (from K = 0 here A - B K
+    has eigenvalues +-sqrt(2), so the first Lyapunov equation is singular: the C++ solve says so, where LAPACK's
+    trsyl returns a perturbed solution and the Python iteration fails later); a non-diagonal R works."""
+    a = np.array([[0.0, 1.0], [2.0, 0.0]])  # unstable
+    b = np.array([[0.0], [1.0]])
+    with pytest.raises(LqrError, match="did not converge|non-stabilising|Lyapunov solve failed"):
+        newton_kleinman_compiled(a, b, np.eye(2), np.eye(1), np.zeros((1, 2)))
+    good = solve_lqr(a, b, np.eye(2), np.eye(1)).gain
+    with pytest.raises(LqrError, match="did not converge in 1 iterations"):
+        newton_kleinman_compiled(a, b, np.eye(2), np.eye(1), good * 3.0, max_iterations=1)
+    with pytest.raises(ValueError, match="expected"):
+        newton_kleinman_compiled(a, b, np.eye(3), np.eye(1), good)
+    b2 = np.array([[1.0, 0.2], [0.3, 1.0]])
+    r2 = np.array([[2.0, 0.5], [0.5, 1.0]])
+    care = solve_lqr(a, b2, np.eye(2), r2)
+    got = newton_kleinman_compiled(a, b2, np.eye(2), r2, care.gain * 1.05)
+    assert _relative(got.gain, care.gain) <= 1e-8
+
+
+def test_lqr_solver_with_the_compiled_step_falls_back_to_care():
+    a = np.array([[0.0, 1.0], [2.0, 0.0]])
+    b = np.array([[0.0], [1.0]])
+    solver = LqrSolver(RiccatiMethod.NEWTON_KLEINMAN, newton_kleinman_compiled)
+    first = solver.solve(a, b, np.eye(2), np.eye(1), key="k")
+    second = solver.solve(a, b, np.eye(2), np.eye(1), key="k")
+    assert (first.method, second.method) == (RiccatiMethod.CARE, RiccatiMethod.NEWTON_KLEINMAN)
+    solver._last_gain["k"] = np.zeros((1, 2))
+    third = solver.solve(a, b, np.eye(2), np.eye(1), key="k")
+    assert third.method is RiccatiMethod.CARE and solver.fallbacks == 1
+
+
+def test_controller_numerics_compiled_and_python_give_the_same_torques_and_gains(robot):
+    """Both controllers fed the same states of a 1.5 s closed-loop trot (driven by the python one): every
+    cycle's joint torques and K agree to 1e-9 relative."""
+    loop = LocomotionLoop(SimulationConfig(duration_s=1.5, command=VelocityCommand(0.5, 0.0, 0.0),
+                                           controller=replace(ControllerConfig(), numerics=Numerics.PYTHON)))
+    twin = WholeBodyController(replace(loop.controller.config, numerics=Numerics.COMPILED), robot)
+    assert isinstance(twin.linearizer, CompiledBaseLinearizer)
+    assert isinstance(loop.controller.linearizer, AnalyticBaseLinearizer)
+    worst_tau = worst_k = 0.0
+    for _ in range(int(1.5 / loop.dt)):
+        q, v = robot.to_pinocchio(loop.state)
+        record = loop.step()
+        out = twin.step(q, v, record.reference)
+        worst_tau = max(worst_tau, _relative(out.joint_torque, record.output.joint_torque))
+        worst_k = max(worst_k, _relative(out.gain, record.output.gain))
+    assert worst_tau <= TIGHT and worst_k <= TIGHT, (worst_tau, worst_k)
+
+
+def test_numerics_is_validated():
+    with pytest.raises(ConfigError, match="numerics"):
+        ControllerConfig(numerics="fortran")
