@@ -12,6 +12,7 @@ import sys  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from anymal_lqr.control.compiled import Numerics  # noqa: E402
 from anymal_lqr.errors import AnymalLqrError, ConfigError  # noqa: E402
 from anymal_lqr.params import (  # noqa: E402
     DEFAULT_PARAMS_PATH,
@@ -62,9 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--report", type=Path, default=None, help="also write the JSON report to this file")
     run.add_argument("--plot", type=Path, default=None,
                      help="write a PNG summary (velocity tracking, posture, torques, footholds, K) to this file")
-    run.add_argument("--numerics", default=None, choices=["fast", "reference"],
-                     help="fast: analytic derivatives + warm-started Newton-Kleinman; reference: the paper's central "
-                     "differences + a fresh CARE every cycle (default: the parameter file's, fast)")
+    run.add_argument("--numerics", default=None, choices=["fast", "python", "reference"],
+                     help="fast: analytic derivatives + warm-started Newton-Kleinman, compiled (C++); python: the same "
+                     "in Python (the compiled stages' oracle); reference: the paper's central differences + a fresh "
+                     "CARE every cycle (default: the parameter file's, fast)")
     run.add_argument("--hardware", default=None, choices=[h.value for h in HardwareProfile],
                      help="emulated hardware: ideal (exact state, instant torque) or anymal (ANYmal B's IMU, encoders "
                           "and series-elastic actuators; params/anymal_lqr.yaml hardware.*) (default: the parameter "
@@ -214,7 +216,9 @@ def config_from_args(args: argparse.Namespace) -> SimulationConfig:
     if args.numerics == "reference":
         controller = controller.reference_path()
     elif args.numerics == "fast":
-        controller = controller.fast_path()
+        controller = replace(controller.fast_path(), numerics=Numerics.COMPILED)
+    elif args.numerics == "python":
+        controller = replace(controller.fast_path(), numerics=Numerics.PYTHON)
     planner = params.planner if args.planner is None else replace(params.planner, kind=args.planner)
     if args.hardware is not None:
         params = with_hardware(params, args.hardware)

@@ -27,6 +27,16 @@ from numpy.typing import NDArray
 
 from anymal_lqr.errors import ModelError
 
+try:  # the compiled stages (anymal_lqr/native, built by pip install); see RobotModel.native
+    from anymal_lqr import _native
+except ImportError as _exc:  # pragma: no cover - only on an install that did not build it
+    _native = None
+    _NATIVE_IMPORT_ERROR: ImportError | None = _exc
+else:
+    _NATIVE_IMPORT_ERROR = None
+
+_NATIVE_JOINT_TYPES = {"JointModelFreeFlyer": 0, "JointModelRX": 1, "JointModelRY": 2, "JointModelRZ": 3}
+
 FloatArray = NDArray[np.float64]
 
 
@@ -138,6 +148,17 @@ def base_rotation_from_q(q: FloatArray) -> FloatArray:
     return rotation.copy()
 
 
+def native_module():
+    """The compiled module ``anymal_lqr._native``; a ModelError naming the fix when the install did not build it."""
+    if _native is None:
+        raise ModelError(
+            f"the compiled fast path (anymal_lqr._native) is not built: {_NATIVE_IMPORT_ERROR}. Reinstall with "
+            "`.venv/bin/pip install -e .` (it compiles with CMake and g++), or set the controller parameter "
+            "numerics: python"
+        )
+    return _native
+
+
 def urdf_path() -> str:
     """Path of ANYmal B's URDF inside the installed example-robot-data package (never copied here)."""
     import os
@@ -182,6 +203,36 @@ class RobotModel:
 
     def create_data(self) -> pin.Data:
         return self.model.createData()
+
+    @cached_property
+    def native(self):
+        """The C++ copy of this model (``anymal_lqr._native.Robot``) that the compiled stages share: its joints,
+        joint placements, inertias and FOOT frames, rebuilt in Pinocchio's C++ API."""
+        native = native_module()
+        m = self.model
+        if np.any(m.armature != 0.0):
+            raise ModelError("the compiled stages do not model rotor armature; set numerics: python")
+        joints = []
+        for j in range(1, m.njoints):
+            shortname = m.joints[j].shortname()
+            if shortname not in _NATIVE_JOINT_TYPES:
+                raise ModelError(f"the compiled stages have no joint type {shortname} (joint {m.names[j]}); "
+                                 "set numerics: python")
+            spec = native.JointSpec()
+            spec.type = _NATIVE_JOINT_TYPES[shortname]
+            spec.parent = int(m.parents[j])
+            spec.placement = np.ascontiguousarray(m.jointPlacements[j].homogeneous)
+            spec.mass = float(m.inertias[j].mass)
+            spec.lever = np.array(m.inertias[j].lever, dtype=np.float64)
+            spec.inertia = np.array(m.inertias[j].inertia, dtype=np.float64)
+            joints.append(spec)
+        feet = []
+        for fid in self.foot_frame_ids:
+            foot = native.FootSpec()
+            foot.joint = int(m.frames[fid].parentJoint)
+            foot.placement = np.ascontiguousarray(m.frames[fid].placement.homogeneous)
+            feet.append(foot)
+        return native.Robot(joints, feet)
 
     @cached_property
     def pin_leg_v_index(self) -> tuple[NDArray[np.int64], ...]:

@@ -35,7 +35,7 @@ TOOL_NODE_NAMES = ("bridge", "viewer")
 """Optional nodes with their own section in the parameter file but no locomotion configs (``anymal_lqr.remote.zenoh_link``)."""
 SHARED_PARAMETERS = frozenset(
     {"gait", "control_period_s", "start_delay_s", "swing_duration_s", "transition_steps", "com_height_m", "gravity_mps2",
-     "state_source"}
+     "state_source", "numerics"}
 )
 """Parameter names (without a gait prefix) that every node receives and only some read."""
 WILDCARD = "/**"
@@ -294,6 +294,8 @@ _SHARED_SPECS = (
     ParameterSpec("pace.transition_steps", "trot steps that narrow the stance before pacing", 0, 100),
     ParameterSpec("state_source", "what the planner and controller read on /odom: ground_truth (the emulator "
                                   "publishes its exact state) or estimator (the state_estimator node's)"),
+    ParameterSpec("numerics", "where the fast path's dynamics terms, linearisation and Newton-Kleinman run: "
+                              "compiled (C++) or python (their oracle)"),
 )
 _HARDWARE_SPECS = (
     ParameterSpec("hardware_profile", "emulated hardware: ideal (exact sensors, instant torque) or anymal (hardware.*)"),
@@ -358,7 +360,6 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("r_swing_factor", "R of swing legs / r_stance", 1e-9, 1e9),
         ParameterSpec("linearization", "Eqs. (19)-(21) by analytic (fast) or finite_difference (the paper's)"),
         ParameterSpec("riccati", "K every cycle by newton_kleinman (warm-started, fast) or care (fresh)"),
-        ParameterSpec("numerics", "fast path's linearisation and Newton-Kleinman in compiled C++ or python"),
         ParameterSpec("fd_step", "central-difference step of Eqs. (19)-(20)", 1e-12, 1e-2),
         ParameterSpec("swing_kp", "swing Cartesian stiffness [1/s^2]", 1e-9, 1e6),
         ParameterSpec("swing_kd", "swing Cartesian damping [1/s]", 1e-9, 1e4),

@@ -19,7 +19,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.model import NV, RobotModel
+from anymal_lqr.model import NV, RobotModel, native_module
 
 FloatArray = NDArray[np.float64]
 
@@ -62,25 +62,38 @@ class ContactTerms:
 
 
 class ProjectedDynamics:
-    """Computes ``ContactTerms`` with a preallocated Pinocchio workspace (model/data split)."""
+    """Computes ``ContactTerms`` with a preallocated Pinocchio workspace (model/data split).
 
-    def __init__(self, robot: RobotModel) -> None:
+    ``compiled``: ``compute`` runs its C++ twin (``anymal_lqr._native.ContactDynamics`` on ``robot.native``,
+    the same sequence of Pinocchio algorithms and the same projector algebra), which this Python path is the
+    oracle of (tests: 1e-9). The controller chooses it with ``numerics: compiled``.
+    """
+
+    def __init__(self, robot: RobotModel, compiled: bool = False) -> None:
         self.robot = robot
         self.model = robot.model
         self.data = robot.create_data()
         self._zero_acc = np.zeros(NV)
         self._identity = np.eye(NV)
+        self.compiled = compiled
+        self._native = native_module().ContactDynamics(robot.native) if compiled else None
 
     def foot_positions(self, q: FloatArray) -> FloatArray:
         """(4, 3) world positions of the FOOT frames at q: forward kinematics alone, the same arithmetic
         (and so the same bits) as ``compute(q, v, stance).foot_positions`` at a fraction of its cost; for
         the planner stages, which need the feet but none of the dynamics."""
+        if self._native is not None:
+            out = np.empty((4, 3))
+            self._native.foot_positions(q, out)
+            return out
         model, data = self.model, self.data
         pin.framesForwardKinematics(model, data, q)
         return np.array([data.oMf[fid].translation for fid in self.robot.foot_frame_ids])
 
     def compute(self, q: FloatArray, v: FloatArray, stance: NDArray[np.bool_]) -> ContactTerms:
         """Evaluate M, h, J_c, P, M_c and Pdot qd at (q, v) with the feet in ``stance`` fixed."""
+        if self._native is not None:
+            return self._compute_compiled(q, v, stance)
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v, self._zero_acc)
         pin.computeJointJacobians(model, data)
@@ -107,6 +120,18 @@ class ProjectedDynamics:
         constraint_inertia = projector @ mass + self._identity - projector
         return ContactTerms(
             mass, nonlinear, jc, drift, projector, constraint_inertia, pdot_v, foot_jac, foot_drift, foot_pos
+        )
+
+    def _compute_compiled(self, q: FloatArray, v: FloatArray, stance: NDArray[np.bool_]) -> ContactTerms:
+        k = 3 * int(np.count_nonzero(stance))
+        mass, projector, constraint_inertia = np.empty((NV, NV)), np.empty((NV, NV)), np.empty((NV, NV))
+        nonlinear, pdot_v = np.empty(NV), np.empty(NV)
+        jc, drift = np.empty((12, NV)), np.empty(12)  # the stance rows first (nanobind takes no empty arrays)
+        foot_jac, foot_drift, foot_pos = np.empty((4, 3, NV)), np.empty((4, 3)), np.empty((4, 3))
+        self._native.compute(q, v, stance.tolist(), mass, nonlinear, jc, drift, projector, constraint_inertia,
+                             pdot_v, foot_jac.reshape(12, NV), foot_drift, foot_pos)
+        return ContactTerms(
+            mass, nonlinear, jc[:k], drift[:k], projector, constraint_inertia, pdot_v, foot_jac, foot_drift, foot_pos
         )
 
     @staticmethod

@@ -21,6 +21,7 @@ import time
 from typing import Any
 
 import msgs_schema
+from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import RobotModel
 from anymal_lqr.params import locomotion_parameters
@@ -54,7 +55,7 @@ class FootstepMpcNode(GraphNode):
         self.robot = RobotModel()
         gait_configs = {g: locomotion_parameters(self.parameter_file, g).planner for g in GaitName}
         self.planner = FootstepPlanner(self.params.planner, self.robot, gait_configs)
-        self.dynamics = ProjectedDynamics(self.robot)
+        self.dynamics = ProjectedDynamics(self.robot, compiled=self.params.controller.numerics is Numerics.COMPILED)
         self.command = VelocityCommand()
         self._twist: VelocityCommand | None = None
         self._twist_wall = 0.0

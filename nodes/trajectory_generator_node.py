@@ -18,6 +18,7 @@ import time
 from typing import Any
 
 import msgs_schema
+from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator
 from anymal_lqr.projected_dynamics import ProjectedDynamics
@@ -40,7 +41,7 @@ class TrajectoryGeneratorNode(GraphNode):
         super().__init__("trajectory_generator", **kwargs)
         self.robot = RobotModel()
         self.generator = ReferenceGenerator(self.params.planner, self.robot)
-        self.dynamics = ProjectedDynamics(self.robot)
+        self.dynamics = ProjectedDynamics(self.robot, compiled=self.params.controller.numerics is Numerics.COMPILED)
         self.dt = self.params.planner.control_period_s
         self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
         self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)

@@ -16,6 +16,8 @@
     gravity_mps2: 9.8               # |g|
     state_source: ground_truth      # ours: what the planner and controller read: ground_truth (the emulator's
                                     # exact state) | estimator (anymal_lqr/estimation, from the emulated sensors)
+    numerics: compiled              # ours: the fast path's dynamics terms, linearisation and Newton-Kleinman in
+                                    # C++ (anymal_lqr/native) | python (their oracle); every node the same
 
 footstep_mpc:
   ros__parameters:
@@ -74,7 +76,6 @@ controller:
     r_swing_factor: 10.0            # R for swing legs is 10x
     linearization: analytic         # ours: analytic KKT derivatives | finite_difference (the paper's)
     riccati: newton_kleinman        # ours: warm-started Newton-Kleinman | care (a fresh CARE)
-    numerics: compiled              # ours: the two above in C++ (anymal_lqr.control._native) | python (oracle)
     fd_step: 1.0e-5                 # central-difference step of Eqs. (19)-(20) (finite_difference)
     swing_kp: 900.0                 # ours: swing Cartesian stiffness [1/s^2]
     swing_kd: 60.0                  # ours: swing Cartesian damping [1/s]

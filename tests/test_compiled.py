@@ -1,4 +1,4 @@
-"""The compiled fast path (anymal_lqr.control._native) against its oracle, the Python fast path.
+"""The compiled fast path (anymal_lqr._native) against its oracle, the Python fast path.
 
 Oracles: Pinocchio's Python bindings (the rigid-contact dynamics on the original model), the Python
 ``AnalyticBaseLinearizer`` and ``lqr.newton_kleinman``, SciPy's Lyapunov solver and ``control.lqr``. The
@@ -17,16 +17,11 @@ import pytest
 import scipy.linalg
 
 from anymal_lqr.control.base_linearization import AnalyticBaseLinearizer
-from anymal_lqr.control.compiled import (
-    CompiledBaseLinearizer,
-    Numerics,
-    native_module,
-    newton_kleinman_compiled,
-)
+from anymal_lqr.control.compiled import CompiledBaseLinearizer, Numerics, newton_kleinman_compiled
 from anymal_lqr.control.controller import ControllerConfig, WholeBodyController
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod, newton_kleinman, solve_lqr
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.model import NV
+from anymal_lqr.model import NV, native_module
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
@@ -80,6 +75,54 @@ def test_the_rebuilt_model_has_the_dynamics_of_pinocchios(robot, compiled):
             pin.initConstraintDynamics(model, data, models, datas)
             expected = pin.constraintDynamics(model, data, q, v, tau, models, datas, settings)
         assert _relative(compiled.forward_dynamics(q, v, tau, stance), expected) <= TIGHT, stance
+
+
+TERM_FIELDS = ("mass_matrix", "nonlinear", "contact_jacobian", "contact_drift", "projector", "constraint_inertia",
+               "projector_dot_v", "foot_jacobians", "foot_drifts", "foot_positions")
+
+
+def test_compiled_contact_terms_equal_the_python_ones(robot):
+    """ProjectedDynamics(compiled=True).compute equals the Python compute term by term (Eqs. (11)-(14)) for every
+    stance set; its foot positions equal the compiled forward-kinematics-only ones bit for bit (the planner
+    nodes use those, the in-process cycle the terms': lockstep equivalence needs the same bits); and the
+    compiled projected dynamics satisfy the KKT dynamics of Pinocchio's Python constraintDynamics."""
+    python = ProjectedDynamics(robot)
+    compiled = ProjectedDynamics(robot, compiled=True)
+    model = robot.model
+    settings = pin.ProximalSettings(1e-12, 0.0, 1)
+    for i, (q, v, tau) in enumerate(_random_states(robot, 32, seed=8)):
+        stance = STANCE_SETS[i % 16]
+        expected = python.compute(q, v, stance)
+        got = compiled.compute(q, v, stance)
+        for name in TERM_FIELDS:
+            want, have = getattr(expected, name), getattr(got, name)
+            assert have.shape == want.shape, name
+            if np.any(want):
+                assert _relative(have, want) <= TIGHT, (i, stance, name)
+            else:  # no stance foot: no contact rows, Pdot v = 0
+                np.testing.assert_array_equal(have, want)
+        np.testing.assert_array_equal(compiled.foot_positions(q), got.foot_positions)
+        if stance.any():
+            models = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, model.frames[f].parentJoint,
+                                               model.frames[f].placement, pin.LOCAL_WORLD_ALIGNED)
+                      for leg, f in enumerate(robot.foot_frame_ids) if stance[leg]]
+            datas = [m.createData() for m in models]
+            data = model.createData()
+            pin.initConstraintDynamics(model, data, models, datas)
+            # Eq. (14) equals the KKT dynamics on the constraint manifold (J_c v = 0).
+            v_c = got.projector @ v
+            kkt = pin.constraintDynamics(model, data, q, v_c, tau, models, datas, settings)
+            on_manifold = compiled.compute(q, v_c, stance)
+            assert _relative(ProjectedDynamics.forward_dynamics(on_manifold, tau), kkt) <= 1e-8, (i, stance)
+
+
+def test_compiled_contact_terms_reject_wrong_sizes(robot):
+    compiled = ProjectedDynamics(robot, compiled=True)
+    q, v, _ = _random_states(robot, 1, seed=1)[0]
+    with pytest.raises(ValueError, match="sizes"):
+        compiled.compute(q, v[:-1], np.ones(4, dtype=bool))
+    with pytest.raises(ValueError, match="stance"):
+        compiled.compute(q, v, np.ones(5, dtype=bool))
 
 
 def test_compiled_linearization_equals_the_python_analytic_one(robot, compiled):

@@ -88,8 +88,8 @@ class ControllerConfig:
         r_swing_factor: R of swing-leg torques is this times r_stance (10).
         linearization: ``analytic`` (fast path, default) or ``finite_difference`` (the paper's).
         riccati: ``newton_kleinman`` (fast path, default) or ``care`` (a fresh CARE every cycle).
-        numerics: where the fast path's analytic linearisation and Newton-Kleinman steps run:
-            ``compiled`` (C++, default) or ``python`` (their oracle); ``anymal_lqr.control.compiled``.
+        numerics: where the dynamics terms and the fast path's analytic linearisation and Newton-Kleinman
+            steps run: ``compiled`` (C++, default) or ``python`` (their oracle); ``anymal_lqr.control.compiled``.
         fd_step: central-difference step of the ``finite_difference`` linearisation (1e-5).
         swing_kp: swing-foot Cartesian stiffness, as an acceleration gain [1/s^2].
         swing_kd: swing-foot Cartesian damping [1/s].
@@ -143,8 +143,10 @@ class ControllerConfig:
         return replace(self, linearization=LinearizationMethod.ANALYTIC, riccati=RiccatiMethod.NEWTON_KLEINMAN)
 
     def reference_path(self) -> ControllerConfig:
-        """The same controller with the paper's reference numerics: central differences and a fresh CARE."""
-        return replace(self, linearization=LinearizationMethod.FINITE_DIFFERENCE, riccati=RiccatiMethod.CARE)
+        """The same controller with the paper's reference numerics: central differences and a fresh CARE, all in
+        Python (the dynamics terms too)."""
+        return replace(self, linearization=LinearizationMethod.FINITE_DIFFERENCE, riccati=RiccatiMethod.CARE,
+                       numerics=Numerics.PYTHON)
 
     @property
     def state_weight(self) -> FloatArray:
@@ -197,8 +199,8 @@ class WholeBodyController:
     def __init__(self, config: ControllerConfig, robot: RobotModel) -> None:
         self.config = config
         self.robot = robot
-        self.dynamics = ProjectedDynamics(robot)
         compiled = config.numerics is Numerics.COMPILED
+        self.dynamics = ProjectedDynamics(robot, compiled=compiled)
         self.linearizer: BaseDynamics | AnalyticBaseLinearizer | CompiledBaseLinearizer
         if config.linearization is LinearizationMethod.FINITE_DIFFERENCE:
             self.linearizer = BaseDynamics(self.dynamics, config.fd_step)

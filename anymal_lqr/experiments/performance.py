@@ -392,16 +392,21 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         "* linearisation: Pinocchio's `computeConstraintDynamicsDerivatives` (one pass) instead of 24 evaluations of "
         "Eq. (15), and no work for the base-position columns, which are zero;",
         "* Riccati: Newton-Kleinman from the linear extrapolation of the last two gains (one Lyapunov solve in most "
-        "cycles), LAPACK `gees` + `trsyl` called directly, R's diagonal used as such;",
+        "cycles), R's diagonal used as such;",
         "* projected inverse dynamics: the least-norm solution from one 12x12 symmetric eigendecomposition instead of "
         "an 18x18 SVD, shared by the feed-forward and the gravity torques;",
         "* constraint QP: the force map from one inverse of M and one solve with all right-hand sides; the QP is "
         "only solved when the motion torques violate a constraint;",
         "* the four swing/stance leg solves batched in one call; small NumPy helpers (`np.cross`, `np.mean`) replaced "
-        "where their argument handling cost more than the arithmetic.",
+        "where their argument handling cost more than the arithmetic;",
+        "* compiled stages (`numerics: compiled`, the default): the projected-dynamics terms (Eqs. (11)-(14)), the "
+        "linearisation and the Newton-Kleinman steps run in C++ (`anymal_lqr/native`: Pinocchio's C++ API on a copy "
+        "of the model, Bartels-Stewart on Eigen's real Schur form), each held to its Python twin at 1e-9 by "
+        "`tests/test_compiled.py`.",
         "",
-        "Reaching the 0.5 ms target would need the cycle's numerics in compiled code (for example Pinocchio's CasADi "
-        "code generation of the derivatives and a C Riccati), which this Python implementation does not attempt.",
+        "What is still Python: the footstep plan (gait phase, the MPC's QP set-up and solve, Eq. (10)), the "
+        "references (swing splines, base reference), the constraint QP and the controller's torque assembly; the "
+        "whole-cycle targets need those compiled too.",
     ]
     shells = [row for name, report in graphs.items() for row in shell_costs(name, report, stages["fast"])]
     if shells:

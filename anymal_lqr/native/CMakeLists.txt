@@ -1,4 +1,4 @@
-# The compiled fast path (anymal_lqr.control._native), built by scikit-build-core from pyproject.toml.
+# The compiled fast path (anymal_lqr._native), built by scikit-build-core from pyproject.toml.
 cmake_minimum_required(VERSION 3.18...3.31)
 project(anymal_lqr_native LANGUAGES CXX)
 
@@ -23,11 +23,11 @@ if(NOT found_headers EQUAL 0)
 endif()
 message(STATUS "anymal_lqr native: header directories ${ANYMAL_HEADER_DIRS}")
 
-nanobind_add_module(_native NB_STATIC bindings.cpp linearization.cpp riccati.cpp)
+nanobind_add_module(_native NB_STATIC bindings.cpp robot.cpp contact_dynamics.cpp linearization.cpp riccati.cpp)
 target_include_directories(_native SYSTEM PRIVATE ${ANYMAL_HEADER_DIRS})
 # Pinocchio header-only (no libpinocchio linked); its joint variant needs the larger Boost.MPL limits.
 target_compile_definitions(_native PRIVATE
   BOOST_MPL_LIMIT_LIST_SIZE=30 BOOST_MPL_LIMIT_VECTOR_SIZE=30 BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS
   BOOST_FUSION_INVOKE_MAX_ARITY=12 EIGEN_MPL2_ONLY)
 target_compile_options(_native PRIVATE -O3)
-install(TARGETS _native LIBRARY DESTINATION anymal_lqr/control)
+install(TARGETS _native LIBRARY DESTINATION anymal_lqr)

@@ -1,11 +1,13 @@
-// The _native module: compiled twins of the controller's per-cycle numerics (see anymal_lqr.control.compiled).
+// The _native module: compiled twins of the cycle's per-cycle numerics (see anymal_lqr.control.compiled).
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include "contact_dynamics.hpp"
 #include "linearization.hpp"
 #include "riccati.hpp"
+#include "robot.hpp"
 
 namespace nb = nanobind;
 using namespace anymal_native;
@@ -27,11 +29,39 @@ NB_MODULE(_native, m) {
       .def_rw("joint", &FootSpec::joint)
       .def_rw("placement", &FootSpec::placement);
 
-  nb::class_<BaseLinearizer>(m, "BaseLinearizer")
+  nb::class_<Robot>(m, "Robot")
       .def(nb::init<const std::vector<JointSpec>&, const std::vector<FootSpec>&>(), nb::arg("joints"),
-           nb::arg("feet"))
-      .def_prop_ro("nq", &BaseLinearizer::nq)
-      .def_prop_ro("nv", &BaseLinearizer::nv)
+           nb::arg("feet"), "A C++ copy of the Pinocchio model: its joints, inertias and foot contact points.")
+      .def_prop_ro("nq", &Robot::nq)
+      .def_prop_ro("nv", &Robot::nv)
+      .def_prop_ro("num_feet", &Robot::num_feet);
+
+  using Out = Eigen::Ref<RowMatrix>;
+  using OutVector = Eigen::Ref<Eigen::VectorXd>;
+  nb::class_<ContactDynamics>(m, "ContactDynamics")
+      .def(nb::init<const Robot&>(), nb::arg("robot"))
+      .def(
+          "compute",
+          [](ContactDynamics& self, const Eigen::Ref<const Eigen::VectorXd>& q,
+             const Eigen::Ref<const Eigen::VectorXd>& v, const std::vector<bool>& stance, Out mass, OutVector nonlinear,
+             Out contact_jacobian, OutVector contact_drift, Out projector, Out constraint_inertia,
+             OutVector projector_dot_v, Out foot_jacobians, Out foot_drifts, Out foot_positions) {
+            ContactTermsOut out{mass, nonlinear, contact_jacobian, contact_drift, projector,
+                                constraint_inertia, projector_dot_v, foot_jacobians, foot_drifts, foot_positions};
+            self.compute(q, v, stance, out);
+          },
+          nb::arg("q"), nb::arg("v"), nb::arg("stance"), nb::arg("mass_matrix").noconvert(),
+          nb::arg("nonlinear").noconvert(), nb::arg("contact_jacobian").noconvert(),
+          nb::arg("contact_drift").noconvert(), nb::arg("projector").noconvert(),
+          nb::arg("constraint_inertia").noconvert(), nb::arg("projector_dot_v").noconvert(),
+          nb::arg("foot_jacobians").noconvert(), nb::arg("foot_drifts").noconvert(),
+          nb::arg("foot_positions").noconvert(),
+          "Writes the terms of Eqs. (11)-(14) into C-ordered float64 arrays (foot_jacobians as (feet*3, nv)).")
+      .def("foot_positions", &ContactDynamics::foot_positions, nb::arg("q"), nb::arg("out").noconvert(),
+           "Writes the feet's world positions (feet x 3) at q (forward kinematics alone).");
+
+  nb::class_<BaseLinearizer>(m, "BaseLinearizer")
+      .def(nb::init<const Robot&>(), nb::arg("robot"))
       .def("linearize", &BaseLinearizer::linearize, nb::arg("q"), nb::arg("v"), nb::arg("tau0"), nb::arg("stance"),
            nb::arg("a").noconvert(), nb::arg("b").noconvert(),
            "Writes A (12x12) and B (12xnv) of Eq. (18) into the C-ordered float64 arrays a and b.")

@@ -1,9 +1,10 @@
 #include "linearization.hpp"
 
+#include "robot_impl.hpp"
+
 #include <stdexcept>
 #include <string>
 
-#include <pinocchio/multibody.hpp>
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/aba-derivatives.hpp>
 #include <pinocchio/algorithm/constrained-dynamics.hpp>
@@ -14,17 +15,13 @@ namespace anymal_native {
 
 namespace {
 
-using ConstraintModels = PINOCCHIO_STD_VECTOR_WITH_EIGEN_ALLOCATOR(pinocchio::RigidConstraintModel);
-using ConstraintDatas = PINOCCHIO_STD_VECTOR_WITH_EIGEN_ALLOCATOR(pinocchio::RigidConstraintData);
+using ConstraintModels = std::vector<pinocchio::RigidConstraintModel>;
+using ConstraintDatas = std::vector<pinocchio::RigidConstraintData>;
 
 Eigen::Matrix3d skew(const Eigen::Vector3d& w) {
   Eigen::Matrix3d m;
   m << 0.0, -w(2), w(1), w(2), 0.0, -w(0), -w(1), w(0), 0.0;
   return m;
-}
-
-pinocchio::SE3 se3_of(const Eigen::Matrix4d& h) {
-  return pinocchio::SE3(Eigen::Matrix3d(h.topLeftCorner<3, 3>()), Eigen::Vector3d(h.topRightCorner<3, 1>()));
 }
 
 }  // namespace
@@ -37,22 +34,23 @@ struct BaseLinearizer::Impl {
     ConstraintDatas datas;
   };
 
-  pinocchio::Model model;
-  std::vector<FootSpec> feet;
+  explicit Impl(const Robot& robot_) : robot(robot_), model(robot_.impl->model) {
+    workspaces.resize(std::size_t{1} << robot.num_feet());
+    tau = Eigen::VectorXd::Zero(model.nv);
+  }
+
+  Robot robot;  // shares the model
+  const pinocchio::Model& model;
   std::vector<std::unique_ptr<Workspace>> workspaces;  // by stance mask
   pinocchio::ProximalSettings settings{1e-12, 0.0, 1};
   Eigen::VectorXd tau;
 
   Workspace& workspace(const std::vector<bool>& stance) {
-    if (stance.size() != feet.size()) {
-      throw std::invalid_argument("stance has " + std::to_string(stance.size()) + " entries, expected " +
-                                  std::to_string(feet.size()));
-    }
-    unsigned key = 0;
-    for (std::size_t leg = 0; leg < stance.size(); ++leg) key |= stance[leg] ? (1u << leg) : 0u;
+    const unsigned key = stance_key(robot, stance);
     std::unique_ptr<Workspace>& ws = workspaces[key];
     if (!ws) {
       ws = std::make_unique<Workspace>(model);
+      const auto& feet = robot.impl->feet;
       for (std::size_t leg = 0; leg < feet.size(); ++leg) {
         if (!stance[leg]) continue;
         ws->models.emplace_back(pinocchio::CONTACT_3D, model, static_cast<pinocchio::JointIndex>(feet[leg].joint),
@@ -63,56 +61,18 @@ struct BaseLinearizer::Impl {
     }
     return *ws;
   }
-
-  void check(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
-             const Eigen::Ref<const Eigen::VectorXd>& tau_in) const {
-    if (q.size() != model.nq || v.size() != model.nv || tau_in.size() != model.nv) {
-      throw std::invalid_argument("q, v, tau must have sizes " + std::to_string(model.nq) + ", " +
-                                  std::to_string(model.nv) + ", " + std::to_string(model.nv));
-    }
-  }
 };
 
-BaseLinearizer::BaseLinearizer(const std::vector<JointSpec>& joints, const std::vector<FootSpec>& feet)
-    : impl_(std::make_unique<Impl>()) {
-  pinocchio::Model& model = impl_->model;
-  for (std::size_t i = 0; i < joints.size(); ++i) {
-    const JointSpec& spec = joints[i];
-    const std::string name = "joint_" + std::to_string(i + 1);
-    if (spec.parent < 0 || spec.parent > static_cast<int>(i)) throw std::invalid_argument("bad parent of " + name);
-    const auto parent = static_cast<pinocchio::JointIndex>(spec.parent);
-    const pinocchio::SE3 placement = se3_of(spec.placement);
-    pinocchio::JointIndex id;
-    switch (spec.type) {
-      case 0: id = model.addJoint(parent, pinocchio::JointModelFreeFlyer(), placement, name); break;
-      case 1: id = model.addJoint(parent, pinocchio::JointModelRX(), placement, name); break;
-      case 2: id = model.addJoint(parent, pinocchio::JointModelRY(), placement, name); break;
-      case 3: id = model.addJoint(parent, pinocchio::JointModelRZ(), placement, name); break;
-      default: throw std::invalid_argument("unsupported joint type of " + name);
-    }
-    model.appendBodyToJoint(id, pinocchio::Inertia(spec.mass, spec.lever, spec.inertia), pinocchio::SE3::Identity());
-  }
-  if (model.nv < 6 || joints.empty() || joints[0].type != 0) {
-    throw std::invalid_argument("the first joint must be the free-flyer base");
-  }
-  for (const FootSpec& foot : feet) {
-    if (foot.joint < 1 || foot.joint >= static_cast<int>(model.njoints)) throw std::invalid_argument("bad foot joint");
-  }
-  impl_->feet = feet;
-  impl_->workspaces.resize(std::size_t{1} << feet.size());
-  impl_->tau = Eigen::VectorXd::Zero(model.nv);
-}
+BaseLinearizer::BaseLinearizer(const Robot& robot) : impl_(std::make_unique<Impl>(robot)) {}
 
 BaseLinearizer::~BaseLinearizer() = default;
 
-int BaseLinearizer::nq() const { return impl_->model.nq; }
-int BaseLinearizer::nv() const { return impl_->model.nv; }
 
 void BaseLinearizer::linearize(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
                                const Eigen::Ref<const Eigen::VectorXd>& tau0, const std::vector<bool>& stance,
                                Eigen::Ref<RowMatrix> a, Eigen::Ref<RowMatrix> b) {
   Impl& impl = *impl_;
-  impl.check(q, v, tau0);
+  check_sizes(impl.robot, q.size(), v.size(), tau0.size());
   const pinocchio::Model& model = impl.model;
   const int nv = model.nv;
   if (a.rows() != 12 || a.cols() != 12 || b.rows() != 12 || b.cols() != nv) {
@@ -123,7 +83,6 @@ void BaseLinearizer::linearize(const Eigen::Ref<const Eigen::VectorXd>& q, const
   Eigen::VectorXd& tau = impl.tau;
   tau.head<6>().setZero();
   tau.tail(nv - 6) = tau0.tail(nv - 6);
-  Eigen::MatrixXd ddq_dtau;
   if (ws.models.empty()) {
     pinocchio::computeABADerivatives(model, data, q, v, tau);
     data.Minv.triangularView<Eigen::StrictlyLower>() = data.Minv.transpose().triangularView<Eigen::StrictlyLower>();
@@ -169,7 +128,7 @@ Eigen::VectorXd BaseLinearizer::forward_dynamics(const Eigen::Ref<const Eigen::V
                                                  const Eigen::Ref<const Eigen::VectorXd>& tau,
                                                  const std::vector<bool>& stance) {
   Impl& impl = *impl_;
-  impl.check(q, v, tau);
+  check_sizes(impl.robot, q.size(), v.size(), tau.size());
   Impl::Workspace& ws = impl.workspace(stance);
   if (ws.models.empty()) return pinocchio::aba(impl.model, ws.data, q, v, tau);
   return pinocchio::constraintDynamics(impl.model, ws.data, q, v, tau, ws.models, ws.datas, impl.settings);
