@@ -65,8 +65,8 @@ class ProjectedDynamics:
     """Computes ``ContactTerms`` with a preallocated Pinocchio workspace (model/data split).
 
     ``compiled``: ``compute`` runs its C++ twin (``anymal_lqr._native.ContactDynamics`` on ``robot.native``,
-    the same sequence of Pinocchio algorithms and the same projector algebra), which this Python path is the
-    oracle of (tests: 1e-9). The controller chooses it with ``numerics: compiled``.
+    the same sequence of Pinocchio algorithms and the same projector algebra, and ``torque_map`` filled in
+    from the same eigendecomposition), which this Python path is the oracle of (tests: 1e-9). The controller chooses it with ``numerics: compiled``.
     """
 
     def __init__(self, robot: RobotModel, compiled: bool = False) -> None:
@@ -76,7 +76,7 @@ class ProjectedDynamics:
         self._zero_acc = np.zeros(NV)
         self._identity = np.eye(NV)
         self.compiled = compiled
-        self._native = native_module().ContactDynamics(robot.native) if compiled else None
+        self._native = native_module().ContactDynamics(robot.native, NULL_EIGENVALUE) if compiled else None
 
     def foot_positions(self, q: FloatArray) -> FloatArray:
         """(4, 3) world positions of the FOOT frames at q: forward kinematics alone, the same arithmetic
@@ -128,10 +128,12 @@ class ProjectedDynamics:
         nonlinear, pdot_v = np.empty(NV), np.empty(NV)
         jc, drift = np.empty((12, NV)), np.empty(12)  # the stance rows first (nanobind takes no empty arrays)
         foot_jac, foot_drift, foot_pos = np.empty((4, 3, NV)), np.empty((4, 3)), np.empty((4, 3))
+        torque_map = np.empty((NV, NV))
         self._native.compute(q, v, stance.tolist(), mass, nonlinear, jc, drift, projector, constraint_inertia,
-                             pdot_v, foot_jac.reshape(12, NV), foot_drift, foot_pos)
+                             pdot_v, foot_jac.reshape(12, NV), foot_drift, foot_pos, torque_map)
         return ContactTerms(
-            mass, nonlinear, jc[:k], drift[:k], projector, constraint_inertia, pdot_v, foot_jac, foot_drift, foot_pos
+            mass, nonlinear, jc[:k], drift[:k], projector, constraint_inertia, pdot_v, foot_jac, foot_drift, foot_pos,
+            torque_map,
         )
 
     @staticmethod

@@ -78,12 +78,12 @@ def test_the_rebuilt_model_has_the_dynamics_of_pinocchios(robot, compiled):
 
 
 TERM_FIELDS = ("mass_matrix", "nonlinear", "contact_jacobian", "contact_drift", "projector", "constraint_inertia",
-               "projector_dot_v", "foot_jacobians", "foot_drifts", "foot_positions")
+               "projector_dot_v", "foot_jacobians", "foot_drifts", "foot_positions", "torque_map")
 
 
 def test_compiled_contact_terms_equal_the_python_ones(robot):
-    """ProjectedDynamics(compiled=True).compute equals the Python compute term by term (Eqs. (11)-(14)) for every
-    stance set; its foot positions equal the compiled forward-kinematics-only ones bit for bit (the planner
+    """ProjectedDynamics(compiled=True).compute equals the Python compute term by term (Eqs. (11)-(14), and the
+    least-norm torque map W) for every stance set; its foot positions equal the compiled forward-kinematics-only ones bit for bit (the planner
     nodes use those, the in-process cycle the terms': lockstep equivalence needs the same bits); and the
     compiled projected dynamics satisfy the KKT dynamics of Pinocchio's Python constraintDynamics."""
     python = ProjectedDynamics(robot)
@@ -93,6 +93,7 @@ def test_compiled_contact_terms_equal_the_python_ones(robot):
     for i, (q, v, tau) in enumerate(_random_states(robot, 32, seed=8)):
         stance = STANCE_SETS[i % 16]
         expected = python.compute(q, v, stance)
+        ProjectedDynamics.torque_map(expected)  # the Python path computes W on first use
         got = compiled.compute(q, v, stance)
         for name in TERM_FIELDS:
             want, have = getattr(expected, name), getattr(got, name)

@@ -39,15 +39,16 @@ NB_MODULE(_native, m) {
   using Out = Eigen::Ref<RowMatrix>;
   using OutVector = Eigen::Ref<Eigen::VectorXd>;
   nb::class_<ContactDynamics>(m, "ContactDynamics")
-      .def(nb::init<const Robot&>(), nb::arg("robot"))
+      .def(nb::init<const Robot&, double>(), nb::arg("robot"), nb::arg("null_eigenvalue"))
       .def(
           "compute",
           [](ContactDynamics& self, const Eigen::Ref<const Eigen::VectorXd>& q,
              const Eigen::Ref<const Eigen::VectorXd>& v, const std::vector<bool>& stance, Out mass, OutVector nonlinear,
              Out contact_jacobian, OutVector contact_drift, Out projector, Out constraint_inertia,
-             OutVector projector_dot_v, Out foot_jacobians, Out foot_drifts, Out foot_positions) {
-            ContactTermsOut out{mass, nonlinear, contact_jacobian, contact_drift, projector,
-                                constraint_inertia, projector_dot_v, foot_jacobians, foot_drifts, foot_positions};
+             OutVector projector_dot_v, Out foot_jacobians, Out foot_drifts, Out foot_positions, Out torque_map) {
+            ContactTermsOut out{mass,        nonlinear,       contact_jacobian, contact_drift,
+                                projector,   constraint_inertia, projector_dot_v, foot_jacobians,
+                                foot_drifts, foot_positions,  torque_map};
             self.compute(q, v, stance, out);
           },
           nb::arg("q"), nb::arg("v"), nb::arg("stance"), nb::arg("mass_matrix").noconvert(),
@@ -55,7 +56,7 @@ NB_MODULE(_native, m) {
           nb::arg("contact_drift").noconvert(), nb::arg("projector").noconvert(),
           nb::arg("constraint_inertia").noconvert(), nb::arg("projector_dot_v").noconvert(),
           nb::arg("foot_jacobians").noconvert(), nb::arg("foot_drifts").noconvert(),
-          nb::arg("foot_positions").noconvert(),
+          nb::arg("foot_positions").noconvert(), nb::arg("torque_map").noconvert(),
           "Writes the terms of Eqs. (11)-(14) into C-ordered float64 arrays (foot_jacobians as (feet*3, nv)).")
       .def("foot_positions", &ContactDynamics::foot_positions, nb::arg("q"), nb::arg("out").noconvert(),
            "Writes the feet's world positions (feet x 3) at q (forward kinematics alone).");

@@ -4,6 +4,7 @@
 #include <string>
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
@@ -15,7 +16,8 @@
 namespace anymal_native {
 
 struct ContactDynamics::Impl {
-  explicit Impl(const Robot& robot_) : robot(robot_), model(robot_.impl->model), data(model) {
+  Impl(const Robot& robot_, double null_eigenvalue_)
+      : robot(robot_), model(robot_.impl->model), data(model), null_eigenvalue(null_eigenvalue_) {
     zero = Eigen::VectorXd::Zero(model.nv);
     frame_jacobian = Eigen::MatrixXd::Zero(6, model.nv);
   }
@@ -24,9 +26,12 @@ struct ContactDynamics::Impl {
   pinocchio::Data data;
   Eigen::VectorXd zero;
   Eigen::MatrixXd frame_jacobian;
+  double null_eigenvalue;
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eigen;
 };
 
-ContactDynamics::ContactDynamics(const Robot& robot) : impl_(std::make_unique<Impl>(robot)) {}
+ContactDynamics::ContactDynamics(const Robot& robot, double null_eigenvalue)
+    : impl_(std::make_unique<Impl>(robot, null_eigenvalue)) {}
 ContactDynamics::~ContactDynamics() = default;
 
 void ContactDynamics::compute(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
@@ -45,7 +50,7 @@ void ContactDynamics::compute(const Eigen::Ref<const Eigen::VectorXd>& q, const 
       out.contact_jacobian.cols() != nv || out.contact_drift.size() != 3 * feet || !square(out.projector) ||
       !square(out.constraint_inertia) || out.projector_dot_v.size() != nv || out.foot_jacobians.rows() != 3 * feet ||
       out.foot_jacobians.cols() != nv || out.foot_drifts.rows() != feet || out.foot_drifts.cols() != 3 ||
-      out.foot_positions.rows() != feet || out.foot_positions.cols() != 3) {
+      out.foot_positions.rows() != feet || out.foot_positions.cols() != 3 || !square(out.torque_map)) {
     throw std::invalid_argument("contact terms: output arrays of the wrong shape");
   }
   // The same sequence as ProjectedDynamics.compute.
@@ -85,6 +90,20 @@ void ContactDynamics::compute(const Eigen::Ref<const Eigen::VectorXd>& q, const 
   out.constraint_inertia = out.projector * out.mass_matrix;
   out.constraint_inertia -= out.projector;
   out.constraint_inertia.diagonal().array() += 1.0;
+
+  // W of ProjectedDynamics.torque_map: P S tau = P b has the least-norm solution tau_base = 0,
+  // tau_j = P_jj^+ (P b)_j, with P_jj^+ from the eigenvalues of P_jj above null_eigenvalue.
+  const Eigen::Index nj = nv - 6;
+  impl.eigen.compute(out.projector.bottomRightCorner(nj, nj));
+  if (impl.eigen.info() != Eigen::Success) throw std::runtime_error("torque map: eigendecomposition failed");
+  Eigen::MatrixXd pinv = Eigen::MatrixXd::Zero(nj, nj);
+  const Eigen::VectorXd& eigenvalues = impl.eigen.eigenvalues();
+  const Eigen::MatrixXd& vectors = impl.eigen.eigenvectors();
+  for (Eigen::Index i = 0; i < nj; ++i) {
+    if (eigenvalues(i) > impl.null_eigenvalue) pinv.noalias() += vectors.col(i) * (vectors.col(i).transpose() / eigenvalues(i));
+  }
+  out.torque_map.topRows(6).setZero();
+  out.torque_map.bottomRows(nj).noalias() = pinv * out.projector.bottomRows(nj);
 }
 
 void ContactDynamics::foot_positions(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Ref<RowMatrix> out) {

@@ -22,11 +22,13 @@ struct ContactTermsOut {
   Eigen::Ref<RowMatrix> foot_jacobians;      ///< (feet * 3) x nv, every foot
   Eigen::Ref<RowMatrix> foot_drifts;         ///< feet x 3
   Eigen::Ref<RowMatrix> foot_positions;      ///< feet x 3, world
+  Eigen::Ref<RowMatrix> torque_map;          ///< W (nv x nv): tau = W (M qdd + h), least norm (Eq. (11))
 };
 
 class ContactDynamics {
  public:
-  explicit ContactDynamics(const Robot& robot);
+  /// null_eigenvalue: eigenvalues of P_jj at or below it span its null space (torque_map).
+  ContactDynamics(const Robot& robot, double null_eigenvalue);
   ~ContactDynamics();
   ContactDynamics(const ContactDynamics&) = delete;
   ContactDynamics& operator=(const ContactDynamics&) = delete;
