@@ -437,8 +437,9 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
     "footstep_mpc": {
         "command": ([0.0, 0.0, 0.0], "fixed velocity command [vx m/s, vy m/s, yaw_rate rad/s] until /cmd_vel"),
         "cmd_timeout_s": (0.5, "a /cmd_vel older than this ramps to zero [s]"),
-        "realtime_plan_period_s": (0.02, "realtime mode: plan at most this often (simulated time) [s]; "
-                                         "lockstep plans every cycle"),
+        "realtime_plan_period_s": (0.0025, "realtime mode: plan at most this often (simulated time) [s]; "
+                                           "0.0025 plans from every state it can take, as the paper's 400 Hz "
+                                           "MPC; lockstep plans every cycle"),
     },
     "controller": {
         "reference_timeout_s": (0.1, "realtime: references older than this (simulated time) engage "
