@@ -384,10 +384,11 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     lines += [f"  * {'met' if met else '**missed**'}: {name}" for name, met in bench["targets"].items()]
     lines += [
         "",
-        "Where the time goes on the fast path: the table above is the profile. No stage dominates; the cycle is some "
-        "800 Python function calls (counted with cProfile), mostly NumPy, LAPACK and Pinocchio calls of a few "
-        "microseconds each on 18x18 or smaller arrays, and running inside the closed loop (MuJoCo steps in between "
-        "evict the caches) costs about 1.5x the same calls timed back to back. What made the fast path fast, each checked against the reference path:",
+        "Where the time goes on the fast path: the table above is the profile. No stage dominates; what is still "
+        "Python is some 600 function calls per loop step (counted with cProfile, the emulator's included), mostly "
+        "NumPy, LAPACK and ProxQP calls of a few microseconds each on 18x18 or smaller arrays, and running inside "
+        "the closed loop (MuJoCo steps in between evict the caches) costs about 1.5-3x the same calls timed back "
+        "to back (the compiled linearisation: 31 us alone, about 70 us in the loop). What made the fast path fast, each checked against the reference path:",
         "",
         "* linearisation: Pinocchio's `computeConstraintDynamicsDerivatives` (one pass) instead of 24 evaluations of "
         "Eq. (15), and no work for the base-position columns, which are zero;",
