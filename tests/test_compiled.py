@@ -258,3 +258,50 @@ def test_controller_numerics_compiled_and_python_give_the_same_torques_and_gains
 def test_numerics_is_validated():
     with pytest.raises(ConfigError, match="numerics"):
         ControllerConfig(numerics="fortran")
+
+
+def test_compiled_desired_acceleration_equals_the_python_one_also_at_full_stretch(robot):
+    """qdd_d (base acceleration, swing impedance, stance feet held, leg Jacobian solves) from C++ equals the
+    Python law at random states with random swing references, and at a knee at full stretch, where both solve
+    that leg by damped least squares and count it the same."""
+    from types import SimpleNamespace
+
+    from anymal_lqr.model import LEGS
+
+    python = WholeBodyController(replace(ControllerConfig(), numerics=Numerics.PYTHON), robot)
+    compiled = WholeBodyController(ControllerConfig(), robot)
+    rng = np.random.default_rng(21)
+    states = _random_states(robot, 24, seed=13)
+    # Per leg, the KFE angle (q index = v index + 1) of least smallest singular value of the leg's foot Jacobian,
+    # searched on a grid from the standing pose.
+    q_stand, v_stand = robot.to_pinocchio(robot.standing_state())
+    singular_knee = {}
+    for leg in LEGS:
+        columns = robot.pin_leg_v_index[int(leg)]
+        best = (np.inf, 0.0)
+        for angle in np.linspace(-3.0, 3.0, 601):
+            trial = q_stand.copy()
+            trial[columns[2] + 1] = angle
+            jacobian = python.dynamics.compute(trial, v_stand, STANCE_SETS[0]).foot_jacobians[int(leg)][:, columns]
+            best = min(best, (np.linalg.svd(jacobian, compute_uv=False)[-1], angle))
+        singular_knee[int(leg)] = best[1]
+    damped_seen = 0
+    for i, (q, v, _) in enumerate(states):
+        if i % 3 == 0:  # put one knee where its foot Jacobian loses rank
+            leg = LEGS[i % 4]
+            q = q.copy()
+            q[robot.pin_leg_v_index[int(leg)][2] + 1] = singular_knee[int(leg)]
+        stance = STANCE_SETS[(5 * i) % 16]
+        terms = python.dynamics.compute(q, v, stance)
+        refs = {leg: SimpleNamespace(position=terms.foot_positions[int(leg)] + rng.uniform(-0.05, 0.05, 3),
+                                     velocity=rng.uniform(-1.0, 1.0, 3), acceleration=rng.uniform(-5.0, 5.0, 3))
+                for leg in LEGS if not stance[int(leg)]}
+        reference = SimpleNamespace(swing_references=refs)
+        base_acc = rng.uniform(-2.0, 2.0, 6)
+        rotation = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        expected = python.desired_acceleration(terms, v, reference, base_acc, rotation)
+        got = compiled.desired_acceleration(compiled.dynamics.compute(q, v, stance), v, reference, base_acc, rotation)
+        assert compiled._damped_legs_this_cycle == python._damped_legs_this_cycle, i
+        damped_seen += python._damped_legs_this_cycle
+        assert _relative(got, expected) <= TIGHT, (i, stance)
+    assert damped_seen >= 4 and compiled.damped_leg_jacobians == python.damped_leg_jacobians == damped_seen

@@ -2,7 +2,8 @@
 
 ``anymal_lqr._native`` (sources in ``anymal_lqr/native``, built by ``pip install`` through scikit-build-core
 and nanobind, against the Pinocchio headers of the ``pin`` wheel) holds compiled twins of the stages that are
-recomputed every cycle: the projected-dynamics terms (``ProjectedDynamics(robot, compiled=True)``) and
+recomputed every cycle: the projected-dynamics terms (``ProjectedDynamics(robot, compiled=True)``), the
+controller's desired acceleration (``WholeBodyController.desired_acceleration``) and
 
 * ``CompiledBaseLinearizer``: A, B of Eq. (18) from Pinocchio's analytic derivatives of the rigid-contact
   dynamics, the same chain rule as ``AnalyticBaseLinearizer`` (Eqs. (17)-(21)), on the robot's C++ model

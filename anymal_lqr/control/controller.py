@@ -45,7 +45,7 @@ from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, C
 from anymal_lqr.control.latency import StatePredictor, validate_cycles
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.errors import ConfigError, parse_choice
-from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q
+from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q, native_module
 from anymal_lqr.planning.planner import LocomotionReference, hold_reference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 
@@ -214,6 +214,8 @@ class WholeBodyController:
         self._leg_rows = np.arange(4)[:, None, None]
         self._leg_axes = np.arange(3)[None, :, None]
         self._leg_cols = self._leg_index[:, None, :]
+        self._leg_columns = np.ascontiguousarray(self._leg_index, dtype=np.int64)
+        self._native = native_module() if compiled else None
         self.qp = ConstraintQp(config.qp)
         self.predictor = (StatePredictor(robot, self.dynamics, config.latency_compensation_cycles,
                                          config.control_period_s)
@@ -257,6 +259,8 @@ class WholeBodyController:
         in one batched call).
         """
         cfg = self.config
+        if self._native is not None:
+            return self._desired_acceleration_compiled(terms, v, reference, base_acc_world, rotation)
         qdd = np.zeros(NV)
         # World linear acceleration of the base -> Pinocchio's body-frame vdot.
         qdd[0:3] = rotation.T @ base_acc_world[0:3] - cross3(v[3:6], v[0:3])
@@ -272,6 +276,28 @@ class WholeBodyController:
             )
         rhs = foot_acc - terms.foot_drifts - jacobians[:, :, 0:6] @ qdd[0:6]
         qdd[self._leg_index] = self.solve_leg_jacobians(jacobians[self._leg_rows, self._leg_axes, self._leg_cols], rhs)
+        return qdd
+
+    def _desired_acceleration_compiled(
+        self, terms: ContactTerms, v: FloatArray, reference: LocomotionReference, base_acc_world: FloatArray,
+        rotation: FloatArray,
+    ) -> FloatArray:
+        """``desired_acceleration`` in C++ (``anymal_lqr._native.desired_acceleration``): the same law and
+        the same damped least squares near full stretch, counted the same way."""
+        cfg = self.config
+        swing = [False] * 4
+        position, velocity, acceleration = np.zeros((4, 3)), np.zeros((4, 3)), np.zeros((4, 3))
+        for leg, ref in reference.swing_references.items():
+            i = int(leg)
+            swing[i] = True
+            position[i], velocity[i], acceleration[i] = ref.position, ref.velocity, ref.acceleration
+        qdd = np.empty(NV)
+        damped = self._native.desired_acceleration(
+            v, base_acc_world, rotation, terms.foot_jacobians.reshape(4 * 3, NV), terms.foot_positions,
+            terms.foot_drifts, swing, position, velocity, acceleration, cfg.swing_kp, cfg.swing_kd,
+            self._leg_columns, LEG_JACOBIAN_MIN_SINGULAR_VALUE, qdd)
+        self._damped_legs_this_cycle = damped
+        self.damped_leg_jacobians += damped
         return qdd
 
     def solve_leg_jacobians(self, leg_jacobians: FloatArray, rhs: FloatArray) -> FloatArray:

@@ -400,13 +400,14 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         "only solved when the motion torques violate a constraint;",
         "* the four swing/stance leg solves batched in one call; small NumPy helpers (`np.cross`, `np.mean`) replaced "
         "where their argument handling cost more than the arithmetic;",
-        "* compiled stages (`numerics: compiled`, the default): the projected-dynamics terms (Eqs. (11)-(14)), the "
-        "linearisation and the Newton-Kleinman steps run in C++ (`anymal_lqr/native`: Pinocchio's C++ API on a copy "
+        "* compiled stages (`numerics: compiled`, the default): the projected-dynamics terms (Eqs. (11)-(14)) and "
+        "the torque map, the desired acceleration (swing impedance, leg Jacobian solves), the linearisation and the "
+        "Newton-Kleinman steps run in C++ (`anymal_lqr/native`: Pinocchio's C++ API on a copy "
         "of the model, Bartels-Stewart on Eigen's real Schur form), each held to its Python twin at 1e-9 by "
         "`tests/test_compiled.py`.",
         "",
         "What is still Python: the footstep plan (gait phase, the MPC's QP set-up and solve, Eq. (10)), the "
-        "references (swing splines, base reference), the constraint QP and the controller's torque assembly; the "
+        "references (swing splines, base reference), the constraint QP and the rest of the controller step; the "
         "whole-cycle targets need those compiled too.",
     ]
     shells = [row for name, report in graphs.items() for row in shell_costs(name, report, stages["fast"])]

@@ -5,6 +5,7 @@
 #include <nanobind/stl/vector.h>
 
 #include "contact_dynamics.hpp"
+#include "leg_acceleration.hpp"
 #include "linearization.hpp"
 #include "riccati.hpp"
 #include "robot.hpp"
@@ -68,6 +69,24 @@ NB_MODULE(_native, m) {
            "Writes A (12x12) and B (12xnv) of Eq. (18) into the C-ordered float64 arrays a and b.")
       .def("forward_dynamics", &BaseLinearizer::forward_dynamics, nb::arg("q"), nb::arg("v"), nb::arg("tau"),
            nb::arg("stance"));
+
+  using In = Eigen::Ref<const RowMatrix>;
+  m.def(
+      "desired_acceleration",
+      [](const Eigen::Ref<const Eigen::VectorXd>& v, const Eigen::Ref<const Eigen::VectorXd>& base_acc_world,
+         In rotation, In foot_jacobians, In foot_positions, In foot_drifts, const std::vector<bool>& swing,
+         In swing_position, In swing_velocity, In swing_acceleration, double kp, double kd,
+         const Eigen::Ref<const IndexMatrix>& leg_columns, double min_singular_value, OutVector qdd) {
+        const FootTerms feet{foot_jacobians, foot_positions, foot_drifts};
+        const SwingReferences refs{swing, swing_position, swing_velocity, swing_acceleration};
+        return desired_acceleration(v, base_acc_world, rotation, feet, refs, kp, kd, leg_columns, min_singular_value,
+                                    qdd);
+      },
+      nb::arg("v"), nb::arg("base_acc_world"), nb::arg("rotation"), nb::arg("foot_jacobians"),
+      nb::arg("foot_positions"), nb::arg("foot_drifts"), nb::arg("swing"), nb::arg("swing_position"),
+      nb::arg("swing_velocity"), nb::arg("swing_acceleration"), nb::arg("kp"), nb::arg("kd"),
+      nb::arg("leg_columns"), nb::arg("min_singular_value"), nb::arg("qdd").noconvert(),
+      "Writes qdd_d into qdd; returns the number of legs solved by damped least squares.");
 
   m.def(
       "newton_kleinman",
