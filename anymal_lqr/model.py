@@ -153,8 +153,8 @@ def native_module():
     if _native is None:
         raise ModelError(
             f"the compiled fast path (anymal_lqr._native) is not built: {_NATIVE_IMPORT_ERROR}. Reinstall with "
-            "`.venv/bin/pip install -e .` (it compiles with CMake and g++), or set the controller parameter "
-            "numerics: python"
+            "`.venv/bin/pip install -e .` (it compiles with CMake and g++), or set the parameter numerics: python "
+            "(under /** in the parameter file)"
         )
     return _native
 

@@ -66,7 +66,8 @@ class ProjectedDynamics:
 
     ``compiled``: ``compute`` runs its C++ twin (``anymal_lqr._native.ContactDynamics`` on ``robot.native``,
     the same sequence of Pinocchio algorithms and the same projector algebra, and ``torque_map`` filled in
-    from the same eigendecomposition), which this Python path is the oracle of (tests: 1e-9). The controller chooses it with ``numerics: compiled``.
+    from the same eigendecomposition), which this Python path is the oracle of (tests: 1e-9). The controller
+    and the planner nodes choose it with the parameter ``numerics: compiled``.
     """
 
     def __init__(self, robot: RobotModel, compiled: bool = False) -> None:
@@ -75,7 +76,6 @@ class ProjectedDynamics:
         self.data = robot.create_data()
         self._zero_acc = np.zeros(NV)
         self._identity = np.eye(NV)
-        self.compiled = compiled
         self._native = native_module().ContactDynamics(robot.native, NULL_EIGENVALUE) if compiled else None
 
     def foot_positions(self, q: FloatArray) -> FloatArray:

@@ -88,8 +88,9 @@ class ControllerConfig:
         r_swing_factor: R of swing-leg torques is this times r_stance (10).
         linearization: ``analytic`` (fast path, default) or ``finite_difference`` (the paper's).
         riccati: ``newton_kleinman`` (fast path, default) or ``care`` (a fresh CARE every cycle).
-        numerics: where the dynamics terms and the fast path's analytic linearisation and Newton-Kleinman
-            steps run: ``compiled`` (C++, default) or ``python`` (their oracle); ``anymal_lqr.control.compiled``.
+        numerics: where the dynamics terms, the desired acceleration and the fast path's analytic
+            linearisation and Newton-Kleinman steps run: ``compiled`` (C++, default) or ``python`` (their
+            oracle); ``anymal_lqr.control.compiled``.
         fd_step: central-difference step of the ``finite_difference`` linearisation (1e-5).
         swing_kp: swing-foot Cartesian stiffness, as an acceleration gain [1/s^2].
         swing_kd: swing-foot Cartesian damping [1/s].
