@@ -225,8 +225,8 @@ class _ViewerTopics:
             self._plans: dict[int, dict[str, bytes]] = {}
             self._forces: deque[tuple[int, bytes]] = deque(maxlen=RECORDER_QUEUE_DEPTH)
             self._marker_interval = -1
-            self._waiting: tuple[int, dict[str, bytes], int] | None = None
-            """A complete plan whose markers wait for the contact forces of its stamp."""
+        self._waiting: tuple[int, dict[str, bytes], int] | None = None
+        """A complete plan whose markers wait for the contact forces of its stamp."""
         self._pending: dict[int, dict[str, bytes]] = {}
         self._written: set[int] = set()
         self._written_order: deque[int] = deque()
@@ -322,7 +322,7 @@ class _ViewerTopics:
 
     def flush(self) -> None:
         """Write what waits for contact forces that will not come any more (the recording ends)."""
-        if getattr(self, "_waiting", None) is not None:
+        if self._waiting is not None:
             self._write_markers()
 
 

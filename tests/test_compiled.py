@@ -53,6 +53,21 @@ def _random_states(robot, count: int, seed: int):
     return out
 
 
+def _pinocchio_qdd(robot, q, v, tau, stance):
+    """qdd of Pinocchio's Python bindings on the original model: ABA with no stance foot, else the KKT
+    rigid-contact dynamics (constraintDynamics) with the stance feet's 3D contacts."""
+    model = robot.model
+    data = model.createData()
+    if not stance.any():
+        return pin.aba(model, data, q, v, tau)
+    models = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, model.frames[f].parentJoint,
+                                       model.frames[f].placement, pin.LOCAL_WORLD_ALIGNED)
+              for leg, f in enumerate(robot.foot_frame_ids) if stance[leg]]
+    datas = [m.createData() for m in models]
+    pin.initConstraintDynamics(model, data, models, datas)
+    return pin.constraintDynamics(model, data, q, v, tau, models, datas, pin.ProximalSettings(1e-12, 0.0, 1))
+
+
 @pytest.fixture(scope="module")
 def compiled(robot) -> CompiledBaseLinearizer:
     return CompiledBaseLinearizer(robot)
@@ -61,19 +76,8 @@ def compiled(robot) -> CompiledBaseLinearizer:
 def test_the_rebuilt_model_has_the_dynamics_of_pinocchios(robot, compiled):
     """The C++ copy of the model: its rigid-contact qdd equals Pinocchio's Python constraintDynamics (and ABA
     with no stance foot) on the original model, for all 16 stance sets."""
-    model = robot.model
-    settings = pin.ProximalSettings(1e-12, 0.0, 1)
     for (q, v, tau), stance in zip(_random_states(robot, 16, seed=3), STANCE_SETS):
-        data = model.createData()
-        if not stance.any():
-            expected = pin.aba(model, data, q, v, tau)
-        else:
-            models = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, model.frames[f].parentJoint,
-                                               model.frames[f].placement, pin.LOCAL_WORLD_ALIGNED)
-                      for leg, f in enumerate(robot.foot_frame_ids) if stance[leg]]
-            datas = [m.createData() for m in models]
-            pin.initConstraintDynamics(model, data, models, datas)
-            expected = pin.constraintDynamics(model, data, q, v, tau, models, datas, settings)
+        expected = _pinocchio_qdd(robot, q, v, tau, stance)
         assert _relative(compiled.forward_dynamics(q, v, tau, stance), expected) <= TIGHT, stance
 
 
@@ -88,8 +92,6 @@ def test_compiled_contact_terms_equal_the_python_ones(robot):
     compiled projected dynamics satisfy the KKT dynamics of Pinocchio's Python constraintDynamics."""
     python = ProjectedDynamics(robot)
     compiled = ProjectedDynamics(robot, compiled=True)
-    model = robot.model
-    settings = pin.ProximalSettings(1e-12, 0.0, 1)
     for i, (q, v, tau) in enumerate(_random_states(robot, 32, seed=8)):
         stance = STANCE_SETS[i % 16]
         expected = python.compute(q, v, stance)
@@ -104,15 +106,9 @@ def test_compiled_contact_terms_equal_the_python_ones(robot):
                 np.testing.assert_array_equal(have, want)
         np.testing.assert_array_equal(compiled.foot_positions(q), got.foot_positions)
         if stance.any():
-            models = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, model, model.frames[f].parentJoint,
-                                               model.frames[f].placement, pin.LOCAL_WORLD_ALIGNED)
-                      for leg, f in enumerate(robot.foot_frame_ids) if stance[leg]]
-            datas = [m.createData() for m in models]
-            data = model.createData()
-            pin.initConstraintDynamics(model, data, models, datas)
             # Eq. (14) equals the KKT dynamics on the constraint manifold (J_c v = 0).
             v_c = got.projector @ v
-            kkt = pin.constraintDynamics(model, data, q, v_c, tau, models, datas, settings)
+            kkt = _pinocchio_qdd(robot, q, v_c, tau, stance)
             on_manifold = compiled.compute(q, v_c, stance)
             assert _relative(ProjectedDynamics.forward_dynamics(on_manifold, tau), kkt) <= 1e-8, (i, stance)
 

@@ -26,9 +26,12 @@ from anymal_lqr.control.base_linearization import BaseLinearization
 from anymal_lqr.control.lqr import (
     NEWTON_KLEINMAN_MAX_ITERATIONS,
     NEWTON_KLEINMAN_TOLERANCE,
+    NOT_FINITE,
+    NOT_STABILISING,
     LqrError,
     LqrSolution,
     RiccatiMethod,
+    no_convergence,
 )
 from anymal_lqr.errors import parse_choice
 from anymal_lqr.model import NV, RobotModel, native_module
@@ -37,8 +40,8 @@ from anymal_lqr.projected_dynamics import ContactTerms
 FloatArray = NDArray[np.float64]
 
 _STATUS_MESSAGES = {
-    1: "Newton-Kleinman gain is not finite",
-    2: "Newton-Kleinman converged to a non-stabilising solution",
+    1: NOT_FINITE,
+    2: NOT_STABILISING,
     4: "Lyapunov solve failed",
 }
 
@@ -95,5 +98,5 @@ def newton_kleinman_compiled(
     if status == 0:
         return LqrSolution(gain, riccati, RiccatiMethod.NEWTON_KLEINMAN, iterations)
     if status == 3:
-        raise LqrError(f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {last_step:.3g})")
+        raise LqrError(no_convergence(max_iterations, last_step))
     raise LqrError(_STATUS_MESSAGES.get(status, f"Newton-Kleinman failed (status {status})"))

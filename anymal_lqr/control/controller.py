@@ -259,9 +259,9 @@ class WholeBodyController:
         a_foot = 0 for stance feet and the Cartesian impedance law for swing feet (all four 3x3 solves
         in one batched call).
         """
-        cfg = self.config
         if self._native is not None:
             return self._desired_acceleration_compiled(terms, v, reference, base_acc_world, rotation)
+        cfg = self.config
         qdd = np.zeros(NV)
         # World linear acceleration of the base -> Pinocchio's body-frame vdot.
         qdd[0:3] = rotation.T @ base_acc_world[0:3] - cross3(v[3:6], v[0:3])

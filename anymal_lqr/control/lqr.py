@@ -35,6 +35,13 @@ left after a step of relative size d is O(d^2) (along trot trajectories the next
 bench`` reports the largest difference it measured). From the previous cycle's K (~0.4 % away) this
 takes two steps; from the linear extrapolation of the last two cycles' K (~1e-4 away) usually one."""
 NEWTON_KLEINMAN_MAX_ITERATIONS = 10
+NOT_FINITE = "Newton-Kleinman gain is not finite"
+NOT_STABILISING = "Newton-Kleinman converged to a non-stabilising solution"
+
+
+def no_convergence(max_iterations: int, last_step: float) -> str:
+    """The LqrError text of a Newton-Kleinman iteration that hit its step cap."""
+    return f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {last_step:.3g})"
 
 
 class LqrError(AnymalLqrError):
@@ -136,16 +143,16 @@ def newton_kleinman(
         step = np.max(np.abs(new_gain - gain))
         gain = new_gain
         if not np.isfinite(step):
-            raise LqrError("Newton-Kleinman gain is not finite")
+            raise LqrError(NOT_FINITE)
         if step <= tolerance * np.max(np.abs(gain)):
             # From a non-stabilising start Newton can converge to another CARE solution; the
             # stabilising one is the only positive-definite one (Q > 0).
             try:
                 np.linalg.cholesky(s)
             except np.linalg.LinAlgError:
-                raise LqrError("Newton-Kleinman converged to a non-stabilising solution") from None
+                raise LqrError(NOT_STABILISING) from None
             return LqrSolution(gain, s, RiccatiMethod.NEWTON_KLEINMAN, iteration)
-    raise LqrError(f"Newton-Kleinman did not converge in {max_iterations} iterations (last step {step:.3g})")
+    raise LqrError(no_convergence(max_iterations, step))
 
 
 _NO_KEY = object()
