@@ -426,6 +426,15 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
 }
 
 
+def _realtime_priority(default: int) -> tuple[int, str]:
+    """The shell parameter ``realtime_priority`` (``nodes.base.GraphNode``) with its default for one node."""
+    return default, ("realtime: SCHED_FIFO priority 1..98 of every thread of the node (its 400 Hz loop and the "
+                     "DDS threads feeding it), as a robot's control processes run; needs CAP_SYS_NICE or an "
+                     "rtprio limit, without which the node warns and runs with normal scheduling; 0 = normal "
+                     "scheduling. Defaults follow the data flow: emulator (the hardware) 80, state_estimator "
+                     "75, controller 70, trajectory_generator 60, footstep_mpc 50")
+
+
 SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
     "viewer": {
         "rate_hz": (20.0, "publish the plan markers (and the Foxglove stream) this often, wall time [Hz]"),
@@ -440,6 +449,10 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
         "realtime_plan_period_s": (0.0025, "realtime mode: plan at most this often (simulated time) [s]; "
                                            "0.0025 plans from every state it can take, as the paper's 400 Hz "
                                            "MPC; lockstep plans every cycle"),
+        "realtime_priority": _realtime_priority(50),
+    },
+    "trajectory_generator": {
+        "realtime_priority": _realtime_priority(60),
     },
     "controller": {
         "reference_timeout_s": (0.1, "realtime: references older than this (simulated time) engage "
@@ -448,6 +461,10 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
                                   "wall time is controlled in the safe stand [s]"),
         "realtime_gain_period_s": (0.025, "realtime: publish K and the contact forces at most this often "
                                           "(simulated time) [s]; lockstep publishes them every cycle"),
+        "realtime_priority": _realtime_priority(70),
+    },
+    "state_estimator": {
+        "realtime_priority": _realtime_priority(75),
     },
     "emulator": {
         "seed": (0, "seed of the initial joint-angle perturbation (as anymal-lqr run --seed)"),
@@ -469,6 +486,7 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
                                          "timer (the simulation then runs slower than real_time_factor) [s]"),
         "min_odom_subscribers": (-1, "start once /odom has this many subscribers (-1: min_state_subscribers;"
                                     " the launcher adds the bridge, which reads /odom only)"),
+        "realtime_priority": _realtime_priority(80),
     },
 }
 """Parameters only a node shell reads (timing, watchdog, start-up), with (default, description): declared by the

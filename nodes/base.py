@@ -31,6 +31,7 @@ from anymal_lqr.params import (
 )
 from anymal_lqr.runtime import limit_blas_threads
 from nodes.sampling import SampledCallbackGroup, SamplerWaitSet, SkippedStates, TopicSampler, cycle_key
+from nodes.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
 
 SCHEMA = msgs_schema.load()
 MODES = msgs_schema.MODES
@@ -189,6 +190,10 @@ class GraphNode(Node):
             raise NodeStartupError(f"node {name}: {exc}") from exc
         self.mode: str = values["mode"]
         self._check_unknown_parameters()
+        priority = self.extra.get("realtime_priority", 0)
+        if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= MAX_REALTIME_PRIORITY:
+            raise NodeStartupError(f"node {name}: parameter realtime_priority={priority!r} must be 0 (normal "
+                                   f"scheduling) or an integer in 1..{MAX_REALTIME_PRIORITY} (SCHED_FIFO)")
         self.rejections = RejectionLog(lambda text: self.get_logger().warning(text))
         self._sampled_group: SampledCallbackGroup | None = None
         self.lock = threading.RLock()
@@ -198,6 +203,10 @@ class GraphNode(Node):
         self._trigger_loop_started = False
         self._loop_stop = threading.Event()
         self.unmatched_state_samples = 0
+        self.superseded_states = 0
+        self.realtime_priority_in_force = 0
+        """The SCHED_FIFO priority the realtime loops got (``realtime_priority``; 0: normal scheduling)."""
+        """Realtime states passed over by ``add_state_trigger`` because the next one was already arriving."""
         self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
@@ -333,6 +342,14 @@ class GraphNode(Node):
         self._loops.append(thread)
         thread.start()
 
+    def prioritise_process(self) -> None:
+        """Realtime: every thread of this process at the node's ``realtime_priority`` (``nodes.scheduling``).
+        ``anymal-lqr-node`` calls it once the node is built; a node made inside another program (a test)
+        leaves that program's scheduling alone."""
+        priority = int(self.extra.get("realtime_priority", 0))
+        if self.mode == "realtime" and priority and not self.realtime_priority_in_force:
+            self.realtime_priority_in_force = prioritise_process(priority, self.get_logger().warning)
+
     def stop_realtime_loops(self) -> None:
         """Stop and join the realtime loops (idempotent): after this the node publishes nothing by itself."""
         self._loop_stop.set()
@@ -431,6 +448,40 @@ class GraphNode(Node):
 
         self.add_trigger(trigger_sampler, on_trigger)
 
+    def add_state_trigger(self, handler: Callable[[dict[str, Any]], None]) -> None:
+        """Realtime: call ``handler({JOINT_STATES: bytes, ODOM: bytes})`` once per new state, in the node's trigger
+        thread (``add_trigger``), as soon as the state's later message is in.
+
+        That is /joint_states after the emulator's /odom, or with ``state_source: estimator`` the estimator's /odom
+        after the /joint_states it was estimated from; the other one of the same stamp is taken then. A state
+        whose successor has already half arrived is passed over (``superseded_states``): a node that fell behind
+        acts on the newest state instead of queueing. Both are CDR bytes (``nodes.cdr``).
+        """
+        estimated = self.params.state_source == "estimator"
+        trigger, paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if estimated
+                                 else (msgs_schema.JOINT_STATES, msgs_schema.ODOM))
+        paired = self.sampler(paired_topic, STATE_SAMPLE_HISTORY, raw=True)
+        last = [-1]
+
+        def on_trigger(msg: bytes) -> None:
+            key = cycle_key(msg)
+            if not self.accept_newer(trigger, key, last[0]):
+                return
+            paired.take()
+            newest = paired.latest
+            if newest is not None and cycle_key(newest) > key:
+                self.superseded_states += 1  # behind: the next state is already half in; act on that one
+                return
+            match = paired.with_key(key)
+            if match is None:
+                self.reject("unmatched_state", f"no {paired_topic} of the {trigger} stamp {key * 1e-9:.4f} s: "
+                                               "state skipped")
+                return
+            last[0] = key
+            handler({trigger: msg, paired_topic: match})
+
+        self.add_trigger(self.sampler(trigger, STATE_SAMPLE_HISTORY, raw=True), on_trigger)
+
     def periodic_loop(self, period_s: float, handler: Callable[[], None], stop: threading.Event,
                       max_catch_up_s: float = 0.0) -> None:
         """The body of a realtime loop: ``handler()`` under ``self.lock`` every ``period_s`` of wall time.
@@ -507,6 +558,8 @@ class GraphNode(Node):
             **self.diagnostic_values(),
             **self.rejections.diagnostic_values(),
             **(self.skipped_states.diagnostic_values() if self.skipped_states.processed else {}),
+            **({"superseded_states": float(self.superseded_states),
+                "realtime_priority": float(self.realtime_priority_in_force)} if self.mode == "realtime" else {}),
         }
         for name, samples in self._stage_us.items():
             arr = np.asarray(samples)

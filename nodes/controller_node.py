@@ -46,7 +46,7 @@ from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_reference
 from nodes import conversions as cv
 from nodes import plan_messages as pm
-from nodes.base import RECENT_SAMPLES, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
+from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError
 from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
@@ -103,18 +103,11 @@ class ControllerNode(GraphNode):
             self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
             self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         else:
-            # A cycle starts with the state's later message: /joint_states after the emulator's /odom, or the
-            # state estimator's /odom after the /joint_states it was estimated from.
-            self._trigger_topic, self._paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if self._estimated
-                                                       else (msgs_schema.JOINT_STATES, msgs_schema.ODOM))
-            self._paired = self.sampler(self._paired_topic, STATE_SAMPLE_HISTORY, raw=True)
             # The trajectory generator publishes the base reference last: it starts a reference cycle.
             self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
                                          msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
                                          self._on_reference)
-            self._last_state_key = -1
-            self.superseded_states = 0
-            self.add_trigger(self.sampler(self._trigger_topic, STATE_SAMPLE_HISTORY, raw=True), self._on_state_realtime)
+            self.add_state_trigger(self._on_state)  # a cycle per state, in the same thread
             self.start_trigger_loop()  # one thread: references first when both are waiting
         if self.mode == "lockstep":
             self.create_timer(STALE_CHECK_PERIOD_S, self._check_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -153,25 +146,6 @@ class ControllerNode(GraphNode):
         elif self._pending is not None:  # realtime start-up: the first state came before any reference
             pending, self._pending = self._pending, None
             self.timed(lambda: self._control_held(pending))
-
-    def _on_state_realtime(self, msg: bytes) -> None:
-        """Realtime cycle: the state's later message with its other one of the same stamp (taken now), both as CDR
-        bytes (``nodes.cdr``)."""
-        key = cycle_key(msg)
-        if not self.accept_newer(self._trigger_topic, key, self._last_state_key):
-            return
-        self._paired.take()
-        newest = self._paired.latest
-        if newest is not None and cycle_key(newest) > key:
-            self.superseded_states += 1  # behind: the next state is already half in; control that one
-            return
-        paired = self._paired.with_key(key)
-        if paired is None:
-            self.reject("unmatched_state", f"no {self._paired_topic} of the {self._trigger_topic} stamp "
-                                           f"{key * 1e-9:.4f} s: no command for it")
-            return
-        self._last_state_key = key
-        self._on_state({self._trigger_topic: msg, self._paired_topic: paired})
 
     def _on_state(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]
@@ -296,7 +270,6 @@ class ControllerNode(GraphNode):
                   "damped_leg_jacobians": float(self.controller.damped_leg_jacobians),
                   "cycles_without_reference": float(self.cycles_without_reference)}
         if self.mode == "realtime":
-            values["superseded_states"] = float(self.superseded_states)
             ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
             values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)))
         return values

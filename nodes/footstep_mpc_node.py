@@ -8,10 +8,11 @@ limits (one warning per kind), ramped exactly as in ``anymal-lqr run``, and fall
 the last /cmd_vel is older than ``cmd_timeout_s``. The parameter ``command`` ([vx, vy, yaw_rate])
 gives a fixed command, as ``anymal-lqr run --vx ...`` does.
 
-In realtime mode the node plans from the newest state every ``realtime_plan_period_s`` of simulated
-time (a timer on the node clock; the controller carries the references forward in between). The 400 Hz
-state is then sampled (``nodes.sampling.TopicSampler``), not dispatched per message. Lockstep plans every
-cycle.
+In realtime mode the node plans from each state as it arrives (``GraphNode.add_state_trigger``: its trigger
+thread, no executor dispatch), or, with ``realtime_plan_period_s`` above the control period, from the first
+state that much simulated time after the last plan (the controller carries the references forward in
+between). A state that arrives while the node is still planning is passed over for the newest one.
+Lockstep plans every cycle.
 """
 
 from __future__ import annotations
@@ -31,8 +32,7 @@ from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import CommandLimits
 from nodes import conversions as cv
 from nodes import plan_messages as pm
-from nodes.base import STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
-from nodes.sampling import cycle_key
+from nodes.base import GraphNode, NodeStartupError
 
 
 class FootstepMpcNode(GraphNode):
@@ -68,13 +68,9 @@ class FootstepMpcNode(GraphNode):
         if self.mode == "lockstep":
             self.subscribe_cycle((msgs_schema.JOINT_STATES, msgs_schema.ODOM), self._on_state, timed=False)
         else:
-            self._joints = self.sampler(msgs_schema.JOINT_STATES, STATE_SAMPLE_HISTORY, raw=True)
-            self._odom = self.sampler(msgs_schema.ODOM, STATE_SAMPLE_HISTORY, raw=True)
-            self._last_key = -1
-            # A wall-clock loop (a thread of its own): a sim-time timer would wait for a /clock that only
-            # advances once the first plan got the first command out. Plans are spaced by the states' stamps.
-            self.start_realtime_loop("plan", lambda stop: self.periodic_loop(max(self.plan_period_s, self.dt),
-                                                                            self._on_plan_timer, stop))
+            # A plan per state (or per realtime_plan_period_s of stamps), in the trigger thread as the state is in.
+            self.add_state_trigger(self._on_state_realtime)
+            self.start_trigger_loop()
         self.subscription(msgs_schema.CMD_VEL, self._on_cmd_vel)
         self.subscription(msgs_schema.GAIT, self._on_gait)
 
@@ -125,18 +121,12 @@ class FootstepMpcNode(GraphNode):
         """Lockstep: plan from every state (a timed cycle)."""
         self.timed(lambda: self._plan(msgs))
 
-    def _on_plan_timer(self) -> None:
-        """Realtime: plan from the newest state, if one came since the last plan."""
-        pair = self.sample_state(self._joints, self._odom)
-        if pair is None or cycle_key(pair[1]) <= self._last_key:
+    def _on_state_realtime(self, msgs: dict[str, Any]) -> None:
+        """Realtime: plan from this state unless the last plan is less than ``realtime_plan_period_s`` older."""
+        time_s = cv.time_from_msg(cv.header_stamp(msgs[msgs_schema.ODOM]))
+        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - 0.5 * self.dt:
             return
-        time_s = cv.time_from_msg(cv.header_stamp(pair[1]))
-        if self._last_plan_s is not None and time_s - self._last_plan_s < self.plan_period_s - self.dt + 1e-9:
-            # real_time_factor < 1: the wall timer ticks faster than the simulated plan period (a tick up to
-            # one control period early still plans, or wall-clock jitter would skip every other tick).
-            return
-        self._last_key = cycle_key(pair[1])
-        self.timed(lambda: self._plan({msgs_schema.JOINT_STATES: pair[0], msgs_schema.ODOM: pair[1]}))
+        self.timed(lambda: self._plan(msgs))
 
     def _plan(self, msgs: dict[str, Any]) -> None:
         joints, odom = msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM]

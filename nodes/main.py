@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     # seconds in realtime mode. What the cycles allocate is still collected.
     gc.collect()
     gc.freeze()
+    node.prioritise_process()  # realtime: the node's SCHED_FIFO priority (realtime_priority) for all its threads
     if getattr(node, "mode", None) == "lockstep" and not getattr(node, "uses_samplers", False):
         # rclpy's C++ events executor: its dispatch made a 10 s lockstep trot 1.3x as fast (real-time
         # factor 0.136 -> 0.178, same results). Realtime, and a node that samples in lockstep too (the

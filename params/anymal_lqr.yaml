@@ -21,6 +21,7 @@
 
 footstep_mpc:
   ros__parameters:
+    realtime_priority: 50           # ours: realtime SCHED_FIFO priority of the node (0: normal scheduling)
     planner: robust                 # ours: robust (the levers below) | paper (Eqs. (5)-(10) as published)
     velocity_integral_gain_per_s: 1.5         # ours: integral action on the step-mean CoM velocity error
     velocity_integral_error_window_mps: 0.15  # ours: only step-mean errors up to this are integrated [m/s]
@@ -53,6 +54,7 @@ footstep_mpc:
 
 trajectory_generator:
   ros__parameters:
+    realtime_priority: 60           # ours: realtime SCHED_FIFO priority of the node (0: normal scheduling)
     apex_height_m: 0.08             # ours: swing apex above lift-off [m]
     freeze_before_touchdown_s: 0.05 # ours: the target stops following the foothold freely [s]
     late_retarget_speed_mps: 0.25   # ours, robust planner only: then moves towards it at at most this
@@ -69,6 +71,7 @@ trajectory_generator:
 
 controller:
   ros__parameters:
+    realtime_priority: 70           # ours: realtime SCHED_FIFO priority of the node (0: normal scheduling)
     base_controller: lqr            # lqr (the paper) | impedance (its baseline)
     q_pose: 1500.0                  # Q = diag(1500 x6, 1 x6)
     q_velocity: 1.0
@@ -92,6 +95,9 @@ controller:
 
 emulator:
   ros__parameters:
+    realtime_priority: 80           # ours: realtime SCHED_FIFO priority of every thread of the node, in data-flow
+                                    # order (the hardware first); a robot's control processes run so. Needs CAP_SYS_NICE
+                                    # or an rtprio limit; without it the node warns and runs normally; 0: normal scheduling
     substeps: 5                     # ours: 0.5 ms physics steps
     ground_friction: 0.8            # ours: MuJoCo ground/foot friction
     torque_limit_nm: 40.0
@@ -124,6 +130,7 @@ emulator:
 
 state_estimator:                    # contact-aided linear KF (anymal_lqr/estimation/state_estimator.py); all ours
   ros__parameters:
+    realtime_priority: 75           # ours: realtime SCHED_FIFO priority of the node (0: normal scheduling)
     accel_noise_mps2_sqrthz: 0.5      # process noise of the base velocity [m/s^2/sqrt(Hz)]
     position_noise_m_sqrts: 1.0e-3    # process noise of the base position [m/sqrt(s)]
     stance_foot_noise_mps_sqrthz: 0.01  # a stance foot's drift [m/s/sqrt(Hz)]

@@ -189,7 +189,8 @@ def test_watchdog_engages_within_50_ms_of_simulated_time(context) -> None:
 @pytest.mark.parametrize(
     ("node", "name", "value"),
     [("controller", "q_pose", -1.0), ("footstep_mpc", "horizon_steps", 0), ("emulator", "mode", "fast"),
-     ("controller", "base_controller", "pid"), ("footstep_mpc", "command", [5.0, 0.0, 0.0])],
+     ("controller", "base_controller", "pid"), ("footstep_mpc", "command", [5.0, 0.0, 0.0]),
+     ("controller", "realtime_priority", 99), ("emulator", "realtime_priority", -1)],
 )
 def test_invalid_parameter_stops_the_node_naming_it(context, node, name, value) -> None:
     """An invalid parameter value makes the node fail at start-up with a message naming the parameter or field."""

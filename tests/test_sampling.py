@@ -144,6 +144,52 @@ def test_realtime_inputs_must_be_newer_than_the_last_cycle(context) -> None:
         node.destroy_node()
 
 
+@pytest.mark.parametrize("state_source", ["ground_truth", "estimator"])
+def test_state_trigger_acts_once_per_state_on_its_pair_and_passes_over_a_superseded_one(context, robot,
+                                                                                       state_source) -> None:
+    """``GraphNode.add_state_trigger``: the state's later message (/joint_states after the emulator's /odom; the
+    estimator's /odom after its /joint_states) starts one cycle with the other message of its stamp; a state whose
+    successor is already half in is passed over (``superseded_states``), a repeated one and one without its pair
+    are rejected, and the handler never sees a mixed pair."""
+    node = GraphNode("footstep_mpc", context=context, parameter_overrides=[
+        rclpy.parameter.Parameter("mode", value="realtime"), rclpy.parameter.Parameter("state_source", value=state_source)])
+    fakes: dict[str, _FakeSampler] = {}
+
+    def fake_sampler(topic: str, history: int = 1, raw: bool = False) -> _FakeSampler:
+        fakes[topic] = _FakeSampler()
+        return fakes[topic]
+
+    node.sampler = fake_sampler  # the pairing logic alone; DDS delivery is checked above
+    handled: list[dict[str, Any]] = []
+    node.add_state_trigger(handled.append)
+    trigger_topic, paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if state_source == "estimator"
+                                   else (msgs_schema.JOINT_STATES, msgs_schema.ODOM))
+    sampler, on_trigger = node._triggers[-1]
+    assert sampler is fakes[trigger_topic]
+    paired = fakes[paired_topic]
+    state = initial_state(robot, 0, 0.0)
+    cdr = {k: dict(zip((msgs_schema.JOINT_STATES, msgs_schema.ODOM),
+                       cv.state_to_cdr(state, k * 0.0025, np.zeros(NUM_JOINTS)), strict=True)) for k in range(1, 6)}
+    try:
+        paired.next = [cdr[1][paired_topic]]
+        on_trigger(cdr[1][trigger_topic])
+        assert [{t: cycle_key(m) for t, m in h.items()} for h in handled] == [
+            {trigger_topic: cycle_key(cdr[1][trigger_topic]), paired_topic: cycle_key(cdr[1][paired_topic])}]
+        on_trigger(cdr[1][trigger_topic])  # the same state again
+        assert len(handled) == 1 and node.rejections.counts.get("stale_stamp") == 1
+        paired.next = [cdr[2][paired_topic], cdr[3][paired_topic]]  # state 3 is half in when 2 is handled
+        on_trigger(cdr[2][trigger_topic])
+        assert len(handled) == 1 and node.superseded_states == 1
+        on_trigger(cdr[3][trigger_topic])
+        assert len(handled) == 2 and handled[-1][paired_topic] == cdr[3][paired_topic]
+        assert handled[-1][trigger_topic] == cdr[3][trigger_topic]
+        on_trigger(cdr[5][trigger_topic])  # its pair never came
+        assert len(handled) == 2 and node.rejections.counts.get("unmatched_state") == 1
+        assert node.diagnostic_snapshot()["superseded_states"] == 1.0
+    finally:
+        node.destroy_node()
+
+
 def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context, robot) -> None:
     """``SamplerWaitSet`` reports every sampler with a message waiting, in registration order, and the node's
     trigger loop runs all handlers in one thread (two loop threads would hand the GIL over only every switch

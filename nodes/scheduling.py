@@ -1,0 +1,40 @@
+"""Realtime scheduling of a node process: SCHED_FIFO for all its threads, as a robot's control processes run.
+
+On 2 cores the graph's four 400 Hz processes and their DDS threads keep the machine some 75 % busy. Under
+the default scheduler any of them could hold up another's cycle; with fixed priorities in data-flow
+order (the emulator, standing in for the hardware, first; then state estimator, controller, trajectory
+generator, footstep MPC) a cycle waits only for the stages that feed it (``docs/performance.md``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+MAX_REALTIME_PRIORITY = 98
+"""Highest ``realtime_priority``: 99 is left to the kernel's own threads (watchdog, migration)."""
+
+
+def prioritise_process(priority: int, warn: Callable[[str], None]) -> int:
+    """Put every thread of this process under SCHED_FIFO at ``priority`` (1..``MAX_REALTIME_PRIORITY``).
+
+    All of them, because the DDS threads that receive a cycle's input are on its path as much as the loop
+    that computes it; threads started later inherit the policy. Returns the priority now in force, or 0
+    when the system refuses it (no CAP_SYS_NICE and no ``rtprio`` limit that high, or no SCHED_FIFO):
+    ``warn`` is then told what to change, and the process keeps the normal scheduler.
+    """
+    if not 1 <= priority <= MAX_REALTIME_PRIORITY:
+        raise ValueError(f"realtime priority {priority} must be in 1..{MAX_REALTIME_PRIORITY}")
+    try:
+        for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue  # the thread ended meanwhile
+    except (AttributeError, OSError) as exc:
+        warn(f"SCHED_FIFO priority {priority} refused ({exc}); the node runs with normal scheduling and may miss "
+             "deadlines on a busy machine. Grant it with CAP_SYS_NICE (e.g. run as root, or `setcap "
+             f"cap_sys_nice+ep` on the interpreter) or an rtprio limit >= {priority} (/etc/security/limits.conf), "
+             "or set realtime_priority: 0 to silence this")
+        return 0
+    return priority
