@@ -213,6 +213,8 @@ class GraphNode(Node):
         self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
+        self._first_cycle_cpu: float | None = None
+        """CPU time of the whole process (every thread) when its first cycle began (``process_cpu_ms_per_cycle``)."""
         self.skipped_states = SkippedStates(int(round(self.params.planner.control_period_s * 1e9)))
         """The 400 Hz states this node processed and skipped (``note_state``), in /diagnostics."""
         self.published: dict[str, int] = {}
@@ -306,12 +308,13 @@ class GraphNode(Node):
         wait_set = SamplerWaitSet([sampler for sampler, _ in self._triggers], self.context)
 
         def loop(stop: threading.Event) -> None:
-            while not stop.is_set():
-                for sampler in wait_set.wait(0.1):
-                    msg = sampler.take()
-                    if msg is not None:
-                        with self.lock:
-                            handlers[id(sampler)](msg)
+            with wait_set.held():
+                while not stop.is_set():
+                    for sampler in wait_set.wait(0.1):
+                        msg = sampler.take()
+                        if msg is not None:
+                            with self.lock:
+                                handlers[id(sampler)](msg)
 
         self.start_realtime_loop("triggers", loop)
 
@@ -525,6 +528,8 @@ class GraphNode(Node):
         """Run one cycle, timing its wall time and its thread's CPU time (wall well above CPU: the cycle
         waited, for a core or for the GIL; the two equal: it computed all along)."""
         start, start_cpu = time.perf_counter(), time.thread_time()
+        if self._first_cycle_cpu is None:
+            self._first_cycle_cpu = time.process_time()
         work()
         self._cycle_ms.append((time.perf_counter() - start) * 1e3)
         self._cycle_cpu_ms.append((time.thread_time() - start_cpu) * 1e3)
@@ -555,6 +560,10 @@ class GraphNode(Node):
             "cycle_ms_p99": float(np.percentile(recent, 99)),
             "cycle_cpu_ms_median": float(np.median(recent_cpu)),
             "cycle_cpu_ms_p99": float(np.percentile(recent_cpu, 99)),
+            # Everything the process spent since its first cycle (its loops, DDS and executor threads, the input
+            # decoding outside the timed cycle), per cycle: what the node costs the machine.
+            "process_cpu_ms_per_cycle": (float("nan") if self._first_cycle_cpu is None or self.cycles < 2 else
+                                         (time.process_time() - self._first_cycle_cpu) * 1e3 / (self.cycles - 1)),
             **self.diagnostic_values(),
             **self.rejections.diagnostic_values(),
             **(self.skipped_states.diagnostic_values() if self.skipped_states.processed else {}),

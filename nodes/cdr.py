@@ -156,6 +156,11 @@ class OdometryEncoder:
 
 
 # ---------------------------------------------------------------------------------------------- reading
+_known_string_sequences: dict[str, tuple[bytes, tuple[str, ...]]] = {}
+"""Per field, the bytes of the last sequence<string> read and its strings (``_Reader.string_sequence``). The
+bytes start 4-aligned and end after the last string's NUL, so they mean the same wherever they appear."""
+
+
 class _Reader:
     def __init__(self, data: bytes, what: str) -> None:
         if len(data) < 4 or data[:2] != ENCAPSULATION_CDR_LE[:2]:
@@ -199,6 +204,19 @@ class _Reader:
             return raw.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise CdrError(f"{self.what}: a string is not UTF-8: {exc}") from exc
+
+    def string_sequence(self, field: str, limit: int) -> tuple[str, ...]:
+        """A sequence<string>. One seen before (the same names every cycle: joints, feet) is recognised by
+        comparing its bytes with the last one's, without reading string by string."""
+        self.align(4)
+        known = _known_string_sequences.get(field)
+        if known is not None and self.data.startswith(known[0], self.pos):
+            self.pos += len(known[0])
+            return known[1]
+        start = self.pos
+        names = tuple(self.string() for _ in range(self.sequence_count(field, limit)))
+        _known_string_sequences[field] = (bytes(self.data[start:self.pos]), names)
+        return names
 
     def doubles(self, count: int) -> FloatArray:
         if count:
@@ -256,7 +274,7 @@ def decode_joint_state(data: bytes) -> JointStateData:
     reader = _Reader(data, "JointState")
     stamp_ns = reader.stamp_ns()
     frame_id = reader.string()
-    names = tuple(reader.string() for _ in range(reader.sequence_count("name", MAX_JOINTS)))
+    names = reader.string_sequence("name", MAX_JOINTS)
     arrays = [reader.doubles(reader.sequence_count(field, MAX_JOINTS)) for field in ("position", "velocity", "effort")]
     return JointStateData(stamp_ns, frame_id, names, *arrays)
 
@@ -471,7 +489,7 @@ def decode_multi_dof_trajectory(data: bytes) -> MultiDofTrajectoryData:
     reader = _Reader(data, "MultiDOFJointTrajectory")
     stamp_ns = reader.stamp_ns()
     frame_id = reader.string()
-    names = tuple(reader.string() for _ in range(reader.sequence_count("joint_names", MAX_POSES)))
+    names = reader.string_sequence("joint_names", MAX_POSES)
     points = []
     for _ in range(reader.sequence_count("points", MAX_POSES)):
         transforms = reader.doubles(7 * reader.sequence_count("transforms", MAX_POSES)).reshape(-1, 7)

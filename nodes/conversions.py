@@ -73,7 +73,7 @@ def raw_stamp_key(data: bytes) -> int:
 
 
 def _finite(name: str, values: FloatArray) -> FloatArray:
-    if not np.all(np.isfinite(values)):
+    if not np.isfinite(values).all():
         raise MessageError(f"{name} contains non-finite values {values}")
     return values
 

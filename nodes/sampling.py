@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 from collections import deque
+from collections.abc import Iterator
 from typing import Any
 
 from rclpy.callback_groups import CallbackGroup
@@ -101,20 +102,35 @@ class SamplerWaitSet:
 
         self.samplers = list(samplers)
         self._wait_set = _rclpy.WaitSet(len(self.samplers), 0, 0, 0, 0, 0, context.handle)
+        self._held: list[Any] | None = None
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[SamplerWaitSet]:
+        """Keep every subscription handle valid for the block, so that each ``wait`` in it does not acquire and
+        release them again (a realtime loop waits 400-800 times a second). The node cannot destroy the
+        subscriptions meanwhile: its loop must leave the block first (``GraphNode.stop_realtime_loops``)."""
+        with contextlib.ExitStack() as stack:
+            handles = [sampler.subscription.handle for sampler in self.samplers]
+            for handle in handles:
+                stack.enter_context(handle)
+            self._held = handles
+            try:
+                yield self
+            finally:
+                self._held = None
 
     def wait(self, timeout_s: float) -> list[TopicSampler]:
         """The samplers with a message waiting, in registration order; [] after ``timeout_s``."""
-        handles = [sampler.subscription.handle for sampler in self.samplers]
-        with contextlib.ExitStack() as held:  # the handles stay valid while rcl waits on them
-            for handle in handles:
-                held.enter_context(handle)
-            self._wait_set.clear_entities()
-            for handle in handles:
-                self._wait_set.add_subscription(handle)
-            self._wait_set.wait(int(timeout_s * 1e9))
-            ready = self._wait_set.get_ready_entities("subscription")
-            return [sampler for sampler, handle in zip(self.samplers, handles, strict=True)
-                    if handle.pointer in ready]
+        if self._held is None:
+            with self.held():
+                return self.wait(timeout_s)
+        wait_set = self._wait_set
+        wait_set.clear_entities()
+        for handle in self._held:
+            wait_set.add_subscription(handle)
+        wait_set.wait(int(timeout_s * 1e9))
+        ready = wait_set.get_ready_entities("subscription")
+        return [sampler for sampler, handle in zip(self.samplers, self._held, strict=True) if handle.pointer in ready]
 
 
 class SkippedStates:

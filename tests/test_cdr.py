@@ -246,3 +246,23 @@ def test_arrays_and_clock_as_cdr_are_read_by_rclpy_as_the_messages(seed) -> None
     assert imu == cv.imu_to_msg(orientation, gyro, accel, time_s)
     clock = deserialize_message(cv.clock_to_cdr(time_s), Clock)
     assert cv.time_from_msg(clock.clock) == cv.time_from_msg(cv.time_to_msg(time_s))
+
+
+def test_string_sequences_recognised_from_the_last_message_never_give_stale_names(robot) -> None:
+    """``_Reader.string_sequence`` reuses the last names when the bytes match: messages whose names change from one
+    to the next (other order, other count, rclpy's bytes with their uninitialised padding) still decode to rclpy's
+    own reading of each."""
+    state, torque = _random_state(robot, 0)
+    msg, _ = cv.state_to_msgs(state, 1.0, torque)
+    variants = []
+    for names in (list(JOINT_NAMES), list(reversed(JOINT_NAMES)), list(JOINT_NAMES[:11]) + ["X"], ["a", "bb"]):
+        m = JointState(header=msg.header, name=names, position=list(msg.position[:len(names)]),
+                       velocity=list(msg.velocity[:len(names)]), effort=list(msg.effort[:len(names)]))
+        variants.append(serialize_message(m))
+    ours, _ = cv.state_to_cdr(state, 1.0, torque)
+    for data in (ours, *variants, ours, variants[1], variants[1], ours, ours, variants[3], ours):
+        decoded = cdr.decode_joint_state(data)
+        expected = deserialize_message(data, JointState)
+        assert decoded.names == tuple(expected.name)
+        assert np.array_equal(decoded.position, np.array(expected.position))
+        assert np.array_equal(decoded.effort, np.array(expected.effort))

@@ -62,3 +62,46 @@ def test_a_report_with_a_field_of_the_wrong_type_is_refused(tmp_path: Path) -> N
     bad.write_text(json.dumps({"mode": "lockstep", "node_cycle_ms": "fast", "node_stage_times_us": {}}))
     with pytest.raises(ConfigError, match=r"odd\.json.*node_cycle_ms"):
         load_graph_report(bad)
+
+
+def test_the_process_cpu_per_cycle_is_the_measure_when_the_report_has_it() -> None:
+    """Newer reports carry the whole process's CPU per cycle (every thread, the decoding outside the timed cycle):
+    the target compares that one, the shell column still the timed cycle."""
+    report = _report({"controller": 0.5}, {"controller": 400.0})
+    report["node_cycle_ms"]["controller"]["process_cpu_per_cycle"] = 1.3
+    (row,) = shell_costs("run.json", report, {"controller_us": {"median": 430.0}})
+    assert row.node_cpu_us == pytest.approx(500.0) and row.process_cpu_us == pytest.approx(1300.0)
+    assert row.shell_us == pytest.approx(100.0)
+    assert row.over_inprocess_us == pytest.approx(870.0) and row.within_budget is False
+
+
+def test_a_node_reports_its_whole_process_cpu_per_cycle(context) -> None:
+    """``process_cpu_ms_per_cycle`` counts every thread of the process: a busy second thread shows in it and not in
+    the timed cycle's own CPU."""
+    import threading
+    import time
+
+    import rclpy
+
+    from nodes.base import GraphNode
+
+    node = GraphNode("controller", context=context,
+                     parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+
+    def spin(seconds: float) -> None:
+        end = time.thread_time() + seconds
+        while time.thread_time() < end:
+            pass
+
+    try:
+        for _ in range(4):
+            other = threading.Thread(target=spin, args=(0.02,))
+            other.start()
+            node.timed(lambda: spin(0.005))
+            other.join()
+        values = node.diagnostic_snapshot()
+        assert 4.0 <= values["cycle_cpu_ms_median"] <= 15.0
+        # 3 intervals after the first cycle began, each with 20 ms of the other thread and 5 ms of the cycle.
+        assert values["process_cpu_ms_per_cycle"] >= 20.0
+    finally:
+        node.destroy_node()

@@ -251,6 +251,8 @@ class ShellCost:
     node_cpu_us: the node's CPU time per processed cycle (``node_cycle_ms.cpu_median``).
     node_stage_us: the core's stage timed inside the node (``node_stage_times_us``); None for the emulator.
     inprocess_stage_us: the same stage in-process on the fast path (``anymal-lqr bench``); None for the emulator.
+    process_cpu_us: the whole process's CPU per cycle, every thread and the work outside the timed cycle
+        included (``node_cycle_ms.process_cpu_per_cycle``; NaN in reports written before it existed).
     """
 
     report: str
@@ -259,6 +261,7 @@ class ShellCost:
     node_cpu_us: float
     node_stage_us: float | None
     inprocess_stage_us: float | None
+    process_cpu_us: float = math.nan
 
     @property
     def shell_us(self) -> float | None:
@@ -267,8 +270,12 @@ class ShellCost:
 
     @property
     def over_inprocess_us(self) -> float | None:
-        """The node's CPU beyond the in-process stage (issue 16's measure; None for the emulator)."""
-        return None if self.inprocess_stage_us is None else self.node_cpu_us - self.inprocess_stage_us
+        """The process's CPU per cycle beyond the in-process stage (issue 16's measure; the timed cycle's CPU in
+        reports without the process figure; None for the emulator)."""
+        if self.inprocess_stage_us is None:
+            return None
+        cpu = self.process_cpu_us if math.isfinite(self.process_cpu_us) else self.node_cpu_us
+        return cpu - self.inprocess_stage_us
 
     @property
     def within_budget(self) -> bool | None:
@@ -298,7 +305,8 @@ def shell_costs(name: str, report: dict[str, Any], inprocess_stages_us: dict[str
         in_process = inprocess_stages_us.get(stage) if stage else None
         rows.append(ShellCost(name, str(report["mode"]), node, 1e3 * _number(cycle["cpu_median"]),
                               None if in_node is None else _number(in_node["median"]),
-                              None if in_process is None else _number(in_process["median"])))
+                              None if in_process is None else _number(in_process["median"]),
+                              1e3 * _number(cycle.get("process_cpu_per_cycle"))))
     return rows
 
 
@@ -416,16 +424,19 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
             "",
             "## Node shells: CPU per cycle in the graph against the stage they wrap",
             "",
-            "Each node's CPU time per processed cycle (`node_cycle_ms.cpu_median` of `anymal-lqr-launch --report`), "
-            "the core's stage timed inside that node, and the same stage in-process on the fast path (the benchmark "
-            f"above, same run of this report). Target: node CPU <= in-process stage + {SHELL_BUDGET_US:.0f} us.",
+            "Each node's CPU time per processed cycle: the timed cycle's thread (`node_cycle_ms.cpu_median` of "
+            "`anymal-lqr-launch --report`) and the whole process, every thread and the input decoding outside the "
+            "timed cycle included (`node_cycle_ms.process_cpu_per_cycle`); the core's stage timed inside that node; "
+            "the same stage in-process on the fast path (the benchmark above, same run of this report). Target: "
+            f"process CPU per cycle <= in-process stage + {SHELL_BUDGET_US:.0f} us.",
             "",
-            _row(["report", "mode", "node", "node CPU [us]", "stage in the node [us]", "shell = CPU - stage [us]",
-                  "stage in-process [us]", "CPU - in-process stage [us]", "target"]),
-            _row(["---"] * 9),
+            _row(["report", "mode", "node", "cycle CPU [us]", "process CPU per cycle [us]", "stage in the node [us]",
+                  "shell = cycle CPU - stage [us]", "stage in-process [us]", "process CPU - in-process stage [us]",
+                  "target"]),
+            _row(["---"] * 10),
         ]
-        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.node_stage_us), _us(r.shell_us),
-                        _us(r.inprocess_stage_us), _us(r.over_inprocess_us),
+        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.process_cpu_us), _us(r.node_stage_us),
+                        _us(r.shell_us), _us(r.inprocess_stage_us), _us(r.over_inprocess_us),
                         "-" if r.within_budget is None else ("met" if r.within_budget else "**missed**")])
                   for r in shells]
         lines += [

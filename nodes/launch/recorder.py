@@ -259,6 +259,7 @@ class RunRecorder:
                 "p99": values.get("cycle_ms_p99", math.nan),
                 "cpu_median": values.get("cycle_cpu_ms_median", math.nan),
                 "cpu_p99": values.get("cycle_cpu_ms_p99", math.nan),
+                "process_cpu_per_cycle": values.get("process_cpu_ms_per_cycle", math.nan),
             }
 
         def stages(values: dict[str, float]) -> dict[str, dict[str, float]]:
