@@ -54,8 +54,9 @@ class FootstepMpcNode(GraphNode):
         self._last_plan_s: float | None = None
         self.robot = RobotModel()
         gait_configs = {g: locomotion_parameters(self.parameter_file, g).planner for g in GaitName}
-        self.planner = FootstepPlanner(self.params.planner, self.robot, gait_configs)
-        self.dynamics = ProjectedDynamics(self.robot, compiled=self.params.controller.numerics is Numerics.COMPILED)
+        compiled = self.params.controller.numerics is Numerics.COMPILED
+        self.planner = FootstepPlanner(self.params.planner, self.robot, gait_configs, compiled=compiled)
+        self.dynamics = ProjectedDynamics(self.robot, compiled=compiled)
         self.command = VelocityCommand()
         self._twist: VelocityCommand | None = None
         self._twist_wall = 0.0

@@ -301,3 +301,63 @@ def test_compiled_desired_acceleration_equals_the_python_one_also_at_full_stretc
         damped_seen += python._damped_legs_this_cycle
         assert _relative(got, expected) <= TIGHT, (i, stance)
     assert damped_seen >= 4 and compiled.damped_leg_jacobians == python.damped_leg_jacobians == damped_seen
+
+
+@pytest.mark.parametrize(("horizon", "pacing_offset_m"), [(1, 0.0), (3, 0.0), (3, 0.08), (5, 0.08)])
+def test_compiled_footstep_mpc_equals_the_python_one_solve_after_solve(horizon, pacing_offset_m):
+    """``FootstepMpc(compiled=True)`` against the Python path over a sequence of warm-started solves (both carry
+    their QPs' previous results): random CoM states, ZMPs, swing times, commands and support sides, with steps that
+    hit the kinematic bound of Eq. (7). Plans, predicted velocities and cost agree to rounding; both report the same
+    iterations and status."""
+    from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
+
+    config = FootstepMpcConfig(horizon_steps=horizon, pacing_offset_m=pacing_offset_m)
+    python, compiled = FootstepMpc(config), FootstepMpc(config, compiled=True)
+    rng = np.random.default_rng(horizon * 10 + int(pacing_offset_m > 0))
+    bound_active = 0
+    for k in range(300):
+        far = k % 7 == 0  # a command far beyond what one step can reach: the bound binds
+        args = (rng.normal(0, 0.03, 2), rng.normal(0, 0.4, 2), rng.normal(0, 0.05, 2),
+                float(rng.uniform(0.0, config.swing_duration_s)),
+                rng.normal(0, 3.0 if far else 0.5, 2), int(rng.choice([-1, 1])))
+        a, b = python.solve(*args), compiled.solve(*args)
+        assert b.status_ok == a.status_ok and b.iterations == a.iterations
+        # Rounding only (1e-12 seen; proxsuite's wheel and our build differ in compiler flags), far below the
+        # solver's 1e-9 m tolerance: the 1e-9 of the compiled path's contract.
+        np.testing.assert_allclose(b.zmp_plan_xy, a.zmp_plan_xy, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.predicted_com_velocity_xy, a.predicted_com_velocity_xy, rtol=0, atol=1e-9)
+        assert b.cost == pytest.approx(a.cost, rel=1e-9, abs=1e-12)
+        steps = np.abs(np.diff(np.vstack([args[2], b.zmp_plan_xy]), axis=0))
+        bound_active += int(np.any(steps > config.kinematic_bound_m - 1e-6))
+    assert bound_active > 10  # the constrained case was exercised
+
+
+def test_planner_numerics_follow_the_controller_and_agree_over_a_trot(robot):
+    """The in-process cycle gives its planner the controller's numerics: compiled and Python MPCs, each fed the
+    same 1.5 s trot, give the same footholds to rounding."""
+    base = SimulationConfig(duration_s=1.5, command=VelocityCommand(0.5, 0.0, 0.0))
+    runs = {}
+    for numerics in (Numerics.COMPILED, Numerics.PYTHON):
+        loop = LocomotionLoop(replace(base, controller=replace(base.controller, numerics=numerics)))
+        assert loop.cycle_compute.planner.footsteps.compiled is (numerics is Numerics.COMPILED)
+        footholds = []
+        while loop.next_time_s() < base.duration_s - 1e-9:
+            footholds.append(loop.step().reference.footholds_world.copy())
+        runs[numerics] = np.array(footholds)
+    np.testing.assert_allclose(runs[Numerics.COMPILED], runs[Numerics.PYTHON], rtol=0, atol=1e-9)
+
+
+def test_compiled_footstep_mpc_falls_back_as_the_python_one(monkeypatch):
+    """With one ProxQP iteration allowed neither solve converges: both paths report it and use the same fallback
+    (the unconstrained optimum, each step clipped to the bound of Eq. (7))."""
+    from anymal_lqr.planning import footstep_mpc
+    from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig
+
+    monkeypatch.setattr(footstep_mpc, "QP_MAX_ITER", 1)
+    config = FootstepMpcConfig(horizon_steps=3, pacing_offset_m=0.08)
+    python, compiled = FootstepMpc(config), FootstepMpc(config, compiled=True)
+    args = (np.zeros(2), np.array([0.3, -0.2]), np.array([0.02, 0.1]), 0.1, np.array([2.5, -1.5]), -1)
+    a, b = python.solve(*args), compiled.solve(*args)
+    assert not a.status_ok and not b.status_ok
+    np.testing.assert_allclose(b.zmp_plan_xy, a.zmp_plan_xy, rtol=0, atol=1e-12)
+    assert np.all(np.abs(np.diff(np.vstack([args[2], b.zmp_plan_xy]), axis=0)) <= config.kinematic_bound_m + 1e-12)

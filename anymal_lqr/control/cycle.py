@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, fields
 
+from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.control.controller import ControllerConfig, ControllerOutput, WholeBodyController
 from anymal_lqr.model import RobotModel, RobotState
 from anymal_lqr.planning.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
@@ -65,7 +66,8 @@ class ControlCycle:
 
     def __init__(self, planner: PlannerConfig, controller: ControllerConfig, robot: RobotModel) -> None:
         self.robot = robot
-        self.planner = LocomotionPlanner(planner, robot)
+        # The planner's MPC follows the controller's numerics: the reference path is Python throughout.
+        self.planner = LocomotionPlanner(planner, robot, compiled=controller.numerics is Numerics.COMPILED)
         self.controller = WholeBodyController(controller, robot)
 
     def run(self, time_s: float, state: RobotState, command: VelocityCommand) -> CycleOutput:

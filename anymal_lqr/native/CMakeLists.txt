@@ -14,17 +14,17 @@ execute_process(
   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
 find_package(nanobind CONFIG REQUIRED)
 
-# Pinocchio, Boost and Eigen headers come from the pin and cmeel-eigen wheels (cmeel.prefix/include on sys.path).
+# Pinocchio, Boost, proxsuite and Eigen headers come from the pin, proxsuite and cmeel-eigen wheels (cmeel.prefix/include on sys.path).
 execute_process(
   COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/find_headers.py"
   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE ANYMAL_HEADER_DIRS RESULT_VARIABLE found_headers)
 if(NOT found_headers EQUAL 0)
-  message(FATAL_ERROR "Pinocchio or Eigen headers not found: install the pin and cmeel-eigen wheels")
+  message(FATAL_ERROR "Pinocchio, proxsuite or Eigen headers not found: install the pin, proxsuite and cmeel-eigen wheels")
 endif()
 message(STATUS "anymal_lqr native: header directories ${ANYMAL_HEADER_DIRS}")
 
 nanobind_add_module(_native NB_STATIC bindings.cpp robot.cpp contact_dynamics.cpp linearization.cpp riccati.cpp
-  leg_acceleration.cpp)
+  leg_acceleration.cpp footstep_mpc.cpp)
 target_include_directories(_native SYSTEM PRIVATE ${ANYMAL_HEADER_DIRS})
 # Pinocchio header-only (no libpinocchio linked); its joint variant needs the larger Boost.MPL limits.
 target_compile_definitions(_native PRIVATE

@@ -5,6 +5,7 @@
 #include <nanobind/stl/vector.h>
 
 #include "contact_dynamics.hpp"
+#include "footstep_mpc.hpp"
 #include "leg_acceleration.hpp"
 #include "linearization.hpp"
 #include "riccati.hpp"
@@ -118,4 +119,35 @@ NB_MODULE(_native, m) {
         return s;
       },
       nb::arg("a"), nb::arg("q"), "S with A^T S + S A + Q = 0.");
+
+  nb::class_<FootstepMpcSettings>(m, "FootstepMpcSettings")
+      .def(nb::init<>())
+      .def_rw("eps_abs", &FootstepMpcSettings::eps_abs)
+      .def_rw("eps_rel", &FootstepMpcSettings::eps_rel)
+      .def_rw("max_iter", &FootstepMpcSettings::max_iter)
+      .def_rw("max_iter_in", &FootstepMpcSettings::max_iter_in);
+
+  nb::class_<FootstepMpcQp>(m, "FootstepMpcQp")
+      .def(nb::init<const Eigen::MatrixXd&, const Eigen::MatrixXd&, const Eigen::MatrixXd&, const Eigen::MatrixXd&,
+                    const Eigen::MatrixXd&, const Eigen::MatrixXd&, const Eigen::VectorXd&, const Eigen::VectorXd&,
+                    double, double, double, double, double, double, const FootstepMpcSettings&>(),
+           nb::arg("hessian"), nb::arg("q_gt"), nb::arg("phi"), nb::arg("g_map"), nb::arg("d_mat"), nb::arg("h_inv"),
+           nb::arg("ref_plus"), nb::arg("r_dt_ref_plus"), nb::arg("r_scaled"), nb::arg("omega"),
+           nb::arg("kinematic_bound_m"), nb::arg("pacing_offset_m"), nb::arg("velocity_weight"),
+           nb::arg("step_weight"), nb::arg("settings"),
+           "The footstep MPC's two ProxQPs (Eqs. (5)-(9)), built once from the Python path's matrices.")
+      .def_prop_ro("horizon", &FootstepMpcQp::horizon)
+      .def(
+          "solve",
+          [](FootstepMpcQp& self, const Eigen::Vector2d& position, const Eigen::Vector2d& velocity,
+             const Eigen::Vector2d& zmp, double remaining_swing_s, const Eigen::Vector2d& desired_velocity,
+             double support_sign, Out plan, Out predicted) {
+            const FootstepMpcResult r =
+                self.solve(position, velocity, zmp, remaining_swing_s, desired_velocity, support_sign, plan, predicted);
+            return std::make_tuple(r.iterations, r.status_ok, r.cost, r.solve_time_us);
+          },
+          nb::arg("position"), nb::arg("velocity"), nb::arg("zmp"), nb::arg("remaining_swing_s"),
+          nb::arg("desired_velocity"), nb::arg("support_sign"), nb::arg("plan").noconvert(),
+          nb::arg("predicted").noconvert(),
+          "-> (iterations, status_ok, cost, solve_time_us); plan and predicted (N, 2) are written.");
 }

@@ -146,9 +146,12 @@ class FootstepMpc:
 
     Args:
         config: The planner parameters.
+        compiled: run ``solve``'s per-cycle work (Eq. (6), the QPs' linear terms and bounds, both ProxQP
+            solves with proxsuite's C++ API, the fallback and the cost) in ``anymal_lqr._native``; the same
+            matrices, settings and warm starts as this Python path, its oracle (``tests/test_compiled.py``).
     """
 
-    def __init__(self, config: FootstepMpcConfig | None = None) -> None:
+    def __init__(self, config: FootstepMpcConfig | None = None, compiled: bool = False) -> None:
         self.config = config if config is not None else FootstepMpcConfig()
         cfg = self.config
         n = cfg.horizon_steps
@@ -193,6 +196,18 @@ class FootstepMpc:
         self._upper = [np.full(n, cfg.kinematic_bound_m), np.full(n, cfg.kinematic_bound_m)]
 
         self._qps: list[proxsuite.proxqp.dense.QP] = []
+        self._native = None
+        if compiled:
+            from anymal_lqr.model import native_module
+
+            settings = native_module().FootstepMpcSettings()
+            settings.eps_abs, settings.eps_rel = QP_EPS_ABS, QP_EPS_REL
+            settings.max_iter, settings.max_iter_in = QP_MAX_ITER, QP_MAX_ITER_INNER
+            self._native = native_module().FootstepMpcQp(
+                self._hessian, self._q_gt, phi, g_map, d_mat, self._h_inv, self._ref_plus, self._r_dt_ref_plus,
+                self._r_scaled, self._omega, cfg.kinematic_bound_m, cfg.pacing_offset_m, cfg.velocity_weight,
+                cfg.step_weight, settings)
+            return
         for axis in range(2):
             qp = proxsuite.proxqp.dense.QP(n, 0, n)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -251,6 +266,14 @@ class FootstepMpc:
 
         cfg = self.config
         n = self._n
+        if self._native is not None:
+            plan = np.empty((n, 2))
+            predicted = np.empty((n, 2))
+            iterations, status_ok, cost, solve_time_us = self._native.solve(pos, vel, zmp, t0, vel_des, sign, plan,
+                                                                            predicted)
+            return FootstepMpcSolution(zmp_plan_xy=plan, next_zmp_xy=plan[0].copy(), predicted_com_velocity_xy=predicted,
+                                       solve_time_us=solve_time_us, iterations=iterations, status_ok=status_ok,
+                                       cost=cost)
         w = self._omega
         ch, sh = math.cosh(w * t0), math.sinh(w * t0)
         x0 = self._x0

@@ -306,11 +306,11 @@ def com_state(robot: RobotModel, data: pin.Data, q: FloatArray, v: FloatArray) -
 class _GaitPlanner:
     """The MPCs and Eq. (10) geometry of one gait."""
 
-    def __init__(self, config: PlannerConfig) -> None:
+    def __init__(self, config: PlannerConfig, compiled: bool) -> None:
         self.config = config
-        self.mpc = FootstepMpc(config.mpc)
+        self.mpc = FootstepMpc(config.mpc, compiled=compiled)
         # Trot steps leading into pacing use the same MPC without the pacing offset r_y.
-        self.transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0))
+        self.transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0), compiled=compiled)
         self.transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
 
 
@@ -319,16 +319,19 @@ class FootstepPlanner:
 
     ``gait_configs`` may hold a config per gait; ``request_gait`` then switches at the next
     support-phase boundary (at once from standing), and the new gait starts walking right away.
+    ``compiled``: the MPC's per-cycle work in C++ (``FootstepMpc``'s ``compiled``; the Python path is its oracle).
     """
 
     def __init__(
-        self, config: PlannerConfig, robot: RobotModel, gait_configs: dict[GaitName, PlannerConfig] | None = None
+        self, config: PlannerConfig, robot: RobotModel, gait_configs: dict[GaitName, PlannerConfig] | None = None,
+        compiled: bool = False,
     ) -> None:
         self.config = config
         self.robot = robot
+        self.compiled = compiled
         self._configs = dict(gait_configs or {})
         self._configs.setdefault(config.gait.gait, config)
-        self._planners: dict[GaitName, _GaitPlanner] = {config.gait.gait: _GaitPlanner(config)}
+        self._planners: dict[GaitName, _GaitPlanner] = {config.gait.gait: _GaitPlanner(config, compiled)}
         self.active_gait = config.gait.gait
         self.requested_gait = self.active_gait
         self.gait = GaitScheduler(config.gait)
@@ -375,7 +378,7 @@ class FootstepPlanner:
                 self.active_gait = self.requested_gait
                 self.config = self._configs[self.active_gait]
                 if self.active_gait not in self._planners:
-                    self._planners[self.active_gait] = _GaitPlanner(self.config)
+                    self._planners[self.active_gait] = _GaitPlanner(self.config, self.compiled)
                 self.gait = GaitScheduler(replace(self.config.gait, start_delay_s=time_s))
                 self.gait_clock_advance_s = 0.0
                 phase = self.gait.phase(time_s)
@@ -561,7 +564,7 @@ class LocomotionPlanner:
     """Both planning stages in-process (as the footstep_mpc and trajectory_generator nodes are);
     ``anymal_lqr.control.cycle.ControlCycle`` chains them, timing each."""
 
-    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+    def __init__(self, config: PlannerConfig, robot: RobotModel, compiled: bool = False) -> None:
         self.config = config
-        self.footsteps = FootstepPlanner(config, robot)
+        self.footsteps = FootstepPlanner(config, robot, compiled=compiled)
         self.references = ReferenceGenerator(config, robot)
