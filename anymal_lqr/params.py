@@ -428,8 +428,8 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
 
 def _realtime_priority(default: int) -> tuple[int, str]:
     """The shell parameter ``realtime_priority`` (``nodes.base.GraphNode``) with its default for one node."""
-    return default, ("SCHED_FIFO priority 1..98 of every thread of the node (its 400 Hz loop and the DDS threads "
-                     "feeding it), as a robot's control processes run; needs CAP_SYS_NICE or an "
+    return default, ("realtime: SCHED_FIFO priority 1..98 of every thread of the node (its 400 Hz loop and the "
+                     "DDS threads feeding it), as a robot's control processes run; needs CAP_SYS_NICE or an "
                      "rtprio limit, without which the node warns and runs with normal scheduling; 0 = normal "
                      "scheduling. Defaults follow the data flow: emulator (the hardware) 80, state_estimator "
                      "75, controller 70, trajectory_generator 60, footstep_mpc 50")

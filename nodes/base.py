@@ -346,12 +346,16 @@ class GraphNode(Node):
         thread.start()
 
     def prioritise_process(self) -> None:
-        """Every thread of this process at the node's ``realtime_priority`` (``nodes.scheduling``), in both modes:
-        lockstep's chain of four hops waits less for each wake-up too (10 s trot: real-time factor 0.31 -> 0.52),
-        and the results do not change (the same bits). ``anymal-lqr-node`` calls it once the node is built; a
-        node made inside another program (a test) leaves that program's scheduling alone."""
+        """Realtime: every thread of this process at the node's ``realtime_priority`` (``nodes.scheduling``).
+        ``anymal-lqr-node`` calls it once the node is built; a node made inside another program (a test) leaves
+        that program's scheduling alone.
+
+        Not in lockstep: there the chain of four hops did run faster (10 s trot: real-time factor 0.31 -> 0.52,
+        the same bits), but a lockstep graph computes all the time, and its launcher, whose recorder ends the run
+        at the requested simulated time, then got no CPU beside a second graph on 2 cores: a 2 s run recorded
+        4.1 s (CI, pytest -n 2)."""
         priority = int(self.extra.get("realtime_priority", 0))
-        if priority and not self.realtime_priority_in_force:
+        if self.mode == "realtime" and priority and not self.realtime_priority_in_force:
             self.realtime_priority_in_force = prioritise_process(priority, self.get_logger().warning)
 
     def stop_realtime_loops(self) -> None:

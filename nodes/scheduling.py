@@ -4,8 +4,8 @@ On 2 cores the graph's four 400 Hz processes and their DDS threads use some 1.9 
 from /proc during a 60 s trot). Under the default scheduler any of them could hold up another's cycle;
 with fixed priorities in data-flow order (the emulator, standing in for the hardware, first; then state
 estimator, controller, trajectory generator, footstep MPC) a cycle waits only for the stages that feed it
-and for nothing else on the machine (``docs/performance.md``). Lockstep gains too: each of its four hops per
-cycle waits less for its wake-up. Linux keeps 5 % of each second for normal
+and for nothing else on the machine (``docs/performance.md``). Realtime only (``GraphNode.prioritise_process``
+says why not in lockstep). Linux keeps 5 % of each second for normal
 tasks (``sched_rt_runtime_us``), so a runaway loop cannot lock the machine up.
 """
 
