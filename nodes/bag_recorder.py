@@ -16,6 +16,7 @@ launcher's report (``recording.topics[*].lost``).
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -225,8 +226,10 @@ class _ViewerTopics:
             self._plans: dict[int, dict[str, bytes]] = {}
             self._forces: deque[tuple[int, bytes]] = deque(maxlen=RECORDER_QUEUE_DEPTH)
             self._marker_interval = -1
-        self._waiting: tuple[int, dict[str, bytes], int] | None = None
-        """A complete plan whose markers wait for the contact forces of its stamp."""
+        self._waiting: dict[int, tuple[dict[str, bytes], int]] = {}
+        """Complete plans by stamp, with their log times, whose markers wait for the contact forces of their stamp
+        or a later one. More than one when the recorder lags: the executor then takes each topic's queue in a burst,
+        and the next 50 ms's plans can be in before a plan's forces."""
         self._pending: dict[int, dict[str, bytes]] = {}
         self._written: set[int] = set()
         self._written_order: deque[int] = deque()
@@ -279,8 +282,7 @@ class _ViewerTopics:
             raise ValueError(f"{topic}: {exc}") from None
         if topic == msgs_schema.CONTACT_FORCES:
             self._forces.append((key, data))
-            if self._waiting is not None and key >= self._waiting[0]:
-                self._write_markers()
+            self._write_markers(up_to=key)
             return
         if key // MARKER_PERIOD_NS <= self._marker_interval:
             return  # this 50 ms already has its markers
@@ -293,22 +295,25 @@ class _ViewerTopics:
         self._marker_interval = key // MARKER_PERIOD_NS
         for old in [k for k in self._plans if k // MARKER_PERIOD_NS <= self._marker_interval]:
             del self._plans[old]
-        if self._waiting is not None:
-            self._write_markers()  # no forces came for it; the newest before it are used
-        self._waiting = (key, bucket, log_time_ns)
-        if any(stamp >= key for stamp, _ in self._forces):
-            self._write_markers()
+        self._waiting[key] = (bucket, log_time_ns)
+        if len(self._waiting) > RECORDER_QUEUE_DEPTH:  # forces stopped coming: draw the oldest with what there is
+            self._write_markers(up_to=min(self._waiting))
+        if self._forces:
+            self._write_markers(up_to=max(stamp for stamp, _ in self._forces))
         # else: written when the controller's forces of this stamp (or a later one) come, so that a lockstep bag
-        # draws the forces of the plan's own cycle however the topics were taken
+        # draws the forces of the plan's own cycle however the topics were taken and however late
 
-    def _write_markers(self) -> None:
-        """Write the waiting plan's markers with the newest contact forces stamped at or before it."""
+    def _write_markers(self, up_to: float) -> None:
+        """Write the markers of the waiting plans stamped at or before ``up_to``, oldest first, each with the newest
+        contact forces stamped at or before it."""
+        for key in sorted(k for k in self._waiting if k <= up_to):
+            self._write_plan_markers(key)
+
+    def _write_plan_markers(self, key: int) -> None:
         from nodes import conversions as cv
         from nodes.viewer_messages import plan_snapshot
 
-        assert self._waiting is not None
-        key, bucket, log_time_ns = self._waiting
-        self._waiting = None
+        bucket, log_time_ns = self._waiting.pop(key)
         forces = [f for f in self._forces if f[0] <= key]
         try:
             snapshot = plan_snapshot(bucket, max(forces)[1] if forces else None, self._liftoff, self._period_s)
@@ -322,8 +327,7 @@ class _ViewerTopics:
 
     def flush(self) -> None:
         """Write what waits for contact forces that will not come any more (the recording ends)."""
-        if self._waiting is not None:
-            self._write_markers()
+        self._write_markers(up_to=math.inf)
 
 
 # ---------------------------------------------------------------------------------------------- standalone

@@ -29,6 +29,10 @@ import pytest
 
 import msgs_schema
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
+from anymal_lqr.planning.planner import VelocityCommand
+from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
+from nodes import conversions as cv
+from nodes import plan_messages as pm
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -761,3 +765,59 @@ def test_plan_markers_draw_the_recorded_plan_of_their_stamp(recorded: RecordedRu
             np.testing.assert_allclose((head - tail) / scale, forces[stamp][m.id], rtol=0, atol=1e-9)
             arrows += 1
     assert arrows >= len(markers)  # forces drawn, at least one stance foot per cycle
+
+
+def test_plan_markers_wait_for_their_own_forces_when_the_recorder_lags(monkeypatch) -> None:
+    """A recorder that lags takes each topic's queue in a burst: the next 50 ms's plan can be complete before the
+    contact forces of the waiting one arrive. Each plan's markers still use the forces of its own stamp (the
+    newest at or before it), oldest plan first; at the end of a recording a plan whose forces never came is drawn
+    with the newest before it."""
+    from nodes import viewer_messages
+    from nodes.bag_recorder import _ViewerTopics
+
+    cycle = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0)))
+    for _ in range(100):
+        record = cycle.step()
+    ref = record.reference
+    drawn: list[tuple[float, bytes | None]] = []
+    real_snapshot = viewer_messages.plan_snapshot
+
+    def spy(bucket, forces, liftoff, period_s):
+        snapshot = real_snapshot(bucket, forces, liftoff, period_s)
+        drawn.append((snapshot.stamp_s, forces))
+        return snapshot
+
+    monkeypatch.setattr(viewer_messages, "plan_snapshot", spy)
+    written: list[str] = []
+
+    class Writer:
+        def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
+            written.append(topic)
+
+    topics = _ViewerTopics(Writer(), [msgs_schema.PLAN_MARKERS])
+
+    def plan(stamp_s: float) -> None:
+        stamp = cv.time_to_msg(stamp_s)
+        for topic, data in ((msgs_schema.GAIT_PHASE, pm.gait_phase_to_cdr(ref.phase, stamp_s)),
+                            (msgs_schema.FOOTHOLDS, pm.footholds_to_cdr(ref.footholds_world, stamp)),
+                            (msgs_schema.ZMP_PLAN, pm.zmp_plan_to_cdr(ref.current_zmp_world, ref.zmp_plan_world, 0.0,
+                                                                      stamp)),
+                            (msgs_schema.SWING_REFERENCES, pm.swing_to_cdr(ref.swing_references, stamp, 0.0025))):
+            topics.on_plan_message(topic, data, 0)
+
+    def forces(stamp_s: float) -> bytes:
+        data = pm.contact_forces_to_cdr(np.full((4, 3), stamp_s), np.ones(4, dtype=bool), 0.8, stamp_s)
+        topics.on_plan_message(msgs_schema.CONTACT_FORCES, data, 0)
+        return data
+
+    plan(0.05)
+    plan(0.10)  # the next grid state's plan is complete before the first one's forces
+    assert drawn == []
+    f05 = forces(0.05)
+    assert drawn == [(0.05, f05)]
+    f10 = forces(0.10)
+    assert drawn == [(0.05, f05), (0.10, f10)]
+    plan(0.15)  # its forces never come: the recording ends
+    topics.flush()
+    assert drawn[-1] == (0.15, f10)
+    assert written == [msgs_schema.PLAN_MARKERS] * 3
