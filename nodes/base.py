@@ -204,9 +204,9 @@ class GraphNode(Node):
         self._loop_stop = threading.Event()
         self.unmatched_state_samples = 0
         self.superseded_states = 0
-        self.realtime_priority_in_force = 0
-        """The SCHED_FIFO priority the realtime loops got (``realtime_priority``; 0: normal scheduling)."""
         """Realtime states passed over by ``add_state_trigger`` because the next one was already arriving."""
+        self.realtime_priority_in_force = 0
+        """The SCHED_FIFO priority the process's threads got (``prioritise_process``; 0: normal scheduling)."""
         self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
