@@ -40,8 +40,9 @@ class TrajectoryGeneratorNode(GraphNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trajectory_generator", **kwargs)
         self.robot = RobotModel()
-        self.generator = ReferenceGenerator(self.params.planner, self.robot)
-        self.dynamics = ProjectedDynamics(self.robot, compiled=self.params.controller.numerics is Numerics.COMPILED)
+        compiled = self.params.controller.numerics is Numerics.COMPILED
+        self.generator = ReferenceGenerator(self.params.planner, self.robot, compiled=compiled)
+        self.dynamics = ProjectedDynamics(self.robot, compiled=compiled)
         self.dt = self.params.planner.control_period_s
         self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
         self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)

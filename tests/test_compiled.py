@@ -361,3 +361,75 @@ def test_compiled_footstep_mpc_falls_back_as_the_python_one(monkeypatch):
     assert not a.status_ok and not b.status_ok
     np.testing.assert_allclose(b.zmp_plan_xy, a.zmp_plan_xy, rtol=0, atol=1e-12)
     assert np.all(np.abs(np.diff(np.vstack([args[2], b.zmp_plan_xy]), axis=0)) <= config.kinematic_bound_m + 1e-12)
+
+
+@pytest.mark.parametrize("objective", ["acceleration", "torque"])
+def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, objective):
+    """``ConstraintQp(compiled=True)`` against the Python path over one sequence of warm-started problems: random
+    states with 0-4 stance feet, motion torques that meet every constraint, break the cones, the normal-force bound
+    or the limits, and (low friction, high f_min, low limits) cannot be met at all, so that the check, the QP with
+    its polish and the relaxed QP are all exercised. Torques and forces agree to 1e-9; flags and ratios match.
+
+    The problems that cannot be met get fresh solvers: ProxQP warm-started from a solve that failed (iteration cap,
+    infeasible) takes a path that rounding decides, and one path then converged within the cap where the other did
+    not (a box-only problem, seen)."""
+    from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig
+
+    python_dynamics = ProjectedDynamics(robot)
+    rng = np.random.default_rng(11)
+    configs = [ConstraintQpConfig(objective=objective), ConstraintQpConfig(friction_coefficient=0.1,
+                                                                            objective=objective),
+               ConstraintQpConfig(torque_limit_nm=12.0, min_normal_force_n=150.0, friction_coefficient=0.2,
+                                  objective=objective)]
+    solvers = [(ConstraintQp(c), ConstraintQp(c, compiled=True)) for c in configs]
+    seen = {"unchanged": 0, "qp": 0, "relaxed": 0}
+    for i, (q, v, _) in enumerate(_random_states(robot, 60, seed=5)):
+        stance = STANCE_SETS[int(rng.integers(16))] if i % 3 else np.ones(4, dtype=bool)
+        terms = python_dynamics.compute(q, v * 0.1, stance)
+        tau_g = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))[6:]
+        tau_m = tau_g + rng.normal(0.0, [0.5, 8.0, 40.0][i % 3], 12)
+        python, compiled = solvers[i % 3] if i % 3 < 2 else (ConstraintQp(configs[2]),
+                                                              ConstraintQp(configs[2], compiled=True))
+        a, b = python.solve(terms, tau_m), compiled.solve(terms, tau_m)
+        assert (b.ok, b.active, b.relaxed) == (a.ok, a.active, a.relaxed), i
+        np.testing.assert_allclose(b.joint_torque, a.joint_torque, rtol=0, atol=TIGHT, err_msg=str(i))
+        np.testing.assert_allclose(b.contact_forces, a.contact_forces, rtol=0, atol=TIGHT * 100, err_msg=str(i))
+        assert b.max_friction_ratio == pytest.approx(a.max_friction_ratio, rel=1e-9, abs=1e-12), i
+        seen["relaxed" if a.relaxed else "qp" if a.active else "unchanged"] += 1
+    assert min(seen.values()) >= 3, seen
+
+
+@pytest.mark.parametrize("kind", ["robust", "paper"])
+def test_compiled_references_equal_the_python_ones_over_a_turning_trot(robot, kind):
+    """``ReferenceGenerator(compiled=True)`` fed, cycle after cycle, the plans, states and feet of a 2 s closed-loop
+    trot that turns (driven by the Python generator): X_d, the feed-forward acceleration and every swing reference
+    agree to 1e-9, through lift-offs, late retargets (robust planner) and touchdowns."""
+    from anymal_lqr.planning.planner import PlannerConfig, ReferenceGenerator
+
+    base = SimulationConfig(duration_s=2.0, command=VelocityCommand(0.4, 0.1, 0.4),
+                            planner=PlannerConfig(kind=kind))
+    loop = LocomotionLoop(replace(base, controller=replace(base.controller, numerics=Numerics.PYTHON)))
+    python = loop.cycle_compute.planner.references
+    assert not python.compiled
+    twin = ReferenceGenerator(python.config, robot, compiled=True)
+    worst, swings = 0.0, 0
+    original = python.update
+
+    def both(plan, q, v, feet, elapsed_s=None):
+        nonlocal worst, swings
+        expected = original(plan, q, v, feet, elapsed_s)
+        got = twin.update(plan, q, v, feet, elapsed_s)
+        assert got.swing_references.keys() == expected.swing_references.keys()
+        for leg, ref in expected.swing_references.items():
+            for field in ("position", "velocity", "acceleration"):
+                worst = max(worst, float(np.abs(getattr(got.swing_references[leg], field) - getattr(ref, field)).max()))
+        swings += len(expected.swing_references)
+        worst = max(worst, float(np.abs(got.base_state_desired - expected.base_state_desired).max()),
+                    float(np.abs(got.base_acceleration_desired - expected.base_acceleration_desired).max()))
+        return expected
+
+    python.update = both
+    while loop.next_time_s() < base.duration_s - 1e-9:
+        loop.step()
+    assert swings > 500
+    assert worst <= TIGHT, worst

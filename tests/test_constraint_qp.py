@@ -30,6 +30,13 @@ CONE_MARGIN = getattr(constraint_qp, "CONE_MARGIN", 0.0)
 """Design constant of the QP: its pyramid is shrunk by this fraction (a parameter, not a result)."""
 
 
+@pytest.fixture(params=["python", "compiled"])
+def make_qp(request):
+    """Both paths of ``ConstraintQp.solve`` meet every oracle below: Python and its C++ twin."""
+    compiled = request.param == "compiled"
+    return lambda config: ConstraintQp(config, compiled=compiled)
+
+
 @pytest.fixture(scope="module")
 def standing(robot):
     q, v = robot.to_pinocchio(robot.standing_state())
@@ -146,7 +153,7 @@ def test_contact_force_map_matches_kkt(robot, dynamics):
                 np.testing.assert_allclose(actual, expected, atol=1e-8 * np.abs(expected).max())
 
 
-def test_feasible_motion_torque_is_returned_unchanged(robot, dynamics, standing):
+def test_feasible_motion_torque_is_returned_unchanged(make_qp, robot, dynamics, standing):
     """A gravity-compensation torque that meets every constraint is returned bit-for-bit, active False."""
     q, v = standing
     terms = dynamics.compute(q, v, ALL)
@@ -156,7 +163,7 @@ def test_feasible_motion_torque_is_returned_unchanged(robot, dynamics, standing)
     assert np.all(np.abs(tau_g) <= LIMIT)
     assert _true_friction_ratio(forces, 0.8) < 0.9 * math.cos(math.pi / 8)
     assert np.all(forces[:, 2] >= 5.0)
-    result = ConstraintQp(ConstraintQpConfig(friction_coefficient=0.8)).solve(terms, tau_g)
+    result = make_qp(ConstraintQpConfig(friction_coefficient=0.8)).solve(terms, tau_g)
     assert np.array_equal(result.joint_torque, tau_g)
     assert result.ok and not result.active
     np.testing.assert_allclose(result.contact_forces, forces, atol=1e-8 * np.abs(forces).max())
@@ -196,11 +203,11 @@ def _violates(forces, tau, cfg):
     return bool(limits or np.any(forces[:, 2] < cfg.min_normal_force_n) or fr.any())
 
 
-def test_violating_torque_result_satisfies_constraints(robot, dynamics, standing):
+def test_violating_torque_result_satisfies_constraints(make_qp, robot, dynamics, standing):
     """Violating motion torques: the command meets |tau| <= limit, the cone and f_n >= f_min."""
     for name, terms, q, v, stance, tau_m, cfg in _violating_cases(robot, dynamics, standing):
         assert _violates(_kkt_forces(robot, q, v, stance, tau_m), tau_m, cfg), name
-        result = ConstraintQp(cfg).solve(terms, tau_m)
+        result = make_qp(cfg).solve(terms, tau_m)
         assert result.ok and result.active, name
         tau = result.joint_torque
         assert np.all(np.abs(tau) <= cfg.torque_limit_nm + 1e-7), name
@@ -213,7 +220,7 @@ def test_violating_torque_result_satisfies_constraints(robot, dynamics, standing
         assert result.max_friction_ratio == pytest.approx(ratio, rel=1e-6)
 
 
-def test_violating_torque_matches_second_solver_optimum(robot, dynamics, standing):
+def test_violating_torque_matches_second_solver_optimum(make_qp, robot, dynamics, standing):
     """The QP optimum equals SciPy trust-constr's on the same problem built from the oracle force map and, for
     the ``acceleration`` objective, the oracle's A^T M A (1e-4), for both objectives."""
     for name, terms, q, v, stance, tau_m, cfg in _violating_cases(robot, dynamics, standing):
@@ -221,18 +228,18 @@ def test_violating_torque_matches_second_solver_optimum(robot, dynamics, standin
         mu, f_min, limit = cfg.friction_coefficient, cfg.min_normal_force_n, cfg.torque_limit_nm
         hessian = _oracle_hessian(robot, q, v, stance, cfg)
         expected = _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian)
-        result = ConstraintQp(cfg).solve(terms, tau_m)
+        result = make_qp(cfg).solve(terms, tau_m)
         np.testing.assert_allclose(result.joint_torque, expected, atol=1e-4, err_msg=name)
         assert np.linalg.norm(result.joint_torque - tau_m) > 1e-3, name  # the QP really moved the torques
 
 
-def test_warm_started_qp_matches_fresh_qp(robot, dynamics, standing):
+def test_warm_started_qp_matches_fresh_qp(make_qp, robot, dynamics, standing):
     """Reusing one ConstraintQp across different problems (warm start) gives the fresh-instance optimum."""
     cases = _violating_cases(robot, dynamics, standing)
     default = [c for c in cases if c[6] == ConstraintQpConfig()]
-    shared = ConstraintQp(ConstraintQpConfig())
+    shared = make_qp(ConstraintQpConfig())
     for name, terms, q, v, stance, tau_m, cfg in default + default[::-1]:
-        fresh = ConstraintQp(cfg).solve(terms, tau_m).joint_torque
+        fresh = make_qp(cfg).solve(terms, tau_m).joint_torque
         np.testing.assert_allclose(shared.solve(terms, tau_m).joint_torque, fresh, atol=1e-6, err_msg=name)
 
 
@@ -248,13 +255,13 @@ def _infeasible_cases(robot, dynamics, standing):
     ]
 
 
-def test_infeasible_qp_gives_the_least_violating_torques(robot, dynamics, standing):
+def test_infeasible_qp_gives_the_least_violating_torques(make_qp, robot, dynamics, standing):
     """Infeasible constraints: the command is the relaxed QP's (slack on every contact row, rho/2 ||s||^2),
     equal to the second solver's optimum of that problem, within the limits, ok False and relaxed True,
     and it violates the contact rows less than tau_m clipped to the limits (the old fallback). Quick
     (< 1 s; an infeasible solve once took 15 s)."""
     for name, terms, q, v, stance, tau_m, cfg in _infeasible_cases(robot, dynamics, standing):
-        result = ConstraintQp(cfg).solve(terms, tau_m)
+        result = make_qp(cfg).solve(terms, tau_m)
         assert not result.ok and result.relaxed, name
         assert result.solve_time_us < 1e6, name
         tau = result.joint_torque
@@ -271,13 +278,13 @@ def test_infeasible_qp_gives_the_least_violating_torques(robot, dynamics, standi
         assert violation[0] < violation[1], name
 
 
-def test_unsolvable_relaxed_qp_falls_back_to_clipped_motion_torque(dynamics, standing):
+def test_unsolvable_relaxed_qp_falls_back_to_clipped_motion_torque(make_qp, dynamics, standing):
     """An unreachable f_min (1e5 N with 40 N m): neither QP converges within its iteration caps, so the
     command is tau_m clipped to the limits, finite, ok False, relaxed False, in < 1 s."""
     q, v = standing
     terms = dynamics.compute(q, v, ALL)
     tau_m = np.random.default_rng(2).uniform(-70.0, 70.0, 12)
-    result = ConstraintQp(ConstraintQpConfig(min_normal_force_n=1e5)).solve(terms, tau_m)
+    result = make_qp(ConstraintQpConfig(min_normal_force_n=1e5)).solve(terms, tau_m)
     assert not result.ok and not result.relaxed
     assert np.all(np.isfinite(result.joint_torque)) and np.all(np.isfinite(result.contact_forces))
     np.testing.assert_array_equal(result.joint_torque, np.clip(tau_m, -LIMIT, LIMIT))
@@ -285,13 +292,13 @@ def test_unsolvable_relaxed_qp_falls_back_to_clipped_motion_torque(dynamics, sta
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_non_finite_motion_torque_gives_finite_output(dynamics, standing, bad):
+def test_non_finite_motion_torque_gives_finite_output(make_qp, dynamics, standing, bad):
     """A NaN/inf motion torque never reaches the motors: the output is finite, within limits, ok False."""
     q, v = standing
     terms = dynamics.compute(q, v, ALL)
     tau_m = np.full(12, 1.0)
     tau_m[4] = bad
-    result = ConstraintQp(ConstraintQpConfig()).solve(terms, tau_m)
+    result = make_qp(ConstraintQpConfig()).solve(terms, tau_m)
     assert not result.ok
     assert np.all(np.isfinite(result.joint_torque))
     assert np.all(np.abs(result.joint_torque) <= LIMIT)
@@ -310,7 +317,7 @@ def test_bad_config_raises(field, value):
         ConstraintQpConfig(**{field: value})
 
 
-def test_the_same_problem_gives_the_same_bits_in_fresh_solvers(robot, dynamics, standing):
+def test_the_same_problem_gives_the_same_bits_in_fresh_solvers(make_qp, robot, dynamics, standing):
     """Lockstep needs a QP to be a function of its problem: the violating cases solved by 12 fresh
     ConstraintQp instances, with the heap disturbed in between (ProxQP's own answers differed in the
     last bits with its workspace's alignment), agree bit for bit."""
@@ -319,6 +326,6 @@ def test_the_same_problem_gives_the_same_bits_in_fresh_solvers(robot, dynamics, 
         answers = set()
         for _ in range(12):
             clutter = [np.empty(int(rng.integers(1, 80))) for _ in range(int(rng.integers(0, 30)))]
-            answers.add(ConstraintQp(cfg).solve(terms, tau_m.copy()).joint_torque.tobytes())
+            answers.add(make_qp(cfg).solve(terms, tau_m.copy()).joint_torque.tobytes())
             del clutter
         assert len(answers) == 1, name

@@ -36,7 +36,7 @@ import proxsuite
 from numpy.typing import NDArray
 
 from anymal_lqr.errors import ConfigError, parse_choice
-from anymal_lqr.model import NUM_JOINTS, TORQUE_LIMIT_NM
+from anymal_lqr.model import NUM_JOINTS, TORQUE_LIMIT_NM, native_module
 from anymal_lqr.projected_dynamics import ContactTerms
 
 FloatArray = NDArray[np.float64]
@@ -52,6 +52,11 @@ POLISH_AGREEMENT = 1e-6
 """``ConstraintQp.polish`` keeps its point only within this of ProxQP's, and this feasible [N m, N]."""
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 """Looked up once: proxsuite resolves each attribute through a module ``__getattr__``."""
+QP_EPS_ABS = 1e-9
+"""ProxQP's absolute tolerance (relative 0) of both QPs [N m]."""
+QP_MAX_ITER = 300
+QP_MAX_ITER_IN = 50
+"""ProxQP's outer and inner iteration caps (``_dense_qp`` says how they were chosen)."""
 SLACK_WEIGHT = 1e4
 """Penalty on the relaxed QP's contact-row slack [per N^2], relative to the mean diagonal of H."""
 
@@ -162,18 +167,22 @@ def _dense_qp(variables: int, inequalities: int) -> proxsuite.proxqp.dense.QP:
     the fallback; 300 x 50 bounds it to ~20 ms.
     """
     qp = proxsuite.proxqp.dense.QP(variables, 0, inequalities, True)
-    qp.settings.eps_abs = 1e-9
+    qp.settings.eps_abs = QP_EPS_ABS
     qp.settings.eps_rel = 0.0
-    qp.settings.max_iter = 300
-    qp.settings.max_iter_in = 50
+    qp.settings.max_iter = QP_MAX_ITER
+    qp.settings.max_iter_in = QP_MAX_ITER_IN
     return qp
 
 
 class ConstraintQp:
-    """The constraint-space QP with its proxsuite structure built once (12 torques, 36 rows, box)."""
+    """The constraint-space QP with its proxsuite structure built once (12 torques, 36 rows, box).
 
-    def __init__(self, config: ConstraintQpConfig) -> None:
+    ``compiled``: ``solve`` runs in C++ (``anymal_lqr._native.ConstraintQpSolver``: the same force map, rows,
+    check, warm-started ProxQP, polish and relaxed QP), with this Python path as its oracle (1e-9)."""
+
+    def __init__(self, config: ConstraintQpConfig, compiled: bool = False) -> None:
         self.config = config
+        self._native = self._native_solver(config) if compiled else None
         angles = 2.0 * np.pi * np.arange(PYRAMID_FACES) / PYRAMID_FACES
         inner = config.friction_coefficient * math.cos(math.pi / PYRAMID_FACES) * (1.0 - CONE_MARGIN)
         # Rows n_k . f_t - mu cos(pi/8) f_n <= 0: the pyramid inscribed in the cone |f_t| <= mu f_n.
@@ -184,6 +193,24 @@ class ConstraintQp:
         self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)
         self._identity = np.eye(NUM_JOINTS)
         self._relaxed: proxsuite.proxqp.dense.QP | None = None
+
+    @staticmethod
+    def _native_solver(config: ConstraintQpConfig):  # noqa: ANN205 (an extension type)
+        native = native_module()
+        settings = native.ConstraintQpSettings()
+        settings.friction_coefficient = config.friction_coefficient
+        settings.min_normal_force_n = config.min_normal_force_n
+        settings.torque_limit_nm = config.torque_limit_nm
+        settings.acceleration_objective = config.objective is QpObjective.ACCELERATION
+        settings.torque_regularization = config.torque_regularization
+        settings.cone_margin = CONE_MARGIN
+        settings.active_tolerance = ACTIVE_TOLERANCE
+        settings.polish_agreement = POLISH_AGREEMENT
+        settings.slack_weight = SLACK_WEIGHT
+        settings.eps_abs = QP_EPS_ABS
+        settings.max_iter = QP_MAX_ITER
+        settings.max_iter_in = QP_MAX_ITER_IN
+        return native.ConstraintQpSolver(settings)
 
     def constraint_rows(self, force_map: ContactForceMap) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(C, l, u) with l <= C tau <= u for the k stance contacts, padded to 4 contacts.
@@ -280,6 +307,8 @@ class ConstraintQp:
     def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
         """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints."""
         start = time.perf_counter()
+        if self._native is not None:
+            return self._solve_compiled(terms, motion_torque, start)
         cfg = self.config
         minv = np.linalg.inv(terms.mass_matrix)
         force_map = contact_force_map(terms, minv)
@@ -318,3 +347,10 @@ class ConstraintQp:
             tau, forces, friction_ratio(forces, cfg.friction_coefficient), ok, active,
             (time.perf_counter() - start) * 1e6, relaxed,
         )
+
+    def _solve_compiled(self, terms: ContactTerms, motion_torque: FloatArray, start: float) -> ConstraintQpResult:
+        tau = np.empty(NUM_JOINTS)
+        ok, active, relaxed, ratio, forces = self._native.solve(
+            terms.mass_matrix, terms.nonlinear, terms.contact_jacobian, terms.contact_drift,
+            np.ascontiguousarray(motion_torque, dtype=np.float64), tau)
+        return ConstraintQpResult(tau, forces, ratio, ok, active, (time.perf_counter() - start) * 1e6, relaxed)

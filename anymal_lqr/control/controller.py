@@ -217,7 +217,7 @@ class WholeBodyController:
         self._leg_cols = self._leg_index[:, None, :]
         self._leg_columns = np.ascontiguousarray(self._leg_index, dtype=np.int64)
         self._native = native_module() if compiled else None
-        self.qp = ConstraintQp(config.qp)
+        self.qp = ConstraintQp(config.qp, compiled=compiled)
         self.predictor = (StatePredictor(robot, self.dynamics, config.latency_compensation_cycles,
                                          config.control_period_s)
                           if config.latency_compensation_cycles else None)

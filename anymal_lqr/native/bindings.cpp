@@ -4,10 +4,12 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include "constraint_qp.hpp"
 #include "contact_dynamics.hpp"
 #include "footstep_mpc.hpp"
 #include "leg_acceleration.hpp"
 #include "linearization.hpp"
+#include "references.hpp"
 #include "riccati.hpp"
 #include "robot.hpp"
 
@@ -150,4 +152,75 @@ NB_MODULE(_native, m) {
           nb::arg("desired_velocity"), nb::arg("support_sign"), nb::arg("plan").noconvert(),
           nb::arg("predicted").noconvert(),
           "-> (iterations, status_ok, cost, solve_time_us); plan and predicted (N, 2) are written.");
+
+  nb::class_<ConstraintQpSettings>(m, "ConstraintQpSettings")
+      .def(nb::init<>())
+      .def_rw("friction_coefficient", &ConstraintQpSettings::friction_coefficient)
+      .def_rw("min_normal_force_n", &ConstraintQpSettings::min_normal_force_n)
+      .def_rw("torque_limit_nm", &ConstraintQpSettings::torque_limit_nm)
+      .def_rw("acceleration_objective", &ConstraintQpSettings::acceleration_objective)
+      .def_rw("torque_regularization", &ConstraintQpSettings::torque_regularization)
+      .def_rw("cone_margin", &ConstraintQpSettings::cone_margin)
+      .def_rw("active_tolerance", &ConstraintQpSettings::active_tolerance)
+      .def_rw("polish_agreement", &ConstraintQpSettings::polish_agreement)
+      .def_rw("slack_weight", &ConstraintQpSettings::slack_weight)
+      .def_rw("eps_abs", &ConstraintQpSettings::eps_abs)
+      .def_rw("max_iter", &ConstraintQpSettings::max_iter)
+      .def_rw("max_iter_in", &ConstraintQpSettings::max_iter_in);
+
+  nb::class_<ConstraintQpSolver>(m, "ConstraintQpSolver")
+      .def(nb::init<const ConstraintQpSettings&>(), nb::arg("settings"),
+           "The constraint-space QP of Eq. (12) with its ProxQPs built once (warm-started across calls).")
+      .def(
+          "solve",
+          // J_c and Jdot_c v by value: with no stance foot they have no rows, which a Ref does not take.
+          [](ConstraintQpSolver& self, const Eigen::Ref<const RowMatrix>& mass,
+             const Eigen::Ref<const Eigen::VectorXd>& nonlinear, const RowMatrix& contact_jacobian,
+             const Eigen::VectorXd& contact_drift, const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
+             OutVector torque) {
+            RowMatrix forces(contact_jacobian.rows() / 3, 3);
+            const ConstraintQpOutcome r =
+                self.solve(mass, nonlinear, contact_jacobian, contact_drift, motion_torque, torque, forces);
+            return std::make_tuple(r.ok, r.active, r.relaxed, r.max_friction_ratio, std::move(forces));
+          },
+          nb::arg("mass_matrix"), nb::arg("nonlinear"), nb::arg("contact_jacobian"), nb::arg("contact_drift"),
+          nb::arg("motion_torque"), nb::arg("torque").noconvert(),
+          "-> (ok, active, relaxed, max_friction_ratio, forces (k, 3)); torque (nv-6) is written.");
+
+  nb::class_<ReferenceSettings>(m, "ReferenceSettings")
+      .def(nb::init<>())
+      .def_rw("apex_height_m", &ReferenceSettings::apex_height_m)
+      .def_rw("freeze_before_touchdown_s", &ReferenceSettings::freeze_before_touchdown_s)
+      .def_rw("touchdown_depth_m", &ReferenceSettings::touchdown_depth_m)
+      .def_rw("max_descent_s", &ReferenceSettings::max_descent_s)
+      .def_rw("late_retarget_speed_mps", &ReferenceSettings::late_retarget_speed_mps)
+      .def_rw("late_retarget_until_s", &ReferenceSettings::late_retarget_until_s)
+      .def_rw("control_period_s", &ReferenceSettings::control_period_s)
+      .def_rw("base_height_m", &ReferenceSettings::base_height_m)
+      .def_rw("max_yaw_error_rad", &ReferenceSettings::max_yaw_error_rad)
+      .def_rw("omega", &ReferenceSettings::omega)
+      .def_rw("transition_a", &ReferenceSettings::transition_a)
+      .def_rw("transition_b", &ReferenceSettings::transition_b);
+
+  nb::class_<ReferenceCore>(m, "ReferenceCore")
+      .def(nb::init<const Robot&, const ReferenceSettings&>(), nb::arg("robot"), nb::arg("settings"),
+           "The trajectory generator's swing splines, yaw and base reference, with its state kept across calls.")
+      .def(
+          "update",
+          [](ReferenceCore& self, const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
+             const std::vector<bool>& stance, double swing_elapsed_s, double swing_duration_s, double yaw_rate,
+             double yaw_dt_s, In footholds, const Eigen::Vector2d& zmp_now, double ground_height_m, In foot_positions,
+             OutVector base_state, OutVector base_acceleration, Out swing_position, Out swing_velocity,
+             Out swing_acceleration) {
+            ReferenceOut out{base_state, base_acceleration, swing_position, swing_velocity, swing_acceleration};
+            return self.update(q, v, stance, swing_elapsed_s, swing_duration_s, yaw_rate, yaw_dt_s, footholds, zmp_now,
+                               ground_height_m, foot_positions, out);
+          },
+          nb::arg("q"), nb::arg("v"), nb::arg("stance"), nb::arg("swing_elapsed_s"), nb::arg("swing_duration_s"),
+          nb::arg("yaw_rate"), nb::arg("yaw_dt_s"), nb::arg("footholds"), nb::arg("zmp_now"),
+          nb::arg("ground_height_m"), nb::arg("foot_positions"), nb::arg("base_state").noconvert(),
+          nb::arg("base_acceleration").noconvert(), nb::arg("swing_position").noconvert(),
+          nb::arg("swing_velocity").noconvert(), nb::arg("swing_acceleration").noconvert(),
+          "-> the desired yaw; X_d (its Euler angles left zero), the feed-forward acceleration and the swing "
+          "legs' rows of the swing references are written.");
 }

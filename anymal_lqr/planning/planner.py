@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from anymal_lqr.base_state import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError, parse_choice
-from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q
+from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q, native_module
 from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
@@ -485,9 +485,13 @@ def _step_in_place(zmp_xy: FloatArray, horizon_steps: int) -> FootstepMpcSolutio
 
 
 class ReferenceGenerator:
-    """Swing splines and the base reference from a ``FootstepPlan``: the trajectory_generator stage."""
+    """Swing splines and the base reference from a ``FootstepPlan``: the trajectory_generator stage.
 
-    def __init__(self, config: PlannerConfig, robot: RobotModel) -> None:
+    ``compiled``: ``update`` runs in C++ (``anymal_lqr._native.ReferenceCore``: the same splines, CoM state,
+    yaw integration and Eq. (2)), with this Python path as its oracle (1e-9). The Euler angles of X_d stay
+    in Python either way, so that they are those of the quaternion the node graph transmits."""
+
+    def __init__(self, config: PlannerConfig, robot: RobotModel, compiled: bool = False) -> None:
         self.config = config
         self.robot = robot
         self.omega = lipm_omega(config.mpc.com_height_m, config.mpc.gravity_mps2)
@@ -498,6 +502,28 @@ class ReferenceGenerator:
                               else replace(config.swing, late_retarget_speed_mps=0.0))
         self._swing: dict[Leg, SwingTrajectory] = {}
         self._yaw_desired: float | None = None
+        self._native = self._native_core() if compiled else None
+        self._swing_out = np.zeros((3, 4, 3))
+        """The compiled path's swing references: position, velocity, acceleration (legs x 3)."""
+
+    @property
+    def compiled(self) -> bool:
+        return self._native is not None
+
+    def _native_core(self):  # noqa: ANN202 (an extension type)
+        native = native_module()
+        settings = native.ReferenceSettings()
+        swing, cfg = self.swing_config, self.config
+        for name in ("apex_height_m", "freeze_before_touchdown_s", "touchdown_depth_m", "max_descent_s",
+                     "late_retarget_speed_mps", "late_retarget_until_s"):
+            setattr(settings, name, float(getattr(swing, name)))
+        settings.control_period_s = cfg.control_period_s
+        settings.base_height_m = cfg.base_height_m
+        settings.max_yaw_error_rad = cfg.max_yaw_error_rad
+        settings.omega = self.omega
+        settings.transition_a = np.array(self._one_cycle.A)
+        settings.transition_b = np.array(self._one_cycle.B)
+        return native.ReferenceCore(self.robot.native, settings)
 
     def update(
         self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray,
@@ -513,6 +539,8 @@ class ReferenceGenerator:
         yaw_dt = dt if elapsed_s is None else elapsed_s
         phase = plan.phase
         command = plan.command
+        if self._native is not None:
+            return self._update_compiled(plan, q, v, foot_positions, yaw_dt)
         com_s = com_state(self.robot, self._data, q, v)
         com, vcom, yaw = com_s.position, com_s.velocity, com_s.yaw
         base_pos = q[0:3]
@@ -554,6 +582,25 @@ class ReferenceGenerator:
             phase, x_d, acc_d, swing_refs, plan.footholds_world, plan.zmp_plan_world, zmp_now, plan.mpc
         )
 
+    def _update_compiled(
+        self, plan: FootstepPlan, q: FloatArray, v: FloatArray, foot_positions: FloatArray, yaw_dt: float
+    ) -> LocomotionReference:
+        phase, command = plan.phase, plan.command
+        x_d, acc_d = np.empty(STATE_DIM), np.empty(6)
+        out = self._swing_out
+        yaw_desired = self._native.update(
+            q, v, phase.stance.tolist(), phase.swing_elapsed_s, phase.swing_duration_s, command.yaw_rate, yaw_dt,
+            np.ascontiguousarray(plan.footholds_world, dtype=np.float64), plan.current_zmp_world,
+            plan.ground_height_m, np.ascontiguousarray(foot_positions, dtype=np.float64), x_d, acc_d,
+            out[0], out[1], out[2])
+        self._yaw_desired = yaw_desired
+        x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, yaw_desired))
+        swing_refs = {leg: FootReference(out[0, leg].copy(), out[1, leg].copy(), out[2, leg].copy())
+                      for leg in phase.swing_legs}
+        return LocomotionReference(
+            phase, x_d, acc_d, swing_refs, plan.footholds_world, plan.zmp_plan_world, plan.current_zmp_world, plan.mpc
+        )
+
     def _forget_landed_legs(self, phase: GaitPhase) -> None:
         for leg in LEGS:
             if phase.stance[int(leg)]:
@@ -567,4 +614,4 @@ class LocomotionPlanner:
     def __init__(self, config: PlannerConfig, robot: RobotModel, compiled: bool = False) -> None:
         self.config = config
         self.footsteps = FootstepPlanner(config, robot, compiled=compiled)
-        self.references = ReferenceGenerator(config, robot)
+        self.references = ReferenceGenerator(config, robot, compiled=compiled)

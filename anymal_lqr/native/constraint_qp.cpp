@@ -1,0 +1,238 @@
+#include "constraint_qp.hpp"
+
+#include <cmath>
+#include <limits>
+#include <proxsuite/proxqp/dense/dense.hpp>
+#include <stdexcept>
+
+namespace anymal_native {
+
+namespace pq = proxsuite::proxqp;
+
+namespace {
+constexpr int kPyramidFaces = 8;
+constexpr int kRowsPerContact = kPyramidFaces + 1;
+constexpr int kMaxContacts = 4;
+constexpr int kRows = kRowsPerContact * kMaxContacts;
+constexpr double kInf = 1e20;  // constraint_qp._INF
+constexpr double kMotionTolerance = 1e-9;
+
+bool all_finite(const Eigen::Ref<const Eigen::VectorXd>& x) { return x.allFinite(); }
+}  // namespace
+
+struct ConstraintQpSolver::Impl {
+  ConstraintQpSettings cfg;
+  Eigen::Matrix<double, kPyramidFaces, 3> pyramid;
+  std::unique_ptr<pq::dense::QP<double>> qp, relaxed;
+  Eigen::VectorXd limit;
+  // Per-cycle workspaces (the joint count is fixed by the first call).
+  Eigen::MatrixXd minv, minv_jt, gram, rhs, solution, force_map, c, hessian, force;
+  Eigen::VectorXd offset, lower, upper, tau_m, g, rows;
+
+  void configure(int nj) {
+    if (limit.size() == nj) return;
+    limit = Eigen::VectorXd::Constant(nj, cfg.torque_limit_nm);
+    qp = std::make_unique<pq::dense::QP<double>>(nj, 0, kRows, true);
+    settle(*qp);
+    qp->settings.initial_guess = pq::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
+    relaxed.reset();
+    qp_initialized = false;
+  }
+
+  void settle(pq::dense::QP<double>& problem) const {  // constraint_qp._dense_qp
+    problem.settings.eps_abs = cfg.eps_abs;
+    problem.settings.eps_rel = 0.0;
+    problem.settings.max_iter = cfg.max_iter;
+    problem.settings.max_iter_in = cfg.max_iter_in;
+    problem.settings.verbose = false;
+  }
+
+  /// ConstraintQp.polish: the KKT solution on ProxQP's active set, kept only if feasible and close.
+  Eigen::VectorXd polish(const Eigen::VectorXd& tau) const {
+    const Eigen::Index nj = tau.size();
+    const Eigen::VectorXd at = c * tau;
+    std::vector<Eigen::Index> upper_rows, lower_rows, box_rows;
+    for (Eigen::Index i = 0; i < kRows; ++i) {
+      if (upper[i] < kInf && at[i] >= upper[i] - cfg.active_tolerance) upper_rows.push_back(i);
+    }
+    for (Eigen::Index i = 0; i < kRows; ++i) {
+      if (lower[i] > -kInf && at[i] <= lower[i] + cfg.active_tolerance) lower_rows.push_back(i);
+    }
+    for (Eigen::Index j = 0; j < nj; ++j) {
+      if (std::abs(tau[j]) >= limit[j] - cfg.active_tolerance) box_rows.push_back(j);
+    }
+    const Eigen::Index k = static_cast<Eigen::Index>(upper_rows.size() + lower_rows.size() + box_rows.size());
+    Eigen::MatrixXd kkt = Eigen::MatrixXd::Zero(nj + k, nj + k);
+    Eigen::VectorXd right(nj + k);
+    kkt.topLeftCorner(nj, nj) = hessian;
+    right.head(nj).noalias() = hessian * tau_m;
+    Eigen::Index r = nj;
+    for (Eigen::Index i : upper_rows) {
+      kkt.block(r, 0, 1, nj) = c.row(i);
+      right[r++] = upper[i];
+    }
+    for (Eigen::Index i : lower_rows) {
+      kkt.block(r, 0, 1, nj) = c.row(i);
+      right[r++] = lower[i];
+    }
+    for (Eigen::Index j : box_rows) {
+      kkt(r, j) = 1.0;
+      right[r++] = (tau[j] > 0.0 ? 1.0 : (tau[j] < 0.0 ? -1.0 : 0.0)) * limit[j];
+    }
+    kkt.topRightCorner(nj, k) = kkt.bottomLeftCorner(k, nj).transpose();
+    // The least-squares, least-norm solution (NumPy's lstsq on the Python path).
+    const Eigen::VectorXd polished = Eigen::CompleteOrthogonalDecomposition<Eigen::MatrixXd>(kkt).solve(right).head(nj);
+    const Eigen::VectorXd at_polished = c * polished;
+    const double agree = cfg.polish_agreement;
+    const bool feasible = (at_polished.array() <= upper.array() + agree).all() &&
+                          (at_polished.array() >= lower.array() - agree).all() &&
+                          (polished.array().abs() <= limit.array() + agree).all();
+    if (feasible && polished.allFinite() && (polished - tau).cwiseAbs().maxCoeff() <= agree) return polished;
+    return tau;
+  }
+
+  /// ConstraintQp.solve_relaxed: slack on every contact row; false if it did not converge.
+  bool solve_relaxed(Eigen::VectorXd& tau) {
+    const Eigen::Index nj = tau_m.size(), n = nj + kRows;
+    Eigen::MatrixXd h = Eigen::MatrixXd::Zero(n, n);
+    h.topLeftCorner(nj, nj) = hessian;
+    h.bottomRightCorner(kRows, kRows).diagonal().setConstant(cfg.slack_weight * hessian.diagonal().mean());
+    Eigen::VectorXd gr = Eigen::VectorXd::Zero(n);
+    gr.head(nj).noalias() = -(hessian * tau_m);
+    Eigen::MatrixXd cr = Eigen::MatrixXd::Zero(kRows, n);
+    cr.leftCols(nj) = c;
+    for (Eigen::Index i = 0; i < kRows; ++i) cr(i, nj + i) = (i % kRowsPerContact) < kPyramidFaces ? -1.0 : 1.0;
+    Eigen::VectorXd box_low(n), box_up(n);
+    box_low << -limit, Eigen::VectorXd::Zero(kRows);
+    box_up << limit, Eigen::VectorXd::Constant(kRows, kInf);
+    if (!relaxed) {
+      relaxed = std::make_unique<pq::dense::QP<double>>(n, 0, kRows, true);
+      settle(*relaxed);
+      relaxed->init(h, gr, proxsuite::nullopt, proxsuite::nullopt, cr, lower, upper, box_low, box_up);
+    } else {
+      relaxed->update(h, gr, proxsuite::nullopt, proxsuite::nullopt, cr, lower, upper, box_low, box_up);
+    }
+    relaxed->solve();
+    const Eigen::VectorXd x = relaxed->results.x.head(nj);
+    if (relaxed->results.info.status != pq::QPSolverOutput::PROXQP_SOLVED || !x.allFinite()) return false;
+    tau = x;
+    return true;
+  }
+
+  bool qp_initialized = false;
+};
+
+ConstraintQpSolver::ConstraintQpSolver(const ConstraintQpSettings& settings) : impl_(std::make_unique<Impl>()) {
+  Impl& s = *impl_;
+  s.cfg = settings;
+  const double inner =
+      settings.friction_coefficient * std::cos(M_PI / kPyramidFaces) * (1.0 - settings.cone_margin);
+  for (int face = 0; face < kPyramidFaces; ++face) {
+    const double angle = 2.0 * M_PI * face / kPyramidFaces;
+    s.pyramid.row(face) << std::cos(angle), std::sin(angle), -inner;
+  }
+}
+
+ConstraintQpSolver::~ConstraintQpSolver() = default;
+
+ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>& mass,
+                                              const Eigen::Ref<const Eigen::VectorXd>& nonlinear,
+                                              const Eigen::Ref<const RowMatrix>& contact_jacobian,
+                                              const Eigen::Ref<const Eigen::VectorXd>& contact_drift,
+                                              const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
+                                              Eigen::Ref<Eigen::VectorXd> torque, Eigen::Ref<RowMatrix> forces) {
+  Impl& s = *impl_;
+  const Eigen::Index nv = mass.rows(), nj = nv - 6, rows3 = contact_jacobian.rows(), k = rows3 / 3;
+  if (nv < 7 || mass.cols() != nv || nonlinear.size() != nv || contact_jacobian.cols() != nv || rows3 % 3 != 0 ||
+      k > kMaxContacts || contact_drift.size() != rows3 || motion_torque.size() != nj || torque.size() != nj ||
+      forces.rows() != k || forces.cols() != 3)
+    throw std::invalid_argument("constraint QP: M (nv x nv), h (nv), J_c (3k x nv), Jdot_c v (3k), tau_m (nv-6), "
+                                "torque (nv-6) and forces (k x 3) expected, k <= 4");
+  s.configure(static_cast<int>(nj));
+  const ConstraintQpSettings& cfg = s.cfg;
+
+  // contact_force_map: lambda = offset + force_map tau (see the Python module's docstring).
+  s.minv = mass.partialPivLu().inverse();
+  s.minv_jt.noalias() = s.minv * contact_jacobian.transpose();
+  s.gram.noalias() = contact_jacobian * s.minv_jt;
+  s.rhs.resize(rows3, 1 + nj);
+  s.rhs.col(0).noalias() = s.minv_jt.transpose() * nonlinear;
+  s.rhs.col(0) -= contact_drift;
+  s.rhs.rightCols(nj) = s.minv_jt.transpose().rightCols(nj);
+  if (k > 0) {
+    s.solution = s.gram.partialPivLu().solve(s.rhs);
+  } else {
+    s.solution.resize(0, 1 + nj);
+  }
+  s.offset = s.solution.col(0);
+  s.force_map = -s.solution.rightCols(nj);
+
+  // constraint_rows: 8 pyramid rows and one normal-force row per stance contact, padded to 4 contacts.
+  s.c.setZero(kRows, nj);
+  s.lower.setConstant(kRows, -kInf);
+  s.upper.setConstant(kRows, kInf);
+  for (Eigen::Index i = 0; i < k; ++i) {
+    const auto matrix = s.force_map.middleRows(3 * i, 3);
+    const Eigen::Vector3d off = s.offset.segment<3>(3 * i);
+    s.c.middleRows(kRowsPerContact * i, kPyramidFaces).noalias() = s.pyramid * matrix;
+    s.upper.segment(kRowsPerContact * i, kPyramidFaces) = -(s.pyramid * off);
+    s.c.row(kRowsPerContact * i + kPyramidFaces) = matrix.row(2);
+    s.lower[kRowsPerContact * i + kPyramidFaces] = cfg.min_normal_force_n - off[2];
+  }
+
+  const bool finite_motion = all_finite(motion_torque);
+  s.tau_m = finite_motion ? Eigen::VectorXd(motion_torque) : Eigen::VectorXd::Zero(nj);
+  s.rows.noalias() = s.c * s.tau_m;
+  const bool rows_ok = (s.rows.array() <= s.upper.array() + kMotionTolerance).all() &&
+                       (s.rows.array() >= s.lower.array() - kMotionTolerance).all();
+  ConstraintQpOutcome outcome{true, false, false, 0.0};
+  Eigen::VectorXd tau;
+  if (finite_motion && rows_ok && (s.tau_m.array().abs() <= cfg.torque_limit_nm).all()) {
+    tau = s.tau_m;
+  } else {
+    // ConstraintQp.hessian
+    if (cfg.acceleration_objective) {
+      s.force.noalias() = contact_jacobian.transpose() * s.force_map;
+      s.force.bottomRows(nj).diagonal().array() += 1.0;
+      s.hessian.noalias() = s.force.transpose() * s.minv * s.force;
+      s.hessian.diagonal().array() += cfg.torque_regularization;
+    } else {
+      s.hessian.setIdentity(nj, nj);
+    }
+    s.g.noalias() = -(s.hessian * s.tau_m);
+    pq::dense::QP<double>& qp = *s.qp;
+    if (!s.qp_initialized) {
+      qp.init(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, -s.limit, s.limit);
+      s.qp_initialized = true;
+    } else {
+      qp.update(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, -s.limit, s.limit);
+    }
+    qp.solve();
+    tau = qp.results.x;
+    const bool solved = qp.results.info.status == pq::QPSolverOutput::PROXQP_SOLVED && tau.allFinite();
+    if (solved) tau = s.polish(tau);
+    outcome.ok = solved && finite_motion;
+    if (!solved) {
+      outcome.relaxed = s.solve_relaxed(tau);
+      if (!outcome.relaxed) tau = s.tau_m.cwiseMax(-s.limit).cwiseMin(s.limit);
+    }
+    tau = tau.cwiseMax(-s.limit).cwiseMin(s.limit);  // remove solver tolerance beyond the limit
+    outcome.active = true;
+  }
+  torque = tau;
+  // The planned stance forces and friction_ratio.
+  double ratio = 0.0;
+  for (Eigen::Index i = 0; i < k; ++i) {
+    const Eigen::Vector3d f = s.offset.segment<3>(3 * i) + s.force_map.middleRows(3 * i, 3) * tau;
+    forces.row(i) = f.transpose();
+    if (f[2] <= 0.0) {
+      ratio = std::numeric_limits<double>::infinity();
+    } else if (std::isfinite(ratio)) {
+      ratio = std::max(ratio, std::sqrt(f[0] * f[0] + f[1] * f[1]) / (cfg.friction_coefficient * f[2]));
+    }
+  }
+  outcome.max_friction_ratio = ratio;
+  return outcome;
+}
+
+}  // namespace anymal_native

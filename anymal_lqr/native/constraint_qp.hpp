@@ -1,0 +1,58 @@
+// The constraint-space QP (anymal_lqr.control.constraint_qp.ConstraintQp.solve), Sec. III, Eq. (12): the
+// rigid-contact force map tau -> lambda, the 8-sided friction pyramids, the normal-force bounds and the torque
+// limits, the check that the motion torques already satisfy them, the warm-started ProxQP solve (proxsuite's
+// C++ API, the solver the Python path calls), the polish on its active set, and the relaxed QP with slack when
+// the constraints cannot all be met. The Python path is its oracle.
+#pragma once
+
+#include <Eigen/Dense>
+#include <memory>
+
+#include "robot.hpp"
+
+namespace anymal_native {
+
+struct ConstraintQpSettings {
+  double friction_coefficient;
+  double min_normal_force_n;
+  double torque_limit_nm;
+  bool acceleration_objective;  ///< true: Gauss's least constraint (H = F^T M^-1 F + eps I); false: H = I
+  double torque_regularization;
+  double cone_margin;
+  double active_tolerance;
+  double polish_agreement;
+  double slack_weight;
+  double eps_abs;
+  int max_iter;
+  int max_iter_in;
+};
+
+struct ConstraintQpOutcome {
+  bool ok;
+  bool active;
+  bool relaxed;
+  double max_friction_ratio;
+};
+
+class ConstraintQpSolver {
+ public:
+  explicit ConstraintQpSolver(const ConstraintQpSettings& settings);
+  ~ConstraintQpSolver();
+  ConstraintQpSolver(const ConstraintQpSolver&) = delete;
+  ConstraintQpSolver& operator=(const ConstraintQpSolver&) = delete;
+
+  /// mass (nv x nv), nonlinear (nv), contact_jacobian (3k x nv, world-aligned), contact_drift (3k), the motion
+  /// torques (nv - 6, Pinocchio joint order). Writes the command into torque and the planned stance forces
+  /// (k x 3) into forces.
+  ConstraintQpOutcome solve(const Eigen::Ref<const RowMatrix>& mass, const Eigen::Ref<const Eigen::VectorXd>& nonlinear,
+                            const Eigen::Ref<const RowMatrix>& contact_jacobian,
+                            const Eigen::Ref<const Eigen::VectorXd>& contact_drift,
+                            const Eigen::Ref<const Eigen::VectorXd>& motion_torque, Eigen::Ref<Eigen::VectorXd> torque,
+                            Eigen::Ref<RowMatrix> forces);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace anymal_native
