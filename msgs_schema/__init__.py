@@ -173,9 +173,7 @@ GAIT_PHASE = "/footstep_mpc/gait_phase"
 MPC_COMMAND = "/footstep_mpc/command"
 ZMP_PLAN = "/footstep_mpc/zmp_plan"
 FOOTHOLDS = "/footstep_mpc/footholds"
-SWING_REFERENCES = "/trajectory_generator/swing_references"
-BASE_REFERENCE = "/trajectory_generator/base_reference"
-BASE_ACCELERATION = "/trajectory_generator/base_acceleration"
+REFERENCE = "/trajectory_generator/reference"
 JOINT_COMMAND = "/controller/joint_command"
 LQR_GAIN = "/controller/lqr_gain"
 CONTACT_FORCES = "/controller/contact_forces"
@@ -184,7 +182,7 @@ PLAN_MARKERS = "/viewer/plan_markers"
 
 _missing = {
     n for n in (CLOCK, JOINT_STATES, IMU, ODOM, CMD_VEL, GAIT, PUSH, GAIT_PHASE, MPC_COMMAND, ZMP_PLAN, FOOTHOLDS,
-                SWING_REFERENCES, BASE_REFERENCE, BASE_ACCELERATION, JOINT_COMMAND, LQR_GAIN, CONTACT_FORCES,
+                REFERENCE, JOINT_COMMAND, LQR_GAIN, CONTACT_FORCES,
                 DIAGNOSTICS, TF, TF_STATIC, ROBOT_DESCRIPTION, PLAN_MARKERS)
 } - set(load().topics)
 if _missing:

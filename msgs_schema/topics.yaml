@@ -164,38 +164,23 @@ topics:
       frame_id odom. Four poses in leg order: the Eq. (10) foothold of each swing leg, the current FOOT-frame
       position of each stance leg; orientation identity.
 
-  - name: /trajectory_generator/swing_references
+  - name: /trajectory_generator/reference
     type: trajectory_msgs/msg/MultiDOFJointTrajectory
     qos: plan
     rate_hz: 400
     publisher: trajectory_generator
     subscribers: [controller, viewer]
     semantics: >-
-      frame_id odom. joint_names = FOOT frames of the swing legs (e.g. LF_FOOT); one point, one control period
-      ahead (time_from_start 2.5 ms): transforms[i].translation = desired foot position [m], velocities[i].linear
-      [m/s], accelerations[i].linear [m/s^2]. No joint names while standing.
-
-  - name: /trajectory_generator/base_reference
-    type: nav_msgs/msg/Odometry
-    qos: plan
-    rate_hz: 400
-    publisher: trajectory_generator
-    subscribers: [controller]
-    semantics: >-
-      Desired base state X_d (Eq. 23) one period ahead. header.frame_id odom, child_frame_id base_reference.
-      pose = desired base pose (orientation from ZYX Euler angles roll, pitch, yaw); twist.linear = desired
-      linear velocity in the odom frame [m/s] (the paper's Eq. 16), twist.angular = desired angular velocity in
-      the base frame [rad/s].
-
-  - name: /trajectory_generator/base_acceleration
-    type: geometry_msgs/msg/AccelStamped
-    qos: plan
-    rate_hz: 400
-    publisher: trajectory_generator
-    subscribers: [controller]
-    semantics: >-
-      Feed-forward base acceleration for the inverse dynamics: accel.linear in odom [m/s^2] (LIPM, Eq. 1),
-      accel.angular in base [rad/s^2]. frame_id odom.
+      The whole-body reference one control period ahead, one message per cycle (the controller reads it and the
+      gait phase). header.frame_id odom; one point, time_from_start 2.5 ms. joint_names[0] = base: transforms[0] =
+      the desired base pose X_d (Eq. 23; rotation from ZYX Euler angles roll, pitch, yaw), velocities[0].linear =
+      desired linear velocity in the odom frame [m/s] (the paper's Eq. 16), velocities[0].angular = desired angular
+      velocity in the base frame [rad/s], accelerations[0] = the feed-forward base acceleration of the inverse
+      dynamics: linear in odom [m/s^2] (LIPM, Eq. 1), angular in base [rad/s^2]. Then one joint per swing leg,
+      named by its FOOT frame (e.g. LF_FOOT; none while standing): transforms[i].translation = desired foot
+      position [m] (identity rotation), velocities[i].linear [m/s], accelerations[i].linear [m/s^2] (angular
+      parts zero). One message instead of three: each delivery costs the 400 Hz graph about 50 us of CPU on
+      either side (docs/performance.md).
 
   - name: /controller/joint_command
     type: sensor_msgs/msg/JointState

@@ -192,7 +192,7 @@ class BagRecorder:
             self.node = None
 
 
-_MARKER_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.SWING_REFERENCES,
+_MARKER_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.REFERENCE,
                   msgs_schema.CONTACT_FORCES)
 
 

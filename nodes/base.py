@@ -54,8 +54,7 @@ RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
 """Taken as CDR bytes in both modes (``nodes.cdr``; the handlers decode them with ``conversions.pinocchio_from_state``):
 rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
 RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
-                                 msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE,
-                                 msgs_schema.BASE_ACCELERATION}
+                                 msgs_schema.REFERENCE}
 """Every header-first 400 Hz topic a cycle reads, taken as CDR bytes by ``subscribe_cycle`` and
 ``subscribe_sampled_cycle`` and published as bytes (``plan_messages.*_to_cdr``): building, serialising and
 deserialising the plan's PoseArrays and the swing trajectory through rclpy's Python objects cost some

@@ -342,8 +342,6 @@ def _multi_dof_template(frame_id: str, joint_names: tuple[str, ...]) -> _Templat
     writer.align(4)
     blocks.append((len(writer.buf), 0))  # time_from_start (sec, nanosec): its offset, written by the encoder
     writer.buf.extend(bytes(_STAMP.size))
-    for k in range(n):  # identity rotations
-        _DOUBLE.pack_into(writer.buf, blocks[0][0] + 8 * (7 * k + 6), 1.0)
     return _Template(writer, blocks)
 
 
@@ -364,21 +362,19 @@ def encode_pose_array(stamp_ns: int, frame_id: str, positions: FloatArray) -> by
     return bytes(buf)
 
 
-def encode_multi_dof_point(stamp_ns: int, frame_id: str, joint_names: tuple[str, ...], positions: FloatArray,
-                           linear_velocities: FloatArray, linear_accelerations: FloatArray,
-                           time_from_start_ns: int) -> bytes:
-    """trajectory_msgs/MultiDOFJointTrajectory with one point: per joint a translation (identity rotation), a
-    linear velocity and a linear acceleration (zero angular parts), each (n, 3)."""
+def encode_multi_dof_point(stamp_ns: int, frame_id: str, joint_names: tuple[str, ...], transforms: FloatArray,
+                           velocities: FloatArray, accelerations: FloatArray, time_from_start_ns: int) -> bytes:
+    """trajectory_msgs/MultiDOFJointTrajectory with one point: per joint a transform (n, 7) [translation, rotation
+    xyzw], a velocity and an acceleration (n, 6) [linear, angular]."""
     n = len(joint_names)
-    arrays = [_rows(a, 3, f"MultiDOFJointTrajectory {what}") for a, what in
-              ((positions, "positions"), (linear_velocities, "velocities"), (linear_accelerations, "accelerations"))]
+    arrays = [_rows(a, k, f"MultiDOFJointTrajectory {what}") for a, k, what in
+              ((transforms, 7, "transforms"), (velocities, 6, "velocities"), (accelerations, 6, "accelerations"))]
     if any(len(a) != n for a in arrays):
         raise CdrError(f"MultiDOFJointTrajectory needs one row per joint name ({n}) in each array")
     template = _template(("multi_dof", frame_id, joint_names), lambda: _multi_dof_template(frame_id, joint_names))
-    buf, (transforms, velocities, accelerations, _) = template.fill(stamp_ns)
-    transforms.reshape(n, 7)[:, 0:3] = arrays[0]
-    velocities.reshape(n, 6)[:, 0:3] = arrays[1]
-    accelerations.reshape(n, 6)[:, 0:3] = arrays[2]
+    buf, blocks = template.fill(stamp_ns)
+    for block, array in zip(blocks[:3], arrays, strict=True):
+        block[:] = array.reshape(-1)
     _STAMP.pack_into(buf, template.offset(3), *_stamp_parts(time_from_start_ns))
     return bytes(buf)
 

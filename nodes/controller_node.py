@@ -1,19 +1,19 @@
 """controller: LQR in projected inverse dynamics + swing impedance + constraint QP
 (anymal_lqr.control.controller.WholeBodyController) as a node.
 
-Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, swing references, base reference,
-base acceleration. Outputs: the joint torque command (stamped with the state's time), the gain K and
+Inputs of one cycle (same stamp): /joint_states, /odom, the gait phase and the whole-body reference (base and
+swing feet, /trajectory_generator/reference). Outputs: the joint torque command (stamped with the state's time), the gain K and
 the contact forces the constraint QP plans, and diagnostics (timing, QP and LQR failures, max planned
 friction ratio, safe mode).
 
-* lockstep: one control step per cycle, once the state and all four references of that stamp are in.
+* lockstep: one control step per cycle, once the state, the gait phase and the reference of that stamp are in.
 * realtime: one control step per new state (its later message: /joint_states, or with ``state_source:
   estimator`` the estimator's /odom), with the newest complete set of references carried
   forward to the state's time (``anymal_lqr.planning.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
   Each such message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
   no executor dispatch) and /odom (published just before it) is taken then (``nodes.sampling.TopicSampler``);
-  each base reference likewise brings in the other three reference topics of its stamp (same thread,
+  each reference likewise brings in the gait phase of its stamp (same thread,
   handled before a state that waits with it). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
 
@@ -50,10 +50,7 @@ from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError
 from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
-REFERENCE_INPUTS = (
-    msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES, msgs_schema.BASE_REFERENCE,
-    msgs_schema.BASE_ACCELERATION,
-)
+REFERENCE_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.REFERENCE)
 INPUTS = STATE_INPUTS + REFERENCE_INPUTS
 STALE_CHECK_PERIOD_S = 0.02
 KEPT_REFERENCES = 64
@@ -103,10 +100,8 @@ class ControllerNode(GraphNode):
             self.subscribe_cycle(REFERENCE_INPUTS, self._on_reference, timed=False)
             self.subscribe_cycle(STATE_INPUTS, self._on_state, timed=False)
         else:
-            # The trajectory generator publishes the base reference last: it starts a reference cycle.
-            self.subscribe_sampled_cycle(msgs_schema.BASE_REFERENCE, (msgs_schema.GAIT_PHASE,
-                                         msgs_schema.SWING_REFERENCES, msgs_schema.BASE_ACCELERATION),
-                                         self._on_reference)
+            # The trajectory generator's reference starts a reference cycle (the gait phase came before it).
+            self.subscribe_sampled_cycle(msgs_schema.REFERENCE, (msgs_schema.GAIT_PHASE,), self._on_reference)
             self.add_state_trigger(self._on_state)  # a cycle per state, in the same thread
             self.start_trigger_loop()  # one thread: references first when both are waiting
         if self.mode == "lockstep":
@@ -114,22 +109,21 @@ class ControllerNode(GraphNode):
 
     # --------------------------------------------------------------------------- inputs
     def _reference(self, msgs: dict[str, Any]) -> tuple[float, LocomotionReference] | None:
-        """(stamp_s, reference) from the four reference messages of one stamp, None if they are invalid."""
+        """(stamp_s, reference) from the gait phase and the reference of one stamp, None if they are invalid."""
         try:
             stamp_s, phase = pm.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
-            swing = pm.swing_from_msg(msgs[msgs_schema.SWING_REFERENCES])
-            x_d, acc_d = pm.base_reference_from_msgs(msgs[msgs_schema.BASE_REFERENCE],
-                                                     msgs[msgs_schema.BASE_ACCELERATION])
+            whole_body = pm.reference_from_msg(msgs[msgs_schema.REFERENCE])
         except cv.MessageError as exc:
             self.reject("reference", f"skipping references: {exc}")
             return None
+        swing = whole_body.swing
         missing = [leg.name for leg in phase.swing_legs if leg not in swing]
         if missing:
             self.reject("reference", f"skipping references: no swing reference for swing legs {missing}")
             return None
         # The controller reads phase, X_d, feed-forward and swing references; the plan fields are not used.
-        return stamp_s, LocomotionReference(phase, x_d, acc_d, swing, np.zeros((4, 3)), np.zeros((0, 2)),
-                                            np.zeros(2), None)
+        return stamp_s, LocomotionReference(phase, whole_body.base_state, whole_body.base_acceleration, swing,
+                                            np.zeros((4, 3)), np.zeros((0, 2)), np.zeros(2), None)
 
     def _on_reference(self, msgs: dict[str, Any]) -> None:
         reference = self._reference(msgs)

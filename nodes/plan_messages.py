@@ -1,6 +1,6 @@
 """Message <-> core-type conversions of the plan and reference topics: the gait phase, K and the contact
-forces (Float64MultiArray, element 0 the stamp), the footholds and ZMP plan (PoseArray), the swing references
-(MultiDOFJointTrajectory) and the base reference (Odometry + AccelStamped), as messages and as CDR bytes.
+forces (Float64MultiArray, element 0 the stamp), the footholds and ZMP plan (PoseArray), and the whole-body
+reference (MultiDOFJointTrajectory: the base and the swing feet), as messages and as CDR bytes.
 
 The state, time and command conversions, and the validation helpers both halves share, are
 ``nodes.conversions``. Layouts follow ``msgs_schema/topics.yaml``; every ``*_from_msg`` raises
@@ -14,8 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import AccelStamped, Pose, PoseArray, Transform, Twist
-from nav_msgs.msg import Odometry
+from geometry_msgs.msg import Pose, PoseArray, Transform, Twist
 from numpy.typing import NDArray
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
@@ -210,21 +209,62 @@ def zmp_plan_from_msg(msg: PoseArray | bytes) -> tuple[FloatArray, FloatArray, f
     return pts[0, :2].copy(), pts[1:, :2].copy(), float(pts[0, 2])
 
 
-def swing_to_msg(references: dict[Leg, FootReference], stamp: Time, dt_s: float) -> MultiDOFJointTrajectory:
+BASE_JOINT = "base"
+"""The reference's first joint: ANYmal's floating base, ahead of the swing legs' FOOT frames."""
+
+
+@dataclass(frozen=True)
+class ReferenceMessage:
+    """The contents of one /trajectory_generator/reference: X_d (12,) as ``LocomotionReference.base_state_desired``,
+    the feed-forward base acceleration (6,) and the swing-foot references."""
+
+    base_state: FloatArray
+    base_acceleration: FloatArray
+    swing: dict[Leg, FootReference]
+
+
+def _reference_rows(x_d: FloatArray, acc_d: FloatArray, swing: dict[Leg, FootReference]
+                    ) -> tuple[tuple[str, ...], FloatArray, FloatArray, FloatArray]:
+    """(joint names, transforms (n, 7), velocities (n, 6), accelerations (n, 6)) of the reference's one point:
+    the base first (pose with the quaternion of X_d's Euler angles, twist, acceleration), then each swing foot
+    (translation with the identity rotation, linear velocity and acceleration)."""
+    n = 1 + len(swing)
+    transforms, velocities, accelerations = np.zeros((n, 7)), np.zeros((n, 6)), np.zeros((n, 6))
+    transforms[0, 0:3] = x_d[0:3]
+    transforms[0, 3:7] = desired_orientation_xyzw(*x_d[3:6])
+    velocities[0] = x_d[6:12]
+    accelerations[0] = acc_d
+    names = [BASE_JOINT]
+    for i, (leg, ref) in enumerate(swing.items(), start=1):
+        names.append(FOOT_FRAME_NAMES[int(leg)])
+        transforms[i, 0:3] = ref.position
+        transforms[i, 6] = 1.0
+        velocities[i, 0:3] = ref.velocity
+        accelerations[i, 0:3] = ref.acceleration
+    return tuple(names), transforms, velocities, accelerations
+
+
+def reference_to_msg(x_d: FloatArray, acc_d: FloatArray, swing: dict[Leg, FootReference], stamp: Time,
+                     dt_s: float) -> MultiDOFJointTrajectory:
+    """The whole-body reference one control period ahead (``msgs_schema`` /trajectory_generator/reference)."""
+    names, transforms, velocities, accelerations = _reference_rows(x_d, acc_d, swing)
     msg = MultiDOFJointTrajectory()
     msg.header.stamp = stamp
     msg.header.frame_id = WORLD
+    msg.joint_names = list(names)
     point = MultiDOFJointTrajectoryPoint()
     ns = int(round(dt_s * 1e9))
     point.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-    for leg, ref in references.items():
-        msg.joint_names.append(FOOT_FRAME_NAMES[int(leg)])
+    for pose, twist, accel in zip(transforms, velocities, accelerations, strict=True):
         transform = Transform()
-        _set_vec(transform.translation, ref.position)
-        transform.rotation.w = 1.0
+        _set_vec(transform.translation, pose[0:3])
+        r = transform.rotation
+        r.x, r.y, r.z, r.w = (float(c) for c in pose[3:7])
         vel, acc = Twist(), Twist()
-        _set_vec(vel.linear, ref.velocity)
-        _set_vec(acc.linear, ref.acceleration)
+        _set_vec(vel.linear, twist[0:3])
+        _set_vec(vel.angular, twist[3:6])
+        _set_vec(acc.linear, accel[0:3])
+        _set_vec(acc.angular, accel[3:6])
         point.transforms.append(transform)
         point.velocities.append(vel)
         point.accelerations.append(acc)
@@ -232,92 +272,47 @@ def swing_to_msg(references: dict[Leg, FootReference], stamp: Time, dt_s: float)
     return msg
 
 
-def swing_to_cdr(references: dict[Leg, FootReference], stamp: Time, dt_s: float) -> bytes:
-    """``swing_to_msg`` serialised."""
-    refs = list(references.items())
-    rows = [np.array([getattr(ref, f) for _, ref in refs], dtype=np.float64).reshape(-1, 3)
-            for f in ("position", "velocity", "acceleration")]
-    return cdr.encode_multi_dof_point(stamp_key(stamp), WORLD, tuple(FOOT_FRAME_NAMES[int(leg)] for leg, _ in refs),
-                                      *rows, int(round(dt_s * 1e9)))
+def reference_to_cdr(x_d: FloatArray, acc_d: FloatArray, swing: dict[Leg, FootReference], stamp: Time,
+                     dt_s: float) -> bytes:
+    """``reference_to_msg`` serialised."""
+    names, transforms, velocities, accelerations = _reference_rows(x_d, acc_d, swing)
+    return cdr.encode_multi_dof_point(stamp_key(stamp), WORLD, names, transforms, velocities, accelerations,
+                                      int(round(dt_s * 1e9)))
 
 
-def swing_from_msg(msg: MultiDOFJointTrajectory | bytes) -> dict[Leg, FootReference]:
-    """/trajectory_generator/swing_references (a message or its CDR bytes) -> the swing-foot references."""
+def reference_from_msg(msg: MultiDOFJointTrajectory | bytes) -> ReferenceMessage:
+    """/trajectory_generator/reference (a message or its CDR bytes) -> X_d, the feed-forward acceleration and the
+    swing-foot references. X_d's Euler angles are those of the base quaternion (``orientation_rpy``)."""
     if isinstance(msg, bytes):
         data = _decoded(cdr.decode_multi_dof_trajectory, msg)
-        names, points = data.joint_names, [(p.transforms[:, :3], p.velocities[:, :3], p.accelerations[:, :3])
-                                           for p in data.points]
+        names, points = data.joint_names, [(p.transforms, p.velocities, p.accelerations) for p in data.points]
     else:
         names = tuple(msg.joint_names)
-        points = [(np.array([_vec(t.translation) for t in p.transforms]).reshape(-1, 3),
-                   np.array([_vec(t.linear) for t in p.velocities]).reshape(-1, 3),
-                   np.array([_vec(t.linear) for t in p.accelerations]).reshape(-1, 3)) for p in msg.points]
+        points = [(np.array([[t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y,
+                               t.rotation.z, t.rotation.w] for t in p.transforms]).reshape(-1, 7),
+                   np.array([np.r_[_vec(t.linear), _vec(t.angular)] for t in p.velocities]).reshape(-1, 6),
+                   np.array([np.r_[_vec(t.linear), _vec(t.angular)] for t in p.accelerations]).reshape(-1, 6))
+                  for p in msg.points]
     if len(points) != 1:
-        raise MessageError(f"swing_references has {len(points)} points, expected 1")
-    positions, velocities, accelerations = points[0]
+        raise MessageError(f"reference has {len(points)} points, expected 1")
+    transforms, velocities, accelerations = points[0]
     n = len(names)
-    if not (len(positions) == len(velocities) == len(accelerations) == n):
-        raise MessageError("swing_references point must have one transform, velocity and acceleration per foot")
-    positions = _finite("swing position", positions)
-    velocities = _finite("swing velocity", velocities)
-    accelerations = _finite("swing acceleration", accelerations)
-    out: dict[Leg, FootReference] = {}
-    for i, name in enumerate(names):
-        if name not in FOOT_FRAME_NAMES:
-            raise MessageError(f"swing_references.joint_names[{i}]={name!r} is not a FOOT frame")
-        out[LEGS[FOOT_FRAME_NAMES.index(name)]] = FootReference(positions[i].copy(), velocities[i].copy(),
-                                                                accelerations[i].copy())
-    return out
-
-
-def base_reference_to_msgs(x_d: FloatArray, acc_d: FloatArray, stamp: Time) -> tuple[Odometry, AccelStamped]:
-    odom = Odometry()
-    odom.header.stamp = stamp
-    odom.header.frame_id = WORLD
-    odom.child_frame_id = "base_reference"
-    p = odom.pose.pose
-    p.position.x, p.position.y, p.position.z = (float(v) for v in x_d[0:3])
-    quat = desired_orientation_xyzw(*x_d[3:6])
-    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(c) for c in quat)
-    _set_vec(odom.twist.twist.linear, x_d[6:9])
-    _set_vec(odom.twist.twist.angular, x_d[9:12])
-    accel = AccelStamped()
-    accel.header.stamp = stamp
-    accel.header.frame_id = WORLD
-    _set_vec(accel.accel.linear, acc_d[0:3])
-    _set_vec(accel.accel.angular, acc_d[3:6])
-    return odom, accel
-
-
-_BASE_REFERENCE_CDR = cdr.OdometryEncoder(WORLD, "base_reference")
-
-
-def base_reference_to_cdr(x_d: FloatArray, acc_d: FloatArray, stamp: Time) -> tuple[bytes, bytes]:
-    """``base_reference_to_msgs`` serialised."""
-    key = stamp_key(stamp)
-    odom = _BASE_REFERENCE_CDR.encode(key, x_d[0:3], desired_orientation_xyzw(*x_d[3:6]), x_d[6:9], x_d[9:12])
-    return odom, cdr.encode_vector6_stamped(key, WORLD, acc_d[0:3], acc_d[3:6])
-
-
-def base_reference_from_msgs(odom: Odometry | bytes, accel: AccelStamped | bytes) -> tuple[FloatArray, FloatArray]:
-    """-> (X_d (12,), feed-forward acceleration (6,)), from the messages or their CDR bytes."""
-    if isinstance(odom, bytes):
-        o = _decoded(cdr.decode_odometry, odom)
-        position, quat, linear, angular = o.position, o.orientation_xyzw, o.linear, o.angular
-    else:
-        p = odom.pose.pose
-        position = np.array([p.position.x, p.position.y, p.position.z])
-        quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
-        linear, angular = _vec(odom.twist.twist.linear), _vec(odom.twist.twist.angular)
-    if isinstance(accel, bytes):
-        a = _decoded(lambda data: cdr.decode_vector6_stamped(data, "AccelStamped"), accel)
-        acc = np.r_[a.linear, a.angular]
-    else:
-        acc = np.r_[_vec(accel.accel.linear), _vec(accel.accel.angular)]
-    quat = _finite("base_reference orientation", quat)
+    if not (len(transforms) == len(velocities) == len(accelerations) == n):
+        raise MessageError("reference point must have one transform, velocity and acceleration per joint name")
+    if n < 1 or names[0] != BASE_JOINT:
+        raise MessageError(f"reference.joint_names must start with {BASE_JOINT!r}, got {list(names)[:1]}")
+    transforms = _finite("reference transforms", transforms)
+    velocities = _finite("reference velocities", velocities)
+    accelerations = _finite("reference accelerations", accelerations)
     x_d = np.empty(12)
-    x_d[0:3] = position
-    x_d[3:6] = orientation_rpy(quat)
-    x_d[6:9] = linear
-    x_d[9:12] = angular
-    return _finite("base_reference", x_d), _finite("base_acceleration", acc)
+    x_d[0:3] = transforms[0, 0:3]
+    x_d[3:6] = orientation_rpy(transforms[0, 3:7])
+    x_d[6:12] = velocities[0]
+    swing: dict[Leg, FootReference] = {}
+    for i in range(1, n):
+        name = names[i]
+        if name not in FOOT_FRAME_NAMES:
+            raise MessageError(f"reference.joint_names[{i}]={name!r} is not a FOOT frame")
+        swing[LEGS[FOOT_FRAME_NAMES.index(name)]] = FootReference(transforms[i, 0:3].copy(), velocities[i, 0:3].copy(),
+                                                                  accelerations[i, 0:3].copy())
+    return ReferenceMessage(_finite("reference base state", x_d), accelerations[0].copy(), swing)

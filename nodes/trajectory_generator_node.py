@@ -44,9 +44,7 @@ class TrajectoryGeneratorNode(GraphNode):
         self.generator = ReferenceGenerator(self.params.planner, self.robot, compiled=compiled)
         self.dynamics = ProjectedDynamics(self.robot, compiled=compiled)
         self.dt = self.params.planner.control_period_s
-        self._swing_pub = self.publisher(msgs_schema.SWING_REFERENCES)
-        self._base_pub = self.publisher(msgs_schema.BASE_REFERENCE)
-        self._acc_pub = self.publisher(msgs_schema.BASE_ACCELERATION)
+        self._reference_pub = self.publisher(msgs_schema.REFERENCE)
         self._last_s: float | None = None
         if self.mode == "lockstep":
             self.subscribe_cycle(INPUTS, self._generate)
@@ -92,7 +90,6 @@ class TrajectoryGeneratorNode(GraphNode):
         plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
         reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
-        self._swing_pub.publish(pm.swing_to_cdr(reference.swing_references, stamp, self.dt))
-        odom, accel = pm.base_reference_to_cdr(reference.base_state_desired, reference.base_acceleration_desired, stamp)
-        self._acc_pub.publish(accel)
-        self._base_pub.publish(odom)
+        self._reference_pub.publish(pm.reference_to_cdr(reference.base_state_desired,
+                                                        reference.base_acceleration_desired,
+                                                        reference.swing_references, stamp, self.dt))

@@ -12,7 +12,7 @@ from anymal_lqr.model import LEGS
 from anymal_lqr.viewer.plan_scene import PlanSnapshot
 from nodes import plan_messages as pm
 
-PLAN_TOPICS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.SWING_REFERENCES)
+PLAN_TOPICS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.REFERENCE)
 """The topics of one stamp a snapshot needs (the contact forces come separately: realtime publishes them less
 often)."""
 MARKER_PERIOD_NS = 50_000_000
@@ -41,7 +41,7 @@ def plan_snapshot(msgs: dict[str, Any], contact_forces: Any | None, liftoff: Lif
     footholds = pm.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
     p0, plan, ground = pm.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
     zmp = np.column_stack([np.vstack([p0.reshape(1, 2), plan.reshape(-1, 2)]), np.full(1 + len(plan), ground)])
-    swing = pm.swing_from_msg(msgs[msgs_schema.SWING_REFERENCES])
+    swing = pm.reference_from_msg(msgs[msgs_schema.REFERENCE]).swing
     forces, mu = None, float("nan")
     if contact_forces is not None:
         _, mu, forces = pm.contact_forces_from_msg(contact_forces)

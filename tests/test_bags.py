@@ -727,8 +727,8 @@ def test_plan_markers_draw_the_recorded_plan_of_their_stamp(recorded: RecordedRu
     with mcap.open("rb") as fh:
         for _s, channel, _m, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
                 topics=[msgs_schema.PLAN_MARKERS, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
-                        msgs_schema.CONTACT_FORCES, msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES]):
-            if channel.topic == msgs_schema.SWING_REFERENCES:
+                        msgs_schema.CONTACT_FORCES, msgs_schema.GAIT_PHASE, msgs_schema.REFERENCE]):
+            if channel.topic == msgs_schema.REFERENCE:
                 swing_stamps.add(key(msg.header.stamp))
             elif channel.topic == msgs_schema.PLAN_MARKERS:
                 markers[key(msg.markers[0].header.stamp)] = msg.markers
@@ -802,7 +802,9 @@ def test_plan_markers_wait_for_their_own_forces_when_the_recorder_lags(monkeypat
                             (msgs_schema.FOOTHOLDS, pm.footholds_to_cdr(ref.footholds_world, stamp)),
                             (msgs_schema.ZMP_PLAN, pm.zmp_plan_to_cdr(ref.current_zmp_world, ref.zmp_plan_world, 0.0,
                                                                       stamp)),
-                            (msgs_schema.SWING_REFERENCES, pm.swing_to_cdr(ref.swing_references, stamp, 0.0025))):
+                            (msgs_schema.REFERENCE, pm.reference_to_cdr(ref.base_state_desired,
+                                                                        ref.base_acceleration_desired,
+                                                                        ref.swing_references, stamp, 0.0025))):
             topics.on_plan_message(topic, data, 0)
 
     def forces(stamp_s: float) -> bytes:

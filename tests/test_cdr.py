@@ -143,15 +143,11 @@ def _plan_messages(seed: int, time_s: float, swing_legs: tuple):
     swing = {leg: FootReference(*rng.normal(size=(3, 3))) for leg in swing_legs}
     x_d, acc = rng.normal(size=12), rng.normal(size=6)
     x_d[3:6] = rng.uniform(-1.0, 1.0, 3)  # roll, pitch, yaw within the range orientation_rpy gives back
-    odom_msg, accel_msg = pm.base_reference_to_msgs(x_d, acc, stamp)
-    odom_cdr, accel_cdr = pm.base_reference_to_cdr(x_d, acc, stamp)
     return [
         (cv.command_to_msg(command, stamp), cv.command_to_cdr(command, stamp)),
         (pm.footholds_to_msg(footholds, stamp), pm.footholds_to_cdr(footholds, stamp)),
         (pm.zmp_plan_to_msg(zmp0, zmp_plan, ground, stamp), pm.zmp_plan_to_cdr(zmp0, zmp_plan, ground, stamp)),
-        (pm.swing_to_msg(swing, stamp, 0.0025), pm.swing_to_cdr(swing, stamp, 0.0025)),
-        (odom_msg, odom_cdr),
-        (accel_msg, accel_cdr),
+        (pm.reference_to_msg(x_d, acc, swing, stamp, 0.0025), pm.reference_to_cdr(x_d, acc, swing, stamp, 0.0025)),
     ]
 
 
@@ -169,7 +165,7 @@ def test_plan_topics_as_cdr_equal_the_messages_both_ways(seed, swing_legs) -> No
         for msg, data in pairs:
             assert deserialize_message(data, type(msg)) == msg, type(msg).__name__
             assert cv.raw_stamp_key(data) == cv.stamp_key(msg.header.stamp)
-        (cmd, cmd_b), (feet, feet_b), (zmp, zmp_b), (swing, swing_b), (odom, odom_b), (accel, accel_b) = pairs
+        (cmd, cmd_b), (feet, feet_b), (zmp, zmp_b), (reference, reference_b) = pairs
         for as_msg, as_cdr in ((cmd, cmd_b), (cmd, serialize_message(cmd))):
             assert cv.command_from_stamped(as_cdr) == cv.command_from_stamped(as_msg)
         for as_cdr in (feet_b, serialize_message(feet)):
@@ -177,22 +173,20 @@ def test_plan_topics_as_cdr_equal_the_messages_both_ways(seed, swing_legs) -> No
         for as_cdr in (zmp_b, serialize_message(zmp)):
             for got, want in zip(pm.zmp_plan_from_msg(as_cdr), pm.zmp_plan_from_msg(zmp), strict=True):
                 np.testing.assert_array_equal(got, want)
-        for as_cdr in (swing_b, serialize_message(swing)):
-            got, want = pm.swing_from_msg(as_cdr), pm.swing_from_msg(swing)
-            assert list(got) == list(want) == list(legs)
+        for as_cdr in (reference_b, serialize_message(reference)):
+            got, want = pm.reference_from_msg(as_cdr), pm.reference_from_msg(reference)
+            assert list(got.swing) == list(want.swing) == list(legs)
             for leg in legs:
                 for field in ("position", "velocity", "acceleration"):
-                    np.testing.assert_array_equal(getattr(got[leg], field), getattr(want[leg], field))
-        for o, a in ((odom_b, accel_b), (serialize_message(odom), serialize_message(accel))):
-            for got, want in zip(pm.base_reference_from_msgs(o, a), pm.base_reference_from_msgs(odom, accel),
-                                 strict=True):
-                np.testing.assert_array_equal(got, want)
+                    np.testing.assert_array_equal(getattr(got.swing[leg], field), getattr(want.swing[leg], field))
+            np.testing.assert_array_equal(got.base_state, want.base_state)
+            np.testing.assert_array_equal(got.base_acceleration, want.base_acceleration)
 
 
 def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
     """Truncated or non-CDR plan bytes, too many poses, a NaN or a wrong pose count: MessageError, as for messages."""
     pairs = _plan_messages(0, 1.0, ())
-    (_, cmd_b), (_, feet_b), (_, zmp_b), (_, swing_b), (_, odom_b), (_, accel_b) = pairs
+    (_, cmd_b), (_, feet_b), (_, zmp_b), (_, reference_b) = pairs
     with pytest.raises(cv.MessageError, match="TwistStamped: truncated"):
         cv.command_from_stamped(cmd_b[:-8])
     with pytest.raises(cv.MessageError, match="PoseArray: not little-endian CDR"):
@@ -206,9 +200,11 @@ def test_malformed_plan_bytes_are_rejected_naming_the_message() -> None:
     with pytest.raises(cv.MessageError, match="zmp_plan.poses"):
         pm.zmp_plan_from_msg(pm.zmp_plan_to_cdr(np.array([np.nan, 0.0]), np.zeros((5, 2)), 0.0, cv.time_to_msg(0.0)))
     with pytest.raises(cv.MessageError, match="MultiDOFJointTrajectory: truncated"):
-        pm.swing_from_msg(swing_b[:-4])
-    with pytest.raises(cv.MessageError, match="AccelStamped: truncated"):
-        pm.base_reference_from_msgs(odom_b, accel_b[:20])
+        pm.reference_from_msg(reference_b[:-4])
+    no_base = pm.reference_to_msg(np.zeros(12), np.zeros(6), {}, cv.time_to_msg(0.0), 0.0025)
+    no_base.joint_names = ["LF_FOOT"]
+    with pytest.raises(cv.MessageError, match="must start with 'base'"):
+        pm.reference_from_msg(no_base)
     with pytest.raises(cdr.CdrError, match=r"must be \(n, 3\)"):
         cdr.encode_pose_array(0, "odom", np.zeros(3))
 

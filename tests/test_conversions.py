@@ -111,16 +111,15 @@ def test_plan_and_reference_round_trips() -> None:
     p0_b, plan_b, ground = pm.zmp_plan_from_msg(pm.zmp_plan_to_msg(p0, plan, 0.0077, stamp))
     assert np.array_equal(p0_b, p0) and np.array_equal(plan_b, plan) and ground == 0.0077
     swing = {Leg.RF: FootReference(*rng.normal(size=(3, 3))), Leg.LH: FootReference(*rng.normal(size=(3, 3)))}
-    back = pm.swing_from_msg(pm.swing_to_msg(swing, stamp, 0.0025))
-    assert set(back) == set(swing)
-    for leg, ref in swing.items():
-        assert np.array_equal(back[leg].position, ref.position)
-        assert np.array_equal(back[leg].acceleration, ref.acceleration)
     x_d = rng.normal(size=12)
     x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, 0.7))
     acc = rng.normal(size=6)
-    x_b, acc_b = pm.base_reference_from_msgs(*pm.base_reference_to_msgs(x_d, acc, stamp))
-    assert np.array_equal(x_b, x_d) and np.array_equal(acc_b, acc)
+    back = pm.reference_from_msg(pm.reference_to_msg(x_d, acc, swing, stamp, 0.0025))
+    assert set(back.swing) == set(swing)
+    for leg, ref in swing.items():
+        assert np.array_equal(back.swing[leg].position, ref.position)
+        assert np.array_equal(back.swing[leg].acceleration, ref.acceleration)
+    assert np.array_equal(back.base_state, x_d) and np.array_equal(back.base_acceleration, acc)
     gain = rng.normal(size=(18, 12))
     t, gain_b = pm.gain_from_msg(pm.gain_to_msg(gain, 0.5))
     assert t == 0.5 and np.array_equal(gain_b, gain)

@@ -353,8 +353,7 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
         Parameter("use_sim_time", value=False)])
     executor.add_node(node)
     schema = msgs_schema.load()
-    topics = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.GAIT_PHASE, msgs_schema.SWING_REFERENCES,
-              msgs_schema.BASE_ACCELERATION, msgs_schema.BASE_REFERENCE)
+    topics = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.GAIT_PHASE, msgs_schema.REFERENCE)
     pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime")) for t in topics}
     torques: list[bytes] = []
     sender.create_subscription(schema[msgs_schema.JOINT_COMMAND].msg_class, msgs_schema.JOINT_COMMAND, torques.append,
@@ -376,10 +375,9 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
             ref = planner.references.update(planner.footsteps.plan(t, q, v, feet, VelocityCommand()), q, v, feet)
             stamp = cv.time_to_msg(t)
             pubs[msgs_schema.GAIT_PHASE].publish(pm.gait_phase_to_msg(ref.phase, t))
-            pubs[msgs_schema.SWING_REFERENCES].publish(pm.swing_to_cdr(ref.swing_references, stamp, DT))
-            odom_ref, accel = pm.base_reference_to_cdr(ref.base_state_desired, ref.base_acceleration_desired, stamp)
-            pubs[msgs_schema.BASE_ACCELERATION].publish(accel)
-            pubs[msgs_schema.BASE_REFERENCE].publish(odom_ref)
+            pubs[msgs_schema.REFERENCE].publish(pm.reference_to_cdr(ref.base_state_desired,
+                                                                    ref.base_acceleration_desired,
+                                                                    ref.swing_references, stamp, DT))
             _spin_until(executor, lambda: False, 0.02)
             joints, _ = cv.state_to_cdr(state, t, np.zeros(NUM_JOINTS))
             pubs[msgs_schema.JOINT_STATES].publish(joints)  # the estimate comes after the joints it is made from

@@ -147,7 +147,7 @@ def test_plan_and_swing_messages_round_trip(footholds, zmp0, plan, ground, swing
     np.testing.assert_array_equal(got_plan, plan)
     assert got_ground == ground
     references = {leg: FootReference(*refs[int(leg)]) for leg in swing}
-    back = pm.swing_from_msg(pm.swing_to_msg(references, stamp, 0.0025))
+    back = pm.reference_from_msg(pm.reference_to_msg(np.zeros(12), np.zeros(6), references, stamp, 0.0025)).swing
     assert set(back) == set(references)
     for leg, ref in references.items():
         for name in ("position", "velocity", "acceleration"):
@@ -159,10 +159,10 @@ def test_plan_and_swing_messages_round_trip(footholds, zmp0, plan, ground, swing
        acc=vectors(6, 1000.0))
 def test_base_reference_round_trips(position, rp, yaw, rest, acc) -> None:
     """X_d (Euler angles with |roll|, |pitch| <= 1.4 rad, yaw in (-pi, pi)) and the feed-forward acceleration
-    survive the Odometry/AccelStamped pair: angles to 1e-9 (via a quaternion), the rest exactly."""
+    survive the reference's base joint: angles to 1e-9 (via a quaternion), the rest exactly."""
     x_d = np.r_[position, rp, yaw, rest]
-    odom, accel = pm.base_reference_to_msgs(x_d, acc, cv.time_to_msg(0.0))
-    got, got_acc = pm.base_reference_from_msgs(odom, accel)
+    back = pm.reference_from_msg(pm.reference_to_msg(x_d, acc, {}, cv.time_to_msg(0.0), 0.0025))
+    got, got_acc = back.base_state, back.base_acceleration
     np.testing.assert_array_equal(got[[0, 1, 2, 6, 7, 8, 9, 10, 11]], x_d[[0, 1, 2, 6, 7, 8, 9, 10, 11]])
     np.testing.assert_allclose(got[3:6], x_d[3:6], atol=1e-9)
     np.testing.assert_array_equal(got_acc, acc)

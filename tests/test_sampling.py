@@ -118,7 +118,7 @@ def test_realtime_qos_of_the_400hz_streams_is_best_effort_and_everything_else_un
 
     sensor = [t for t in SCHEMA.topics.values() if t.qos_spec.realtime_reliability is not None]
     assert {t.name for t in sensor} >= {msgs_schema.JOINT_STATES, msgs_schema.ODOM, msgs_schema.CLOCK,
-                                        msgs_schema.FOOTHOLDS, msgs_schema.BASE_REFERENCE}
+                                        msgs_schema.FOOTHOLDS, msgs_schema.REFERENCE}
     assert msgs_schema.DIAGNOSTICS not in {t.name for t in sensor}  # the launcher waits for the last ones
     for topic in SCHEMA.topics.values():
         lockstep, realtime = topic.qos("lockstep"), topic.qos("realtime")
@@ -201,7 +201,7 @@ def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context
     node = GraphNode("controller", context=context,
                      parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
     sender = rclpy.create_node("trigger_sender", context=context)
-    topics = (msgs_schema.BASE_REFERENCE, msgs_schema.JOINT_STATES)
+    topics = (msgs_schema.REFERENCE, msgs_schema.JOINT_STATES)
     samplers = [node.sampler(topic) for topic in topics]
     publishers = [sender.create_publisher(SCHEMA[t].msg_class, t, SCHEMA[t].qos("realtime")) for t in topics]
     state = initial_state(robot, 0, 0.0)
@@ -213,7 +213,7 @@ def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context
         wait_set = SamplerWaitSet(samplers, node.context)
         assert wait_set.wait(0.05) == []  # nothing sent yet: a timed-out wait
         publishers[1].publish(joints)  # the later-registered one first
-        publishers[0].publish(odom)
+        publishers[0].publish(pm.reference_to_msg(np.zeros(12), np.zeros(6), {}, odom.header.stamp, 0.0025))
         ready: list[TopicSampler] = []
         while len(ready) < 2 and time.monotonic() < deadline:
             ready = wait_set.wait(0.5)
@@ -287,17 +287,17 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
             odom_sampler.next.append(serialize_message(odom))
         node._joints, node._odom = joints_sampler, odom_sampler
         node._on_plan(plan_msgs)
-        published = node._base_pub.last_msg
+        published = node._reference_pub.last_msg
         assert published is not None and cycle_key(published) == cycle_key(plan_msgs[msgs_schema.FOOTHOLDS])
-        x_d, _ = pm.base_reference_from_msgs(published, node._acc_pub.last_msg)
+        x_d = pm.reference_from_msg(published).base_state
         np.testing.assert_allclose(x_d, expected_x_d(plan_state), rtol=0, atol=1e-12)
         assert np.abs(x_d - expected_x_d(newer_state)).max() > 1e-3  # the newest state gives another reference
         # A plan whose state is no longer kept is skipped and counted, never planned from another state.
         node._joints.recent.clear()
         node._odom.recent.clear()
-        before = node._base_pub.last_msg
+        before = node._reference_pub.last_msg
         node._on_plan(plan_msgs)
-        assert node._base_pub.last_msg is before
+        assert node._reference_pub.last_msg is before
         assert node.rejections.counts.get("plan_state") == 1
     finally:
         node.destroy_node()

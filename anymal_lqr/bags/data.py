@@ -96,7 +96,7 @@ class BagRun:
     swing_time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     swing_leg: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     swing_position_world: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
-    """One row per swing foot per /trajectory_generator/swing_references message."""
+    """One row per swing foot per /trajectory_generator/reference message (its joints after the base)."""
     gain_time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
     last_gain: FloatArray | None = None
     force_time_s: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -203,15 +203,17 @@ def load_run(path: str | Path, progress: bool = False) -> BagRun:
             cols["zmp_t"].append(_stamp_s(msg.header.stamp))
             cols["zmp"].append(pts[0])
             cols["plans"].append(pts[1:])
-        elif topic == msgs_schema.SWING_REFERENCES:
+        elif topic == msgs_schema.REFERENCE:
             t = _stamp_s(msg.header.stamp)
             transforms = msg.points[0].transforms if msg.points else []
             if len(transforms) != len(msg.joint_names):
                 raise BagError(
-                    f"/trajectory_generator/swing_references at t={t:.4f} s has "
-                    f"{len(msg.joint_names)} feet but {len(transforms)} transforms"
+                    f"{msgs_schema.REFERENCE} at t={t:.4f} s has "
+                    f"{len(msg.joint_names)} joints but {len(transforms)} transforms"
                 )
             for name, transform in zip(msg.joint_names, transforms, strict=True):
+                if name not in FOOT_FRAME_NAMES:
+                    continue  # the base
                 cols["sw_t"].append(t)
                 cols["sw_leg"].append(FOOT_FRAME_NAMES.index(name))
                 cols["sw_pos"].append(_xyz(transform.translation))

@@ -68,7 +68,7 @@ class PlanSnapshot:
         stance: (4,) bool in leg order.
         footholds_world: (4, 3) Eq. (10) footholds of swing legs, current FOOT positions of stance legs.
         zmp_world: (N + 1, 3) p0, p1..pN at the ground height.
-        swing: swing-leg references one control period ahead (/trajectory_generator/swing_references).
+        swing: swing-leg references one control period ahead (the swing feet of /trajectory_generator/reference).
         swing_elapsed_s: time since lift-off at ``stamp_s`` [s]; swing_duration_s: T_s [s].
         control_period_s: how far ahead the swing references are [s].
         liftoff_height_m: (4,) each leg's foot height when it lifted off (NaN: unknown, the foothold's is used).
