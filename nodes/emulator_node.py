@@ -262,7 +262,9 @@ class EmulatorNode(GraphNode):
     def _publish_state(self) -> None:
         t = self.now_s
         # Serialised here (nodes.cdr): the same messages for every reader, without rclpy's conversion.
-        measured = self.sim.measure()
+        publish_imu = self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0  # realtime: if read
+        # The sensor model runs when its output is read (realtime without the estimator reads neither).
+        measured = self.sim.measure() if publish_imu or self.estimating else None
         state = self.state
         if self.estimating:  # the robot reports its encoders; the exact base goes to the ground-truth topic only
             state = replace(state, joint_position=measured.joints.position_rad,
@@ -271,10 +273,10 @@ class EmulatorNode(GraphNode):
         joints, odom = cv.state_to_cdr(self.faults.measured_state(state), t, applied)
         if self.estimating:
             odom = cv.state_to_cdr(self.state, t, applied)[1]
-        imu = self.faults.measured_imu(measured.imu)
         if self.step_index % self._clock_every == 0:
             self._clock_pub.publish(cv.clock_to_cdr(t))
-        if self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0:  # realtime: only if read
+        if publish_imu:
+            imu = self.faults.measured_imu(measured.imu)
             self._imu_pub.publish(cv.imu_to_cdr(imu.orientation_xyzw, imu.angular_velocity_body,
                                                 imu.linear_acceleration_body, t))
         self._odom_pub.publish(odom)

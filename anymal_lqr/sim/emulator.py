@@ -607,23 +607,36 @@ class MujocoEmulator:
             return self.actuators.applied_torque
         return self.data.ctrl[:NUM_JOINTS].copy()
 
-    def foot_contacts(self) -> FootContacts:
+    def _ground_contacts(self) -> list[tuple[int, int, float]]:
+        """(contact index, foot, sign) of every active foot-ground contact; sign +1 when the foot is geom2."""
         self._ensure_forward()
-        m, d = self.model, self.data
-        in_contact = np.zeros(4, dtype=bool)
-        force = np.zeros((4, 3))
-        wrench = np.zeros(6)
+        d = self.data
+        found = []
         for i in range(d.ncon):
             c = d.contact[i]
             if c.exclude != 0 or c.efc_address < 0:
                 continue  # not an active constraint
             g1, g2 = int(c.geom1), int(c.geom2)
             if g2 in self._foot_of_geom and g1 in self._ground_geoms:
-                foot, sign = self._foot_of_geom[g2], 1.0
+                found.append((i, self._foot_of_geom[g2], 1.0))
             elif g1 in self._foot_of_geom and g2 in self._ground_geoms:
-                foot, sign = self._foot_of_geom[g1], -1.0
-            else:
-                continue
+                found.append((i, self._foot_of_geom[g1], -1.0))
+        return found
+
+    def feet_in_contact(self) -> NDArray[np.bool_]:
+        """``foot_contacts().in_contact`` without the contact forces (the slip meter's need, every cycle)."""
+        in_contact = np.zeros(4, dtype=bool)
+        for _, foot, _ in self._ground_contacts():
+            in_contact[foot] = True
+        return in_contact
+
+    def foot_contacts(self) -> FootContacts:
+        m, d = self.model, self.data
+        in_contact = np.zeros(4, dtype=bool)
+        force = np.zeros((4, 3))
+        wrench = np.zeros(6)
+        for i, foot, sign in self._ground_contacts():
+            c = d.contact[i]
             mujoco.mj_contactForce(m, d, i, wrench)
             # The contact frame's rows are its axes in world coordinates, the first being the normal
             # from geom1 to geom2; wrench is the force geom1 exerts on geom2, in that frame.

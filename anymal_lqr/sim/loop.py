@@ -213,20 +213,22 @@ class SlipMeter:
         self.emulator = emulator
         self._travel = np.zeros((4, 2))
         self._jacp = np.zeros((3, emulator.model.nv))
+        self._bottom = np.array([0.0, 0.0, emulator.foot_bottom_offset_m])
         self.max_slip_m = 0.0
 
     def update(self, stance: NDArray[np.bool_], dt: float) -> None:
         m, d = self.emulator.model, self.emulator.data
-        contacts = self.emulator.foot_contacts()
+        in_contact = self.emulator.feet_in_contact()
         for leg, geom in enumerate(self.emulator.foot_geom_ids):
-            if not (stance[leg] and contacts.in_contact[leg]):
+            if not (stance[leg] and in_contact[leg]):
                 self._travel[leg] = 0.0
                 continue
-            point = d.geom_xpos[geom] - np.array([0.0, 0.0, self.emulator.foot_bottom_offset_m])
+            point = d.geom_xpos[geom] - self._bottom
             mujoco.mj_jac(m, d, self._jacp, None, point, int(m.geom_bodyid[geom]))
             velocity = self._jacp @ d.qvel
-            self._travel[leg] += velocity[:2] * dt
-            self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(self._travel[leg])))
+            travel = self._travel[leg]
+            travel += velocity[:2] * dt
+            self.max_slip_m = max(self.max_slip_m, math.hypot(travel[0], travel[1]))
 
 
 def cycle_time_s(cycle: int, period_ns: int) -> float:
