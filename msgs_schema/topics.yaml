@@ -149,7 +149,7 @@ topics:
     qos: plan
     rate_hz: 400
     publisher: footstep_mpc
-    subscribers: [trajectory_generator, viewer]
+    subscribers: [viewer]
     semantics: >-
       frame_id odom. poses[0] = current ZMP p0 (middle of the stance feet), poses[1..N] = optimal ZMPs p1..pN
       (Eqs. 5-9); position.z = mean stance-foot height (FOOT frames); orientation identity. Only p0 while standing.

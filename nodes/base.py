@@ -55,10 +55,8 @@ RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
 rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
 RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
                                  msgs_schema.REFERENCE}
-"""Every header-first 400 Hz topic a cycle reads, taken as CDR bytes by ``subscribe_cycle`` and
-``subscribe_sampled_cycle`` and published as bytes (``plan_messages.*_to_cdr``): building, serialising and
-deserialising the plan's PoseArrays and the swing trajectory through rclpy's Python objects cost some
-100-200 us each per cycle (measured), the CDR written and read with NumPy a few us."""
+"""Every header-first 400 Hz topic a cycle reads, taken and published as CDR bytes (``plan_messages.*_to_cdr``):
+through rclpy's Python objects the plan's PoseArrays and the reference cost 100-200 us each per cycle, as bytes a few."""
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
 is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
@@ -424,21 +422,26 @@ class GraphNode(Node):
         return False
 
     def subscribe_sampled_cycle(self, trigger: str, sampled: tuple[str, ...],
-                                handler: Callable[[dict[str, Any]], None]) -> None:
+                                handler: Callable[[dict[str, Any]], bool | None]) -> None:
         """Realtime: call ``handler`` with the messages of one stamp when ``trigger`` arrives, taking the
         ``sampled`` topics (published just before it, by the same or an earlier stage) at that moment.
 
         The trigger is one of the node's triggers (``add_trigger``; ``handler`` runs under ``self.lock`` in
-        the trigger thread): no executor dispatch at all. A cycle whose sampled messages do not all carry the trigger's stamp
-        (their publisher already sent a newer one) is skipped and counted (``rejected_unmatched_cycle``).
+        the trigger thread): no executor dispatch at all. A cycle whose sampled messages do not all carry the
+        trigger's stamp (their publisher already sent a newer one) is skipped and counted (``rejected_unmatched_cycle``).
+        The same stamp again is a re-sent cycle (start-up): it is passed on (``republish_last``), or handled again
+        if ``handler`` returned False for it (it lacked an input, lost in discovery, that the re-send brings).
         """
         trigger_sampler = self.sampler(trigger, raw=trigger in RAW_TOPICS)
         samplers = {topic: self.sampler(topic, SAMPLED_CYCLE_HISTORY, raw=topic in RAW_TOPICS) for topic in sampled}
-        last = [-1]
+        last, failed = [-1], [False]
 
         def on_trigger(msg: Any) -> None:
             key = cycle_key(msg)
-            if not self.accept_newer(trigger, key, last[0]):
+            if key == last[0] and not failed[0]:
+                self.republish_last()
+                return
+            if key != last[0] and not self.accept_newer(trigger, key, last[0]):
                 return
             msgs = {trigger: msg}
             for topic, sampler in samplers.items():
@@ -451,7 +454,7 @@ class GraphNode(Node):
                     return
                 msgs[topic] = match
             last[0] = key
-            handler(msgs)
+            failed[0] = handler(msgs) is False
 
         self.add_trigger(trigger_sampler, on_trigger)
 
@@ -462,7 +465,8 @@ class GraphNode(Node):
         That is /joint_states after the emulator's /odom, or with ``state_source: estimator`` the estimator's /odom
         after the /joint_states it was estimated from; the other one of the same stamp is taken then. A state
         whose successor has already half arrived is passed over (``superseded_states``): a node that fell behind
-        acts on the newest state instead of queueing. Both are CDR bytes (``nodes.cdr``).
+        acts on the newest state instead of queueing. Both are CDR bytes (``nodes.cdr``). The last state re-sent
+        (the emulator's start-up handshake) re-sends the node's outputs (``republish_last``, as lockstep does).
         """
         estimated = self.params.state_source == "estimator"
         trigger, paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if estimated
@@ -472,6 +476,9 @@ class GraphNode(Node):
 
         def on_trigger(msg: bytes) -> None:
             key = cycle_key(msg)
+            if key == last[0]:  # re-sent: a stage downstream may lack our output (a trajectory generator that
+                self.republish_last()  # missed the first state waited for ever, once in about 30 launches)
+                return
             if not self.accept_newer(trigger, key, last[0]):
                 return
             paired.take()

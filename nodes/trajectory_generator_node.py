@@ -1,9 +1,10 @@
 """trajectory_generator: swing splines and the base reference (anymal_lqr.planning.planner.ReferenceGenerator) as a node.
 
-Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, ZMP plan, footholds.
-Outputs, stamped with the state's time: swing-foot references, base reference X_d, feed-forward acceleration.
+Inputs of one cycle (same stamp): /joint_states, /odom, gait phase, command, footholds.
+Output, stamped with the state's time: the whole-body reference /trajectory_generator/reference (base reference
+X_d with its feed-forward acceleration, and the swing-foot references).
 In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
-commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its four
+commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its three
 messages) with the state the plan was made from: the node keeps the last ``PLAN_STATE_HISTORY`` states as
 CDR bytes (``nodes.sampling.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
 reads the pair of the plan's stamp (``nodes.cdr``). The outputs carry that stamp, whose gait phase they follow.
@@ -17,10 +18,13 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
+
 import msgs_schema
 from anymal_lqr.control.compiled import Numerics
+from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import RobotModel
-from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator
+from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator, support_centre
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes import conversions as cv
 from nodes import plan_messages as pm
@@ -28,8 +32,10 @@ from nodes.base import GraphNode
 from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
-PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS)
-"""In footstep_mpc's publishing order."""
+PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.FOOTHOLDS)
+"""In footstep_mpc's publishing order. The ZMP plan is not among them: the references need only its p0 and
+ground height, the middle and mean height of the stance feet, whose positions are the footholds' stance rows
+(``planner.support_centre``); a delivery fewer per cycle."""
 INPUTS = STATE_INPUTS + PLAN_INPUTS
 PLAN_STATE_HISTORY = 32
 """Realtime: states kept to find the one a plan was made from (80 ms at 400 Hz; the planner's p99 latency
@@ -55,8 +61,9 @@ class TrajectoryGeneratorNode(GraphNode):
             self.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, PLAN_INPUTS[:-1], self._on_plan)
             self.start_trigger_loop()
 
-    def _on_plan(self, msgs: dict[str, Any]) -> None:
-        """Realtime: one plan, with the state it was made from (the pair of its stamp)."""
+    def _on_plan(self, msgs: dict[str, Any]) -> bool | None:
+        """Realtime: one plan, with the state it was made from (the pair of its stamp). False when that state is
+        not here (``subscribe_sampled_cycle`` then handles the plan again if it is re-sent)."""
         key = cycle_key(msgs[msgs_schema.FOOTHOLDS])
         self._joints.take()
         self._odom.take()
@@ -66,17 +73,17 @@ class TrajectoryGeneratorNode(GraphNode):
             span = f"{min(kept):.4f}..{max(kept):.4f} s" if kept else "none"
             self.reject("plan_state", f"the state of the plan stamped {key * 1e-9:.4f} s is not among the kept "
                                       f"ones ({span}): plan skipped")
-            return
+            return False
         self.timed(lambda: self._generate({**msgs, msgs_schema.JOINT_STATES: joints, msgs_schema.ODOM: odom}))
 
     def _generate(self, msgs: dict[str, Any]) -> None:
         try:
             q, v = cv.pinocchio_from_state(self.robot, msgs[msgs_schema.JOINT_STATES], msgs[msgs_schema.ODOM])
             _, phase = pm.gait_phase_from_msg(msgs[msgs_schema.GAIT_PHASE])
-            current_zmp, zmp_plan, ground = pm.zmp_plan_from_msg(msgs[msgs_schema.ZMP_PLAN])
             footholds = pm.footholds_from_msg(msgs[msgs_schema.FOOTHOLDS])
             command = cv.command_from_stamped(msgs[msgs_schema.MPC_COMMAND])
-        except cv.MessageError as exc:
+            support = support_centre(footholds, phase.stance)
+        except (cv.MessageError, ConfigError) as exc:
             self.reject("cycle_input", f"skipping cycle (no references for this stamp): {exc}")
             return
         # Lockstep: the state's stamp (= the plan's); realtime: the plan's (its gait phase).
@@ -87,7 +94,8 @@ class TrajectoryGeneratorNode(GraphNode):
         self.skipped_states.note(cv.stamp_key(cv.header_stamp(msgs[msgs_schema.ODOM])))
         start = time.perf_counter()
         feet = self.dynamics.foot_positions(q)
-        plan = FootstepPlan(phase, footholds, zmp_plan, current_zmp, ground, command, None)
+        plan = FootstepPlan(phase, footholds, np.zeros((0, 2)), support.zmp_world, support.ground_height_m, command,
+                            None)
         reference = self.generator.update(plan, q, v, feet, elapsed_s)
         self.record_stages({"references_us": (time.perf_counter() - start) * 1e6})
         self._reference_pub.publish(pm.reference_to_cdr(reference.base_state_desired,

@@ -149,8 +149,9 @@ def test_state_trigger_acts_once_per_state_on_its_pair_and_passes_over_a_superse
                                                                                        state_source) -> None:
     """``GraphNode.add_state_trigger``: the state's later message (/joint_states after the emulator's /odom; the
     estimator's /odom after its /joint_states) starts one cycle with the other message of its stamp; a state whose
-    successor is already half in is passed over (``superseded_states``), a repeated one and one without its pair
-    are rejected, and the handler never sees a mixed pair."""
+    successor is already half in is passed over (``superseded_states``), a repeated one (the emulator's start-up
+    re-send) makes the node re-send its outputs, an older one and one without its pair are rejected, and the
+    handler never sees a mixed pair."""
     node = GraphNode("footstep_mpc", context=context, parameter_overrides=[
         rclpy.parameter.Parameter("mode", value="realtime"), rclpy.parameter.Parameter("state_source", value=state_source)])
     fakes: dict[str, _FakeSampler] = {}
@@ -161,6 +162,8 @@ def test_state_trigger_acts_once_per_state_on_its_pair_and_passes_over_a_superse
 
     node.sampler = fake_sampler  # the pairing logic alone; DDS delivery is checked above
     handled: list[dict[str, Any]] = []
+    resent: list[int] = []
+    node.republish_last = lambda: resent.append(len(handled))
     node.add_state_trigger(handled.append)
     trigger_topic, paired_topic = ((msgs_schema.ODOM, msgs_schema.JOINT_STATES) if state_source == "estimator"
                                    else (msgs_schema.JOINT_STATES, msgs_schema.ODOM))
@@ -175,8 +178,8 @@ def test_state_trigger_acts_once_per_state_on_its_pair_and_passes_over_a_superse
         on_trigger(cdr[1][trigger_topic])
         assert [{t: cycle_key(m) for t, m in h.items()} for h in handled] == [
             {trigger_topic: cycle_key(cdr[1][trigger_topic]), paired_topic: cycle_key(cdr[1][paired_topic])}]
-        on_trigger(cdr[1][trigger_topic])  # the same state again
-        assert len(handled) == 1 and node.rejections.counts.get("stale_stamp") == 1
+        on_trigger(cdr[1][trigger_topic])  # the same state again: re-sent, so are this node's outputs
+        assert len(handled) == 1 and resent == [1] and node.rejections.counts.get("stale_stamp") is None
         paired.next = [cdr[2][paired_topic], cdr[3][paired_topic]]  # state 3 is half in when 2 is handled
         on_trigger(cdr[2][trigger_topic])
         assert len(handled) == 1 and node.superseded_states == 1
@@ -185,7 +188,50 @@ def test_state_trigger_acts_once_per_state_on_its_pair_and_passes_over_a_superse
         assert handled[-1][trigger_topic] == cdr[3][trigger_topic]
         on_trigger(cdr[5][trigger_topic])  # its pair never came
         assert len(handled) == 2 and node.rejections.counts.get("unmatched_state") == 1
+        on_trigger(cdr[2][trigger_topic])  # older than the last one handled
+        assert len(handled) == 2 and node.rejections.counts.get("stale_stamp") == 1 and resent == [1]
         assert node.diagnostic_snapshot()["superseded_states"] == 1.0
+    finally:
+        node.destroy_node()
+
+
+def test_sampled_cycle_hands_a_re_sent_cycle_on_or_retries_it_when_it_lacked_an_input(context, robot) -> None:
+    """``GraphNode.subscribe_sampled_cycle``: a cycle the handler could not do (it returned False: the trajectory
+    generator without the plan's state, lost in discovery) is handled again when it is re-sent (the start-up
+    handshake); a re-sent cycle that was done makes the node re-send its outputs; an older one is rejected."""
+    from anymal_lqr.planning.gait import GaitScheduler
+
+    node = GraphNode("trajectory_generator", context=context,
+                     parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
+    fakes: dict[str, _FakeSampler] = {}
+
+    def fake_sampler(topic: str, history: int = 1, raw: bool = False) -> _FakeSampler:
+        fakes[topic] = _FakeSampler()
+        return fakes[topic]
+
+    node.sampler = fake_sampler
+    outcomes = [False, None, None]
+    handled: list[int] = []
+    resent: list[int] = []
+    node.republish_last = lambda: resent.append(len(handled))
+
+    def handler(msgs: dict[str, Any]) -> bool | None:
+        handled.append(cycle_key(msgs[msgs_schema.FOOTHOLDS]))
+        return outcomes[len(handled) - 1]
+
+    node.subscribe_sampled_cycle(msgs_schema.FOOTHOLDS, (msgs_schema.GAIT_PHASE,), handler)
+    _, on_trigger = node._triggers[-1]
+    phase = GaitScheduler(node.params.planner.gait).phase(0.0)
+    plan = {k: (pm.gait_phase_to_msg(phase, k * 0.0025), pm.footholds_to_cdr(np.zeros((4, 3)), cv.time_to_msg(k * 0.0025)))
+            for k in range(3)}
+    try:
+        for k, expect_handled, expect_resent in ((0, 1, []), (0, 2, []), (0, 2, [2]), (1, 3, [2])):
+            fakes[msgs_schema.GAIT_PHASE].next = [plan[k][0]]
+            on_trigger(plan[k][1])
+            assert (len(handled), resent) == (expect_handled, expect_resent), (k, node.rejections.counts)
+        assert handled == [0, 0, cycle_key(plan[1][1])]
+        on_trigger(plan[0][1])  # older than the last cycle
+        assert len(handled) == 3 and node.rejections.counts.get("stale_stamp") == 1
     finally:
         node.destroy_node()
 

@@ -410,13 +410,15 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         "where their argument handling cost more than the arithmetic;",
         "* compiled stages (`numerics: compiled`, the default): the projected-dynamics terms (Eqs. (11)-(14)) and "
         "the torque map, the desired acceleration (swing impedance, leg Jacobian solves), the linearisation and the "
-        "Newton-Kleinman steps, and the footstep MPC's per-cycle work (Eq. (6), both warm-started QPs) run in C++ "
+        "Newton-Kleinman steps, the footstep MPC's per-cycle work (Eq. (6), both warm-started QPs), the constraint "
+        "QP (force map, rows, check, warm-started ProxQP, polish, relaxed QP) and the trajectory generator's "
+        "references (swing splines, CoM state, Eq. (2)) run in C++ "
         "(`anymal_lqr/native`: Pinocchio's C++ API on a copy of the model, Bartels-Stewart on Eigen's real Schur "
         "form, proxsuite's C++ API), each held to its Python twin at 1e-9 by `tests/test_compiled.py`.",
         "",
         "What is still Python: the rest of the footstep plan (gait phase, CoM state, the robust planner's levers and "
-        "step timing around the MPC, Eq. (10)), the references (swing splines, base reference), the constraint QP "
-        "and the rest of the controller step; the whole-cycle targets need those compiled too.",
+        "step timing around the MPC, Eq. (10)), now the largest stage, and the glue of the controller step (state "
+        "and error, gain product, torque guard); the whole-cycle targets need those compiled too.",
     ]
     shells = [row for name, report in graphs.items() for row in shell_costs(name, report, stages["fast"])]
     if shells:

@@ -289,6 +289,25 @@ class FootstepPlan:
 
 
 @dataclass(frozen=True)
+class SupportCentre:
+    """p0 of Eq. (6), the middle of the stance feet in the world frame (x, y), and their mean height [m]."""
+
+    zmp_world: FloatArray
+    ground_height_m: float
+
+
+def support_centre(feet_world: FloatArray, stance: NDArray[np.bool_]) -> SupportCentre:
+    """The ``SupportCentre`` of the stance rows of ``feet_world`` (4, 3): the footstep planner's from the FOOT
+    positions, the trajectory generator's from the footholds message, whose stance rows are those positions
+    (the same values and arithmetic, so the same bits). Raises ConfigError without a stance foot."""
+    stance_feet = feet_world[stance]
+    if len(stance_feet) == 0:
+        raise ConfigError("no stance foot: the support centre p0 is undefined")
+    return SupportCentre(stance_feet[:, :2].sum(axis=0) / len(stance_feet),
+                         float(stance_feet[:, 2].sum()) / len(stance_feet))
+
+
+@dataclass(frozen=True)
 class ComState:
     """CoM position and velocity in the world frame, and the base yaw, from Pinocchio (q, v)."""
 
@@ -402,9 +421,8 @@ class FootstepPlanner:
         gait_planner = self._planners[self.active_gait]
         com = com_state(self.robot, self._data, q, v)
         heading = yaw_rotation(com.yaw)
-        stance_feet = foot_positions[phase.stance]
-        zmp_now = stance_feet[:, :2].sum(axis=0) / len(stance_feet)
-        ground_z = float(stance_feet[:, 2].sum()) / len(stance_feet)
+        support = support_centre(foot_positions, phase.stance)
+        zmp_now, ground_z = support.zmp_world, support.ground_height_m
         mpc_solution = None
         zmp_plan = np.zeros((0, 2))
         footholds = foot_positions.copy()
