@@ -39,6 +39,10 @@ PUMP_PERIOD_S = 0.005
 """How often the recorder takes what arrived (``BagRecorder.pump``) [s]: every 2 states of the 400 Hz graph at real time."""
 DRAIN_QUIET_S = 0.3  # once the publishers stopped: record until no message arrived for this long
 DRAIN_MAX_S = 3.0
+DRAIN_EXPECTED_MAX_S = 20.0
+"""Lockstep: how long ``drain`` waits for the counts the nodes reported. A quiet spell is no sign of the end
+there: a recorder starved of CPU (CI, beside a realtime SCHED_FIFO graph) heard nothing for 0.3 s with ten
+cycles still queued, and the bag lost them."""
 PUBLISHED_PREFIX = "published messages per topic: "
 """Start of the line ``anymal-lqr-node`` prints at shutdown with ``GraphNode.published`` as JSON: the
 publisher-side counts the launcher compares the bag with."""
@@ -168,11 +172,19 @@ class BagRecorder:
         self.received += 1
         self.writer.write(topic, self.clock_ns, data)
 
-    def drain(self, spin_once: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S) -> None:
+    def drain(self, spin_once: Any, quiet_s: float = DRAIN_QUIET_S, max_s: float = DRAIN_MAX_S,
+              expected: dict[str, int] | None = None) -> None:
         """Take what is still queued: ``pump`` (with ``spin_once(timeout_s)`` of the caller's executor in between)
-        until no message came for ``quiet_s`` (at most ``max_s``). Messages DDS already acknowledged wait in the
-        reader's queue until taken."""
+        until no message came for ``quiet_s`` (at most ``max_s``), or, given the ``expected`` count of each topic
+        (lockstep: what the stopped nodes published, all of it on its way), until the bag holds them (at most
+        ``DRAIN_EXPECTED_MAX_S``). Messages DDS already acknowledged wait in the reader's queue until taken."""
         start = time.monotonic()
+        if expected:
+            while time.monotonic() - start < DRAIN_EXPECTED_MAX_S and any(
+                    self.writer.counts.get(topic, 0) < count for topic, count in expected.items()):
+                self.pump()
+                spin_once(0.02)
+            return
         last_change = start
         while time.monotonic() - start < max_s and time.monotonic() - last_change < quiet_s:
             if self.pump():

@@ -823,3 +823,32 @@ def test_plan_markers_wait_for_their_own_forces_when_the_recorder_lags(monkeypat
     topics.flush()
     assert drawn[-1] == (0.15, f10)
     assert written == [msgs_schema.PLAN_MARKERS] * 3
+
+
+def test_lockstep_drain_waits_for_the_reported_counts_through_a_starved_spell() -> None:
+    """``BagRecorder.drain`` given the counts the stopped nodes reported keeps taking until the bag holds them,
+    also when nothing arrives for longer than the quiet spell (a recorder starved of CPU: CI lost ten cycles so);
+    without them, the quiet rule ends the drain in that spell, with messages still on their way."""
+    from types import SimpleNamespace
+
+    from nodes.bag_recorder import DRAIN_QUIET_S, BagRecorder
+
+    def fake_recorder(gap_s: float) -> SimpleNamespace:
+        start = time.monotonic()
+        counts = {"/odom": 0}
+
+        def pump() -> int:
+            if time.monotonic() - start < gap_s or counts["/odom"] >= 10:
+                return 0
+            counts["/odom"] += 1
+            return 1
+
+        return SimpleNamespace(pump=pump, writer=SimpleNamespace(counts=counts))
+
+    spin = time.sleep
+    starved = fake_recorder(gap_s=2 * DRAIN_QUIET_S)
+    BagRecorder.drain(starved, spin)
+    assert starved.writer.counts["/odom"] == 0  # the quiet rule gave up inside the gap
+    starved = fake_recorder(gap_s=2 * DRAIN_QUIET_S)
+    BagRecorder.drain(starved, spin, expected={"/odom": 10})
+    assert starved.writer.counts["/odom"] == 10

@@ -154,26 +154,32 @@ class Launcher:
             if self.bag is not None:
                 self.bag.pump()
 
+    def _published(self, schema: Any, name: str) -> int | None:
+        """What the launched nodes reported publishing on ``name``; None if unknown (a node respawned, was
+        killed before it reported, or no launched node publishes it)."""
+        publishers = [p for p in self.nodes.processes if p.name in schema[name].publishers]
+        if not publishers or any(p.respawned for p in publishers) or any(p.published is None for p in publishers):
+            return None
+        return sum((p.published or {}).get(name, 0) for p in publishers)
+
     def _close_bag(self) -> dict[str, Any]:
         """Drain what is still queued (``BagRecorder.drain``), close the bag, and compare its counts with
         the nodes' own (None where a node did not report, e.g. it was killed)."""
         assert self.bag is not None
-        self.bag.drain(self._spin_for)
+        schema = msgs_schema.load()
+        reported = {name: self._published(schema, name) for name in self.bag.counts if not schema[name].derived}
+        # Lockstep loses nothing (reliable, deep queues): wait for every message the nodes reported.
+        self.bag.drain(self._spin_for, expected={name: n for name, n in reported.items() if n} if
+                       self.config.mode == "lockstep" else None)
         self.bag.close()
         recorded = self.bag.counts
-        schema = msgs_schema.load()
         topics: dict[str, dict[str, int | None]] = {}
         for name, count in recorded.items():
-            publishers = [p for p in self.nodes.processes if p.name in schema[name].publishers]
-            published: int | None = None
             if schema[name].derived:
                 topics[name] = {"published": None, "recorded": count, "lost": 0, "derived": True}
                 continue  # written by the recorder itself from the states it recorded (msgs_schema: derived)
-            if any(p.respawned for p in publishers):
-                published = None  # the killed process's counts are unknown
-            elif publishers and all(p.published is not None for p in publishers):
-                published = sum((p.published or {}).get(name, 0) for p in publishers)
-            elif not publishers:
+            published = reported[name]
+            if published is None and not [p for p in self.nodes.processes if p.name in schema[name].publishers]:
                 published = 0 if count == 0 else None  # e.g. /cmd_vel from a teleop outside the launch
             topics[name] = {
                 "published": published,
