@@ -16,8 +16,6 @@ constexpr int kMaxContacts = 4;
 constexpr int kRows = kRowsPerContact * kMaxContacts;
 constexpr double kInf = 1e20;  // constraint_qp._INF
 constexpr double kMotionTolerance = 1e-9;
-
-bool all_finite(const Eigen::Ref<const Eigen::VectorXd>& x) { return x.allFinite(); }
 }  // namespace
 
 struct ConstraintQpSolver::Impl {
@@ -180,7 +178,7 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
     s.lower[kRowsPerContact * i + kPyramidFaces] = cfg.min_normal_force_n - off[2];
   }
 
-  const bool finite_motion = all_finite(motion_torque);
+  const bool finite_motion = motion_torque.allFinite();
   s.tau_m = finite_motion ? Eigen::VectorXd(motion_torque) : Eigen::VectorXd::Zero(nj);
   s.rows.noalias() = s.c * s.tau_m;
   const bool rows_ok = (s.rows.array() <= s.upper.array() + kMotionTolerance).all() &&

@@ -606,12 +606,11 @@ class ReferenceGenerator:
         phase, command = plan.phase, plan.command
         x_d, acc_d = np.empty(STATE_DIM), np.empty(6)
         out = self._swing_out
-        yaw_desired = self._native.update(
+        yaw_desired = self._native.update(  # the spline and yaw state live in C++
             q, v, phase.stance.tolist(), phase.swing_elapsed_s, phase.swing_duration_s, command.yaw_rate, yaw_dt,
             np.ascontiguousarray(plan.footholds_world, dtype=np.float64), plan.current_zmp_world,
             plan.ground_height_m, np.ascontiguousarray(foot_positions, dtype=np.float64), x_d, acc_d,
             out[0], out[1], out[2])
-        self._yaw_desired = yaw_desired
         x_d[3:6] = orientation_rpy(desired_orientation_xyzw(0.0, 0.0, yaw_desired))
         swing_refs = {leg: FootReference(out[0, leg].copy(), out[1, leg].copy(), out[2, leg].copy())
                       for leg in phase.swing_legs}

@@ -154,10 +154,14 @@ class Launcher:
             if self.bag is not None:
                 self.bag.pump()
 
+    def _publishers(self, schema: Any, name: str) -> list[Any]:
+        """The launched node processes that publish ``name``."""
+        return [p for p in self.nodes.processes if p.name in schema[name].publishers]
+
     def _published(self, schema: Any, name: str) -> int | None:
         """What the launched nodes reported publishing on ``name``; None if unknown (a node respawned, was
         killed before it reported, or no launched node publishes it)."""
-        publishers = [p for p in self.nodes.processes if p.name in schema[name].publishers]
+        publishers = self._publishers(schema, name)
         if not publishers or any(p.respawned for p in publishers) or any(p.published is None for p in publishers):
             return None
         return sum((p.published or {}).get(name, 0) for p in publishers)
@@ -179,7 +183,7 @@ class Launcher:
                 topics[name] = {"published": None, "recorded": count, "lost": 0, "derived": True}
                 continue  # written by the recorder itself from the states it recorded (msgs_schema: derived)
             published = reported[name]
-            if published is None and not [p for p in self.nodes.processes if p.name in schema[name].publishers]:
+            if published is None and not self._publishers(schema, name):
                 published = 0 if count == 0 else None  # e.g. /cmd_vel from a teleop outside the launch
             topics[name] = {
                 "published": published,
