@@ -15,7 +15,10 @@ import sys
 import threading
 import time
 
-SHUTDOWN_FLUSH_S = 0.1
+SHUTDOWN_FLUSH_S = 1.0
+"""At most this long, in all, for every reader to acknowledge a stopping node's last messages (the wait ends at
+once when they have). 0.1 s lost a lockstep bag its last reference in CI, whose recorder was starved of CPU by a
+realtime SCHED_FIFO graph beside it; the launcher's SIGINT grace (2.5-5 s) leaves room."""
 USAGE = "usage: anymal-lqr-node {emulator,footstep_mpc,trajectory_generator,controller,bridge,state_estimator,viewer} [--ros-args ...]"
 
 
