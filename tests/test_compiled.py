@@ -433,3 +433,83 @@ def test_compiled_references_equal_the_python_ones_over_a_turning_trot(robot, ki
         loop.step()
     assert swings > 500
     assert worst <= TIGHT, worst
+
+
+@pytest.mark.parametrize("kind", ["robust", "paper"])
+def test_compiled_footstep_plan_equals_the_python_one_through_pushes_turns_and_gait_switches(robot, kind):
+    """``FootstepPlanner(compiled=True)`` (its walking plan in ``FootstepPlanCore``) fed, cycle after cycle, the
+    times, states, feet and commands of a 5.5 s closed-loop run driven by the Python planner: a turning trot, two
+    lateral kicks of the measured velocity (step timing searches, robust planner), a switch to pace (its narrowing
+    trot steps, then pacing) and back (the widening steps), and one non-finite state (the MPC's fallback). Footholds, ZMP plans,
+    the MPC's solution, the failures, the gait clock and the velocity integral agree to 1e-9 every cycle."""
+    from anymal_lqr.params import load_parameter_file, locomotion_parameters
+    from anymal_lqr.planning.gait import GaitName
+    from anymal_lqr.planning.planner import FootstepPlanner, PlannerConfig
+
+    base = SimulationConfig(duration_s=5.5, command=VelocityCommand(0.4, 0.1, 0.3), planner=PlannerConfig(kind=kind))
+    loop = LocomotionLoop(replace(base, controller=replace(base.controller, numerics=Numerics.PYTHON)))
+    python = loop.cycle_compute.planner.footsteps
+    pace = replace(locomotion_parameters(load_parameter_file(None), GaitName.PACE).planner, kind=kind)
+    python.configure_gait(pace)
+    twin = FootstepPlanner(python.config, robot, {GaitName.PACE: pace}, compiled=True)
+    assert not python.compiled and twin.compiled
+    original = python.plan
+    seen = {"walking": 0, "advanced": 0, "failed": 0, "transition": 0, "pacing": 0, "twin_in_python": 0}
+    twin_python_path = twin._walking_plan
+
+    def counted(*args):
+        seen["twin_in_python"] += 1
+        return twin_python_path(*args)
+
+    twin._walking_plan = counted
+
+    def both(time_s, q, v, feet, command):
+        v = v.copy()
+        if 1.2 <= time_s < 1.23 or 5.0 <= time_s < 5.03:
+            v[1] += 1.0 if time_s < 2.0 else -1.0  # a kick, as the state shows it
+        if abs(time_s - 2.0) < 1e-9:
+            v[0] = np.nan
+        twin.phase(time_s)
+        advance = python.gait_clock_advance_s
+        expected = original(time_s, q, v, feet, command)
+        got = twin.plan(time_s, q, v, feet, command)
+        np.testing.assert_allclose(got.footholds_world, expected.footholds_world, rtol=0, atol=TIGHT)
+        np.testing.assert_allclose(got.zmp_plan_world, expected.zmp_plan_world, rtol=0, atol=TIGHT)
+        np.testing.assert_allclose(got.current_zmp_world, expected.current_zmp_world, rtol=0, atol=TIGHT)
+        assert got.ground_height_m == pytest.approx(expected.ground_height_m, abs=TIGHT)
+        assert got.mpc_failed == expected.mpc_failed and twin.mpc_failures == python.mpc_failures
+        assert (got.mpc is None) == (expected.mpc is None)
+        if expected.mpc is not None:
+            seen["walking"] += 1
+            assert (got.mpc.status_ok, got.mpc.iterations) == (expected.mpc.status_ok, expected.mpc.iterations)
+            np.testing.assert_allclose(got.mpc.zmp_plan_xy, expected.mpc.zmp_plan_xy, rtol=0, atol=TIGHT)
+            np.testing.assert_allclose(got.mpc.predicted_com_velocity_xy, expected.mpc.predicted_com_velocity_xy,
+                                       rtol=0, atol=TIGHT)
+            assert got.mpc.cost == pytest.approx(expected.mpc.cost, rel=TIGHT, abs=1e-12, nan_ok=True)
+        assert twin.gait_clock_advance_s == pytest.approx(python.gait_clock_advance_s, abs=TIGHT)
+        np.testing.assert_allclose(twin.velocity_integral.bias_mps, python.velocity_integral.bias_mps, rtol=0,
+                                   atol=TIGHT)
+        assert twin.velocity_integral._step_index == python.velocity_integral._step_index
+        assert twin.velocity_integral._time_s == pytest.approx(python.velocity_integral._time_s, abs=TIGHT)
+        seen["advanced"] += int(python.gait_clock_advance_s > advance)
+        seen["failed"] += int(expected.mpc_failed)
+        seen["transition"] += int(expected.phase.transition_fraction is not None)
+        seen["pacing"] += int(python.active_gait is GaitName.PACE and expected.phase.transition_fraction is None
+                              and expected.mpc is not None)
+        return expected
+
+    python.plan = both
+    while loop.next_time_s() < base.duration_s - 1e-9:
+        t = loop.next_time_s()
+        if abs(t - 1.5) < 1e-9:
+            python.request_gait(GaitName.PACE)
+            twin.request_gait(GaitName.PACE)
+        if abs(t - 4.6) < 1e-9:
+            python.request_gait(GaitName.TROT)
+            twin.request_gait(GaitName.TROT)
+        loop.step()
+    assert seen["walking"] > 1000 and seen["failed"] >= 1 and seen["transition"] > 100 and seen["pacing"] > 100, seen
+    assert seen["twin_in_python"] == 1, seen  # the non-finite state alone: every other plan was the C++ one
+    assert twin.active_gait is python.active_gait
+    if kind == "robust":
+        assert seen["advanced"] > 0 and np.any(python.velocity_integral.bias_mps != 0.0), seen

@@ -7,6 +7,7 @@
 #include "constraint_qp.hpp"
 #include "contact_dynamics.hpp"
 #include "footstep_mpc.hpp"
+#include "footstep_plan.hpp"
 #include "leg_acceleration.hpp"
 #include "linearization.hpp"
 #include "references.hpp"
@@ -223,4 +224,63 @@ NB_MODULE(_native, m) {
           nb::arg("swing_velocity").noconvert(), nb::arg("swing_acceleration").noconvert(),
           "-> the desired yaw; X_d (its Euler angles left zero), the feed-forward acceleration and the swing "
           "legs' rows of the swing references are written.");
+
+  nb::class_<FootstepPlanSettings>(m, "FootstepPlanSettings")
+      .def(nb::init<>())
+      .def_rw("robust", &FootstepPlanSettings::robust)
+      .def_rw("radius_m", &FootstepPlanSettings::radius_m)
+      .def_rw("mpc_swing_duration_s", &FootstepPlanSettings::mpc_swing_duration_s)
+      .def_rw("remaining_swing_tolerance_s", &FootstepPlanSettings::remaining_swing_tolerance_s)
+      .def_rw("omega", &FootstepPlanSettings::omega)
+      .def_rw("integral_gain_per_s", &FootstepPlanSettings::integral_gain_per_s)
+      .def_rw("integral_error_window_mps", &FootstepPlanSettings::integral_error_window_mps)
+      .def_rw("integral_limit_mps", &FootstepPlanSettings::integral_limit_mps)
+      .def_rw("timing_enabled", &FootstepPlanSettings::timing_enabled)
+      .def_rw("candidate_spacing_s", &FootstepPlanSettings::candidate_spacing_s)
+      .def_rw("min_swing_s", &FootstepPlanSettings::min_swing_s)
+      .def_rw("min_remaining_s", &FootstepPlanSettings::min_remaining_s)
+      .def_rw("time_weight", &FootstepPlanSettings::time_weight)
+      .def_rw("max_advance_rate", &FootstepPlanSettings::max_advance_rate)
+      .def_rw("min_velocity_error_mps", &FootstepPlanSettings::min_velocity_error_mps);
+
+  nb::class_<FootstepPlanResult>(m, "FootstepPlanResult")
+      .def_ro("handled", &FootstepPlanResult::handled)
+      .def_ro("ground_height_m", &FootstepPlanResult::ground_height_m)
+      .def_ro("iterations", &FootstepPlanResult::iterations)
+      .def_ro("status_ok", &FootstepPlanResult::status_ok)
+      .def_ro("cost", &FootstepPlanResult::cost)
+      .def_ro("solve_time_us", &FootstepPlanResult::solve_time_us)
+      .def_ro("gait_clock_advance_s", &FootstepPlanResult::gait_clock_advance_s)
+      .def_ro("integral_time_s", &FootstepPlanResult::integral_time_s)
+      .def_ro("integral_step_index", &FootstepPlanResult::integral_step_index);
+
+  nb::class_<FootstepPlanCore>(m, "FootstepPlanCore")
+      .def(nb::init<const Robot&, const FootstepPlanSettings&>(), nb::arg("robot"), nb::arg("settings"),
+           "The footstep plan around the MPC while walking: CoM state, p0, velocity integral, step timing, Eq. (10).")
+      .def(
+          "plan",
+          [](FootstepPlanCore& self, FootstepMpcQp& mpc, const Eigen::Ref<const Eigen::VectorXd>& q,
+             const Eigen::Ref<const Eigen::VectorXd>& v, In foot_positions, const std::vector<bool>& stance,
+             double remaining_swing_s, double swing_elapsed_s, double phase_swing_duration_s, int support_sign,
+             long step_index, bool transition, double command_vx, double command_vy, double command_yaw_rate,
+             double plan_dt_s, double angle_rad, OutVector bias_mps, OutVector error_time_integral,
+             double integral_time_s, long integral_step_index, Out footholds, Out zmp_plan_world,
+             Out zmp_plan_heading, Out predicted, OutVector zmp_now_world) {
+            FootstepPlanInput input{stance,     remaining_swing_s, swing_elapsed_s, phase_swing_duration_s,
+                                    support_sign, step_index,      transition,      command_vx,
+                                    command_vy, command_yaw_rate,  plan_dt_s,       angle_rad};
+            VelocityIntegralRefs integral{bias_mps, error_time_integral};
+            FootstepPlanOut out{footholds, zmp_plan_world, zmp_plan_heading, predicted, zmp_now_world};
+            return self.plan(mpc, q, v, foot_positions, input, integral, integral_time_s, integral_step_index, out);
+          },
+          nb::arg("mpc"), nb::arg("q"), nb::arg("v"), nb::arg("foot_positions"), nb::arg("stance"),
+          nb::arg("remaining_swing_s"), nb::arg("swing_elapsed_s"), nb::arg("phase_swing_duration_s"),
+          nb::arg("support_sign"), nb::arg("step_index"), nb::arg("transition"), nb::arg("command_vx"),
+          nb::arg("command_vy"), nb::arg("command_yaw_rate"), nb::arg("plan_dt_s"), nb::arg("angle_rad"),
+          nb::arg("bias_mps").noconvert(), nb::arg("error_time_integral").noconvert(), nb::arg("integral_time_s"),
+          nb::arg("integral_step_index"), nb::arg("footholds").noconvert(), nb::arg("zmp_plan_world").noconvert(),
+          nb::arg("zmp_plan_heading").noconvert(), nb::arg("predicted").noconvert(),
+          nb::arg("zmp_now_world").noconvert(),
+          "-> FootstepPlanResult; the velocity integral's arrays and the footholds, plans and p0 are written. "
+          "handled False: an input for the Python path (nothing written).");
 }

@@ -228,6 +228,11 @@ class FootstepMpc:
             self._qps.append(qp)
 
     @property
+    def native_qp(self):  # noqa: ANN201 (an extension type)
+        """The compiled QPs (``anymal_lqr._native.FootstepMpcQp``; None on the Python path)."""
+        return self._native
+
+    @property
     def omega(self) -> float:
         """LIPM natural frequency sqrt(g / z_CoM) [1/s]."""
         return self._omega

@@ -25,7 +25,12 @@ from numpy.typing import NDArray
 from anymal_lqr.base_state import STATE_DIM, wrap_angle
 from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import LEGS, Leg, RobotModel, base_rotation_from_q, native_module
-from anymal_lqr.planning.footstep_mpc import FootstepMpc, FootstepMpcConfig, FootstepMpcSolution
+from anymal_lqr.planning.footstep_mpc import (
+    REMAINING_SWING_TOLERANCE_S,
+    FootstepMpc,
+    FootstepMpcConfig,
+    FootstepMpcSolution,
+)
 from anymal_lqr.planning.gait import GaitConfig, GaitName, GaitPhase, GaitScheduler
 from anymal_lqr.planning.lipm import lipm_omega, lipm_transition
 from anymal_lqr.planning.step_timing import StepTimingConfig, choose_step_timing, touchdown_velocity_error
@@ -325,12 +330,34 @@ def com_state(robot: RobotModel, data: pin.Data, q: FloatArray, v: FloatArray) -
 class _GaitPlanner:
     """The MPCs and Eq. (10) geometry of one gait."""
 
-    def __init__(self, config: PlannerConfig, compiled: bool) -> None:
+    def __init__(self, config: PlannerConfig, robot: RobotModel, compiled: bool) -> None:
         self.config = config
         self.mpc = FootstepMpc(config.mpc, compiled=compiled)
         # Trot steps leading into pacing use the same MPC without the pacing offset r_y.
         self.transition_mpc = FootstepMpc(replace(config.mpc, pacing_offset_m=0.0), compiled=compiled)
         self.transition_end_angle = math.asin(min(1.0, 0.5 * config.mpc.pacing_offset_m / config.footholds.radius_m))
+        self.plan_core = self._native_plan_core(robot) if compiled else None
+        """The walking plan in C++ (``FootstepPlanner._walking_plan_compiled``; ``_walking_plan`` is its oracle)."""
+
+    def _native_plan_core(self, robot: RobotModel):  # noqa: ANN202 (an extension type)
+        cfg = self.config
+        native = native_module()
+        settings = native.FootstepPlanSettings()
+        settings.robust = cfg.kind is PlannerKind.ROBUST
+        settings.radius_m = cfg.footholds.radius_m
+        settings.mpc_swing_duration_s = cfg.mpc.swing_duration_s
+        settings.remaining_swing_tolerance_s = REMAINING_SWING_TOLERANCE_S
+        settings.omega = lipm_omega(cfg.mpc.com_height_m, cfg.mpc.gravity_mps2)
+        integral = cfg.velocity_integral
+        settings.integral_gain_per_s = integral.gain_per_s
+        settings.integral_error_window_mps = integral.error_window_mps
+        settings.integral_limit_mps = integral.limit_mps
+        timing = cfg.step_timing
+        settings.timing_enabled = timing.enabled
+        for name in ("candidate_spacing_s", "min_swing_s", "min_remaining_s", "time_weight", "max_advance_rate",
+                     "min_velocity_error_mps"):
+            setattr(settings, name, float(getattr(timing, name)))
+        return native.FootstepPlanCore(robot.native, settings)
 
 
 class FootstepPlanner:
@@ -350,7 +377,7 @@ class FootstepPlanner:
         self.compiled = compiled
         self._configs = dict(gait_configs or {})
         self._configs.setdefault(config.gait.gait, config)
-        self._planners: dict[GaitName, _GaitPlanner] = {config.gait.gait: _GaitPlanner(config, compiled)}
+        self._planners: dict[GaitName, _GaitPlanner] = {config.gait.gait: _GaitPlanner(config, robot, compiled)}
         self.active_gait = config.gait.gait
         self.requested_gait = self.active_gait
         self.gait = GaitScheduler(config.gait)
@@ -397,7 +424,7 @@ class FootstepPlanner:
                 self.active_gait = self.requested_gait
                 self.config = self._configs[self.active_gait]
                 if self.active_gait not in self._planners:
-                    self._planners[self.active_gait] = _GaitPlanner(self.config, self.compiled)
+                    self._planners[self.active_gait] = _GaitPlanner(self.config, self.robot, self.compiled)
                 self.gait = GaitScheduler(replace(self.config.gait, start_delay_s=time_s))
                 self.gait_clock_advance_s = 0.0
                 phase = self.gait.phase(time_s)
@@ -419,79 +446,129 @@ class FootstepPlanner:
         phase = self.phase(time_s)
         cfg = self.config
         gait_planner = self._planners[self.active_gait]
-        com = com_state(self.robot, self._data, q, v)
-        heading = yaw_rotation(com.yaw)
-        support = support_centre(foot_positions, phase.stance)
-        zmp_now, ground_z = support.zmp_world, support.ground_height_m
-        mpc_solution = None
-        zmp_plan = np.zeros((0, 2))
-        footholds = foot_positions.copy()
         plan_dt = cfg.control_period_s if self._last_plan_time_s is None else time_s - self._last_plan_time_s
         self._last_plan_time_s = time_s
         # Time since the previous plan, for the robust levers; after a stall no more than one step.
         plan_dt = min(plan_dt, phase.swing_duration_s) if math.isfinite(plan_dt) and plan_dt > 0.0 else 0.0
-        if phase.swing_legs:
-            desired_vel_heading = np.array([command.vx, command.vy])
-            com_velocity_heading = heading.T @ com.velocity[:2]
-            if cfg.kind is PlannerKind.ROBUST and plan_dt > 0.0:
-                error = desired_vel_heading - com_velocity_heading
-                if np.isfinite(error).all():
-                    desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
-            fraction = phase.transition_fraction
-            mpc = gait_planner.mpc if fraction is None else gait_planner.transition_mpc
-            angle = cfg.footholds.angle_rad
-            if fraction is not None:
-                # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
-                angle = (1 - fraction) * TROT_FOOTHOLD_ANGLE_RAD + fraction * gait_planner.transition_end_angle
-            elif self._widening is not None:
-                start_angle, steps = self._widening
-                widen = min(1.0, (phase.step_index + 1) / steps)
-                angle = (1 - widen) * start_angle + widen * angle
-                if widen >= 1.0:
-                    self._widening = None
-            zmp_now_heading = heading.T @ (zmp_now - com.position[:2])
-            try:
-                mpc_solution = mpc.solve(
-                    np.zeros(2),
-                    com_velocity_heading,
-                    zmp_now_heading,
-                    phase.remaining_swing_s,
-                    desired_vel_heading,
-                    phase.support_sign,
+        if not phase.swing_legs:
+            support = support_centre(foot_positions, phase.stance)
+            return FootstepPlan(phase, foot_positions.copy(), np.zeros((0, 2)), support.zmp_world,
+                                support.ground_height_m, command, None)
+        fraction = phase.transition_fraction
+        mpc = gait_planner.mpc if fraction is None else gait_planner.transition_mpc
+        angle = self._foothold_angle(phase, gait_planner)
+        if gait_planner.plan_core is not None:
+            plan = self._walking_plan_compiled(gait_planner.plan_core, phase, q, v, foot_positions, command, plan_dt,
+                                               mpc, angle)
+            if plan is not None:
+                return plan
+        return self._walking_plan(phase, q, v, foot_positions, command, plan_dt, mpc, angle)
+
+    def _foothold_angle(self, phase: GaitPhase, gait_planner: _GaitPlanner) -> float:
+        """theta_0 of Eq. (10) this step: the gait's, narrowed into pacing or widened back from it."""
+        angle = self.config.footholds.angle_rad
+        fraction = phase.transition_fraction
+        if fraction is not None:
+            # Narrow the trot stance until the left/right feet are r_y apart, as pacing needs.
+            angle = (1 - fraction) * TROT_FOOTHOLD_ANGLE_RAD + fraction * gait_planner.transition_end_angle
+        elif self._widening is not None:
+            start_angle, steps = self._widening
+            widen = min(1.0, (phase.step_index + 1) / steps)
+            angle = (1 - widen) * start_angle + widen * angle
+            if widen >= 1.0:
+                self._widening = None
+        return angle
+
+    def _walking_plan(self, phase: GaitPhase, q: FloatArray, v: FloatArray, foot_positions: FloatArray,
+                      command: VelocityCommand, plan_dt: float, mpc: FootstepMpc, angle: float) -> FootstepPlan:
+        """The plan of a walking cycle: the MPC from the CoM state, the robust levers, Eq. (10)."""
+        cfg = self.config
+        com = com_state(self.robot, self._data, q, v)
+        heading = yaw_rotation(com.yaw)
+        support = support_centre(foot_positions, phase.stance)
+        zmp_now, ground_z = support.zmp_world, support.ground_height_m
+        footholds = foot_positions.copy()
+        desired_vel_heading = np.array([command.vx, command.vy])
+        com_velocity_heading = heading.T @ com.velocity[:2]
+        if cfg.kind is PlannerKind.ROBUST and plan_dt > 0.0:
+            error = desired_vel_heading - com_velocity_heading
+            if np.isfinite(error).all():
+                desired_vel_heading = desired_vel_heading + self.velocity_integral.update(phase.step_index, error, plan_dt)
+        zmp_now_heading = heading.T @ (zmp_now - com.position[:2])
+        try:
+            mpc_solution = mpc.solve(
+                np.zeros(2),
+                com_velocity_heading,
+                zmp_now_heading,
+                phase.remaining_swing_s,
+                desired_vel_heading,
+                phase.support_sign,
+            )
+            mpc_failed = not mpc_solution.status_ok
+            timing = cfg.step_timing
+            if (cfg.kind is PlannerKind.ROBUST and timing.enabled and phase.transition_fraction is None
+                    and not mpc_failed
+                    and touchdown_velocity_error(mpc.omega, com_velocity_heading, zmp_now_heading,
+                                                 phase.remaining_swing_s, desired_vel_heading)
+                    > timing.min_velocity_error_mps):
+                choice = choose_step_timing(
+                    mpc, timing, com_velocity_heading, zmp_now_heading, desired_vel_heading,
+                    phase.support_sign, phase.swing_elapsed_s, mpc_solution, phase.remaining_swing_s,
                 )
-                mpc_failed = not mpc_solution.status_ok
-                timing = cfg.step_timing
-                if (cfg.kind is PlannerKind.ROBUST and timing.enabled and fraction is None and not mpc_failed
-                        and touchdown_velocity_error(mpc.omega, com_velocity_heading, zmp_now_heading,
-                                                     phase.remaining_swing_s, desired_vel_heading)
-                        > timing.min_velocity_error_mps):
-                    choice = choose_step_timing(
-                        mpc, timing, com_velocity_heading, zmp_now_heading, desired_vel_heading,
-                        phase.support_sign, phase.swing_elapsed_s, mpc_solution, phase.remaining_swing_s,
-                    )
-                    earlier_s = phase.remaining_swing_s - choice.remaining_swing_s
-                    if earlier_s > 0.0:
-                        # This cycle plans for the chosen touchdown; the gait clock moves towards it.
-                        mpc_solution = choice.solution
-                        self.gait_clock_advance_s += min(earlier_s, timing.max_advance_rate * plan_dt)
-            except ConfigError:
-                # Non-finite CoM state or command: keep the last solved ZMPs (heading-frame offsets from
-                # the CoM); before any solve, step in place (every ZMP at p0).
-                mpc_solution = self._last_solution or _step_in_place(zmp_now_heading, mpc.config.horizon_steps)
-                mpc_failed = True
-            if mpc_failed:
-                self.mpc_failures += 1
-            else:
-                self._last_solution = mpc_solution
-            zmp_plan = com.position[:2] + mpc_solution.zmp_plan_xy @ heading.T
-            p1_heading = mpc_solution.next_zmp_xy
-            delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * phase.swing_duration_s)
-            offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
-            for leg in phase.swing_legs:
-                footholds[leg, :2] = com.position[:2] + heading @ (p1_heading + offsets[leg])
-                footholds[leg, 2] = ground_z
-            return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution, mpc_failed)
-        return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution)
+                earlier_s = phase.remaining_swing_s - choice.remaining_swing_s
+                if earlier_s > 0.0:
+                    # This cycle plans for the chosen touchdown; the gait clock moves towards it.
+                    mpc_solution = choice.solution
+                    self.gait_clock_advance_s += min(earlier_s, timing.max_advance_rate * plan_dt)
+        except ConfigError:
+            # Non-finite CoM state or command: keep the last solved ZMPs (heading-frame offsets from
+            # the CoM); before any solve, step in place (every ZMP at p0).
+            mpc_solution = self._last_solution or _step_in_place(zmp_now_heading, mpc.config.horizon_steps)
+            mpc_failed = True
+        if mpc_failed:
+            self.mpc_failures += 1
+        else:
+            self._last_solution = mpc_solution
+        zmp_plan = com.position[:2] + mpc_solution.zmp_plan_xy @ heading.T
+        p1_heading = mpc_solution.next_zmp_xy
+        delta_theta = command.yaw_rate * (phase.remaining_swing_s + 0.5 * phase.swing_duration_s)
+        offsets = eq10_foothold_offsets(cfg.footholds.radius_m, angle, delta_theta)
+        for leg in phase.swing_legs:
+            footholds[leg, :2] = com.position[:2] + heading @ (p1_heading + offsets[leg])
+            footholds[leg, 2] = ground_z
+        return FootstepPlan(phase, footholds, zmp_plan, zmp_now, ground_z, command, mpc_solution, mpc_failed)
+
+    def _walking_plan_compiled(self, core: object, phase: GaitPhase, q: FloatArray, v: FloatArray, foot_positions: FloatArray,
+                               command: VelocityCommand, plan_dt: float, mpc: FootstepMpc, angle: float
+                               ) -> FootstepPlan | None:
+        """``_walking_plan`` in C++ (``core``: the gait's ``anymal_lqr._native.FootstepPlanCore``, which solves ``mpc``'s
+        compiled QPs); None for an input the Python path handles (a non-finite state, a phase the MPC refuses: its
+        fallback), before anything changed. The velocity integral's state is read and written in place."""
+        n = mpc.config.horizon_steps
+        footholds, zmp_plan, plan, predicted, zmp_now = (np.empty((4, 3)), np.empty((n, 2)), np.empty((n, 2)),
+                                                         np.empty((n, 2)), np.empty(2))
+        integral = self.velocity_integral
+        step_index = integral._step_index
+        result = core.plan(
+            mpc.native_qp, q, v, np.ascontiguousarray(foot_positions, dtype=np.float64), phase.stance.tolist(),
+            phase.remaining_swing_s, phase.swing_elapsed_s, phase.swing_duration_s, phase.support_sign,
+            phase.step_index, phase.transition_fraction is not None, command.vx, command.vy, command.yaw_rate,
+            plan_dt, angle, integral.bias_mps, integral._error_time_integral, integral._time_s,
+            -1 if step_index is None else step_index, footholds, zmp_plan, plan, predicted, zmp_now)
+        if not result.handled:
+            return None
+        integral._time_s = result.integral_time_s
+        integral._step_index = None if result.integral_step_index < 0 else result.integral_step_index
+        self.gait_clock_advance_s += result.gait_clock_advance_s
+        solution = FootstepMpcSolution(zmp_plan_xy=plan, next_zmp_xy=plan[0].copy(), predicted_com_velocity_xy=predicted,
+                                       solve_time_us=result.solve_time_us, iterations=result.iterations,
+                                       status_ok=result.status_ok, cost=result.cost)
+        mpc_failed = not result.status_ok
+        if mpc_failed:
+            self.mpc_failures += 1
+        else:
+            self._last_solution = solution
+        return FootstepPlan(phase, footholds, zmp_plan, zmp_now, result.ground_height_m, command, solution, mpc_failed)
 
 
 def _step_in_place(zmp_xy: FloatArray, horizon_steps: int) -> FootstepMpcSolution:
