@@ -282,12 +282,12 @@ class _ViewerTopics:
         self.writer.write(msgs_schema.TF, log_time_ns, self._encoder.encode(self.tree.transforms(state), key))
 
     def on_plan_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        from nodes import cdr
+        from nodes import cdr, cdr_read
         from nodes.viewer_messages import MARKER_PERIOD_NS
 
         try:
             if topic in (msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES):  # no header: the stamp is data[0]
-                key = round(float(cdr.decode_float64_array_data(data)[0]) * 1e9)
+                key = round(float(cdr_read.decode_float64_array_data(data)[0]) * 1e9)
             else:
                 key = stamp_ns_from_cdr(data)
         except (cdr.CdrError, IndexError) as exc:

@@ -1,4 +1,4 @@
-"""The ROS 2 wire format (CDR, little endian) of the 400 Hz streams, written and read with struct/NumPy.
+"""The ROS 2 wire format (CDR, little endian) of the 400 Hz streams, written with struct/NumPy (read by ``nodes.cdr_read``).
 
 rclpy converts a message between Python and C field by field: publishing an Odometry cost the
 emulator some 230 us of CPU here and taking one cost the controller 200 us, several times the
@@ -29,14 +29,14 @@ from anymal_lqr.errors import AnymalLqrError
 
 FloatArray = NDArray[np.float64]
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
-_U32 = struct.Struct("<I")
+U32 = struct.Struct("<I")
 _DOUBLE = struct.Struct("<d")
-_STAMP = struct.Struct("<iI")
+STAMP = struct.Struct("<iI")
 NS_PER_S = 1_000_000_000
 ODOMETRY_DOUBLES = 3 + 4 + 36 + 3 + 3 + 36
-_POSE_COVARIANCE_DIAGONAL = 7 + 7 * np.arange(6)
+POSE_COVARIANCE_DIAGONAL = 7 + 7 * np.arange(6)
 """Indices of the pose covariance's diagonal (x, y, z, rotation about x, y, z) among an Odometry's doubles."""
-_TWIST_COVARIANCE_DIAGONAL = 49 + 7 * np.arange(6)
+TWIST_COVARIANCE_DIAGONAL = 49 + 7 * np.arange(6)
 """pose.pose.position, pose.pose.orientation, pose.covariance, twist.twist.linear, .angular, twist.covariance."""
 
 
@@ -54,7 +54,7 @@ class _Writer:
 
     def u32(self, value: int) -> None:
         self.align(4)
-        self.buf.extend(_U32.pack(value))
+        self.buf.extend(U32.pack(value))
 
     def string(self, text: str) -> None:
         data = text.encode("utf-8") + b"\x00"
@@ -81,18 +81,67 @@ def _put(view: FloatArray, values: FloatArray, name: str) -> None:
     view[:] = array
 
 
-class _Template:
-    """The bytes of one message layout with its doubles zeroed, written once; ``fill`` copies it, puts the
-    stamp (a header-first message) and returns the copy with a float64 view of each block of doubles."""
+@dataclass(slots=True)
+class TemplateRead:
+    """The contents of bytes of a known layout (``Template.read``): the header stamp [ns] (-1 without a header),
+    every double from the first block to the last (with the counts and padding between the blocks, as doubles),
+    and each block as a view of that span."""
 
-    def __init__(self, writer: _Writer, blocks: list[tuple[int, int]]) -> None:
+    stamp_ns: int
+    span: FloatArray
+    blocks: list[FloatArray]
+
+
+class Template:
+    """The bytes of one message layout with its doubles zeroed, written once; ``fill`` copies it, puts the
+    stamp (a header-first message) and returns the copy with a float64 view of each block of doubles.
+    ``read`` is the way back for bytes of this very layout; ``times`` are the offsets of the Time or Duration
+    fields (8 bytes) an encoder writes besides the header stamp."""
+
+    def __init__(self, writer: _Writer, blocks: list[tuple[int, int]], header: bool = True,
+                 times: tuple[int, ...] = ()) -> None:
         self._bytes = bytes(writer.buf)
         self._blocks = blocks  # (byte offset, count of doubles)
+        self._header = header
+        written = sorted([(4, 4 + STAMP.size)] * header + [(o, o + 8 * n) for o, n in blocks if n]
+                         + [(o, o + STAMP.size) for o in times])
+        constant, start = [], 0
+        for begin, end in written:
+            if begin > start:
+                constant.append((start, self._bytes[start:begin]))
+            start = max(start, end)
+        if start < len(self._bytes):
+            constant.append((start, self._bytes[start:]))
+        self._constant = constant
+        """(offset, bytes) of every part no encoder call changes: encapsulation, frame ids, names, counts, padding."""
+        doubles = [(o, n) for o, n in blocks if n]
+        first = doubles[0][0] if doubles else 0
+        self._span = (first, (doubles[-1][0] + 8 * doubles[-1][1] - first) // 8 if doubles else 0)
+        """(byte offset, count) of the doubles from the first block to the last: the blocks share one 8-byte phase
+        (CDR aligns doubles to 8 after the 4-byte encapsulation), so the counts and padding between them fill
+        whole doubles."""
+        self._block_slices = [((o - first) // 8, (o - first) // 8 + n) for o, n in doubles]
+
+    def read(self, data: bytes) -> TemplateRead | None:
+        """The stamp and the doubles of ``data`` if it has exactly this layout (every byte but the stamp and the
+        doubles equal to the template's), else None: the caller reads it field by field (``nodes.cdr_read.Reader``),
+        which names what is wrong."""
+        if len(data) != len(self._bytes) or not all(data.startswith(part, offset) for offset, part in self._constant):
+            return None
+        stamp_ns = -1
+        if self._header:
+            sec, nanosec = STAMP.unpack_from(data, 4)
+            if nanosec >= NS_PER_S:
+                return None
+            stamp_ns = sec * NS_PER_S + nanosec
+        first, count = self._span
+        span = np.frombuffer(data, dtype="<f8", count=count, offset=first).astype(np.float64)
+        return TemplateRead(stamp_ns, span, [span[start:stop] for start, stop in self._block_slices])
 
     def fill(self, stamp_ns: int | None) -> tuple[bytearray, list[FloatArray]]:
         buf = bytearray(self._bytes)
         if stamp_ns is not None:
-            _STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
+            STAMP.pack_into(buf, 4, *_stamp_parts(stamp_ns))
         return buf, [np.frombuffer(buf, dtype="<f8", count=count, offset=offset) for offset, count in self._blocks]
 
     def offset(self, block: int) -> int:
@@ -100,9 +149,9 @@ class _Template:
 
 
 def _header_writer(frame_id: str) -> _Writer:
-    """A writer holding a std_msgs/Header: a zero stamp (``_Template.fill`` writes it) and ``frame_id``."""
+    """A writer holding a std_msgs/Header: a zero stamp (``Template.fill`` writes it) and ``frame_id``."""
     writer = _Writer()
-    writer.buf.extend(bytes(_STAMP.size))
+    writer.buf.extend(bytes(STAMP.size))
     writer.string(frame_id)
     return writer
 
@@ -121,7 +170,7 @@ class JointStateEncoder:
         for count in sizes:
             writer.u32(count)
             blocks.append((writer.doubles(count), count))
-        self._template = _Template(writer, blocks)
+        self._template = Template(writer, blocks)
 
     def encode(self, stamp_ns: int, position: FloatArray, velocity: FloatArray, effort: FloatArray) -> bytes:
         buf, views = self._template.fill(stamp_ns)
@@ -138,7 +187,7 @@ class OdometryEncoder:
     def __init__(self, frame_id: str, child_frame_id: str) -> None:
         writer = _header_writer(frame_id)
         writer.string(child_frame_id)
-        self._template = _Template(writer, [(writer.doubles(ODOMETRY_DOUBLES), ODOMETRY_DOUBLES)])
+        self._template = Template(writer, [(writer.doubles(ODOMETRY_DOUBLES), ODOMETRY_DOUBLES)])
 
     def encode(self, stamp_ns: int, position: FloatArray, orientation_xyzw: FloatArray, linear: FloatArray,
                angular: FloatArray, pose_variance: FloatArray | None = None,
@@ -149,154 +198,16 @@ class OdometryEncoder:
         doubles[43:46] = linear
         doubles[46:49] = angular
         if pose_variance is not None:
-            doubles[_POSE_COVARIANCE_DIAGONAL] = pose_variance
+            doubles[POSE_COVARIANCE_DIAGONAL] = pose_variance
         if twist_variance is not None:
-            doubles[_TWIST_COVARIANCE_DIAGONAL] = twist_variance
+            doubles[TWIST_COVARIANCE_DIAGONAL] = twist_variance
         return bytes(buf)
-
-
-# ---------------------------------------------------------------------------------------------- reading
-_known_string_sequences: dict[str, tuple[bytes, tuple[str, ...]]] = {}
-"""Per field, the bytes of the last sequence<string> read and its strings (``_Reader.string_sequence``). The
-bytes start 4-aligned and end after the last string's NUL, so they mean the same wherever they appear."""
-
-
-class _Reader:
-    def __init__(self, data: bytes, what: str) -> None:
-        if len(data) < 4 or data[:2] != ENCAPSULATION_CDR_LE[:2]:
-            raise CdrError(f"{what}: not little-endian CDR (encapsulation {bytes(data[:4]).hex()})")
-        self.data = data
-        self.pos = 4
-        self.what = what
-
-    def _need(self, size: int) -> None:
-        if self.pos + size > len(self.data):
-            raise CdrError(f"{self.what}: truncated at byte {self.pos} (needs {size} more of {len(self.data)})")
-
-    def align(self, size: int) -> None:
-        self.pos += -(self.pos - 4) % size
-
-    def u32(self) -> int:
-        self.align(4)
-        self._need(4)
-        (value,) = _U32.unpack_from(self.data, self.pos)
-        self.pos += 4
-        return int(value)
-
-    def stamp_ns(self, field: str = "header.stamp") -> int:
-        """A builtin_interfaces Time or Duration (int32 sec, uint32 nanosec) [ns]."""
-        self.align(4)
-        self._need(_STAMP.size)
-        sec, nanosec = _STAMP.unpack_from(self.data, self.pos)
-        self.pos += _STAMP.size
-        if nanosec >= NS_PER_S:
-            raise CdrError(f"{self.what}: {field}.nanosec={nanosec} is not below 1e9")
-        return sec * NS_PER_S + nanosec
-
-    def string(self) -> str:
-        length = self.u32()
-        if length == 0:
-            raise CdrError(f"{self.what}: a string of length 0 (CDR strings count their NUL)")
-        self._need(length)
-        raw = self.data[self.pos:self.pos + length - 1]
-        self.pos += length
-        try:
-            return raw.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise CdrError(f"{self.what}: a string is not UTF-8: {exc}") from exc
-
-    def string_sequence(self, field: str, limit: int) -> tuple[str, ...]:
-        """A sequence<string>. One seen before (the same names every cycle: joints, feet) is recognised by
-        comparing its bytes with the last one's, without reading string by string."""
-        self.align(4)
-        known = _known_string_sequences.get(field)
-        if known is not None and self.data.startswith(known[0], self.pos):
-            self.pos += len(known[0])
-            return known[1]
-        start = self.pos
-        names = tuple(self.string() for _ in range(self.sequence_count(field, limit)))
-        _known_string_sequences[field] = (bytes(self.data[start:self.pos]), names)
-        return names
-
-    def doubles(self, count: int) -> FloatArray:
-        if count:
-            self.align(8)
-        self._need(8 * count)
-        values = np.frombuffer(self.data, dtype="<f8", count=count, offset=self.pos).astype(np.float64)
-        self.pos += 8 * count
-        return values
-
-    def sequence_count(self, field: str, limit: int) -> int:
-        count = self.u32()
-        if count > limit:
-            raise CdrError(f"{self.what}: {field} has {count} elements, more than the {limit} allowed")
-        return count
-
-
-MAX_JOINTS = 64
-"""A JointState with more names or values than this is refused before anything is allocated."""
-
-
-@dataclass(frozen=True)
-class JointStateData:
-    """The fields of a sensor_msgs/JointState (read by ``decode_joint_state``)."""
-
-    stamp_ns: int
-    frame_id: str
-    names: tuple[str, ...]
-    position: FloatArray
-    velocity: FloatArray
-    effort: FloatArray
-
-
-@dataclass(frozen=True)
-class OdometryData:
-    """The fields of a nav_msgs/Odometry the graph uses (read by ``decode_odometry``)."""
-
-    stamp_ns: int
-    frame_id: str
-    child_frame_id: str
-    position: FloatArray
-    orientation_xyzw: FloatArray
-    linear: FloatArray
-    angular: FloatArray
-    pose_variance: FloatArray
-    """The pose covariance's diagonal (x, y, z, rotation about x, y, z)."""
-    twist_variance: FloatArray
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """``header.stamp`` [ns] of a message whose first field is a std_msgs/Header, read from its first bytes."""
-    return _Reader(data, "a header-first message").stamp_ns()
-
-
-def decode_joint_state(data: bytes) -> JointStateData:
-    reader = _Reader(data, "JointState")
-    stamp_ns = reader.stamp_ns()
-    frame_id = reader.string()
-    names = reader.string_sequence("name", MAX_JOINTS)
-    arrays = [reader.doubles(reader.sequence_count(field, MAX_JOINTS)) for field in ("position", "velocity", "effort")]
-    return JointStateData(stamp_ns, frame_id, names, *arrays)
-
-
-def decode_odometry(data: bytes) -> OdometryData:
-    reader = _Reader(data, "Odometry")
-    stamp_ns = reader.stamp_ns()
-    frame_id = reader.string()
-    child_frame_id = reader.string()
-    doubles = reader.doubles(ODOMETRY_DOUBLES)
-    return OdometryData(stamp_ns, frame_id, child_frame_id, doubles[0:3], doubles[3:7], doubles[43:46],
-                        doubles[46:49], doubles[_POSE_COVARIANCE_DIAGONAL], doubles[_TWIST_COVARIANCE_DIAGONAL])
 
 
 # ---------------------------------------------------------------------------------------------- the plan topics
 # The plan and reference messages footstep_mpc and trajectory_generator exchange every cycle. Only the fields
 # the graph writes are parameters; the others are written as the messages' defaults (identity orientations,
 # zero angular parts), so the bytes equal rclpy's serialisation of the message the conversions build.
-MAX_POSES = 64
-"""A PoseArray or trajectory with more elements than this is refused before anything is allocated."""
-
-
 def _rows(values: FloatArray, columns: int, name: str) -> FloatArray:
     array = np.asarray(values, dtype=np.float64)
     if array.ndim != 2 or array.shape[1] != columns:
@@ -304,31 +215,31 @@ def _rows(values: FloatArray, columns: int, name: str) -> FloatArray:
     return array
 
 
-_templates: dict[tuple[object, ...], _Template] = {}
+_templates: dict[tuple[object, ...], Template] = {}
 
 
-def _template(key: tuple[object, ...], build: Callable[[], _Template]) -> _Template:
+def cached_template(key: tuple[object, ...], build: Callable[[], Template]) -> Template:
     template = _templates.get(key)
     if template is None:
         template = _templates[key] = build()
     return template
 
 
-def _vector6_template(frame_id: str) -> _Template:
+def vector6_template(frame_id: str) -> Template:
     writer = _header_writer(frame_id)
-    return _Template(writer, [(writer.doubles(6), 6)])
+    return Template(writer, [(writer.doubles(6), 6)])
 
 
-def _pose_array_template(frame_id: str, count: int) -> _Template:
+def pose_array_template(frame_id: str, count: int) -> Template:
     writer = _header_writer(frame_id)
     writer.u32(count)
     offset = writer.doubles(7 * count)
     for k in range(count):  # identity orientations
         _DOUBLE.pack_into(writer.buf, offset + 8 * (7 * k + 6), 1.0)
-    return _Template(writer, [(offset, 7 * count)])
+    return Template(writer, [(offset, 7 * count)])
 
 
-def _multi_dof_template(frame_id: str, joint_names: tuple[str, ...]) -> _Template:
+def multi_dof_template(frame_id: str, joint_names: tuple[str, ...]) -> Template:
     n = len(joint_names)
     writer = _header_writer(frame_id)
     writer.u32(n)
@@ -340,14 +251,15 @@ def _multi_dof_template(frame_id: str, joint_names: tuple[str, ...]) -> _Templat
         writer.u32(n)
         blocks.append((writer.doubles(per_joint * n), per_joint * n))
     writer.align(4)
-    blocks.append((len(writer.buf), 0))  # time_from_start (sec, nanosec): its offset, written by the encoder
-    writer.buf.extend(bytes(_STAMP.size))
-    return _Template(writer, blocks)
+    duration = len(writer.buf)
+    blocks.append((duration, 0))  # time_from_start (sec, nanosec): its offset, written by the encoder
+    writer.buf.extend(bytes(STAMP.size))
+    return Template(writer, blocks, times=(duration,))
 
 
 def encode_vector6_stamped(stamp_ns: int, frame_id: str, linear: FloatArray, angular: FloatArray) -> bytes:
     """geometry_msgs/TwistStamped or AccelStamped (one layout: a header and two Vector3)."""
-    buf, (doubles,) = _template(("vector6", frame_id), lambda: _vector6_template(frame_id)).fill(stamp_ns)
+    buf, (doubles,) = cached_template(("vector6", frame_id), lambda: vector6_template(frame_id)).fill(stamp_ns)
     doubles[0:3] = linear
     doubles[3:6] = angular
     return bytes(buf)
@@ -357,7 +269,7 @@ def encode_pose_array(stamp_ns: int, frame_id: str, positions: FloatArray) -> by
     """geometry_msgs/PoseArray of ``positions`` (n, 3), each with the identity orientation."""
     points = _rows(positions, 3, "PoseArray positions")
     count = len(points)
-    buf, (doubles,) = _template(("poses", frame_id, count), lambda: _pose_array_template(frame_id, count)).fill(stamp_ns)
+    buf, (doubles,) = cached_template(("poses", frame_id, count), lambda: pose_array_template(frame_id, count)).fill(stamp_ns)
     doubles.reshape(count, 7)[:, 0:3] = points
     return bytes(buf)
 
@@ -371,15 +283,15 @@ def encode_multi_dof_point(stamp_ns: int, frame_id: str, joint_names: tuple[str,
               ((transforms, 7, "transforms"), (velocities, 6, "velocities"), (accelerations, 6, "accelerations"))]
     if any(len(a) != n for a in arrays):
         raise CdrError(f"MultiDOFJointTrajectory needs one row per joint name ({n}) in each array")
-    template = _template(("multi_dof", frame_id, joint_names), lambda: _multi_dof_template(frame_id, joint_names))
+    template = cached_template(("multi_dof", frame_id, joint_names), lambda: multi_dof_template(frame_id, joint_names))
     buf, blocks = template.fill(stamp_ns)
     for block, array in zip(blocks[:3], arrays, strict=True):
         block[:] = array.reshape(-1)
-    _STAMP.pack_into(buf, template.offset(3), *_stamp_parts(time_from_start_ns))
+    STAMP.pack_into(buf, template.offset(3), *_stamp_parts(time_from_start_ns))
     return bytes(buf)
 
 
-def _float64_array_template(dims: tuple[tuple[str, int, int], ...], data_offset: int, count: int) -> _Template:
+def float64_array_template(dims: tuple[tuple[str, int, int], ...], data_offset: int, count: int) -> Template:
     writer = _Writer()
     writer.u32(len(dims))
     for label, size, stride in dims:
@@ -388,14 +300,14 @@ def _float64_array_template(dims: tuple[tuple[str, int, int], ...], data_offset:
         writer.u32(stride)
     writer.u32(data_offset)
     writer.u32(count)
-    return _Template(writer, [(writer.doubles(count), count)])
+    return Template(writer, [(writer.doubles(count), count)], header=False)
 
 
 def encode_float64_array(dims: tuple[tuple[str, int, int], ...], data_offset: int, data: FloatArray) -> bytes:
     """std_msgs/Float64MultiArray: layout ``dims`` (label, size, stride) and ``data_offset``, then ``data``."""
     flat = np.asarray(data, dtype=np.float64).reshape(-1)
-    template = _template(("float64_array", dims, data_offset, flat.size),
-                         lambda: _float64_array_template(dims, data_offset, flat.size))
+    template = cached_template(("float64_array", dims, data_offset, flat.size),
+                         lambda: float64_array_template(dims, data_offset, flat.size))
     buf, (doubles,) = template.fill(None)  # no header: no stamp to write
     doubles[:] = flat
     return bytes(buf)
@@ -408,11 +320,11 @@ IMU_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9
 def encode_imu(stamp_ns: int, frame_id: str, orientation_xyzw: FloatArray, angular_velocity: FloatArray,
                linear_acceleration: FloatArray) -> bytes:
     """sensor_msgs/Imu with zero covariances."""
-    def build() -> _Template:
+    def build() -> Template:
         writer = _header_writer(frame_id)
-        return _Template(writer, [(writer.doubles(IMU_DOUBLES), IMU_DOUBLES)])
+        return Template(writer, [(writer.doubles(IMU_DOUBLES), IMU_DOUBLES)])
 
-    buf, (doubles,) = _template(("imu", frame_id), build).fill(stamp_ns)
+    buf, (doubles,) = cached_template(("imu", frame_id), build).fill(stamp_ns)
     doubles[0:4] = orientation_xyzw
     doubles[13:16] = angular_velocity
     doubles[25:28] = linear_acceleration
@@ -421,91 +333,4 @@ def encode_imu(stamp_ns: int, frame_id: str, orientation_xyzw: FloatArray, angul
 
 def encode_clock(stamp_ns: int) -> bytes:
     """rosgraph_msgs/Clock."""
-    return ENCAPSULATION_CDR_LE + _STAMP.pack(*_stamp_parts(stamp_ns))
-
-
-@dataclass(frozen=True)
-class Vector6StampedData:
-    """The fields of a TwistStamped or AccelStamped (``decode_vector6_stamped``)."""
-
-    stamp_ns: int
-    frame_id: str
-    linear: FloatArray
-    angular: FloatArray
-
-
-@dataclass(frozen=True)
-class PoseArrayData:
-    """The fields of a geometry_msgs/PoseArray (``decode_pose_array``): positions (n, 3), orientations (n, 4) xyzw."""
-
-    stamp_ns: int
-    frame_id: str
-    positions: FloatArray
-    orientations_xyzw: FloatArray
-
-
-@dataclass(frozen=True)
-class MultiDofPointData:
-    """One MultiDOFJointTrajectoryPoint: transforms (n, 7) [translation, rotation xyzw], velocities and
-    accelerations (n, 6) [linear, angular], time_from_start [ns]."""
-
-    transforms: FloatArray
-    velocities: FloatArray
-    accelerations: FloatArray
-    time_from_start_ns: int
-
-
-@dataclass(frozen=True)
-class MultiDofTrajectoryData:
-    """The fields of a trajectory_msgs/MultiDOFJointTrajectory (``decode_multi_dof_trajectory``)."""
-
-    stamp_ns: int
-    frame_id: str
-    joint_names: tuple[str, ...]
-    points: tuple[MultiDofPointData, ...]
-
-
-def decode_vector6_stamped(data: bytes, what: str = "TwistStamped") -> Vector6StampedData:
-    reader = _Reader(data, what)
-    stamp_ns = reader.stamp_ns()
-    frame_id = reader.string()
-    doubles = reader.doubles(6)
-    return Vector6StampedData(stamp_ns, frame_id, doubles[0:3], doubles[3:6])
-
-
-def decode_pose_array(data: bytes) -> PoseArrayData:
-    reader = _Reader(data, "PoseArray")
-    stamp_ns = reader.stamp_ns()
-    frame_id = reader.string()
-    poses = reader.doubles(7 * reader.sequence_count("poses", MAX_POSES)).reshape(-1, 7)
-    return PoseArrayData(stamp_ns, frame_id, poses[:, 0:3], poses[:, 3:7])
-
-
-def decode_multi_dof_trajectory(data: bytes) -> MultiDofTrajectoryData:
-    reader = _Reader(data, "MultiDOFJointTrajectory")
-    stamp_ns = reader.stamp_ns()
-    frame_id = reader.string()
-    names = reader.string_sequence("joint_names", MAX_POSES)
-    points = []
-    for _ in range(reader.sequence_count("points", MAX_POSES)):
-        transforms = reader.doubles(7 * reader.sequence_count("transforms", MAX_POSES)).reshape(-1, 7)
-        velocities = reader.doubles(6 * reader.sequence_count("velocities", MAX_POSES)).reshape(-1, 6)
-        accelerations = reader.doubles(6 * reader.sequence_count("accelerations", MAX_POSES)).reshape(-1, 6)
-        time_from_start_ns = reader.stamp_ns("time_from_start")
-        points.append(MultiDofPointData(transforms, velocities, accelerations, time_from_start_ns))
-    return MultiDofTrajectoryData(stamp_ns, frame_id, names, tuple(points))
-
-
-MAX_ARRAY_VALUES = 4096
-"""A Float64MultiArray with more values (or dimensions) than this is refused before anything is allocated."""
-
-
-def decode_float64_array_data(data: bytes) -> FloatArray:
-    """The data of a std_msgs/Float64MultiArray's CDR bytes (the layout is read past, not checked)."""
-    reader = _Reader(data, "Float64MultiArray")
-    for _ in range(reader.sequence_count("layout.dim", MAX_POSES)):
-        reader.string()
-        reader.u32()
-        reader.u32()
-    reader.u32()  # data_offset
-    return reader.doubles(reader.sequence_count("data", MAX_ARRAY_VALUES))
+    return ENCAPSULATION_CDR_LE + STAMP.pack(*_stamp_parts(stamp_ns))

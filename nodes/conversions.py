@@ -25,7 +25,7 @@ from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.estimation.measurements import ImuReading
 from anymal_lqr.model import JOINT_NAMES, RobotModel, RobotState
 from anymal_lqr.planning.planner import VelocityCommand
-from nodes import cdr
+from nodes import cdr, cdr_read
 
 FloatArray = NDArray[np.float64]
 SCHEMA = msgs_schema.load()
@@ -69,7 +69,7 @@ def stamp_key(stamp: Time) -> int:
 
 def raw_stamp_key(data: bytes) -> int:
     """``stamp_key`` of a serialised header-first message (JointState, Odometry, ...) without deserialising it."""
-    return _decoded(cdr.header_stamp_ns, data)
+    return _decoded(cdr_read.header_stamp_ns, data)
 
 
 def _finite(name: str, values: FloatArray) -> FloatArray:
@@ -218,7 +218,7 @@ def estimate_to_cdr(state: RobotState, time_s: float, position_std_m: FloatArray
 
 def orientation_measured(odom: bytes) -> bool:
     """False if a serialised /odom marks its orientation as not measured (``UNMEASURED_VARIANCE``)."""
-    return not bool(np.any(_decoded(cdr.decode_odometry, odom).pose_variance[3:6] < 0.0))
+    return not bool(np.any(_decoded(cdr_read.decode_odometry, odom).pose_variance[3:6] < 0.0))
 
 
 def clock_to_cdr(time_s: float) -> bytes:
@@ -259,15 +259,15 @@ def header_stamp(msg: Odometry | JointState | bytes) -> Time:
 
 def joints_from_cdr(data: bytes, field: str = "effort") -> tuple[int, FloatArray]:
     """(stamp_key, values of ``field`` in ``JOINT_NAMES`` order) of a serialised JointState (``joints_from_msg``)."""
-    msg = _decoded(cdr.decode_joint_state, data)
+    msg = _decoded(cdr_read.decode_joint_state, data)
     return msg.stamp_ns, _joint_values(msg.names, getattr(msg, field), field)
 
 
-def _decoded_state(joints: bytes, odom: bytes) -> tuple[cdr.JointStateData, cdr.OdometryData]:
-    return _decoded(cdr.decode_joint_state, joints), _decoded(cdr.decode_odometry, odom)
+def _decoded_state(joints: bytes, odom: bytes) -> tuple[cdr_read.JointStateData, cdr_read.OdometryData]:
+    return _decoded(cdr_read.decode_joint_state, joints), _decoded(cdr_read.decode_odometry, odom)
 
 
-def _robot_state_of(j: cdr.JointStateData, o: cdr.OdometryData) -> RobotState:
+def _robot_state_of(j: cdr_read.JointStateData, o: cdr_read.OdometryData) -> RobotState:
     return _robot_state(j.names, j.position, j.velocity, o.position, o.orientation_xyzw, o.linear, o.angular)
 
 
@@ -278,10 +278,12 @@ def pinocchio_from_cdr(robot: RobotModel, joints: bytes, odom: bytes) -> tuple[F
     sends) is assembled directly, without the intermediate ``RobotState``: that took more of a planner
     node's cycle than its stage (py-spy). Anything else takes the general path, whose errors name the field."""
     j, o = _decoded_state(joints, odom)
+    quaternion = o.orientation_xyzw
+    # A finite sum has no inf or NaN term; the norm is np.linalg.norm's arithmetic (the root of the dot product).
     if (j.names == JOINT_NAMES and len(j.position) == len(j.velocity) == len(JOINT_NAMES)
-            and np.isfinite(np.concatenate((j.position, j.velocity, o.position, o.orientation_xyzw, o.linear,
-                                            o.angular))).all()
-            and abs(float(np.linalg.norm(o.orientation_xyzw)) - 1.0) <= QUATERNION_NORM_TOLERANCE):
+            and math.isfinite(float(j.position.sum()) + float(j.velocity.sum()) + float(o.position.sum())
+                              + float(quaternion.sum()) + float(o.linear.sum()) + float(o.angular.sum()))
+            and abs(math.sqrt(float(quaternion @ quaternion)) - 1.0) <= QUATERNION_NORM_TOLERANCE):
         q = np.concatenate((o.position, o.orientation_xyzw, robot.joints_to_pinocchio(j.position)))
         v = np.concatenate((o.linear, o.angular, robot.joints_to_pinocchio(j.velocity)))
         return q, v
@@ -295,7 +297,7 @@ def state_from_cdr(joints: bytes, odom: bytes) -> RobotState:
 
 def base_state_from_cdr(odom: bytes) -> RobotState:
     """The base of a serialised /odom as a ``RobotState`` (joints zero), validated as ``state_from_cdr``."""
-    o = _decoded(cdr.decode_odometry, odom)
+    o = _decoded(cdr_read.decode_odometry, odom)
     return _robot_state(JOINT_NAMES, np.zeros(len(JOINT_NAMES)), np.zeros(len(JOINT_NAMES)), o.position,
                         o.orientation_xyzw, o.linear, o.angular)
 
@@ -375,6 +377,6 @@ def command_to_cdr(command: VelocityCommand, stamp: Time) -> bytes:
 def command_from_stamped(msg: TwistStamped | bytes) -> VelocityCommand:
     """/footstep_mpc/command (a message or its CDR bytes) -> ``VelocityCommand``, validated as ``command_from_twist``."""
     if isinstance(msg, bytes):
-        data = _decoded(cdr.decode_vector6_stamped, msg)
+        data = _decoded(cdr_read.decode_vector6_stamped, msg)
         return _command(data.linear[0], data.linear[1], data.angular[2])
     return command_from_twist(msg.twist)

@@ -23,7 +23,7 @@ from anymal_lqr.model import FOOT_FRAME_NAMES, LEGS, Leg
 from anymal_lqr.planning.gait import GaitName, GaitPhase
 from anymal_lqr.planning.planner import desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.planning.swing import FootReference
-from nodes import cdr
+from nodes import cdr, cdr_read
 from nodes.conversions import WORLD, MessageError, _decoded, _finite, _set_vec, _vec, stamp_key
 
 FloatArray = NDArray[np.float64]
@@ -76,7 +76,7 @@ def gait_phase_to_cdr(phase: GaitPhase, stamp_s: float) -> bytes:
 
 def _array_data(msg: Float64MultiArray | bytes) -> FloatArray:
     if isinstance(msg, bytes):
-        return _decoded(cdr.decode_float64_array_data, msg)
+        return _decoded(cdr_read.decode_float64_array_data, msg)
     return np.asarray(msg.data, dtype=np.float64)
 
 
@@ -164,7 +164,7 @@ def _points_to_pose_array(points: FloatArray, stamp: Time) -> PoseArray:
 def _pose_array_points(msg: PoseArray | bytes, name: str) -> FloatArray:
     """The poses' positions (n, 3) of a PoseArray or of its CDR bytes, finite."""
     if isinstance(msg, bytes):
-        pts = _decoded(cdr.decode_pose_array, msg).positions
+        pts = _decoded(cdr_read.decode_pose_array, msg).positions
     else:
         pts = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses],
                        dtype=np.float64).reshape(-1, 3)
@@ -284,7 +284,7 @@ def reference_from_msg(msg: MultiDOFJointTrajectory | bytes) -> ReferenceMessage
     """/trajectory_generator/reference (a message or its CDR bytes) -> X_d, the feed-forward acceleration and the
     swing-foot references. X_d's Euler angles are those of the base quaternion (``orientation_rpy``)."""
     if isinstance(msg, bytes):
-        data = _decoded(cdr.decode_multi_dof_trajectory, msg)
+        data = _decoded(cdr_read.decode_multi_dof_trajectory, msg)
         names, points = data.joint_names, [(p.transforms, p.velocities, p.accelerations) for p in data.points]
     else:
         names = tuple(msg.joint_names)
@@ -301,9 +301,10 @@ def reference_from_msg(msg: MultiDOFJointTrajectory | bytes) -> ReferenceMessage
         raise MessageError("reference point must have one transform, velocity and acceleration per joint name")
     if n < 1 or names[0] != BASE_JOINT:
         raise MessageError(f"reference.joint_names must start with {BASE_JOINT!r}, got {list(names)[:1]}")
-    transforms = _finite("reference transforms", transforms)
-    velocities = _finite("reference velocities", velocities)
-    accelerations = _finite("reference accelerations", accelerations)
+    if not math.isfinite(float(transforms.sum()) + float(velocities.sum()) + float(accelerations.sum())):
+        _finite("reference transforms", transforms)  # a finite sum has no inf or NaN term; else name the field
+        _finite("reference velocities", velocities)
+        _finite("reference accelerations", accelerations)
     x_d = np.empty(12)
     x_d[0:3] = transforms[0, 0:3]
     x_d[3:6] = orientation_rpy(transforms[0, 3:7])
@@ -313,6 +314,7 @@ def reference_from_msg(msg: MultiDOFJointTrajectory | bytes) -> ReferenceMessage
         name = names[i]
         if name not in FOOT_FRAME_NAMES:
             raise MessageError(f"reference.joint_names[{i}]={name!r} is not a FOOT frame")
-        swing[LEGS[FOOT_FRAME_NAMES.index(name)]] = FootReference(transforms[i, 0:3].copy(), velocities[i, 0:3].copy(),
-                                                                  accelerations[i, 0:3].copy())
-    return ReferenceMessage(_finite("reference base state", x_d), accelerations[0].copy(), swing)
+        # Views: the arrays are this call's own (decoded or built above), shared by nothing else.
+        swing[LEGS[FOOT_FRAME_NAMES.index(name)]] = FootReference(transforms[i, 0:3], velocities[i, 0:3],
+                                                                  accelerations[i, 0:3])
+    return ReferenceMessage(_finite("reference base state", x_d), accelerations[0], swing)

@@ -34,7 +34,7 @@ from anymal_lqr.estimation.kalman import EstimationError
 from anymal_lqr.estimation.measurements import JointReading
 from anymal_lqr.estimation.state_estimator import Estimate, EstimatorInput, StateEstimator
 from anymal_lqr.model import JOINT_NAMES, RobotModel
-from nodes import cdr
+from nodes import cdr, cdr_read
 from nodes import conversions as cv
 from nodes import plan_messages as pm
 from nodes.base import GraphNode
@@ -157,7 +157,7 @@ class StateEstimatorNode(GraphNode):
 def _joint_reading(data: bytes) -> JointReading:
     """Positions and velocities of a raw /joint_states in canonical order, not checked for finiteness or length
     (the estimator checks them and counts what it rejects). Names that are not ``JOINT_NAMES`` raise MessageError."""
-    j = cdr.decode_joint_state(data)
+    j = cdr_read.decode_joint_state(data)
     if j.names == JOINT_NAMES:
         return JointReading(j.position, j.velocity)
     if sorted(j.names) != sorted(JOINT_NAMES) or not len(j.position) == len(j.velocity) == len(JOINT_NAMES):

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 from test_conversions import _random_state as random_state
 
 from anymal_lqr.model import JOINT_NAMES, RobotModel
-from nodes import cdr
+from nodes import cdr, cdr_read
 from nodes import conversions as cv
 from nodes import plan_messages as pm
 
@@ -78,12 +78,12 @@ def test_decoding_rclpy_bytes_gives_what_the_message_path_gives(robot, seed) -> 
     key, effort = cv.joints_from_cdr(joints, "effort")
     assert key == cv.stamp_key(joints_msg.header.stamp) == cv.raw_stamp_key(odom)
     np.testing.assert_array_equal(effort, cv.joints_from_msg(joints_msg, "effort"))
-    decoded = cdr.decode_odometry(odom)
+    decoded = cdr_read.decode_odometry(odom)
     assert (decoded.frame_id, decoded.child_frame_id) == (odom_msg.header.frame_id, odom_msg.child_frame_id)
     # A command carries efforts only (empty position and velocity).
     command = serialize_message(cv.torque_to_msg(torque, cv.time_to_msg(0.5)))
     np.testing.assert_array_equal(cv.joints_from_cdr(command)[1], torque)
-    assert cdr.decode_joint_state(command).position.size == 0
+    assert cdr_read.decode_joint_state(command).position.size == 0
 
 
 def test_malformed_bytes_are_rejected_naming_the_problem(robot) -> None:
@@ -257,8 +257,97 @@ def test_string_sequences_recognised_from_the_last_message_never_give_stale_name
         variants.append(serialize_message(m))
     ours, _ = cv.state_to_cdr(state, 1.0, torque)
     for data in (ours, *variants, ours, variants[1], variants[1], ours, ours, variants[3], ours):
-        decoded = cdr.decode_joint_state(data)
+        decoded = cdr_read.decode_joint_state(data)
         expected = deserialize_message(data, JointState)
         assert decoded.names == tuple(expected.name)
         assert np.array_equal(decoded.position, np.array(expected.position))
         assert np.array_equal(decoded.effort, np.array(expected.effort))
+
+
+class _Unlearned(cdr_read.LearnedLayouts):
+    """Knows no layout and learns none: every decode reads field by field."""
+
+    def read(self, kind, data):
+        return None
+
+    def learn(self, kind, data, build, meta):
+        pass
+
+
+def _fields(decoded) -> list:
+    """A decoded message's fields, arrays as (dtype, shape, bytes) (NaN equal to NaN), nested points flattened."""
+    values = [decoded] if not hasattr(decoded, "__dataclass_fields__") else [
+        getattr(decoded, name) for name in decoded.__dataclass_fields__]
+    out = []
+    for value in values:
+        if isinstance(value, np.ndarray):
+            out.append((value.dtype.str, value.shape, np.ascontiguousarray(value).tobytes()))
+        elif isinstance(value, tuple) and value and hasattr(value[0], "__dataclass_fields__"):
+            out.extend(_fields(v) for v in value)
+        else:
+            out.append(value)
+    return out
+
+
+def test_learned_layouts_decode_as_field_by_field_and_never_confuse_two_layouts(robot, monkeypatch) -> None:
+    """Each decoder reads bytes of a layout it decoded before at the learned offsets (``cdr_read.LearnedLayouts``): for
+    our bytes of every 400 Hz topic, with layouts that alternate (the reference's swing legs, standing), share a
+    length (a JointState with positions where the torque command has efforts) or carry NaN, it gives exactly what
+    the field-by-field reading gives; rclpy's bytes, whose padding is not ours, too. A learned layout with a stamp
+    or time_from_start of 1e9 ns or more is still refused, naming the field."""
+    from anymal_lqr.model import Leg
+    from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
+
+    learned = cdr_read.LearnedLayouts()
+    monkeypatch.setattr(cdr_read, "_LAYOUTS", learned)
+    rng = np.random.default_rng(3)
+    cases = []
+    for k in range(12):
+        state, torque = _random_state(robot, k)
+        time_s = float(rng.uniform(0, 100))
+        stamp = cv.time_to_msg(time_s)
+        joints, odom = cv.state_to_cdr(state, time_s, torque)
+        position_only = cdr.JointStateEncoder(cv.BASE, JOINT_NAMES, (12, 0, 0)).encode(cv.stamp_key(stamp), torque, (), ())
+        legs = [(), (Leg.RF, Leg.LH), (Leg.LF, Leg.RH), (Leg.RF, Leg.RH)][k % 4]
+        pairs = _plan_messages(k, time_s, legs)
+        x_d = rng.normal(size=12)
+        x_d[k % 12] = np.nan if k == 5 else x_d[k % 12]
+        reference = pm.reference_to_cdr(x_d, rng.normal(size=6), {}, stamp, 0.0025)
+        phase_bytes = pm.gait_phase_to_cdr(GaitScheduler(GaitConfig()).phase(time_s), time_s)
+        cases += [
+            (cdr_read.decode_joint_state, joints), (cdr_read.decode_joint_state, cv.torque_to_cdr(torque, stamp)),
+            (cdr_read.decode_joint_state, position_only), (cdr_read.decode_odometry, odom),
+            (cdr_read.decode_odometry, cv.estimate_to_cdr(state, time_s, rng.uniform(0, 1, 3), rng.uniform(0, 1, 3),
+                                                     bool(k % 2))),
+            (cdr_read.decode_vector6_stamped, pairs[0][1]), (cdr_read.decode_pose_array, pairs[1][1]),
+            (cdr_read.decode_pose_array, pairs[2][1]), (cdr_read.decode_multi_dof_trajectory, pairs[3][1]),
+            (cdr_read.decode_multi_dof_trajectory, reference), (cdr_read.decode_float64_array_data, phase_bytes),
+            (cdr_read.decode_float64_array_data, pm.gain_to_cdr(rng.normal(size=(18, 12)), time_s)),
+        ]
+        cases += [(decode, serialize_message(msg)) for decode, (msg, _) in zip(
+            (cdr_read.decode_vector6_stamped, cdr_read.decode_pose_array, cdr_read.decode_pose_array, cdr_read.decode_multi_dof_trajectory),
+            pairs, strict=True)]
+    for decode, data in cases + cases:
+        got = decode(data)
+        with monkeypatch.context() as m:
+            m.setattr(cdr_read, "_LAYOUTS", _Unlearned())
+            want = decode(data)
+        assert _fields(got) == _fields(want), decode.__name__
+    assert sum(len(v) for v in learned._layouts.values()) >= 9  # the layouts above were learned ...
+    hits = [learned.read(kind, data) is not None for kind, data in (
+        ("JointState", cases[0][1]), ("JointState", cases[1][1]), ("JointState", cases[2][1]),
+        ("Odometry", cases[3][1]), ("MultiDOFJointTrajectory", cases[8][1]), ("Float64MultiArray", cases[10][1]))]
+    assert all(hits)  # ... and read (the torque command and its same-length look-alike each by its own)
+    assert len(cases[1][1]) == len(cases[2][1])  # efforts only, positions only: one length, two layouts
+    joints = bytearray(cases[0][1])
+    joints[8:12] = (10**9).to_bytes(4, "little")
+    with pytest.raises(cdr.CdrError, match="header.stamp.nanosec"):
+        cdr_read.decode_joint_state(bytes(joints))
+    nan_reference = next(data for decode, data in cases if decode is cdr_read.decode_multi_dof_trajectory
+                         and not np.isfinite(cdr_read.decode_multi_dof_trajectory(data).points[0].transforms).all())
+    with pytest.raises(cv.MessageError, match="reference transforms contains non-finite"):
+        pm.reference_from_msg(nan_reference)
+    reference = bytearray(cases[8][1])
+    reference[-4:] = (2 * 10**9).to_bytes(4, "little")
+    with pytest.raises(cdr.CdrError, match="time_from_start.nanosec"):
+        cdr_read.decode_multi_dof_trajectory(bytes(reference))

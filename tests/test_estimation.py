@@ -274,7 +274,7 @@ def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(
     from rclpy.parameter import Parameter
 
     import msgs_schema
-    from nodes import cdr
+    from nodes import cdr_read
     from nodes import conversions as cv
     from nodes.state_estimator_node import StateEstimatorNode
 
@@ -310,7 +310,7 @@ def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(
 
         for k in range(1, 6):
             send(k)
-        good = cdr.decode_odometry(odoms[-1])
+        good = cdr_read.decode_odometry(odoms[-1])
 
         def nan_gyro(msg):
             msg.angular_velocity.x = float("nan")
@@ -320,7 +320,7 @@ def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(
 
         send(6, corrupt=nan_gyro)
         send(7, corrupt=long_quaternion)
-        held = cdr.decode_odometry(odoms[-1])
+        held = cdr_read.decode_odometry(odoms[-1])
         np.testing.assert_array_equal(held.position, good.position)
         assert held.stamp_ns == int(round(7 * DT * 1e9))
         assert cv.orientation_measured(odoms[-1])
