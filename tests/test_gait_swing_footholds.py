@@ -406,6 +406,34 @@ def test_gait_switch_waits_for_the_support_phase_boundary() -> None:
         planner.request_gait("gallop")
 
 
+def test_phase_asked_twice_in_a_cycle_is_the_same_and_a_switch_between_the_asks_is_taken() -> None:
+    """A cycle asks ``phase`` before its foot positions and again in ``plan``: the second answer equals the first
+    and a fresh planner's (the gait clock after a step-timing advance included); a gait requested between the two
+    asks at a boundary switches at the second one, as it did before the phase was kept."""
+    from anymal_lqr.model import RobotModel
+    from anymal_lqr.params import load_parameter_file, locomotion_parameters
+    from anymal_lqr.planning.gait import GaitName
+    from anymal_lqr.planning.planner import FootstepPlanner
+
+    params = load_parameter_file()
+    configs = {g: locomotion_parameters(params, g).planner for g in GaitName}
+    planner, fresh = (FootstepPlanner(configs[GaitName.TROT], RobotModel(), configs) for _ in range(2))
+    dt = configs[GaitName.TROT].control_period_s
+    for i in range(200, 330):
+        first = planner.phase(i * dt)
+        if i == 260:
+            planner.gait_clock_advance_s = fresh.gait_clock_advance_s = 0.01  # as step timing moves it
+        again = planner.phase(i * dt)
+        want = fresh.phase(i * dt)
+        for phase in (again, want):
+            assert np.array_equal(phase.stance, first.stance if i != 260 else want.stance)
+            assert phase.remaining_swing_s == want.remaining_swing_s and phase.step_index == want.step_index
+    boundary = 0.5 + 4 * 0.3 - 0.01  # a support-phase boundary of the trot, on the advanced gait clock
+    assert planner.phase(boundary).gait is GaitName.TROT
+    planner.request_gait("stand")
+    assert planner.phase(boundary).gait is GaitName.STAND and planner.active_gait is GaitName.STAND
+
+
 @pytest.mark.parametrize("every", [3, 4, 7])
 def test_gait_switch_is_not_missed_when_planning_less_often(every: int) -> None:
     """Realtime mode plans every few cycles: a switch requested mid-step still happens, at the first

@@ -385,6 +385,8 @@ class FootstepPlanner:
         self._widening: tuple[float, int] | None = None
         """After pace -> trot: (start angle, steps) over which theta_0 widens back to the trot's."""
         self._last_phase_time_s: float | None = None
+        self._last_phase: tuple[float, float, GaitPhase] | None = None
+        """(time, gait clock advance, phase) of the last ``phase`` call."""
         self.mpc_failures = 0
         """Cycles whose MPC did not solve (``FootstepPlan.mpc_failed``)."""
         self._last_solution: FootstepMpcSolution | None = None
@@ -409,7 +411,14 @@ class FootstepPlanner:
         self.requested_gait = gait
 
     def phase(self, time_s: float) -> GaitPhase:
-        """The gait phase at ``time_s``, after applying a pending gait switch if a boundary is reached."""
+        """The gait phase at ``time_s``, after applying a pending gait switch if a boundary is reached.
+
+        Asked again for the same time and gait clock with no switch pending (a cycle asks before its foot
+        positions and again in ``plan``), the phase already computed is returned."""
+        last = self._last_phase
+        if (last is not None and last[0] == time_s and last[1] == self.gait_clock_advance_s
+                and self.requested_gait is self.active_gait):
+            return last[2]
         phase = self.gait.phase(time_s + self.gait_clock_advance_s)
         period = self.config.control_period_s
         # A boundary passed since the previous call (one period every cycle; longer when the planner
@@ -433,6 +442,7 @@ class FootstepPlanner:
                     # The reverse of pacing's start: trot steps that widen the stance from the pacing width.
                     pace = self._planners[GaitName.PACE]
                     self._widening = (pace.transition_end_angle, max(1, pace.config.gait.transition_steps))
+        self._last_phase = (time_s, self.gait_clock_advance_s, phase)
         return phase
 
     def plan(
