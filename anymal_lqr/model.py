@@ -18,6 +18,7 @@ Conventions of ``RobotState`` (the canonical state every component exchanges):
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -79,6 +80,10 @@ def leg_joint_slice(leg: Leg) -> slice:
     return slice(JOINTS_PER_LEG * int(leg), JOINTS_PER_LEG * (int(leg) + 1))
 
 
+_STATE_FIELD_SIZES = (("base_position_world", 3), ("base_quaternion_xyzw", 4), ("base_linear_velocity_world", 3),
+                      ("base_angular_velocity_body", 3), ("joint_position", NUM_JOINTS), ("joint_velocity", NUM_JOINTS))
+
+
 @dataclass
 class RobotState:
     """Measured (or simulated) robot state in the canonical conventions of this module."""
@@ -91,22 +96,18 @@ class RobotState:
     joint_velocity: FloatArray
 
     def __post_init__(self) -> None:
-        shapes = {
-            "base_position_world": 3,
-            "base_quaternion_xyzw": 4,
-            "base_linear_velocity_world": 3,
-            "base_angular_velocity_body": 3,
-            "joint_position": NUM_JOINTS,
-            "joint_velocity": NUM_JOINTS,
-        }
-        for name, n in shapes.items():
-            value = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
-            if value.shape != (n,):
-                raise ModelError(f"RobotState.{name} has {value.size} entries, expected {n}")
-            if not np.all(np.isfinite(value)):
+        for name, n in _STATE_FIELD_SIZES:
+            value = getattr(self, name)
+            if not (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,)):
+                value = np.asarray(value, dtype=np.float64).reshape(-1)
+                if value.shape != (n,):
+                    raise ModelError(f"RobotState.{name} has {value.size} entries, expected {n}")
+                setattr(self, name, value)
+            # A finite sum of squares has no inf or NaN term (one that overflows is looked at term by term).
+            if not math.isfinite(float(value @ value)) and not np.all(np.isfinite(value)):
                 raise ModelError(f"RobotState.{name}={value} is not finite")
-            setattr(self, name, value)
-        norm = np.linalg.norm(self.base_quaternion_xyzw)
+        quaternion = self.base_quaternion_xyzw
+        norm = math.sqrt(float(quaternion @ quaternion))  # np.linalg.norm's arithmetic, without its overhead
         if not 0.9 < norm < 1.1:
             raise ModelError(f"RobotState.base_quaternion_xyzw has norm {norm:.3f}, expected 1")
         if abs(norm - 1.0) > 1e-12:  # keep an already unit quaternion bit-for-bit (lockstep equivalence)

@@ -278,3 +278,24 @@ def test_planner_never_raises_and_counts_failures(planner_setup, joints, base_ve
     plan = planner.plan(t, q, v, feet, VelocityCommand(vx, vy, wz))
     assert np.all(np.isfinite(plan.footholds_world)) and np.all(np.isfinite(plan.zmp_plan_world))
     assert planner.mpc_failures == failures + int(plan.mpc_failed)
+
+
+@FAST
+@given(position=vectors(3, 100.0), quat=unit_quaternions, qj=vectors(12, 3.0), field=st.integers(0, 5),
+       index=st.integers(0, 11), bad=st.sampled_from([np.nan, np.inf, -np.inf]), huge=st.booleans())
+def test_robot_state_refuses_every_non_finite_entry_and_keeps_finite_ones(position, quat, qj, field, index, bad,
+                                                                          huge) -> None:
+    """RobotState's check refuses a NaN or inf in any entry of any field, naming it; a finite state is kept as given,
+    also one whose squares overflow (entries of 1e200), and a unit quaternion bit for bit."""
+    from anymal_lqr.errors import ModelError
+
+    names = ("base_position_world", "base_quaternion_xyzw", "base_linear_velocity_world",
+             "base_angular_velocity_body", "joint_position", "joint_velocity")
+    values = [position, quat, np.full(3, 1e200 if huge else 0.5), np.zeros(3), qj, np.full(12, -1e200 if huge else 0.1)]
+    state = RobotState(*(v.copy() for v in values))
+    for name, value in zip(names, values, strict=True):
+        np.testing.assert_array_equal(getattr(state, name), value)
+    broken = [v.copy() for v in values]
+    broken[field][index % len(broken[field])] = bad
+    with pytest.raises(ModelError, match=f"(?s)RobotState.{names[field]}=.* is not finite"):
+        RobotState(*broken)
