@@ -131,10 +131,10 @@ topics:
     subscribers: [trajectory_generator, controller, emulator, state_estimator, bridge, viewer]
     semantics: >-
       The emulator reads it only to measure stance-foot slip; the state_estimator takes the stance set of the
-      previous cycle's phase as the feet in contact. Gait phase of this cycle, one dimension labelled gait_phase with 11 elements: [stamp_s, stance_LF,
-      stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of Eq. 9),
-      remaining_swing_s (t0), swing_elapsed_s, step_index, transition_fraction (NaN outside the pace
-      transition), swing_duration_s].
+      previous cycle's phase as the feet in contact. Gait phase of this cycle, one dimension labelled gait_phase with 12 elements: [stamp_s,
+      stance_LF, stance_RF, stance_LH, stance_RH (1 stance, 0 swing), support_sign (+1 left, -1 right; s of
+      Eq. 9), remaining_swing_s (t0), swing_elapsed_s, step_index, transition_fraction (NaN outside the pace
+      transition), swing_duration_s, gait (0 trot, 1 pace, 2 stand)].
 
   - name: /footstep_mpc/command
     type: geometry_msgs/msg/TwistStamped
