@@ -30,6 +30,7 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
+from nodes.rejections import RejectionLog
 from nodes.sampling import SampledCallbackGroup, SamplerWaitSet, SkippedStates, TopicSampler, cycle_key
 from nodes.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
 
@@ -39,8 +40,6 @@ DIAGNOSTICS_EVERY_CYCLES = {"lockstep": 40, "realtime": 200}
 """Cycles between /diagnostics: 10 Hz in lockstep; 2 Hz in realtime, where each message's CPU counts."""
 RECENT_SAMPLES = 4000
 """Timing percentiles in diagnostics cover the last 10 s at 400 Hz (bounded memory)."""
-REJECTION_LOG_PERIOD_S = 1.0
-"""At most one log line per kind of rejected input per second of wall time (the rest are counted)."""
 FUTURE_STAMP_TOLERANCE_S = 0.1
 """A cycle message stamped later than the node's clock plus this is rejected (``rejected_future_stamp``):
 40 control periods, far more than the /clock-to-state delivery jitter, far less than a stamp error."""
@@ -61,38 +60,6 @@ REALTIME_SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
 is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
 ALWAYS_KNOWN_PARAMETERS = ("use_sim_time", "mode")
-
-
-class RejectionLog:
-    """Counts rejected inputs per kind and logs each kind at most every ``period_s`` (wall time).
-
-    A suppressed line is counted and summarised in the next line of its kind. ``counts`` go to the
-    node's /diagnostics as ``rejected_<kind>``.
-    """
-
-    def __init__(self, log: Callable[[str], None], period_s: float = REJECTION_LOG_PERIOD_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self._log = log
-        self._period_s = period_s
-        self._clock = clock
-        self._last_logged: dict[str, float] = {}
-        self._suppressed: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
-
-    def reject(self, kind: str, text: str) -> None:
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        now = self._clock()
-        last = self._last_logged.get(kind)
-        if last is not None and now - last < self._period_s:
-            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
-            return
-        self._last_logged[kind] = now
-        suppressed = self._suppressed.pop(kind, 0)
-        more = f" ({suppressed} more since the last report)" if suppressed else ""
-        self._log(f"rejected {kind} (total {self.counts[kind]}){more}: {text}")
-
-    def diagnostic_values(self) -> dict[str, float]:
-        return {f"rejected_{kind}": float(n) for kind, n in self.counts.items()}
 
 
 class NodeStartupError(AnymalLqrError):
@@ -206,6 +173,8 @@ class GraphNode(Node):
         """The SCHED_FIFO priority the process's threads got (``prioritise_process``; 0: normal scheduling)."""
         self._matched_state: tuple[Any, Any] | None = None
         self._sim_time = self._uses_sim_time()
+        self._clock_seen_ns = 0
+        """The node clock's last reading [ns] (``reject_future_stamp``)."""
         self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
@@ -412,10 +381,16 @@ class GraphNode(Node):
         return sync
 
     def reject_future_stamp(self, topic: str, key: int) -> bool:
-        """True (and counted as ``rejected_future_stamp``) if a stamp is later than the node clock allows."""
-        clock_ns = self.get_clock().now().nanoseconds
+        """True (and counted as ``rejected_future_stamp``) if a stamp is later than the node clock allows.
+
+        The clock is read only for a stamp beyond the last reading plus the tolerance (the simulated clock does not
+        run backwards, so any other stamp passes the check against the clock now too): rclpy's ``now()`` cost some
+        7 us a call, and a node checks every cycle message."""
+        if not self._sim_time or key <= self._clock_seen_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
+            return False
+        clock_ns = self._clock_seen_ns = self.get_clock().now().nanoseconds
         # Before the first /clock the sim clock reads 0 (e.g. a node respawned mid-run): nothing to compare.
-        if self._sim_time and clock_ns > 0 and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
+        if clock_ns > 0 and key > clock_ns + FUTURE_STAMP_TOLERANCE_S * 1e9:
             self.reject("future_stamp", f"{topic} stamped {key * 1e-9:.4f} s, later than the clock "
                                         f"{clock_ns * 1e-9:.4f} s + {FUTURE_STAMP_TOLERANCE_S} s: dropped")
             return True

@@ -37,7 +37,7 @@ from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.faults import TYPICAL_SENSOR_NOISE, FaultConfig, FaultInjector
 from anymal_lqr.sim.loop import CommandLimits, initial_state
 from nodes import conversions as cv
-from nodes.base import RejectionLog
+from nodes.rejections import RejectionLog
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA = msgs_schema.load()
