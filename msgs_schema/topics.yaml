@@ -153,6 +153,7 @@ topics:
     semantics: >-
       frame_id odom. poses[0] = current ZMP p0 (middle of the stance feet), poses[1..N] = optimal ZMPs p1..pN
       (Eqs. 5-9); position.z = mean stance-foot height (FOOT frames); orientation identity. Only p0 while standing.
+      Realtime mode: published only while it has a subscriber.
 
   - name: /footstep_mpc/footholds
     type: geometry_msgs/msg/PoseArray
