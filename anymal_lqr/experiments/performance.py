@@ -76,6 +76,7 @@ def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmu
     loop = LocomotionLoop(replace(base, duration_s=duration_s))
     recorded: list[MpcInputs] = []
     for planner in loop.planner.footsteps._planners.values():
+        planner.plan_core = None  # the Python walking plan (the compiled one's oracle) calls mpc.solve
         for mpc in (planner.mpc, planner.transition_mpc):
             original = mpc.solve
 
@@ -416,9 +417,10 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         "(`anymal_lqr/native`: Pinocchio's C++ API on a copy of the model, Bartels-Stewart on Eigen's real Schur "
         "form, proxsuite's C++ API), each held to its Python twin at 1e-9 by `tests/test_compiled.py`.",
         "",
-        "What is still Python: the rest of the footstep plan (gait phase, CoM state, the robust planner's levers and "
-        "step timing around the MPC, Eq. (10)), now the largest stage, and the glue of the controller step (state "
-        "and error, gain product, torque guard); the whole-cycle targets need those compiled too.",
+        "What is still Python: the footstep plan's prelude around its compiled walking plan (the gait phase and its "
+        "switches, the command, the footholds' yaw), X_d's Euler angles in the references, and the glue of the "
+        "controller step (state and error, gain product, torque guard); the whole-cycle targets need those "
+        "compiled too.",
     ]
     shells = [row for name, report in graphs.items() for row in shell_costs(name, report, stages["fast"])]
     if shells:
