@@ -438,6 +438,10 @@ def bench_main(args: argparse.Namespace) -> int:
         )
         for name, met in report["targets"].items():
             print(f"  {'met   ' if met else 'MISSED'} {name}", file=sys.stderr)
+        before, after = report["machine"]["speed_before"], report["machine"]["speed_after"]
+        print(f"  machine yardstick (before / after): Python loop {before['python_loop_us']:.0f} / "
+              f"{after['python_loop_us']:.0f} us, 12x12 Schur {before['schur_12x12_us']:.0f} / "
+              f"{after['schur_12x12_us']:.0f} us", file=sys.stderr)
     return 0
 
 

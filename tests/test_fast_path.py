@@ -7,6 +7,7 @@ approximate them (K to 1e-6 relative, closed-loop base trajectories to 1e-6 m ov
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -193,6 +194,10 @@ def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
     assert report["equality"]["max_gain_relative_difference"] <= RELATIVE
     assert report["equality"]["max_joint_torque_difference_nm"] <= 1e-4
     assert set(report["targets"]) and all(isinstance(v, bool) for v in report["targets"].values())
+    for when in ("speed_before", "speed_after"):  # the machine yardstick beside the run
+        speed = report["machine"][when]
+        assert set(speed) == {"python_loop_us", "schur_12x12_us"}
+        assert all(math.isfinite(v) and v > 0.0 for v in speed.values()), speed
 
 
 def test_bench_rejects_a_reference_path_config():

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import queue
 import re
@@ -194,6 +195,10 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
     assert report["qp_failures"] == 0 and report["lqr_failures"] == 0
     assert 0.0 < report["max_abs_torque_nm"] <= 40.0
     assert report["deadline_miss_rate"] == 0.0
+    for when in ("before", "after"):  # the machine yardstick, without the graph's load
+        speed = report["machine_speed"][when]
+        assert set(speed) == {"python_loop_us", "schur_12x12_us"}
+        assert all(math.isfinite(v) and v > 0.0 for v in speed.values()), speed
 
     from anymal_lqr.planning.planner import VelocityCommand
     from anymal_lqr.sim.loop import SimulationConfig, run_simulation

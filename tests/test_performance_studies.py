@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
+import scipy.linalg
 
 from anymal_lqr.control.controller import ControllerConfig
+from anymal_lqr.errors import ConfigError
+from anymal_lqr.experiments import machine_speed
 from anymal_lqr.experiments.performance import mpc_inputs_along_trot
 from anymal_lqr.planning.footstep_mpc import FootstepMpc
 from anymal_lqr.planning.planner import VelocityCommand
@@ -23,3 +29,18 @@ def test_the_horizon_study_records_the_mpc_problems_of_a_compiled_trot() -> None
     for x in inputs:
         sol = fresh.solve(x.com_xy, x.vcom_xy, x.zmp_xy, x.remaining_swing_s, x.desired_velocity_xy, x.support_sign)
         assert sol.status_ok and np.all(np.isfinite(sol.zmp_plan_xy))
+
+
+def test_the_machine_yardstick_does_its_fixed_work_and_refuses_no_repeats() -> None:
+    """The yardstick's two pieces: the loop's sum against its closed form, the Schur form against its definition
+    (Z T Z^T = M, Z orthogonal); and a median of at least one sample."""
+    n = 1000
+    assert machine_speed._python_loop() == (n - 1) * n * (2 * n - 1) // 6
+    t, z = scipy.linalg.schur(machine_speed._SCHUR_MATRIX)
+    np.testing.assert_allclose(z @ t @ z.T, machine_speed._SCHUR_MATRIX, atol=1e-12)
+    np.testing.assert_allclose(z.T @ z, np.eye(12), atol=1e-12)
+    speed = machine_speed.measure_machine_speed(repeats=5)
+    assert math.isfinite(speed.python_loop_us) and speed.python_loop_us > 0.0
+    assert math.isfinite(speed.schur_12x12_us) and speed.schur_12x12_us > 0.0
+    with pytest.raises(ConfigError, match="repeats=0"):
+        machine_speed.measure_machine_speed(repeats=0)

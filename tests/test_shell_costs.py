@@ -105,3 +105,12 @@ def test_a_node_reports_its_whole_process_cpu_per_cycle(context) -> None:
         assert values["process_cpu_ms_per_cycle"] >= 20.0
     finally:
         node.destroy_node()
+
+
+def test_machine_speed_cells_give_before_and_after_and_a_dash_for_older_reports() -> None:
+    from anymal_lqr.experiments.performance import _speeds
+
+    speed = {"before": {"python_loop_us": 41.2, "schur_12x12_us": 17.6},
+             "after": {"python_loop_us": 52.7, "schur_12x12_us": 23.4}}
+    assert _speeds(speed) == ["41 / 53", "18 / 23"]
+    assert _speeds(None) == ["-", "-"]

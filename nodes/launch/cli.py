@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Launch the anymal_lqr ROS 2 node graph (emulator, footstep_mpc, trajectory_generator, "
         "controller) as separate processes, record the run from its topics and print a JSON report "
-        "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms, node_stage_times_us, node_skipped_states (per node, the 400 Hz states it processed and skipped) and deadline_miss_rate).",
+        "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms, node_stage_times_us, node_skipped_states (per node, the 400 Hz states it processed and skipped), deadline_miss_rate and machine_speed (a fixed yardstick timed before the graph starts and after it stops: how fast the machine was)).",
         epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall "
         "timeout, "
         "130 SIGINT, 143 SIGTERM. Node output goes to stderr prefixed with [name]; stdout carries only the "

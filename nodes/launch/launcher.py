@@ -21,10 +21,12 @@ import contextlib
 import signal
 import time
 from collections.abc import Iterator
+from dataclasses import asdict
 from typing import Any
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
+from anymal_lqr.experiments.machine_speed import measure_machine_speed
 from nodes.bag_recorder import PUMP_PERIOD_S, BagRecorder
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig
@@ -118,6 +120,7 @@ class Launcher:
                         f"domain id {self.domain_id}, mode {cfg.mode}, gait {cfg.gait_resolved}, "
                         f"command {cfg.command}, {cfg.duration_s:g} s"
                     )
+                    speed_before = measure_machine_speed()  # the yardstick without the graph's load
                     self._start_graph()
                     self._record()
                     report = recorder.report(time.monotonic() - self._started_wall, self.domain_id)
@@ -131,6 +134,9 @@ class Launcher:
                     self.console.close_bar()
                     stop_processes(self.nodes.processes, self.console, lambda: self._signals_seen > 1,
                                    idle=self._spin_for if self.bag is not None else None)
+                    if report is not None:
+                        report["machine_speed"] = {"before": asdict(speed_before),
+                                                   "after": asdict(measure_machine_speed())}
                     if self.bag is not None:
                         recording = self._close_bag()
                         if report is not None:
