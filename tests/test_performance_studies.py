@@ -44,3 +44,15 @@ def test_the_machine_yardstick_does_its_fixed_work_and_refuses_no_repeats() -> N
     assert math.isfinite(speed.schur_12x12_us) and speed.schur_12x12_us > 0.0
     with pytest.raises(ConfigError, match="repeats=0"):
         machine_speed.measure_machine_speed(repeats=0)
+
+
+def test_perf_report_refuses_to_write_an_empty_horizon_study(monkeypatch, tmp_path) -> None:
+    """A walking plan that solves its MPC out of the recorder's reach (as the compiled one once did) must stop
+    the report with an error that says so, not write a table of NaN."""
+    from anymal_lqr.experiments import performance
+
+    monkeypatch.setattr(performance, "run_bench", lambda *args, **kwargs: {})  # the guard comes before its use
+    monkeypatch.setattr(performance, "mpc_inputs_along_trot", lambda base: [])
+    with pytest.raises(ConfigError, match="recorded no MPC problem"):
+        performance.write_report(SimulationConfig(duration_s=1.0), tmp_path)
+    assert not (tmp_path / "performance.md").exists()

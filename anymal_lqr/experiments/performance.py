@@ -350,6 +350,9 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     figures = docs_dir / "figures"
     bench = run_bench(BenchConfig(replace(base, duration_s=bench_duration_s)), progress=progress)
     mpc_problems = mpc_inputs_along_trot(base)
+    if not mpc_problems:  # a planner that no longer calls FootstepMpc.solve would leave the study empty
+        raise ConfigError("perf-report: the trot recorded no MPC problem for the horizon study; the walking plan "
+                          "must solve its MPC through FootstepMpc.solve (mpc_inputs_along_trot)")
     horizons = horizon_study(base, mpc_problems)
     samples = trot_samples(base)
     stances = stance_study(base, samples)
