@@ -418,6 +418,7 @@ def perf_main(args: argparse.Namespace) -> int:
 
 def bench_main(args: argparse.Namespace) -> int:
     from anymal_lqr.experiments.bench import BenchConfig, run_bench
+    from anymal_lqr.experiments.machine_speed import speed_cells
 
     try:
         sim = _fast_trot(args.params, args.gait, args.duration, args.vx, args.seed)
@@ -438,10 +439,9 @@ def bench_main(args: argparse.Namespace) -> int:
         )
         for name, met in report["targets"].items():
             print(f"  {'met   ' if met else 'MISSED'} {name}", file=sys.stderr)
-        before, after = report["machine"]["speed_before"], report["machine"]["speed_after"]
-        print(f"  machine yardstick (before / after): Python loop {before['python_loop_us']:.0f} / "
-              f"{after['python_loop_us']:.0f} us, 12x12 Schur {before['schur_12x12_us']:.0f} / "
-              f"{after['schur_12x12_us']:.0f} us", file=sys.stderr)
+        loop_us, schur_us = speed_cells(report["machine_speed"])
+        print(f"  machine yardstick (before / after): Python loop {loop_us} us, 12x12 Schur {schur_us} us",
+              file=sys.stderr)
     return 0
 
 

@@ -194,8 +194,8 @@ def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
     assert report["equality"]["max_gain_relative_difference"] <= RELATIVE
     assert report["equality"]["max_joint_torque_difference_nm"] <= 1e-4
     assert set(report["targets"]) and all(isinstance(v, bool) for v in report["targets"].values())
-    for when in ("speed_before", "speed_after"):  # the machine yardstick beside the run
-        speed = report["machine"][when]
+    for when in ("before", "after"):  # the machine yardstick beside the run
+        speed = report["machine_speed"][when]
         assert set(speed) == {"python_loop_us", "schur_12x12_us"}
         assert all(math.isfinite(v) and v > 0.0 for v in speed.values()), speed
 

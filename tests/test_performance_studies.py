@@ -46,13 +46,10 @@ def test_the_machine_yardstick_does_its_fixed_work_and_refuses_no_repeats() -> N
         machine_speed.measure_machine_speed(repeats=0)
 
 
-def test_perf_report_refuses_to_write_an_empty_horizon_study(monkeypatch, tmp_path) -> None:
-    """A walking plan that solves its MPC out of the recorder's reach (as the compiled one once did) must stop
-    the report with an error that says so, not write a table of NaN."""
-    from anymal_lqr.experiments import performance
-
-    monkeypatch.setattr(performance, "run_bench", lambda *args, **kwargs: {})  # the guard comes before its use
-    monkeypatch.setattr(performance, "mpc_inputs_along_trot", lambda base: [])
-    with pytest.raises(ConfigError, match="recorded no MPC problem"):
-        performance.write_report(SimulationConfig(duration_s=1.0), tmp_path)
-    assert not (tmp_path / "performance.md").exists()
+def test_the_horizon_study_refuses_an_empty_recording() -> None:
+    """A trot that records no MPC problem (here: its warm-up outlasts it; once: a walking plan that solved its
+    MPC out of the recorder's reach) stops perf-report with an error that says so, not a table of NaN."""
+    base = SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0),
+                            controller=ControllerConfig().fast_path())
+    with pytest.raises(ConfigError, match="recorded no MPC problem in 0.5 s after a 1 s warm-up"):
+        mpc_inputs_along_trot(base, duration_s=0.5, warmup_s=1.0)

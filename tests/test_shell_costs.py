@@ -108,9 +108,8 @@ def test_a_node_reports_its_whole_process_cpu_per_cycle(context) -> None:
 
 
 def test_machine_speed_cells_give_before_and_after_and_a_dash_for_older_reports() -> None:
-    from anymal_lqr.experiments.performance import _speeds
+    from anymal_lqr.experiments.machine_speed import MachineSpeed, machine_speed_entry, speed_cells
 
-    speed = {"before": {"python_loop_us": 41.2, "schur_12x12_us": 17.6},
-             "after": {"python_loop_us": 52.7, "schur_12x12_us": 23.4}}
-    assert _speeds(speed) == ["41 / 53", "18 / 23"]
-    assert _speeds(None) == ["-", "-"]
+    entry = machine_speed_entry(MachineSpeed(41.2, 17.6), MachineSpeed(52.7, 23.4))
+    assert speed_cells(entry) == ["41 / 53", "18 / 23"]
+    assert speed_cells(None) == ["-", "-"]

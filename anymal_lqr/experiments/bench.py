@@ -6,8 +6,8 @@ differences at 1e-5, a fresh CARE); its torques are discarded. Both pipelines se
 so their stage times are measured on the same states, interleaved (the order alternates every
 cycle), and their outputs can be compared: the gain difference is reported next to the speed-up.
 Absolute times on a shared 2-core machine are noisy; the ratios measured in the same run are the
-headline figures. ``machine.speed_before`` / ``speed_after`` time a fixed yardstick just before and after
-the run (``machine_speed``), so that absolute times of two runs can be compared.
+headline figures. ``machine_speed`` times a fixed yardstick just before and after the run
+(``anymal_lqr.experiments.machine_speed``), so that absolute times of two runs can be compared.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import scipy
 
 from anymal_lqr.control.cycle import STAGE_NAMES, ControlCycle, StageTimes, stage_percentiles
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.experiments.machine_speed import measure_machine_speed
+from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 # The whole 400 Hz cycle near the hardware limit, with K still recomputed every cycle.
@@ -127,7 +127,8 @@ def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, object]:
     mpc = stats["fast"]["mpc_us"]
     speedup = ratio["median"]["total_us"]
     return {
-        "machine": {**_machine(), "speed_before": asdict(speed_before), "speed_after": asdict(speed_after)},
+        "machine": _machine(),
+        "machine_speed": machine_speed_entry(speed_before, speed_after),
         "scenario": {
             "gait": sim.planner.gait.gait.value,
             "command": asdict(sim.command),

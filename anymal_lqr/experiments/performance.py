@@ -29,6 +29,7 @@ from anymal_lqr.control.controller import WholeBodyController
 from anymal_lqr.control.lqr import newton_kleinman, solve_lqr
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments.bench import BenchConfig, run_bench
+from anymal_lqr.experiments.machine_speed import speed_cells
 from anymal_lqr.model import LEGS, NV, Leg, RobotModel
 from anymal_lqr.planning.footstep_mpc import FootstepMpc
 from anymal_lqr.planning.gait import GaitPhase
@@ -89,6 +90,10 @@ def mpc_inputs_along_trot(base: SimulationConfig, duration_s: float = 3.0, warmu
             mpc.solve = spy  # type: ignore[method-assign]
     for _ in range(int(round(duration_s / loop.dt))):
         loop.step()
+    if not recorded:  # the horizon study would be a table of NaN
+        raise ConfigError(f"the trot recorded no MPC problem in {duration_s:g} s after a {warmup_s:g} s warm-up: "
+                          "the warm-up must end before the trot does, and the walking plan must solve its MPC "
+                          "through FootstepMpc.solve")
     return recorded
 
 
@@ -324,19 +329,11 @@ def _row(cells: list[object]) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
-def _speeds(speed: dict[str, dict[str, float]] | None) -> list[str]:
-    """A launcher report's ``machine_speed`` as two "before / after" cells ("-" in reports written before it)."""
-    if speed is None:
-        return ["-", "-"]
-    return [f"{speed['before'][key]:.0f} / {speed['after'][key]:.0f}" for key in ("python_loop_us", "schur_12x12_us")]
-
-
-def _yardstick_line(machine: dict[str, Any]) -> str:
-    """The benchmark's machine yardstick (``machine_speed``), before and after it ran."""
-    before, after = machine["speed_before"], machine["speed_after"]
+def _yardstick_line(entry: dict[str, dict[str, float]]) -> str:
+    """The benchmark's ``machine_speed``, before and after it ran."""
+    loop_us, schur_us = speed_cells(entry)
     return (f"Machine speed (`anymal_lqr.experiments.machine_speed`, before / after the benchmark): a fixed "
-            f"pure-Python loop {before['python_loop_us']:.0f} / {after['python_loop_us']:.0f} us, SciPy's Schur form "
-            f"of a 12x12 matrix {before['schur_12x12_us']:.0f} / {after['schur_12x12_us']:.0f} us; scale absolute "
+            f"pure-Python loop {loop_us} us, SciPy's Schur form of a 12x12 matrix {schur_us} us; scale absolute "
             "times by these to compare two reports.")
 
 
@@ -350,9 +347,6 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     figures = docs_dir / "figures"
     bench = run_bench(BenchConfig(replace(base, duration_s=bench_duration_s)), progress=progress)
     mpc_problems = mpc_inputs_along_trot(base)
-    if not mpc_problems:  # a planner that no longer calls FootstepMpc.solve would leave the study empty
-        raise ConfigError("perf-report: the trot recorded no MPC problem for the horizon study; the walking plan "
-                          "must solve its MPC through FootstepMpc.solve (mpc_inputs_along_trot)")
     horizons = horizon_study(base, mpc_problems)
     samples = trot_samples(base)
     stances = stance_study(base, samples)
@@ -383,7 +377,7 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         f"NumPy {bench['machine']['numpy']}, Pinocchio {bench['machine']['pinocchio']}.",
         "Absolute times on this shared 2-core machine vary by 20-30 % from run to run, and more between hours; "
         "ratios measured in the same run are the figures to compare.",
-        _yardstick_line(bench["machine"]),
+        _yardstick_line(bench["machine_speed"]),
         "",
         "## Benchmark: reference path against fast path (`anymal-lqr bench`)",
         "",
@@ -475,7 +469,7 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
             _row(["report", "Python loop [us]", "12x12 Schur [us]"]),
             _row(["---"] * 3),
         ]
-        lines += [_row([name, *_speeds(report.get("machine_speed"))]) for name, report in graphs.items()]
+        lines += [_row([name, *speed_cells(report.get("machine_speed"))]) for name, report in graphs.items()]
     lines += [
         "",
         "## Cost against the MPC horizon N",

@@ -21,12 +21,11 @@ import contextlib
 import signal
 import time
 from collections.abc import Iterator
-from dataclasses import asdict
 from typing import Any
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
-from anymal_lqr.experiments.machine_speed import measure_machine_speed
+from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
 from nodes.bag_recorder import PUMP_PERIOD_S, BagRecorder
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig
@@ -135,8 +134,7 @@ class Launcher:
                     stop_processes(self.nodes.processes, self.console, lambda: self._signals_seen > 1,
                                    idle=self._spin_for if self.bag is not None else None)
                     if report is not None:
-                        report["machine_speed"] = {"before": asdict(speed_before),
-                                                   "after": asdict(measure_machine_speed())}
+                        report["machine_speed"] = machine_speed_entry(speed_before, measure_machine_speed())
                     if self.bag is not None:
                         recording = self._close_bag()
                         if report is not None:
