@@ -80,6 +80,21 @@ class TopicSampler:
                 self.taken += 1
         return newest
 
+    def take_all(self) -> list[Any]:
+        """Every message waiting, oldest first (a reliable reader with a deep queue loses none between calls);
+        the last ``history`` of them are kept in ``recent`` too."""
+        sub = self.subscription
+        messages = []
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                messages.append(taken[0])
+        self.recent.extend(messages)
+        self.taken += len(messages)
+        return messages
+
     def with_key(self, key: int) -> Any:
         """The kept message stamped ``key`` (``cycle_key``), or None."""
         for msg in reversed(self.recent):

@@ -64,6 +64,40 @@ def test_sampled_subscription_is_never_dispatched_and_take_returns_the_newest(co
         node.destroy_node()
 
 
+def test_take_all_returns_every_message_of_a_reliable_reader_in_order(context, robot) -> None:
+    """Lockstep (the launcher's recorder): nothing is lost between two takes, and the messages come oldest first."""
+    node = rclpy.create_node("take_all_test", context=context)
+    sender = rclpy.create_node("take_all_sender", context=context)
+    spec = SCHEMA[msgs_schema.JOINT_STATES]
+    qos = spec.qos("lockstep")
+    qos.depth = 100
+    sampler = TopicSampler(node.create_subscription(spec.msg_class, spec.name, lambda _m: None, qos, raw=True,
+                                                    callback_group=SampledCallbackGroup()), history=3)
+    pub = sender.create_publisher(spec.msg_class, spec.name, qos)
+    state = initial_state(robot, 0, 0.0)
+    try:
+        deadline = time.monotonic() + 10.0
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert pub.get_subscription_count() == 1
+        sent = []
+        for k in range(1, 31):
+            joints, _ = cv.state_to_cdr(state, k * 0.0025, np.zeros(NUM_JOINTS))
+            pub.publish(joints)
+            sent.append(cycle_key(joints))
+        taken: list[Any] = []
+        deadline = time.monotonic() + 5.0
+        while len(taken) < len(sent) and time.monotonic() < deadline:
+            taken += sampler.take_all()
+            time.sleep(0.01)
+        assert [cycle_key(m) for m in taken] == sent
+        assert sampler.take_all() == [] and sampler.taken == len(sent)
+        assert [cycle_key(m) for m in sampler.recent] == sent[-3:]
+    finally:
+        sender.destroy_node()
+        node.destroy_node()
+
+
 class _FakeSampler(TopicSampler):
     """A TopicSampler whose next ``take`` delivers the messages the test puts in ``next`` (the pairing logic
     alone); it keeps its history as the real one does (``STATE_SAMPLE_HISTORY``)."""

@@ -32,6 +32,8 @@ LOST_FINAL_STATE_WAIT_S = 0.5  # a message of the last state came, its pair neve
 RECORDER_QUEUE_DEPTH = 1000
 REALTIME_SAMPLE_PERIOD_S = 0.1
 """Realtime: the launcher's metrics sample the state and command at 10 Hz of wall time."""
+LOCKSTEP_TAKE_PERIOD_S = 0.005
+"""Lockstep: the launcher takes every state and command that arrived this often (wall time; 2 cycles at real time)."""
 
 
 class RunRecorder:
@@ -72,46 +74,34 @@ class RunRecorder:
         for profile in qos.values():
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
+        self.realtime = config.mode == "realtime"
+        # The 400 Hz topics as CDR bytes (nodes.cdr decodes them), never dispatched by the executor: a timer takes
+        # what arrived (nodes.sampling). An executor dispatch per message cost the launcher a third of a core in
+        # lockstep (1200 a second), beside the graph it measures on 2 cores. The simulated time comes from the
+        # states' stamps: a /clock subscription would be one more 400 Hz stream taken from the emulator.
+        # Lockstep takes every message (reliable, deep queues); realtime samples the newest ones at 10 Hz and
+        # computes the metrics from those states.
+        from rclpy.clock import Clock, ClockType
+
+        from nodes.sampling import SampledCallbackGroup, TopicSampler
+
+        group = SampledCallbackGroup()
+        topics = [self.state_odom, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND]
+        if estimating:
+            topics.append(msgs_schema.ODOM)
         self._samplers: dict[str, Any] = {}
-        if config.mode == "lockstep":
-            # Every state and command, as CDR bytes (no rclpy deserialisation; nodes.cdr decodes them). The
-            # simulated time comes from the states' stamps: a /clock subscription would be a third 400 Hz
-            # stream taken from the emulator, which every lockstep step waits for.
-            for topic in (self.state_odom, msgs_schema.JOINT_STATES):
-                sub(self.schema[topic].msg_class, topic, lambda m, t=topic: self._on_state(t, m), qos[topic],
-                    raw=True)
-            if estimating:
-                sub(self.schema[msgs_schema.ODOM].msg_class, msgs_schema.ODOM, self._on_estimate,
-                    qos[msgs_schema.ODOM], raw=True)
-            sub(
-                self.schema[msgs_schema.JOINT_COMMAND].msg_class,
-                msgs_schema.JOINT_COMMAND,
-                self._on_command,
-                qos[msgs_schema.JOINT_COMMAND],
-                raw=True,
-            )
-        else:
-            # Realtime: the 400 Hz topics are sampled every REALTIME_SAMPLE_PERIOD_S of wall time (an
-            # executor dispatch per message would take CPU from the nodes being measured, see
-            # nodes.sampling.SampledCallbackGroup); the metrics then come from those states, and the
-            # simulated time from their stamps, as in lockstep.
-            from rclpy.clock import Clock, ClockType
-
-            from nodes.sampling import SampledCallbackGroup, TopicSampler
-
-            group = SampledCallbackGroup()
-            topics = [self.state_odom, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND]
-            if estimating:
-                topics.append(msgs_schema.ODOM)
-            for topic in topics:
-                latest = self.schema[topic].qos(config.mode)
+        for topic in topics:
+            profile = qos[topic]
+            if self.realtime:
+                profile = self.schema[topic].qos(config.mode)
                 # The estimate comes a hop after the ground truth: keep enough truth to find its stamp.
-                latest.depth = KEPT_GROUND_TRUTH if estimating and topic == self.state_odom else 1
-                self._samplers[topic] = TopicSampler(
-                    sub(self.schema[topic].msg_class, topic, lambda _m: None, latest, callback_group=group, raw=True),
-                    latest.depth)
-            self.node.create_timer(REALTIME_SAMPLE_PERIOD_S, self._sample,
-                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
+                profile.depth = KEPT_GROUND_TRUTH if estimating and topic == self.state_odom else 1
+            self._samplers[topic] = TopicSampler(
+                sub(self.schema[topic].msg_class, topic, lambda _m: None, profile, callback_group=group, raw=True),
+                profile.depth if self.realtime else 1)
+        self.node.create_timer(REALTIME_SAMPLE_PERIOD_S if self.realtime else LOCKSTEP_TAKE_PERIOD_S,
+                               self._sample if self.realtime else self._take_all,
+                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         sub(DiagnosticArray, msgs_schema.DIAGNOSTICS, self._on_diagnostics, qos[msgs_schema.DIAGNOSTICS])
 
     # -------------------------------------------------------------------- graph readiness
@@ -129,6 +119,18 @@ class RunRecorder:
         self.sim_time_s = max(self.sim_time_s, time_s)
         if self.clock_end_wall is None and self.sim_time_s >= self.config.duration_s - 1e-9:
             self.clock_end_wall = time.monotonic()
+
+    def _take_all(self) -> None:
+        """Lockstep: every state and command that arrived, in stamp order (a ground truth before its estimate)."""
+        taken = [(self._cv.raw_stamp_key(msg), rank, topic, msg)
+                 for rank, (topic, sampler) in enumerate(self._samplers.items()) for msg in sampler.take_all()]
+        for _key, _rank, topic, msg in sorted(taken, key=lambda item: item[:2]):
+            if topic == msgs_schema.JOINT_COMMAND:
+                self._on_command(msg)
+            elif topic == msgs_schema.ODOM and self.accuracy is not None:
+                self._on_estimate(msg)
+            else:
+                self._on_state(topic, msg)
 
     def _sample(self) -> None:
         """Realtime: the newest state and command (a state is complete once both of its messages are in)."""
@@ -168,7 +170,7 @@ class RunRecorder:
     def _on_state(self, topic: str, msg: bytes) -> None:
         """One of a state's two messages (CDR bytes); the state is recorded once both are in."""
         key = self._cv.raw_stamp_key(msg)
-        if topic == msgs_schema.GROUND_TRUTH_ODOM and self.accuracy is not None and not self._samplers:
+        if topic == msgs_schema.GROUND_TRUTH_ODOM and self.accuracy is not None and not self.realtime:
             self._keep_ground_truth(msg)
         self._sim_time_reached(key / 1e9)
         bucket = self._pending.setdefault(key, {})
@@ -184,7 +186,7 @@ class RunRecorder:
             self.start_key, self.start_wall = key, now
         # Realtime samples the state (10 Hz): the first one at or past the end closes the run, so the
         # reported sim_time_s is within one sample period past the duration there.
-        past_end = key > self.end_key and not (self._samplers and self.last_key < self.end_key)
+        past_end = key > self.end_key and not (self.realtime and self.last_key < self.end_key)
         if key == 0 or key <= self.last_key or past_end or self.finished:
             return  # state 0 is the initial state; the run's states are those reached after cycles 1..N
         try:
