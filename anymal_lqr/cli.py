@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     perf.add_argument("--graph-report", type=Path, action="append", default=[], metavar="FILE",
                       help="a launcher report (anymal-lqr-launch --report FILE) whose per-node CPU is tabled against "
                       "the in-process stages; repeat for several runs")
+    perf.add_argument("--floor-report", type=Path, action="append", default=[], metavar="FILE",
+                      help="a floor report (python -m nodes.graph_floor --report FILE: the graph's messages without "
+                      "its work) tabled beside the launcher reports; repeat for several runs")
 
     from anymal_lqr.experiments.report import ALL_NAMES, DEFAULT_VARIANTS
 
@@ -408,7 +411,7 @@ def perf_main(args: argparse.Namespace) -> int:
 
     try:
         write_report(_fast_trot(args.params, "trot", 6.0, 0.5, 0), args.output_dir, progress=not args.quiet,
-                     graph_reports=tuple(args.graph_report))
+                     graph_reports=tuple(args.graph_report), floor_reports=tuple(args.floor_report))
     except AnymalLqrError as exc:
         print(f"anymal-lqr: error: {exc}", file=sys.stderr)
         return 2

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import msgs_schema
 
@@ -216,6 +217,8 @@ class FloorReport:
     launcher_taken: int | None
     """Messages the launcher's stand-in took (None without ``--launcher``): 3 per cycle, if none was lost."""
     relays: tuple[RelayResult, ...]
+    machine_speed: dict[str, dict[str, float]]
+    """The fixed yardstick before and after (``anymal_lqr.experiments.machine_speed``), as the launcher reports it."""
 
 
 def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s: float = 0.0025,
@@ -223,11 +226,14 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
     """Run the floor graph in ``mode`` for ``cycles`` cycles in a free ROS domain (``domain_coordinator``)."""
     import domain_coordinator
 
+    from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
+
     if cycles < 2:
         raise ValueError(f"cycles={cycles} must be >= 2")
     if mode not in msgs_schema.MODES:
         raise ValueError(f"mode={mode!r} must be one of {msgs_schema.MODES}")
     names = [*RELAYS, *(["launcher"] if launcher else [])]
+    speed_before = measure_machine_speed()
     with domain_coordinator.domain_id() as domain_id:
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
         procs = {n: subprocess.Popen([sys.executable, "-m", "nodes.graph_floor", "--relay", n, "--cycles", str(cycles),
@@ -254,7 +260,8 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
     deliveries = sum(readers(t, launcher) for n in RELAYS for t in relay_topics(n).outputs)
     wall = relays[0].wall_s
     return FloorReport(mode, cycles, wall, cycles * period_s / wall, deliveries,
-                       results["launcher"]["taken"] if launcher else None, relays)
+                       results["launcher"]["taken"] if launcher else None, relays,
+                       machine_speed_entry(speed_before, measure_machine_speed()))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -264,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--launcher", action="store_true", help="also the launcher's readers of the state and command")
     parser.add_argument("--mode", choices=msgs_schema.MODES, default="lockstep",
                         help="lockstep: each cycle waits for the last; realtime: the states come at 400 Hz of wall time")
+    parser.add_argument("--report", type=Path, metavar="FILE", help="also write the JSON report here "
+                        "(anymal-lqr perf-report --floor-report FILE tables it)")
     parser.add_argument("--relay", choices=[*RELAYS, "launcher"], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.cycles < 2:
@@ -283,7 +292,10 @@ def main(argv: list[str] | None = None) -> int:
     for relay in report.relays:
         print(f"  {relay.name:22s} {relay.publishes_per_cycle:4.2f} publishes per cycle, process CPU "
               f"{relay.process_cpu_per_cycle_us:6.0f} us per cycle", file=sys.stderr)
-    print(json.dumps(asdict(report)))
+    text = json.dumps(asdict(report), indent=2)
+    print(text)
+    if args.report is not None:
+        args.report.write_text(text + "\n")
     return 0
 
 

@@ -113,3 +113,37 @@ def test_machine_speed_cells_give_before_and_after_and_a_dash_for_older_reports(
     entry = machine_speed_entry(MachineSpeed(41.2, 17.6), MachineSpeed(52.7, 23.4))
     assert speed_cells(entry) == ["41 / 53", "18 / 23"]
     assert speed_cells(None) == ["-", "-"]
+
+
+def _floor(mode: str, cpu_us: dict[str, float], rtf: float) -> dict:
+    return {"mode": mode, "cycles": 100, "real_time_factor": rtf, "launcher_taken": None,
+            "relays": [{"name": n, "process_cpu_per_cycle_us": c} for n, c in cpu_us.items()]}
+
+
+def test_the_floor_section_sums_the_relays_and_sets_them_beside_the_graph(tmp_path: Path) -> None:
+    from anymal_lqr.experiments.performance import floor_lines, load_floor_report
+
+    relays = {"emulator": 480.0, "footstep_mpc": 430.0, "trajectory_generator": 510.0, "controller": 530.0}
+    path = tmp_path / "floor_lockstep.json"
+    path.write_text(json.dumps(_floor("lockstep", relays, 2.07)))
+    report = _report({"footstep_mpc": 0.8, "controller": 1.0}, {"footstep_mpc": 200.0, "controller": 600.0})
+    report["mode"] = "lockstep"
+    for node, cpu in (("footstep_mpc", 1.5), ("controller", 2.4)):
+        report["node_cycle_ms"][node]["process_cpu_per_cycle"] = cpu
+    shells = shell_costs("graph.json", report, {})
+    text = "\n".join(floor_lines({path.name: load_floor_report(path)}, shells))
+    total = sum(relays.values())
+    row = next(line for line in text.splitlines() if line.startswith("| floor_lockstep.json"))
+    assert f"| {total:.0f} | {total / 5000:.0%} |" in row and "| 2.07 |" in row
+    assert f"{min(relays.values()):.0f}-{max(relays.values()):.0f} us" in text
+    assert f"lockstep: the graph's nodes take {1500 + 2400:.0f}-{1500 + 2400:.0f} us" in text
+    assert "realtime:" not in text  # no launcher report of that mode
+
+
+def test_a_file_that_is_not_a_floor_report_is_refused_by_name(tmp_path: Path) -> None:
+    from anymal_lqr.experiments.performance import load_floor_report
+
+    bad = tmp_path / "launch.json"
+    bad.write_text(json.dumps(_report({"controller": 0.9}, {"controller": 700.0})))
+    with pytest.raises(ConfigError, match=r"launch\.json.*nodes\.graph_floor --report"):
+        load_floor_report(bad)

@@ -302,6 +302,60 @@ def load_graph_report(path: Path) -> dict[str, Any]:
     return report
 
 
+def load_floor_report(path: Path) -> dict[str, Any]:
+    """A floor report (``python -m nodes.graph_floor --report FILE``), checked for the fields ``floor_lines`` reads."""
+    try:
+        report = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"--floor-report {path}: not a readable JSON floor report ({exc})") from exc
+    relays = report.get("relays")
+    if not isinstance(report.get("mode"), str) or not isinstance(relays, list) or not all(
+            isinstance(r, dict) and {"name", "process_cpu_per_cycle_us"} <= set(r) for r in relays):
+        raise ConfigError(f"--floor-report {path}: lacks mode or relays; write one with "
+                          "python -m nodes.graph_floor --report FILE")
+    return report
+
+
+def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost]) -> list[str]:
+    """The section on the graph's floor: the relays' CPU per cycle beside the nodes' of the launcher reports."""
+    names = [r["name"] for r in next(iter(floors.values()))["relays"]]
+    lines = [
+        "## The graph's floor: the messages alone",
+        "",
+        "`python -m nodes.graph_floor` runs four relay processes with each node's 400 Hz subscriptions and publishers "
+        "(msgs_schema, rclpy's events executor, CDR bytes, use_sim_time) that count messages instead of computing; "
+        "the lockstep relays pass each cycle on as soon as it is complete, the realtime ones at 400 Hz of wall time. "
+        "What they cost is what a node pays for its messages before its shell or its stage does anything.",
+        "",
+        _row(["floor report", "mode", "cycles", "launcher's readers", "real-time factor", "CPU per cycle, all relays [us]",
+              "share of 2 cores at 400 Hz", *[f"{n} [us]" for n in names], "Python loop [us]", "12x12 Schur [us]"]),
+        _row(["---"] * (9 + len(names))),
+    ]
+    for name, floor in floors.items():
+        cpu = {r["name"]: float(r["process_cpu_per_cycle_us"]) for r in floor["relays"]}
+        total = sum(cpu.values())
+        lines.append(_row([name, floor["mode"], floor.get("cycles", "-"),
+                           "yes" if floor.get("launcher_taken") is not None else "no",
+                           f"{float(floor['real_time_factor']):.2f}" if floor["mode"] == "lockstep" else "1 (paced)",
+                           _us(total), f"{total / (2 * 2500):.0%}", *[_us(cpu.get(n)) for n in names],
+                           *speed_cells(floor.get("machine_speed"))]))
+    relay_cpu = [float(r["process_cpu_per_cycle_us"]) for f in floors.values() for r in f["relays"]]
+    lines += ["", f"* Each relay alone takes {min(relay_cpu):.0f}-{max(relay_cpu):.0f} us of CPU per cycle, against "
+                  f"the {SHELL_BUDGET_US:.0f} us that the node-shell target above allows a node beyond its stage."]
+    by_mode: dict[str, list[ShellCost]] = {}
+    for row in shells:
+        by_mode.setdefault(row.mode, []).append(row)
+    for mode, rows in sorted(by_mode.items()):
+        floor_cpu = [sum(float(r["process_cpu_per_cycle_us"]) for r in f["relays"]) for f in floors.values()
+                     if f["mode"] == mode]
+        graph_cpu = [sum(r.process_cpu_us for r in rows if r.report == report) for report in {r.report for r in rows}]
+        if floor_cpu and all(math.isfinite(c) for c in graph_cpu):
+            lines.append(f"* {mode}: the graph's nodes take {min(graph_cpu):.0f}-{max(graph_cpu):.0f} us of process CPU "
+                         f"per processed cycle in all (the launcher reports above), the floor "
+                         f"{min(floor_cpu):.0f}-{max(floor_cpu):.0f} us.")
+    return lines
+
+
 def shell_costs(name: str, report: dict[str, Any], inprocess_stages_us: dict[str, Any]) -> list[ShellCost]:
     """Per node of ``report``: its CPU per cycle against its stage in the node and in-process (``ShellCost``)."""
     rows = []
@@ -338,12 +392,15 @@ def _yardstick_line(entry: dict[str, dict[str, float]]) -> str:
 
 
 def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float = 6.0,
-                 progress: bool = False, graph_reports: tuple[Path, ...] = ()) -> dict[str, object]:
+                 progress: bool = False, graph_reports: tuple[Path, ...] = (),
+                 floor_reports: tuple[Path, ...] = ()) -> dict[str, object]:
     """Run the benchmark and the three studies; write ``performance.md`` and its figures to ``docs_dir``.
 
     ``graph_reports``: launcher reports whose node shells are tabled against this run's in-process stages.
+    ``floor_reports``: floor reports (``nodes.graph_floor``) tabled beside them.
     """
     graphs = {Path(p).name: load_graph_report(p) for p in graph_reports}
+    floors = {Path(p).name: load_floor_report(p) for p in floor_reports}
     figures = docs_dir / "figures"
     bench = run_bench(BenchConfig(replace(base, duration_s=bench_duration_s)), progress=progress)
     mpc_problems = mpc_inputs_along_trot(base)
@@ -470,6 +527,8 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
             _row(["---"] * 3),
         ]
         lines += [_row([name, *speed_cells(report.get("machine_speed"))]) for name, report in graphs.items()]
+    if floors:
+        lines += ["", *floor_lines(floors, shells)]
     lines += [
         "",
         "## Cost against the MPC horizon N",
