@@ -46,6 +46,8 @@ REALTIME_QUIET_S = 1.0
 """Realtime: a relay that received no state for this long has seen the last one."""
 STATE_SOURCE = "ground_truth"
 PROG = "python -m nodes.graph_floor"
+PERIOD_S = 1.0 / msgs_schema.load()[msgs_schema.JOINT_STATES].rate_hz
+"""The control period: one state per period (the schema's 400 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,7 @@ def _run_launcher(cycles: int, mode: str) -> int:
                                                               callback_group=group)))
     print("ready", flush=True)
     taken = 0
-    end = time.monotonic() + 30.0 + cycles * 0.0025  # realtime: the stand-in reads while the relays run
+    end = time.monotonic() + 30.0 + cycles * PERIOD_S  # realtime: the stand-in reads while the relays run
     while (taken < cycles * len(samplers) if mode == "lockstep" else time.monotonic() < end) and rclpy.ok():
         time.sleep(LAUNCHER_TAKE_PERIOD_S[mode])
         got = sum(len(s.take_all()) for s in samplers)
@@ -221,7 +223,7 @@ class FloorReport:
     """The fixed yardstick before and after (``anymal_lqr.experiments.machine_speed``), as the launcher reports it."""
 
 
-def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s: float = 0.0025,
+def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s: float = PERIOD_S,
                   timeout_s: float = 600.0) -> FloorReport:
     """Run the floor graph in ``mode`` for ``cycles`` cycles in a free ROS domain (``domain_coordinator``)."""
     import domain_coordinator
@@ -281,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"taken": _run_launcher(args.cycles, args.mode)}))
         return 0
     if args.relay is not None:
-        print(json.dumps(asdict(_run_relay(args.relay, args.cycles, args.launcher, args.mode, 0.0025))))
+        print(json.dumps(asdict(_run_relay(args.relay, args.cycles, args.launcher, args.mode, PERIOD_S))))
         return 0
     report = measure_floor(args.cycles, args.launcher, args.mode)
     cpu_us = sum(r.process_cpu_per_cycle_us for r in report.relays)

@@ -4,7 +4,7 @@ along the chain the schema gives, and none is lost. Its speed is a benchmark, no
 from __future__ import annotations
 
 import msgs_schema
-from nodes.graph_floor import LAUNCHER_TOPICS, RELAYS, measure_floor, relay_topics
+from nodes.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, relay_topics
 
 
 def test_relays_read_and_write_what_the_graph_nodes_do() -> None:
@@ -36,7 +36,7 @@ def test_realtime_floor_runs_at_the_wall_clock_and_skips_unread_topics() -> None
     report = measure_floor(cycles, launcher=False, mode="realtime", timeout_s=120.0)
     emulator = report.relays[0]
     assert emulator.cycles == cycles
-    assert 0.9 <= emulator.wall_s / (cycles * 0.0025) <= 1.5  # paced by the 400 Hz clock, not by the chain
+    assert 0.9 <= emulator.wall_s / (cycles * PERIOD_S) <= 1.5  # paced by the 400 Hz clock, not by the chain
     # /joint_states and /odom every cycle, /clock every 20th; /imu/data has no reader without the estimator.
     assert emulator.publishes_per_cycle == (2 * cycles + len(range(0, cycles, 20))) / cycles
     assert all(r.cycles > 0 for r in report.relays[1:])  # best-effort: a state may be lost, not every one

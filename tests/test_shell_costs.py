@@ -131,12 +131,13 @@ def test_the_floor_section_sums_the_relays_and_sets_them_beside_the_graph(tmp_pa
     for node, cpu in (("footstep_mpc", 1.5), ("controller", 2.4)):
         report["node_cycle_ms"][node]["process_cpu_per_cycle"] = cpu
     shells = shell_costs("graph.json", report, {})
-    text = "\n".join(floor_lines({path.name: load_floor_report(path)}, shells))
+    text = "\n".join(floor_lines({path.name: load_floor_report(path)}, shells, serial_stages_us=700.0))
     total = sum(relays.values())
     row = next(line for line in text.splitlines() if line.startswith("| floor_lockstep.json"))
     assert f"| {total:.0f} | {total / 5000:.0%} |" in row and "| 2.07 |" in row
     assert f"{min(relays.values()):.0f}-{max(relays.values()):.0f} us" in text
-    assert f"lockstep: the graph's nodes take {1500 + 2400:.0f}-{1500 + 2400:.0f} us" in text
+    assert f"lockstep: the graph's nodes take {1500 + 2400:.0f} us" in text
+    assert f"{2500 / 2.07:.0f} us of wall time per cycle" in text and f"{2500 / 2.07 + 700:.0f} us before" in text
     assert "realtime:" not in text  # no launcher report of that mode
 
 

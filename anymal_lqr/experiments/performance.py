@@ -316,8 +316,15 @@ def load_floor_report(path: Path) -> dict[str, Any]:
     return report
 
 
-def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost]) -> list[str]:
-    """The section on the graph's floor: the relays' CPU per cycle beside the nodes' of the launcher reports."""
+def _span(values: list[float]) -> str:
+    return f"{min(values):.0f}" if round(min(values)) == round(max(values)) else f"{min(values):.0f}-{max(values):.0f}"
+
+
+def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
+                serial_stages_us: float | None = None, period_us: float = 2500.0) -> list[str]:
+    """The section on the graph's floor: the relays' CPU per cycle beside the nodes' of the launcher reports.
+    ``serial_stages_us``: the in-process stages one lockstep cycle passes through, one after the other (the
+    benchmark's medians), set against what the lockstep floor leaves of a cycle (``period_us``, the control period)."""
     names = [r["name"] for r in next(iter(floors.values()))["relays"]]
     lines = [
         "## The graph's floor: the messages alone",
@@ -337,11 +344,18 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost]) -> l
         lines.append(_row([name, floor["mode"], floor.get("cycles", "-"),
                            "yes" if floor.get("launcher_taken") is not None else "no",
                            f"{float(floor['real_time_factor']):.2f}" if floor["mode"] == "lockstep" else "1 (paced)",
-                           _us(total), f"{total / (2 * 2500):.0%}", *[_us(cpu.get(n)) for n in names],
+                           _us(total), f"{total / (2 * period_us):.0%}", *[_us(cpu.get(n)) for n in names],
                            *speed_cells(floor.get("machine_speed"))]))
     relay_cpu = [float(r["process_cpu_per_cycle_us"]) for f in floors.values() for r in f["relays"]]
-    lines += ["", f"* Each relay alone takes {min(relay_cpu):.0f}-{max(relay_cpu):.0f} us of CPU per cycle, against "
+    lines += ["", f"* Each relay alone takes {_span(relay_cpu)} us of CPU per cycle, against "
                   f"the {SHELL_BUDGET_US:.0f} us that the node-shell target above allows a node beyond its stage."]
+    lockstep_rtf = [float(f["real_time_factor"]) for f in floors.values() if f["mode"] == "lockstep"]
+    if lockstep_rtf and serial_stages_us is not None:
+        floor_us = [period_us / rtf for rtf in lockstep_rtf]
+        lines.append(f"* lockstep: the floor's chain takes {_span(floor_us)} us of wall time per cycle; the stages a cycle "
+                     f"passes through in turn (footstep plan, references, controller; the benchmark's medians) add "
+                     f"{serial_stages_us:.0f} us, and the physics step more: {_span([f + serial_stages_us for f in floor_us])}"
+                     f" us before any node's shell, against the {period_us:.0f} us of a cycle at real-time factor 1.")
     by_mode: dict[str, list[ShellCost]] = {}
     for row in shells:
         by_mode.setdefault(row.mode, []).append(row)
@@ -350,9 +364,8 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost]) -> l
                      if f["mode"] == mode]
         graph_cpu = [sum(r.process_cpu_us for r in rows if r.report == report) for report in {r.report for r in rows}]
         if floor_cpu and all(math.isfinite(c) for c in graph_cpu):
-            lines.append(f"* {mode}: the graph's nodes take {min(graph_cpu):.0f}-{max(graph_cpu):.0f} us of process CPU "
-                         f"per processed cycle in all (the launcher reports above), the floor "
-                         f"{min(floor_cpu):.0f}-{max(floor_cpu):.0f} us.")
+            lines.append(f"* {mode}: the graph's nodes take {_span(graph_cpu)} us of process CPU per processed cycle in "
+                         f"all (the launcher reports above), the floor's relays {_span(floor_cpu)} us.")
     return lines
 
 
@@ -528,7 +541,8 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
         ]
         lines += [_row([name, *speed_cells(report.get("machine_speed"))]) for name, report in graphs.items()]
     if floors:
-        lines += ["", *floor_lines(floors, shells)]
+        serial = sum(stages["fast"][NODE_STAGES[n]]["median"] for n in NODE_STAGES)
+        lines += ["", *floor_lines(floors, shells, serial, 1e6 * base.planner.control_period_s)]
     lines += [
         "",
         "## Cost against the MPC horizon N",
