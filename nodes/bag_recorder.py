@@ -114,30 +114,26 @@ class BagRecorder:
             topics |= {msgs_schema.ODOM, msgs_schema.JOINT_STATES}
         if self.viewer.wants_markers:
             topics |= set(_MARKER_INPUTS)
-        from nodes.sampling import SampledCallbackGroup
+        from nodes.sampling import SampledCallbackGroup, TopicSampler
 
         group = SampledCallbackGroup()  # never dispatched: ``pump`` takes what arrived, topic by topic
-        self._subscriptions: list[tuple[str, Any]] = []
+        self._samplers: list[tuple[str, TopicSampler]] = []
         for name in sorted(topics, key=lambda t: (t != msgs_schema.CLOCK, t)):  # /clock first: the log times
             spec = schema[name]
             qos = spec.qos(mode)
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
-            self._subscriptions.append((name, self.node.create_subscription(
-                spec.msg_class, name, lambda _data: None, qos, raw=True, callback_group=group)))
+            self._samplers.append((name, TopicSampler(self.node.create_subscription(
+                spec.msg_class, name, lambda _data: None, qos, raw=True, callback_group=group))))
 
     def pump(self) -> int:
         """Take and record every message that arrived since the last call (each reader keeps up to
         ``RECORDER_QUEUE_DEPTH``); the number taken. A take costs some 10 us, an executor dispatch of each
         message 0.1-0.5 ms: call this every few milliseconds instead of spinning the node."""
         taken = 0
-        for topic, sub in self._subscriptions:
-            with sub.handle:
-                while True:
-                    message = sub.handle.take_message(sub.msg_type, True)
-                    if message is None:
-                        break
-                    self._on_message(topic, message[0])
-                    taken += 1
+        for topic, sampler in self._samplers:
+            for message in sampler.take_all():
+                self._on_message(topic, message)
+                taken += 1
         return taken
 
     @property

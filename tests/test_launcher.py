@@ -362,8 +362,8 @@ def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path
     report counts the respawn."""
     report_path = tmp_path / "report.json"
     proc = subprocess.Popen(
-        launcher_argv(domain_id, "--mode", "lockstep", "--duration", "10", "--cmd", "0.5,0,0", "--respawn",
-                      "footstep_mpc", "--report", str(report_path), "--timeout-s", "200"),
+        launcher_argv(domain_id, "--mode", "lockstep", "--duration", "20", "--cmd", "0.5,0,0", "--respawn",
+                      "footstep_mpc", "--report", str(report_path), "--timeout-s", "300"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True,
     )
     stderr = LineReader(proc.stderr)
@@ -371,12 +371,13 @@ def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path
         started = stderr.wait_for(r"started footstep_mpc pid (\d+)", 90.0)
         assert started, stderr.text(0.1)
         assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
-        # 1.5-4 s of simulated trot (lockstep runs at 0.2-0.5 of real time): the respawned planner, a few
-        # seconds of wall time to start, is back well before the 10 s end.
-        time.sleep(8.0)
+        # 1-3 s of simulated trot (lockstep runs at 0.2-0.5 of real time). The robot then stands in the safe
+        # mode, where lockstep runs faster (no plans, no references to wait for); the respawned planner takes a
+        # few seconds to start under load and must be back before the end (at 10 s it once was not, under pytest -n 2).
+        time.sleep(6.0)
         os.kill(int(started.group(1)), signal.SIGKILL)
         assert stderr.wait_for(r"node footstep_mpc died \(exit code -9\); respawning \(1/3\)", 30.0), stderr.text(0.1)
-        assert proc.wait(timeout=200) == 0, stderr.text()[-4000:]
+        assert proc.wait(timeout=300) == 0, stderr.text()[-4000:]
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -386,7 +387,7 @@ def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path
     assert report["respawns"] == {"footstep_mpc": 1}
     assert report["fell"] is False
     assert "safe mode:" in text and "back to the planner's" in text, text[-4000:]
-    assert report["sim_time_s"] == pytest.approx(10.0, abs=1e-9)
+    assert report["sim_time_s"] == pytest.approx(20.0, abs=1e-9)
 
 
 def test_respawn_of_the_emulator_or_an_unknown_node_is_refused(domain_id: int) -> None:
