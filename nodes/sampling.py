@@ -68,17 +68,8 @@ class TopicSampler:
 
     def take(self) -> Any:
         """Take every message waiting (at most the reader's depth) and return the newest, or None."""
-        sub = self.subscription
-        newest = None
-        with sub.handle:
-            while True:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    break
-                newest = taken[0]
-                self.recent.append(newest)
-                self.taken += 1
-        return newest
+        messages = self.take_all()
+        return messages[-1] if messages else None
 
     def take_all(self) -> list[Any]:
         """Every message waiting, oldest first (a reliable reader with a deep queue loses none between calls);

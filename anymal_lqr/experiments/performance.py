@@ -316,6 +316,11 @@ def load_floor_report(path: Path) -> dict[str, Any]:
     return report
 
 
+def _relay_cpu_us(floor: dict[str, Any]) -> dict[str, float]:
+    """A floor report's process CPU per cycle of each relay [us]."""
+    return {r["name"]: float(r["process_cpu_per_cycle_us"]) for r in floor["relays"]}
+
+
 def _span(values: list[float]) -> str:
     return f"{min(values):.0f}" if round(min(values)) == round(max(values)) else f"{min(values):.0f}-{max(values):.0f}"
 
@@ -339,14 +344,14 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
         _row(["---"] * (9 + len(names))),
     ]
     for name, floor in floors.items():
-        cpu = {r["name"]: float(r["process_cpu_per_cycle_us"]) for r in floor["relays"]}
+        cpu = _relay_cpu_us(floor)
         total = sum(cpu.values())
         lines.append(_row([name, floor["mode"], floor.get("cycles", "-"),
                            "yes" if floor.get("launcher_taken") is not None else "no",
                            f"{float(floor['real_time_factor']):.2f}" if floor["mode"] == "lockstep" else "1 (paced)",
                            _us(total), f"{total / (2 * period_us):.0%}", *[_us(cpu.get(n)) for n in names],
                            *speed_cells(floor.get("machine_speed"))]))
-    relay_cpu = [float(r["process_cpu_per_cycle_us"]) for f in floors.values() for r in f["relays"]]
+    relay_cpu = [cpu for f in floors.values() for cpu in _relay_cpu_us(f).values()]
     lines += ["", f"* Each relay alone takes {_span(relay_cpu)} us of CPU per cycle, against "
                   f"the {SHELL_BUDGET_US:.0f} us that the node-shell target above allows a node beyond its stage."]
     lockstep_rtf = [float(f["real_time_factor"]) for f in floors.values() if f["mode"] == "lockstep"]
@@ -360,8 +365,7 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
     for row in shells:
         by_mode.setdefault(row.mode, []).append(row)
     for mode, rows in sorted(by_mode.items()):
-        floor_cpu = [sum(float(r["process_cpu_per_cycle_us"]) for r in f["relays"]) for f in floors.values()
-                     if f["mode"] == mode]
+        floor_cpu = [sum(_relay_cpu_us(f).values()) for f in floors.values() if f["mode"] == mode]
         graph_cpu = [sum(r.process_cpu_us for r in rows if r.report == report) for report in {r.report for r in rows}]
         if floor_cpu and all(math.isfinite(c) for c in graph_cpu):
             lines.append(f"* {mode}: the graph's nodes take {_span(graph_cpu)} us of process CPU per processed cycle in "

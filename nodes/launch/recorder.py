@@ -89,7 +89,7 @@ class RunRecorder:
         topics = [self.state_odom, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND]
         if estimating:
             topics.append(msgs_schema.ODOM)
-        self._samplers: dict[str, Any] = {}
+        self._samplers: dict[str, TopicSampler] = {}
         for topic in topics:
             profile = qos[topic]
             if self.realtime:
@@ -125,12 +125,7 @@ class RunRecorder:
         taken = [(self._cv.raw_stamp_key(msg), rank, topic, msg)
                  for rank, (topic, sampler) in enumerate(self._samplers.items()) for msg in sampler.take_all()]
         for _key, _rank, topic, msg in sorted(taken, key=lambda item: item[:2]):
-            if topic == msgs_schema.JOINT_COMMAND:
-                self._on_command(msg)
-            elif topic == msgs_schema.ODOM and self.accuracy is not None:
-                self._on_estimate(msg)
-            else:
-                self._on_state(topic, msg)
+            self._on_message(topic, msg)
 
     def _sample(self) -> None:
         """Realtime: the newest state and command (a state is complete once both of its messages are in)."""
@@ -138,16 +133,19 @@ class RunRecorder:
             msg = sampler.take()
             if msg is None:
                 continue
-            if topic == msgs_schema.JOINT_COMMAND:
-                self._on_command(msg)
-            elif topic == msgs_schema.ODOM and self.accuracy is not None:
-                self._on_estimate(msg)
-            elif topic == self.state_odom and self.accuracy is not None:
+            if topic == self.state_odom and self.accuracy is not None:
                 for truth in sampler.recent:  # every kept one, for the estimate's stamp
                     self._keep_ground_truth(truth)
-                self._on_state(topic, msg)
-            else:
-                self._on_state(topic, msg)
+            self._on_message(topic, msg)
+
+    def _on_message(self, topic: str, msg: bytes) -> None:
+        """A taken state, estimate or command, to its handler."""
+        if topic == msgs_schema.JOINT_COMMAND:
+            self._on_command(msg)
+        elif topic == msgs_schema.ODOM and self.accuracy is not None:
+            self._on_estimate(msg)
+        else:
+            self._on_state(topic, msg)
 
     def _keep_ground_truth(self, msg: bytes) -> None:
         self._ground_truth[self._cv.raw_stamp_key(msg)] = msg
