@@ -32,20 +32,26 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import msgs_schema
+from nodes.launch.recorder import LOCKSTEP_TAKE_PERIOD_S, RECORDER_QUEUE_DEPTH, REALTIME_SAMPLE_PERIOD_S
 
 RELAYS = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
 """The lockstep chain, in the order a cycle passes through it."""
 LAUNCHER_TOPICS = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND)
-LAUNCHER_TAKE_PERIOD_S = {"lockstep": 0.005, "realtime": 0.1}
-"""As the launcher: every message taken in lockstep; realtime samples the newest at 10 Hz."""
+LAUNCHER_TAKE_PERIOD_S = {"lockstep": LOCKSTEP_TAKE_PERIOD_S, "realtime": REALTIME_SAMPLE_PERIOD_S}
+"""As the launcher (``nodes.launch.recorder``): every message taken in lockstep; realtime samples the newest."""
 REALTIME_CLOCK_EVERY = 20
 """Realtime: /clock every 20th state (the emulator's default ``realtime_clock_period_s``, 50 ms)."""
 REALTIME_QUIET_S = 1.0
 """Realtime: a relay that received no state for this long has seen the last one."""
 STATE_SOURCE = "ground_truth"
 PROG = "python -m nodes.graph_floor"
+READY = "graph_floor: ready"
+RESULT = "graph_floor: result "
+"""A relay's two lines to the parent on stdout. Fast DDS may print its own lines there too (SHM warnings):
+the parent reads only the ones that start so."""
 PERIOD_S = 1.0 / msgs_schema.load()[msgs_schema.JOINT_STATES].rate_hz
 """The control period: one state per period (the schema's 400 Hz)."""
 
@@ -131,18 +137,20 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
         elif published[0] < cycles and min(counts.values()) >= published[0] + lead:
             publish()
 
-    for t in topics.inputs:
-        node.create_subscription(schema[t].msg_class, t, lambda _data, t=t: on_message(t), schema[t].qos(mode),
-                                 raw=True)
+    subscriptions = [node.create_subscription(schema[t].msg_class, t, lambda _data, t=t: on_message(t),
+                                              schema[t].qos(mode), raw=True) for t in topics.inputs]
     executor = EventsExecutor()
     executor.add_node(node)
     expected = {t: readers(t, launcher) for t in topics.outputs if t != msgs_schema.CLOCK}
-    while any(p.get_subscription_count() < expected[p.topic_name] for p in publishers if p.topic_name in expected):
+    # Ready once matched both ways: a reader that has not yet matched a writer drops what that writer sends, and
+    # a lockstep chain whose first message is lost never starts (the graph's emulator re-sends it; the floor waits).
+    while (any(p.get_subscription_count() < expected[p.topic_name] for p in publishers if p.topic_name in expected)
+           or any(sub.get_publisher_count() < 1 for sub in subscriptions)):
         executor.spin_once(timeout_sec=0.01)
     if realtime:
         read = [t == msgs_schema.CLOCK or p.get_subscription_count() > 0 for t, p in zip(topics.outputs, publishers,
                                                                                          strict=True)]
-    print("ready", flush=True)
+    print(READY, flush=True)
     if name == "emulator":
         sys.stdin.readline()  # the parent's go: every relay's readers have matched
         publish()
@@ -157,8 +165,9 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
         last_in[0] = time.monotonic() + 30.0  # the first state comes once every relay is ready
         while time.monotonic() - last_in[0] < REALTIME_QUIET_S and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    while not realtime and published[0] < cycles and rclpy.ok():
-        executor.spin_once(timeout_sec=0.1)
+    else:
+        while published[0] < cycles and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     cpu = time.process_time() - cpu_start[0]
     if name == "emulator" and not realtime:  # the command of the last cycle closes the run
         while min(counts.values()) < cycles and rclpy.ok():
@@ -189,10 +198,12 @@ def _run_launcher(cycles: int, mode: str) -> int:
     samplers = []
     for t in LAUNCHER_TOPICS:
         qos = schema[t].qos(mode)
-        qos.depth = 1000 if mode == "lockstep" else 1
+        qos.depth = RECORDER_QUEUE_DEPTH if mode == "lockstep" else 1
         samplers.append(TopicSampler(node.create_subscription(schema[t].msg_class, t, lambda _m: None, qos, raw=True,
                                                               callback_group=group)))
-    print("ready", flush=True)
+    while any(s.subscription.get_publisher_count() < 1 for s in samplers) and rclpy.ok():  # matched both ways
+        time.sleep(0.01)
+    print(READY, flush=True)
     taken = 0
     end = time.monotonic() + 30.0 + cycles * PERIOD_S  # realtime: the stand-in reads while the relays run
     while (taken < cycles * len(samplers) if mode == "lockstep" else time.monotonic() < end) and rclpy.ok():
@@ -244,9 +255,11 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
                                      stdout=subprocess.PIPE, text=True, env=env) for n in names}
         try:
             for n, proc in procs.items():
-                line = proc.stdout.readline()
-                if line.strip() != "ready":
-                    raise RuntimeError(f"relay {n} did not start (said {line!r}, exit code {proc.poll()})")
+                said = []
+                while (line := proc.stdout.readline()).strip() != READY:
+                    if not line:  # its output ended before the ready line
+                        raise RuntimeError(f"relay {n} did not start (said {''.join(said)!r}, exit code {proc.wait()})")
+                    said.append(line)
             procs["emulator"].stdin.write("go\n")
             procs["emulator"].stdin.flush()
             outputs = {n: proc.communicate(timeout=timeout_s)[0] for n, proc in procs.items()}
@@ -257,13 +270,21 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
     for n, proc in procs.items():
         if proc.returncode != 0:
             raise RuntimeError(f"relay {n} failed with exit code {proc.returncode}")
-    results = {n: json.loads(outputs[n].strip().splitlines()[-1]) for n in names}
+    results = {n: _result(n, outputs[n]) for n in names}
     relays = tuple(RelayResult(**results[n]) for n in RELAYS)
     deliveries = sum(readers(t, launcher) for n in RELAYS for t in relay_topics(n).outputs)
     wall = relays[0].wall_s
     return FloorReport(mode, cycles, wall, cycles * period_s / wall, deliveries,
                        results["launcher"]["taken"] if launcher else None, relays,
                        machine_speed_entry(speed_before, measure_machine_speed()))
+
+
+def _result(name: str, stdout: str) -> dict[str, Any]:
+    """The result line of a relay's output (``RESULT``), other lines passed over."""
+    lines = [line[len(RESULT):] for line in stdout.splitlines() if line.startswith(RESULT)]
+    if len(lines) != 1:
+        raise RuntimeError(f"relay {name} printed {len(lines)} result lines, not 1: {stdout!r}")
+    return json.loads(lines[0])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -280,10 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.cycles < 2:
         parser.error(f"--cycles={args.cycles} must be >= 2")
     if args.relay == "launcher":
-        print(json.dumps({"taken": _run_launcher(args.cycles, args.mode)}))
+        print(RESULT + json.dumps({"taken": _run_launcher(args.cycles, args.mode)}))
         return 0
     if args.relay is not None:
-        print(json.dumps(asdict(_run_relay(args.relay, args.cycles, args.launcher, args.mode, PERIOD_S))))
+        print(RESULT + json.dumps(asdict(_run_relay(args.relay, args.cycles, args.launcher, args.mode, PERIOD_S))))
         return 0
     report = measure_floor(args.cycles, args.launcher, args.mode)
     cpu_us = sum(r.process_cpu_per_cycle_us for r in report.relays)

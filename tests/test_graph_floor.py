@@ -3,6 +3,8 @@ along the chain the schema gives, and none is lost. Its speed is a benchmark, no
 
 from __future__ import annotations
 
+import pytest
+
 import msgs_schema
 from nodes.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, relay_topics
 
@@ -40,3 +42,14 @@ def test_realtime_floor_runs_at_the_wall_clock_and_skips_unread_topics() -> None
     # /joint_states and /odom every cycle, /clock every 20th; /imu/data has no reader without the estimator.
     assert emulator.publishes_per_cycle == (2 * cycles + len(range(0, cycles, 20))) / cycles
     assert all(r.cycles > 0 for r in report.relays[1:])  # best-effort: a state may be lost, not every one
+
+
+def test_a_relays_result_is_found_among_the_lines_fast_dds_prints() -> None:
+    import json
+
+    from nodes.graph_floor import RESULT, _result
+
+    warning = "[RTPS_TRANSPORT_SHM Error] Failed init_port fastrtps_port7413: open_and_lock_file failed"
+    assert _result("emulator", f"{warning}\n{RESULT}{json.dumps({'taken': 3})}\n{warning}\n") == {"taken": 3}
+    with pytest.raises(RuntimeError, match="relay controller printed 0 result lines"):
+        _result("controller", f"{warning}\n")
