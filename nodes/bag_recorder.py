@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -44,8 +45,25 @@ DRAIN_EXPECTED_MAX_S = 20.0
 there: a recorder starved of CPU (CI, beside a realtime SCHED_FIFO graph) heard nothing for 0.3 s with ten
 cycles still queued, and the bag lost them."""
 PUBLISHED_PREFIX = "published messages per topic: "
-"""Start of the line ``anymal-lqr-node`` prints at shutdown with ``GraphNode.published`` as JSON: the
-publisher-side counts the launcher compares the bag with."""
+"""Before the JSON of ``GraphNode.published`` in the line a node's host prints at shutdown (``published_line``):
+the publisher-side counts the launcher compares the bag with."""
+_PUBLISHED_LINE = re.compile(r"anymal-lqr-node: (\w+): " + re.escape(PUBLISHED_PREFIX) + r"(\{.*\})\s*$")
+
+
+def published_line(node: str, counts: dict[str, int]) -> str:
+    """``anymal-lqr-node: NODE: published messages per topic: {...}`` (one line per node of a process)."""
+    return f"anymal-lqr-node: {node}: {PUBLISHED_PREFIX}{json.dumps(counts, sort_keys=True)}"
+
+
+def parse_published_line(text: str) -> tuple[str, dict[str, int]] | None:
+    """(node, counts) of a ``published_line`` anywhere in ``text`` (a forwarded line has a prefix), else None."""
+    match = _PUBLISHED_LINE.search(text)
+    if match is None:
+        return None
+    try:
+        return match.group(1), {str(k): int(v) for k, v in json.loads(match.group(2)).items()}
+    except (ValueError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)

@@ -179,6 +179,11 @@ class GraphNode(Node):
         self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
         self._stage_us: dict[str, deque[float]] = {}
         self.cycles = 0
+        self.on_loop_failure: Callable[[BaseException], None] | None = None
+        """Set by the host (``nodes.host``): a realtime loop's exception goes there instead of ending the process."""
+        self.callback_cpu_s = 0.0
+        """CPU time [s] this node's own callbacks and triggers took, in whichever thread ran them: the node's share
+        of a process it shares with others (``node_cpu_ms_per_cycle``)."""
         self._first_cycle_cpu: float | None = None
         """CPU time of the whole process (every thread) when its first cycle began (``process_cpu_ms_per_cycle``)."""
         self.skipped_states = SkippedStates(int(round(self.params.planner.control_period_s * 1e9)))
@@ -243,7 +248,21 @@ class GraphNode(Node):
         qos = spec.qos(self.mode)
         if self.mode == "realtime" and spec.qos_spec.durability == "volatile":
             qos.depth = depth  # realtime: always work on the newest data
+        if callback_group is None:
+            callback = self._charged(callback)
         return self.create_subscription(spec.msg_class, topic, callback, qos, raw=raw, callback_group=callback_group)
+
+    def _charged(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """``callback`` with its thread CPU time added to ``callback_cpu_s``."""
+
+        def charged(msg: Any) -> None:
+            start = time.thread_time()
+            try:
+                callback(msg)
+            finally:
+                self.callback_cpu_s += time.thread_time() - start
+
+        return charged
 
     @property
     def uses_samplers(self) -> bool:
@@ -277,10 +296,12 @@ class GraphNode(Node):
             with wait_set.held():
                 while not stop.is_set():
                     for sampler in wait_set.wait(0.1):
+                        start = time.thread_time()
                         msg = sampler.take()
                         if msg is not None:
                             with self.lock:
                                 handlers[id(sampler)](msg)
+                        self.callback_cpu_s += time.thread_time() - start
 
         self.start_realtime_loop("triggers", loop)
 
@@ -301,6 +322,9 @@ class GraphNode(Node):
             try:
                 body(self._loop_stop)
             except Exception as exc:  # noqa: BLE001 - reported, then the process ends
+                if self.on_loop_failure is not None:  # the host names the node and stops the process
+                    self.on_loop_failure(exc)
+                    return
                 import os
                 import traceback
 
@@ -550,6 +574,7 @@ class GraphNode(Node):
             # decoding outside the timed cycle), per cycle: what the node costs the machine.
             "process_cpu_ms_per_cycle": (float("nan") if self._first_cycle_cpu is None or self.cycles < 2 else
                                          (time.process_time() - self._first_cycle_cpu) * 1e3 / (self.cycles - 1)),
+            "node_cpu_ms_per_cycle": (float("nan") if self.cycles < 1 else self.callback_cpu_s * 1e3 / self.cycles),
             **self.diagnostic_values(),
             **self.rejections.diagnostic_values(),
             **(self.skipped_states.diagnostic_values() if self.skipped_states.processed else {}),

@@ -242,11 +242,26 @@ def _decoded(decode: Callable[[bytes], _Decoded], data: bytes) -> _Decoded:
         raise MessageError(str(exc)) from exc
 
 
+STATE_CACHE_SIZE = 4
+"""Decoded states a process keeps (``pinocchio_from_state``): the nodes of a container read the same few."""
+_state_cache: dict[tuple[bytes, bytes], tuple[FloatArray, FloatArray]] = {}
+
+
 def pinocchio_from_state(robot: RobotModel, joints: JointState | bytes, odom: Odometry | bytes
                          ) -> tuple[FloatArray, FloatArray]:
-    """Pinocchio (q, v) of a state as messages or as their CDR bytes (realtime samplers keep bytes)."""
+    """Pinocchio (q, v) of a state as messages or as their CDR bytes (realtime samplers keep bytes).
+
+    CDR bytes are decoded once per process: the nodes of a container that read the same state (the same bytes)
+    get copies of the first decode. Bytes that do not decode raise each time (nothing is cached for them)."""
     if isinstance(joints, bytes) and isinstance(odom, bytes):
-        return pinocchio_from_cdr(robot, joints, odom)
+        key = (joints, odom)
+        cached = _state_cache.get(key)
+        if cached is None:
+            cached = pinocchio_from_cdr(robot, joints, odom)
+            if len(_state_cache) >= STATE_CACHE_SIZE:  # the oldest goes (pop: another thread may have taken it)
+                _state_cache.pop(next(iter(_state_cache), key), None)
+            _state_cache[key] = cached
+        return cached[0].copy(), cached[1].copy()
     if isinstance(joints, bytes) or isinstance(odom, bytes):
         raise MessageError("a state's /joint_states and /odom must both be messages or both be CDR bytes")
     return pinocchio_from_msgs(robot, joints, odom)

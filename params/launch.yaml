@@ -14,6 +14,16 @@
 #                      the graph); not for the emulator. Same as `anymal-lqr-launch --respawn NAME`.
 #   respawn_max        restarts allowed before the graph is stopped (optional, default 3)
 #
+#   plugin             optional module:Class of a node class that stands in for the stack's under this name
+#                      (e.g. your own controller; it must publish and read the node's schema topics)
+#
+# containers: processes that host several nodes, as ros2 launch's ComposableNodeContainer. Each node listed
+# (and launched) runs in that container, still its own rclpy node with its own name, parameters and topics;
+# its messages still go through DDS. A container starts where its first launched node is listed and restarts
+# whole if one of its nodes may respawn. `anymal-lqr-launch --layout processes` ignores the containers (one
+# process per node); `--standalone NODE` takes one node out of its container. The emulator, the robot, always
+# runs alone. One node's crash takes its whole container down.
+#
 # Nodes start in the order listed. The emulator starts last, once the other three nodes are up, so
 # that its first state reaches every subscriber and a lockstep run is deterministic: its own
 # start-up check counts subscribers, and the launcher's recorder is one of them.
@@ -29,3 +39,7 @@ nodes:
     ros_args: []
     use_sim_time: false
     wait_for_previous: true
+
+containers:
+  - name: stack
+    nodes: [state_estimator, footstep_mpc, trajectory_generator, controller, viewer]

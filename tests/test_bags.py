@@ -37,7 +37,9 @@ from nodes import plan_messages as pm
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL="egl")
-PUBLISHED = re.compile(r"^\[(\w+)\] anymal-lqr-node: published messages per topic: (\{.*\})$")
+PUBLISHED = re.compile(r"^\[\w+\] anymal-lqr-node: (\w+): published messages per topic: (\{.*\})$")
+"""A node's shutdown line as the launcher forwards it: ``[process] anymal-lqr-node: node: ...`` (the process is the
+node's own or its container)."""
 RUN_S = 2.0
 
 

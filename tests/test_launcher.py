@@ -200,16 +200,57 @@ def test_lockstep_run_reproduces_the_in_process_loop(tmp_path: Path, domain_id: 
         assert set(speed) == {"python_loop_us", "schur_12x12_us"}
         assert all(math.isfinite(v) and v > 0.0 for v in speed.values()), speed
 
-    from anymal_lqr.planning.planner import VelocityCommand
-    from anymal_lqr.sim.loop import SimulationConfig, run_simulation
+    assert report["layout"] == "composed"
+    assert report["processes"]["stack"]["nodes"] == ["footstep_mpc", "trajectory_generator", "controller"]
+    assert report["graph_cpu_ms_per_cycle"] > 0.0
+    oracle = in_process_run("--vx", "0.5", "--duration", "2")
+    for field in EQUIVALENT_FIELDS:
+        assert report[field] == getattr(oracle, field), field
 
-    oracle = run_simulation(SimulationConfig(duration_s=2.0, command=VelocityCommand(0.5, 0.0, 0.0)))
+
+EQUIVALENT_FIELDS = ("mean_vx", "mean_vy", "mean_yaw_rate", "min_base_height_m", "max_abs_torque_nm")
+"""Report fields of a lockstep launch that equal `anymal-lqr run`'s to the bit (the graph adds no behaviour)."""
+
+
+def in_process_run(*options: str) -> Any:
+    """The report of ``anymal-lqr run OPTIONS`` (its own configuration from its own command line)."""
+    from anymal_lqr.cli import build_parser, config_from_args
+    from anymal_lqr.sim.loop import run_simulation
+
+    return run_simulation(config_from_args(build_parser().parse_args(["run", *options])))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layout", ["composed", "processes"])
+@pytest.mark.parametrize("hardware", ["ideal", "anymal"])
+def test_lockstep_launch_equals_the_in_process_run_on_either_layout(layout: str, hardware: str, tmp_path: Path,
+                                                                     domain_id: int) -> None:
+    """The equivalence test: a 1.5 s lockstep trot through the composed container or one process per node, on
+    ideal hardware or on the emulated ANYmal's (with the state_estimator node), reports the same largest torque,
+    lowest base and mean velocities as `anymal-lqr run` with the same options, to the bit (the means on the
+    ANYmal hardware to 4 ulp, see below)."""
+    report_path = tmp_path / "report.json"
+    proc = subprocess.run(
+        launcher_argv(domain_id, "--mode", "lockstep", "--duration", "1.5", "--cmd", "0.5,0,0", "--hardware", hardware,
+                      "--layout", layout, "--report", str(report_path), "--quiet", "--timeout-s", "100"),
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    report = json.loads(report_path.read_text())
+    assert report["layout"] == layout and report["sim_time_s"] == pytest.approx(1.5, abs=1e-9)
+    oracle = in_process_run("--vx", "0.5", "--duration", "1.5", "--hardware", hardware)
+    assert report["max_abs_torque_nm"] == oracle.max_abs_torque_nm
+    assert report["min_base_height_m"] == oracle.min_base_height_m
     for field in ("mean_vx", "mean_vy", "mean_yaw_rate"):
-        assert report[field] == pytest.approx(getattr(oracle, field), abs=1e-6), field
+        # On the ANYmal hardware the launcher takes the base velocity from /emulator/ground_truth/odom (its twist
+        # in the base frame, rotated back): mean_vy came out 1 ulp off the loop's world-frame mean, on both layouts.
+        tolerance = 0.0 if hardware == "ideal" else 4 * math.ulp(abs(getattr(oracle, field)))
+        assert abs(report[field] - getattr(oracle, field)) <= tolerance, (field, report[field], getattr(oracle, field))
 
 
 @contextlib.contextmanager
-def _running_graph(ros: tuple[Any, Any], domain_id: int) -> Iterator[tuple[subprocess.Popen[str], LineReader]]:
+def _running_graph(ros: tuple[Any, Any], domain_id: int, *options: str
+                   ) -> Iterator[tuple[subprocess.Popen[str], LineReader]]:
     """A launcher with a long run whose graph is up and whose simulated time advances; killed on exit."""
     from rosgraph_msgs.msg import Clock
 
@@ -222,7 +263,7 @@ def _running_graph(ros: tuple[Any, Any], domain_id: int) -> Iterator[tuple[subpr
         msgs_schema.load()[msgs_schema.CLOCK].qos(),
     )
     proc = subprocess.Popen(
-        launcher_argv(domain_id, "--duration", "600"),
+        launcher_argv(domain_id, "--duration", "600", *options),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -240,36 +281,44 @@ def _running_graph(ros: tuple[Any, Any], domain_id: int) -> Iterator[tuple[subpr
             proc.wait(timeout=10)
 
 
+def started_processes(lines: list[str]) -> dict[str, int]:
+    """Process name -> pid from the launcher's ``started NAME pid N`` notes."""
+    return {m.group(1): int(m.group(2)) for line in lines if (m := re.search(r"started (\w+) pid (\d+)", line))}
+
+
 @pytest.mark.slow
-def test_killed_node_stops_the_graph_with_exit_3(ros: tuple[Any, Any], domain_id: int) -> None:
-    """SIGKILL of the controller while the graph runs: the launcher names it, stops the other nodes
-    (no orphan left) and exits 3."""
-    with _running_graph(ros, domain_id) as (proc, stderr):
-        pids = {
-            m.group(1): int(m.group(2))
-            for line in stderr.lines
-            if (m := re.search(r"started (\w+) pid (\d+)", line))
-        }
-        assert set(pids) == set(msgs_schema.NODE_NAMES)
-        os.kill(pids["controller"], signal.SIGKILL)
+@pytest.mark.parametrize(("layout", "victim", "label"), [("processes", "controller", "node controller"),
+                                                         ("composed", "stack", "container stack")])
+def test_killed_process_stops_the_graph_with_exit_3(layout: str, victim: str, label: str, ros: tuple[Any, Any],
+                                                     domain_id: int) -> None:
+    """SIGKILL of the controller's process (its own, or the container) while the graph runs: the launcher names it,
+    stops the other processes (no orphan left) and exits 3."""
+    with _running_graph(ros, domain_id, "--layout", layout) as (proc, stderr):
+        pids = started_processes(stderr.lines)
+        expected = (set(msgs_schema.NODE_NAMES) if layout == "processes" else {"stack", "emulator"})
+        assert set(pids) == expected
+        os.kill(pids[victim], signal.SIGKILL)
         assert proc.wait(timeout=30) == 3
         text = stderr.text()
-        assert "anymal-lqr-launch: node controller died (exit code -9)" in text, text[-3000:]
+        assert f"anymal-lqr-launch: {label} died (exit code -9)" in text, text[-3000:]
         assert not wait_gone(list(pids.values()), 5.0), "node processes outlived the launcher"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_every_node_cleanly(sig: int, code: int, ros: tuple[Any, Any], domain_id: int) -> None:
-    """SIGINT/SIGTERM to the launcher while the graph runs: every node gets SIGINT and exits 0 (no
-    escalation), none outlives the launcher, and the launcher exits 128 + signal number."""
+    """SIGINT/SIGTERM to the launcher while the composed graph runs: every process gets SIGINT and exits 0 (no
+    escalation), each node of the container reports its counts, none outlives the launcher, and the launcher exits
+    128 + signal number."""
     with _running_graph(ros, domain_id) as (proc, stderr):
-        pids = [int(m.group(1)) for line in stderr.lines if (m := re.search(r"started \w+ pid (\d+)", line))]
+        pids = list(started_processes(stderr.lines).values())
         proc.send_signal(sig)
         assert proc.wait(timeout=20) == code
         text = stderr.text()
-        for name in msgs_schema.NODE_NAMES:
+        for name in ("stack", "emulator"):
             assert f"stopped {name} (exit code 0)" in text, text[-3000:]
+        for name in msgs_schema.NODE_NAMES:
+            assert f"anymal-lqr-node: {name}: published messages per topic" in text, (name, text[-3000:])
         assert "did not stop" not in text
         assert not wait_gone(pids, 5.0), "node processes outlived the launcher"
 
@@ -357,13 +406,15 @@ def test_teleop_refuses_bad_values_with_exit_2(options: list[str], field: str, d
 
 @pytest.mark.slow
 def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path: Path, domain_id: int) -> None:
-    """SIGKILL of footstep_mpc mid-trot with ``--respawn footstep_mpc``: the launcher restarts it and the
+    """SIGKILL of footstep_mpc mid-trot with ``--respawn footstep_mpc`` (out of the container, ``--standalone``):
+    the launcher restarts it and the
     run completes (exit 0) without a fall; meanwhile the controller stood in its safe mode, and the
     report counts the respawn."""
     report_path = tmp_path / "report.json"
     proc = subprocess.Popen(
         launcher_argv(domain_id, "--mode", "lockstep", "--duration", "20", "--cmd", "0.5,0,0", "--respawn",
-                      "footstep_mpc", "--report", str(report_path), "--timeout-s", "300"),
+                      "footstep_mpc", "--standalone", "footstep_mpc", "--report", str(report_path), "--timeout-s",
+                      "300"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True,
     )
     stderr = LineReader(proc.stderr)

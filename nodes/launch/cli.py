@@ -28,7 +28,7 @@ from anymal_lqr.sim.loop import CommandLimits
 from nodes.bag_recorder import RecordConfig
 from nodes.cli_args import parse_finite_numbers
 from nodes.launch.console import PROG
-from nodes.launch.description import DEFAULT_LAUNCH_FILE, LaunchConfig, LaunchDescription, LaunchError
+from nodes.launch.description import DEFAULT_LAUNCH_FILE, LAYOUTS, LaunchConfig, LaunchDescription, LaunchError
 from nodes.launch.launcher import EXIT_USAGE, Launcher
 
 MODES = msgs_schema.MODES
@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Launch the anymal_lqr ROS 2 node graph (emulator, footstep_mpc, trajectory_generator, "
-        "controller) as separate processes, record the run from its topics and print a JSON report "
+        "controller; by default the last three composed in one container process), record the run from its topics and print a JSON report "
         "(the fields of `anymal-lqr run`, plus real_time_factor, node_cycle_ms, node_stage_times_us, node_skipped_states (per node, the 400 Hz states it processed and skipped), deadline_miss_rate and machine_speed (a fixed yardstick timed before the graph starts and after it stops: how fast the machine was)).",
         epilog="Exit codes: 0 completed, 1 the robot fell, 2 bad usage, 3 a node died, 4 start-up or wall "
         "timeout, "
@@ -159,6 +159,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="realtime mode: the emulator runs physics steps it is at most S late for back to back, so "
         "simulated time keeps the wall clock's pace as real hardware does (0: late steps are dropped, like "
         "a ROS timer's ticks, and the reached real_time_factor can fall below F)",
+    )
+    parser.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default="composed",
+        help="composed: the launch file's containers, i.e. the stack's nodes in one process and the emulator (the "
+        "robot) in its own; processes: one process per node (debugging, isolation: a crash takes down one node, "
+        "not the container)",
+    )
+    parser.add_argument(
+        "--standalone",
+        default="",
+        metavar="NODE[,NODE]",
+        help="run these nodes each in a process of their own, out of their container",
+    )
+    parser.add_argument(
+        "--exclude",
+        default="",
+        metavar="NODE[,NODE]",
+        help="do not launch these nodes: your own nodes stand in for them (same topics, msgs_schema); the "
+        "emulator waits until they subscribe and publish",
     )
     parser.add_argument(
         "--respawn",
@@ -334,6 +355,16 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         launch = launch.with_optional("viewer", tuple(viewer_args), last=True)
     elif args.foxglove_host != DEFAULT_FOXGLOVE_HOST:
         raise LaunchError("--foxglove-host needs --foxglove [PORT]")
+    excluded = tuple(n.strip() for n in args.exclude.split(",") if n.strip())
+    for name in excluded:
+        if name not in launch.names or name == "emulator":
+            raise LaunchError(f"--exclude {name!r} is not a node of the launch description other than the emulator "
+                              f"{tuple(n for n in launch.names if n != 'emulator')}")
+    launch = launch.without(excluded)
+    standalone = tuple(n.strip() for n in args.standalone.split(",") if n.strip())
+    for name in standalone:
+        if name not in launch.names:
+            raise LaunchError(f"--standalone {name!r} is not a launched node {launch.names}")
     respawn = [n.strip() for n in args.respawn.split(",") if n.strip()]
     for name in respawn:
         if name not in launch.names:
@@ -341,7 +372,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         if name == "emulator":
             raise LaunchError("--respawn emulator: the emulator cannot respawn (a new one would restart the simulation)")
     if respawn:
-        launch = LaunchDescription(tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
+        launch = replace(launch, nodes=tuple(replace(e, respawn=True) if e.name in respawn else e for e in launch.nodes))
     record = None
     if args.record is not None:
         from anymal_lqr.bags.storage import BagError
@@ -372,6 +403,9 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         record=record,
         state_source=state_source,
         hardware=args.hardware,
+        layout=args.layout,
+        standalone=standalone,
+        external=excluded,
     )
 
 

@@ -50,15 +50,81 @@ class NodeEntry:
     wait_for_previous: bool = False
     respawn: bool = False
     respawn_max: int = 3
+    plugin: str | None = None
+    """``module:Class`` of a node class that stands in for the stack's under this name (None: the stack's)."""
+
+
+@dataclass(frozen=True)
+class ContainerEntry:
+    """A container of the launch description (ros2 launch's ComposableNodeContainer): one process hosting
+    ``nodes`` (those of them the launch runs), each still its own rclpy node with its own arguments."""
+
+    name: str
+    nodes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ProcessEntry:
+    """One process of a launch: a node alone, or a container with its nodes in start order."""
+
+    name: str
+    entries: tuple[NodeEntry, ...]
+    container: bool
+
+    @property
+    def node_names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.entries)
+
+    @property
+    def clock_source(self) -> bool:
+        """No node of it uses sim time (the emulator: it publishes /clock)."""
+        return not any(e.use_sim_time for e in self.entries)
+
+    @property
+    def wait_for_previous(self) -> bool:
+        return any(e.wait_for_previous for e in self.entries)
+
+    @property
+    def respawn(self) -> bool:
+        """The process restarts when it dies if any node of it may respawn (a container restarts whole)."""
+        return any(e.respawn for e in self.entries)
+
+    @property
+    def respawn_max(self) -> int:
+        return min((e.respawn_max for e in self.entries if e.respawn), default=0)
+
+
+LAYOUTS = ("composed", "processes")
+"""composed: the launch file's containers (default); processes: one process per node (debugging, isolation)."""
 
 
 @dataclass(frozen=True)
 class LaunchDescription:
     nodes: tuple[NodeEntry, ...]
+    containers: tuple[ContainerEntry, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(n.name for n in self.nodes)
+
+    def processes(self, layout: str = "composed", standalone: tuple[str, ...] = ()) -> tuple[ProcessEntry, ...]:
+        """The launch's processes in start order: each container where its first launched node is listed, with
+        the launched nodes it names in the node list's order; every other node alone. ``layout`` processes, or a
+        node in ``standalone``: that node alone too."""
+        home: dict[str, str] = {}
+        if layout == "composed":
+            for container in self.containers:
+                for name in container.nodes:
+                    if name in self.names and name not in standalone:
+                        home.setdefault(name, container.name)
+        processes: list[ProcessEntry] = []
+        for entry in self.nodes:
+            if entry.name not in home:
+                processes.append(ProcessEntry(entry.name, (entry,), container=False))
+            elif home[entry.name] not in (p.name for p in processes):
+                members = tuple(e for e in self.nodes if home.get(e.name) == home[entry.name])
+                processes.append(ProcessEntry(home[entry.name], members, container=True))
+        return tuple(processes)
 
     def with_estimator(self) -> LaunchDescription:
         """This description with the state_estimator started just before the emulator (kept if listed)."""
@@ -67,19 +133,23 @@ class LaunchDescription:
         entries = list(self.nodes)
         at = self.names.index("emulator") if "emulator" in self.names else len(entries)
         entries.insert(at, NodeEntry("state_estimator", ()))
-        return LaunchDescription(tuple(entries))
+        return replace(self, nodes=tuple(entries))
 
     def with_optional(self, name: str, ros_args: tuple[str, ...] = (), last: bool = False) -> LaunchDescription:
         """This description with the optional node ``name`` (bridge, viewer) started just before the emulator, or
         after it with ``last`` (kept if already listed; the ``ros_args`` are appended to its entry)."""
         if name in self.names:
-            return LaunchDescription(tuple(
+            return replace(self, nodes=tuple(
                 replace(e, ros_args=e.ros_args + ros_args) if e.name == name
                 else e for e in self.nodes))
         entries = list(self.nodes)
         at = self.names.index("emulator") if "emulator" in self.names and not last else len(entries)
         entries.insert(at, NodeEntry(name, ros_args, use_sim_time=name not in WALL_CLOCK_NODES))
-        return LaunchDescription(tuple(entries))
+        return replace(self, nodes=tuple(entries))
+
+    def without(self, names: tuple[str, ...]) -> LaunchDescription:
+        """This description without the nodes ``names`` (a user's own nodes stand in for them)."""
+        return replace(self, nodes=tuple(e for e in self.nodes if e.name not in names))
 
     @classmethod
     def load(cls, path: str | Path) -> LaunchDescription:
@@ -90,7 +160,7 @@ class LaunchDescription:
             raise LaunchError(f"--launch-file {path}: {exc}") from None
         if not isinstance(raw, dict) or not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
             raise LaunchError(f"--launch-file {path}: expected a mapping with a non-empty list 'nodes'")
-        unknown_top = set(raw) - {"nodes"}
+        unknown_top = set(raw) - {"nodes", "containers"}
         if unknown_top:
             raise LaunchError(f"--launch-file {path}: unknown keys {sorted(unknown_top)}")
         entries: list[NodeEntry] = []
@@ -98,7 +168,8 @@ class LaunchDescription:
             where = f"--launch-file {path}: nodes[{i}]"
             if not isinstance(item, dict) or "name" not in item:
                 raise LaunchError(f"{where} must be a mapping with a 'name'")
-            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous", "respawn", "respawn_max"}
+            unknown = set(item) - {"name", "ros_args", "use_sim_time", "wait_for_previous", "respawn", "respawn_max",
+                                   "plugin"}
             if unknown:
                 raise LaunchError(f"{where} has unknown keys {sorted(unknown)}")
             name = item["name"]
@@ -119,8 +190,41 @@ class LaunchDescription:
                 raise LaunchError(f"{where}.respawn_max={respawn_max!r} must be an integer in 0..100")
             if flags["respawn"] and name == "emulator":
                 raise LaunchError(f"{where}: the emulator cannot respawn (a new one would restart the simulation)")
-            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), respawn_max=respawn_max, **flags))
-        return cls(tuple(entries))
+            plugin = item.get("plugin")
+            if plugin is not None and (not isinstance(plugin, str) or plugin.count(":") != 1
+                                       or not all(plugin.split(":"))):
+                raise LaunchError(f"{where}.plugin={plugin!r} must be 'module:Class'")
+            entries.append(NodeEntry(name, tuple(str(a) for a in ros_args), respawn_max=respawn_max, plugin=plugin,
+                                     **flags))
+        return cls(tuple(entries), cls._containers(raw.get("containers") or [], path))
+
+    @staticmethod
+    def _containers(raw: object, path: Path) -> tuple[ContainerEntry, ...]:
+        if not isinstance(raw, list):
+            raise LaunchError(f"--launch-file {path}: containers must be a list")
+        containers: list[ContainerEntry] = []
+        placed: dict[str, str] = {}
+        for i, item in enumerate(raw):
+            where = f"--launch-file {path}: containers[{i}]"
+            if not isinstance(item, dict) or set(item) != {"name", "nodes"}:
+                raise LaunchError(f"{where} must be a mapping with exactly 'name' and 'nodes'")
+            name, members = item["name"], item["nodes"]
+            if not isinstance(name, str) or not name.isidentifier() or name in LAUNCHABLE_NODES:
+                raise LaunchError(f"{where}.name={name!r} must be an identifier that is not a node's name")
+            if name in (c.name for c in containers):
+                raise LaunchError(f"{where}.name={name!r} is listed twice")
+            if not isinstance(members, list) or not members:
+                raise LaunchError(f"{where}.nodes={members!r} must be a non-empty list of node names")
+            for member in members:
+                if member not in LAUNCHABLE_NODES or member == "emulator":
+                    raise LaunchError(f"{where}.nodes: {member!r} is not a node a container can host "
+                                      f"({[n for n in LAUNCHABLE_NODES if n != 'emulator']}; the emulator is the "
+                                      "robot and runs alone)")
+                if member in placed:
+                    raise LaunchError(f"{where}.nodes: {member!r} is already in container {placed[member]}")
+                placed[member] = name
+            containers.append(ContainerEntry(name, tuple(members)))
+        return tuple(containers)
 
 
 @dataclass(frozen=True)
@@ -146,6 +250,13 @@ class LaunchConfig:
     record: RecordConfig | None = None  # --record: the bag to write
     state_source: str = "ground_truth"  # /odom from the emulator or from the state_estimator node
     hardware: str | None = None  # --hardware: the emulator's hardware_profile (None: the parameter file's)
+    layout: str = "composed"  # --layout: the launch file's containers, or one process per node
+    standalone: tuple[str, ...] = ()  # --standalone: nodes left out of their container, in a process of their own
+    external: tuple[str, ...] = ()  # --exclude: nodes not launched; a user's own nodes stand in for them
+
+    @property
+    def processes(self) -> tuple[ProcessEntry, ...]:
+        return self.launch.processes(self.layout, self.standalone)
 
     @property
     def total_cycles(self) -> int:

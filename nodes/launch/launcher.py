@@ -29,7 +29,7 @@ from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_ma
 from nodes.bag_recorder import PUMP_PERIOD_S, BagRecorder
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig
-from nodes.launch.processes import GraphProcesses, node_argv, stop_processes
+from nodes.launch.processes import GraphProcesses, process_argv, stop_processes
 from nodes.launch.recorder import RunRecorder
 
 EXIT_OK = 0
@@ -62,7 +62,7 @@ class Launcher:
         self.config = config
         self.domain_id = domain_id
         self.console = Console(config.quiet)
-        self.nodes = GraphProcesses(config.launch, domain_id, self.console)
+        self.nodes = GraphProcesses(domain_id, self.console)
         self._signal: int | None = None
         self._signals_seen = 0
         self._started_wall = time.monotonic()
@@ -158,17 +158,17 @@ class Launcher:
             if self.bag is not None:
                 self.bag.pump()
 
-    def _publishers(self, schema: Any, name: str) -> list[Any]:
-        """The launched node processes that publish ``name``."""
-        return [p for p in self.nodes.processes if p.name in schema[name].publishers]
+    def _publishers(self, schema: Any, name: str) -> list[tuple[Any, str]]:
+        """(process, node) of every launched node that publishes ``name``."""
+        return [(p, node) for p in self.nodes.processes for node in p.node_names if node in schema[name].publishers]
 
     def _published(self, schema: Any, name: str) -> int | None:
-        """What the launched nodes reported publishing on ``name``; None if unknown (a node respawned, was
-        killed before it reported, or no launched node publishes it)."""
+        """What the launched nodes reported publishing on ``name``; None if unknown (a process respawned, was
+        killed before its nodes reported, or no launched node publishes it)."""
         publishers = self._publishers(schema, name)
-        if not publishers or any(p.respawned for p in publishers) or any(p.published is None for p in publishers):
+        if not publishers or any(p.respawned or node not in p.published for p, node in publishers):
             return None
-        return sum((p.published or {}).get(name, 0) for p in publishers)
+        return sum(p.published[node].get(name, 0) for p, node in publishers)
 
     def _close_bag(self) -> dict[str, Any]:
         """Drain what is still queued (``BagRecorder.drain``), close the bag, and compare its counts with
@@ -249,16 +249,18 @@ class Launcher:
         cfg = self.config
         deadline = self._started_wall + cfg.startup_timeout_s
         started: list[str] = []
-        for entry in cfg.launch.nodes:
+        for entry in cfg.processes:
             if entry.wait_for_previous and started:
-                self._wait_for_publishers(tuple(started), deadline, f"nodes {', '.join(started)}")
+                # A user's own node standing in for an excluded one is waited for too (--exclude).
+                self._wait_for_publishers(tuple(started) + cfg.external, deadline,
+                                          f"nodes {', '.join(started + list(cfg.external))}")
             self._supervise()
             try:
-                self.nodes.start(entry, node_argv(entry, cfg))
+                self.nodes.start(entry, process_argv(entry, cfg))
             except OSError as exc:
-                raise GraphStopped(EXIT_NODE_DIED, f"could not start node {entry.name}: {exc}") from None
-            started.append(entry.name)
-        self._wait_for_publishers(cfg.launch.names, deadline, "the graph")
+                raise GraphStopped(EXIT_NODE_DIED, f"could not start {entry.name}: {exc}") from None
+            started.extend(entry.node_names)
+        self._wait_for_publishers(cfg.launch.names + cfg.external, deadline, "the graph")
         topics = sum(
             1 for t in msgs_schema.load().topics.values()
             if any(t.published_with(n, cfg.state_source) for n in cfg.launch.names)

@@ -1,20 +1,20 @@
-"""The node processes: their command lines, spawning, output forwarding, respawn and the staged stop.
+"""The graph's processes: their command lines, spawning, output forwarding, respawn and the staged stop.
 
-Each node of the launch description runs as ``python -m nodes.main NAME --ros-args --params-file PARAMS ...
--p mode:=M -p use_sim_time:=true`` in its own process group, with ``ROS_DOMAIN_ID`` set, and every line it
-prints is forwarded to the launcher's stderr prefixed with ``[name] ``. The kernel kills it if the launcher
-dies (``_BOOTSTRAP``), and an ``atexit`` guard kills what is left when the launcher exits.
+A process is a node alone (``python -m nodes.main NAME --ros-args --params-file PARAMS ... -p mode:=M``) or a
+container of several (``python -m nodes.main container NAME NODE --ros-args ... -- NODE ...``, ``nodes.host``),
+each in its own process group with ``ROS_DOMAIN_ID`` set; every line it prints is forwarded to the launcher's
+stderr prefixed with ``[name] ``. The kernel kills it if the launcher dies (``_BOOTSTRAP``), and an ``atexit``
+guard kills what is left when the launcher exits.
 
-A node that dies stops the graph (fail-fast), unless its launch entry says ``respawn: true`` (or
+A process that dies stops the graph (fail-fast), unless a node of it has ``respawn: true`` in the launch file (or
 ``--respawn NAME``): then it is restarted with the same command line, up to ``respawn_max`` times
-(``GraphProcesses.respawns`` counts the restarts). The emulator cannot respawn.
+(``GraphProcesses.respawns`` counts the restarts), a container with all its nodes. The emulator cannot respawn.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import json
 import os
 import signal
 import subprocess
@@ -25,9 +25,10 @@ from collections.abc import Callable
 from typing import IO
 
 import msgs_schema
-from nodes.bag_recorder import PUBLISHED_PREFIX
+from nodes.bag_recorder import parse_published_line
+from nodes.host import NodeSpec, container_argv
 from nodes.launch.console import Console
-from nodes.launch.description import LaunchConfig, LaunchDescription, NodeEntry
+from nodes.launch.description import LaunchConfig, NodeEntry, ProcessEntry
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 2.0
@@ -51,14 +52,9 @@ def _float_param(value: float) -> str:
     return text if ("." in text or "e" in text or "n" in text) else text + ".0"
 
 
-def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
-    """The command line of one node process (what ``ros2 launch`` would run)."""
+def node_ros_args(entry: NodeEntry, config: LaunchConfig) -> list[str]:
+    """The ROS arguments of one node (what ``ros2 launch`` would pass it), the same in either layout."""
     argv = [
-        sys.executable,
-        "-m",
-        "nodes.main",
-        entry.name,
-        "--ros-args",
         "--params-file",
         str(config.params_path),
         *entry.ros_args,
@@ -84,7 +80,8 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
 
         def listeners(topic: str) -> int:
             recorded = config.record is not None and topic in config.record.topics
-            return len(set(schema[topic].subscribers) & set(config.launch.names)) + 1 + int(recorded)
+            nodes = set(config.launch.names) | set(config.external)  # a user's stand-in reads it too
+            return len(set(schema[topic].subscribers) & nodes) + 1 + int(recorded)
 
         emulator_odom = msgs_schema.GROUND_TRUTH_ODOM if config.state_source == "estimator" else msgs_schema.ODOM
         argv += [
@@ -97,15 +94,34 @@ def node_argv(entry: NodeEntry, config: LaunchConfig) -> list[str]:
     return argv
 
 
-class NodeProcess:
-    """One node process in its own session (process group), its output forwarded with a ``[name] `` prefix."""
+def process_argv(process: ProcessEntry, config: LaunchConfig) -> list[str]:
+    """The command line of one process: ``nodes.main NODE --ros-args ...`` for a node alone, ``nodes.main
+    container NAME NODE --ros-args ... -- ...`` for a container (each node its own arguments, ``nodes.host``)."""
+    def token(entry: NodeEntry) -> str:
+        return entry.name if entry.plugin is None else f"{entry.name}={entry.plugin}"
 
-    def __init__(self, entry: NodeEntry, argv: list[str], env: dict[str, str], console: Console) -> None:
+    if not process.container:
+        (entry,) = process.entries
+        return [sys.executable, "-m", "nodes.main", token(entry), "--ros-args", *node_ros_args(entry, config)]
+    specs = [NodeSpec(e.name, tuple(node_ros_args(e, config)), e.plugin) for e in process.entries]
+    return [sys.executable, "-m", "nodes.main", *container_argv(process.name, specs)]
+
+
+class NodeProcess:
+    """One process (a node, or a container of nodes) in its own session (process group), its output forwarded
+    with a ``[name] `` prefix."""
+
+    def __init__(self, entry: ProcessEntry, argv: list[str], env: dict[str, str], console: Console) -> None:
         self.name = entry.name
+        self.entry = entry
+        self.node_names = entry.node_names
         self.argv = argv
-        self.clock_source = not entry.use_sim_time
-        self.published: dict[str, int] | None = None  # the node's own counts, printed when it stops
+        self.clock_source = entry.clock_source
+        self.published: dict[str, dict[str, int]] = {}  # per node, its own counts, printed when it stops
         self.respawned = False  # a restart: its counts cover only its own life
+        self.label = f"container {entry.name}" if entry.container else f"node {entry.name}"
+        """How the process names itself in its own messages (``nodes.host.Host.label``) and in the launcher's."""
+        self.failure: str | None = None  # "node NAME raised ...", if a node of it raised
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],
             stdin=subprocess.DEVNULL,
@@ -136,10 +152,12 @@ class NodeProcess:
         with contextlib.suppress(ValueError, OSError):
             for line in stream:
                 text = line.rstrip()
-                _, marker, counts = text.partition(PUBLISHED_PREFIX)
-                if marker:
-                    with contextlib.suppress(ValueError):
-                        self.published = {str(k): int(v) for k, v in json.loads(counts).items()}
+                published = parse_published_line(text)
+                if published is not None:
+                    self.published[published[0]] = published[1]
+                _, marker, failure = text.partition(f"anymal-lqr-node: {self.label}: ")
+                if marker and " raised " in failure:
+                    self.failure = failure
                 console.line(f"[{self.name}] {text}")
 
     def poll(self) -> int | None:
@@ -221,27 +239,30 @@ def _kill_leftovers() -> None:
 atexit.register(_kill_leftovers)
 
 
+def _hosting(entry: ProcessEntry) -> str:
+    return f" (container of {', '.join(entry.node_names)})" if entry.container else ""
+
+
 class GraphProcesses:
     """The graph's node processes in start order: started one by one, a dead one restarted if its launch
     entry lets it respawn."""
 
-    def __init__(self, launch: LaunchDescription, domain_id: int, console: Console) -> None:
-        self.launch = launch
+    def __init__(self, domain_id: int, console: Console) -> None:
         self.domain_id = domain_id
         self.console = console
         self.processes: list[NodeProcess] = []
         self.respawns: dict[str, int] = {}
-        """Restarts per node (launch description ``respawn``), reported as ``respawns``."""
+        """Restarts per process (a node's or a container's name), reported as ``respawns``."""
 
     def _env(self) -> dict[str, str]:
         return dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
 
-    def start(self, entry: NodeEntry, argv: list[str]) -> NodeProcess:
-        """Start one node; ``OSError`` if its process cannot be spawned."""
+    def start(self, entry: ProcessEntry, argv: list[str]) -> NodeProcess:
+        """Start one process; ``OSError`` if it cannot be spawned."""
         process = NodeProcess(entry, argv, self._env(), self.console)
         self.processes.append(process)
         _LIVE.append(process)
-        self.console.note(f"started {entry.name} pid {process.pid}")
+        self.console.note(f"started {entry.name} pid {process.pid}{_hosting(entry)}")
         return process
 
     def reap(self) -> str | None:
@@ -250,20 +271,21 @@ class GraphProcesses:
             code = p.poll()
             if code is None:
                 continue
-            entry = next(e for e in self.launch.nodes if e.name == p.name)
+            entry = p.entry
+            p.join_output(1.0)  # its last lines (a node's exception) are read before it is reported
             done = self.respawns.get(p.name, 0)
             if not entry.respawn or done >= entry.respawn_max:
                 limit = f" after {done} respawns (respawn_max {entry.respawn_max})" if entry.respawn else ""
-                return f"node {p.name} died (exit code {code}){limit}"
+                why = f": {p.failure}" if p.failure else ""
+                return f"{p.label} died (exit code {code}){limit}{why}"
             self.respawns[p.name] = done + 1
-            self.console.note(f"node {p.name} died (exit code {code}); respawning ({done + 1}/{entry.respawn_max})")
-            p.join_output(1.0)
+            self.console.note(f"{p.label} died (exit code {code}); respawning ({done + 1}/{entry.respawn_max})")
             try:
                 process = NodeProcess(entry, p.argv, self._env(), self.console)
             except OSError as exc:
-                return f"could not respawn node {p.name}: {exc}"
+                return f"could not respawn {p.label}: {exc}"
             process.respawned = True
             self.processes[i] = process
             _LIVE.append(process)
-            self.console.note(f"started {entry.name} pid {process.pid} (respawn {done + 1})")
+            self.console.note(f"started {entry.name} pid {process.pid}{_hosting(entry)} (respawn {done + 1})")
         return None

@@ -260,7 +260,19 @@ class RunRecorder:
                 "cpu_median": values.get("cycle_cpu_ms_median", math.nan),
                 "cpu_p99": values.get("cycle_cpu_ms_p99", math.nan),
                 "process_cpu_per_cycle": values.get("process_cpu_ms_per_cycle", math.nan),
+                "node_cpu_per_cycle": values.get("node_cpu_ms_per_cycle", math.nan),
             }
+
+        def process_cpu(nodes: tuple[str, ...]) -> float:
+            """A process's CPU per control cycle [ms], as its node with the most cycles counted it (each node of
+            a container reports the whole process's CPU over its own cycles)."""
+            known = [diag[n] for n in nodes if n in diag and "cycles" in diag[n]]
+            if not known:
+                return math.nan
+            return max(known, key=lambda v: v["cycles"]).get("process_cpu_ms_per_cycle", math.nan)
+
+        processes = {p.name: {"nodes": list(p.node_names), "cpu_ms_per_cycle": process_cpu(p.node_names)}
+                     for p in cfg.processes}
 
         def stages(values: dict[str, float]) -> dict[str, dict[str, float]]:
             """The node's ``<stage>_median`` / ``<stage>_p99`` diagnostics, per stage [us]."""
@@ -298,6 +310,9 @@ class RunRecorder:
             "watchdog_engaged_at_s": watchdog,
             "node_cycle_ms": {name: percentiles(diag[name]) for name in cfg.launch.names if name in diag},
             "node_stage_times_us": {name: stages(diag[name]) for name in cfg.launch.names if name in diag},
+            "layout": cfg.layout,
+            "processes": processes,
+            "graph_cpu_ms_per_cycle": sum(p["cpu_ms_per_cycle"] for p in processes.values()),
             "node_skipped_states": {name: skipped(diag[name]) for name in cfg.launch.names
                                     if "states_processed" in diag.get(name, {})},
             "bridge": diag.get("bridge") if "bridge" in cfg.launch.names else None,
