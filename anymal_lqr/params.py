@@ -478,8 +478,10 @@ SHELL_PARAMETERS: dict[str, dict[str, tuple[Any, str]]] = {
                                      "(the 3 graph nodes; the launcher adds its recorder)"),
         "real_time_factor": (1.0, "realtime: simulated seconds per wall second of the physics clock (1 = "
                                   "hardware speed; below 1 leaves CPU headroom on a slow machine)"),
-        "realtime_clock_period_s": (0.05, "realtime: publish /clock this often (simulated time) [s]; "
-                                          "lockstep publishes it every step"),
+        "clock_period_s": (0.05, "publish /clock this often (simulated time) [s]; 0.0025 (or 0): every step. "
+                                 "The nodes' clocks need it only to date their diagnostics and to judge stamps "
+                                 "from the future (0.1 s tolerance); each /clock costs every process that reads "
+                                 "it a callback"),
         "realtime_max_catch_up_s": (0.0, "realtime: a physics tick this much late or less runs the missed "
                                          "steps back to back, so simulated time keeps up with the wall "
                                          "clock as real hardware's does; 0 drops late ticks like a ROS "

@@ -37,12 +37,13 @@ topics:
   - name: /clock
     type: rosgraph_msgs/msg/Clock
     qos: sensor
-    rate_hz: 400
+    rate_hz: 20
     publisher: emulator
     subscribers: []
     semantics: >-
       Simulated time; advances by one 2.5 ms control period per emulator step. Nodes run with use_sim_time.
-      Realtime mode: published every realtime_clock_period_s of the emulator (default 50 ms, 20 Hz).
+      Published every clock_period_s of the emulator (default 50 ms: 20 Hz of simulated time), in both modes;
+      the stamps of the 400 Hz messages carry the time of each step.
 
   - name: /joint_states
     type: sensor_msgs/msg/JointState

@@ -8,11 +8,9 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.callback_groups import CallbackGroup
@@ -30,8 +28,17 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
+from nodes.publishers import CountingPublisher
+from nodes.recent_samples import RecentSamples
 from nodes.rejections import RejectionLog
-from nodes.sampling import SampledCallbackGroup, SamplerWaitSet, SkippedStates, TopicSampler, cycle_key
+from nodes.sampling import (
+    SampledCallbackGroup,
+    SamplerWaitSet,
+    SkippedStates,
+    TopicSampler,
+    array_cycle_key,
+    cycle_key,
+)
 from nodes.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
 
 SCHEMA = msgs_schema.load()
@@ -56,6 +63,10 @@ RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, 
                                  msgs_schema.REFERENCE}
 """Every header-first 400 Hz topic a cycle reads, taken and published as CDR bytes (``plan_messages.*_to_cdr``):
 through rclpy's Python objects the plan's PoseArrays and the reference cost 100-200 us each per cycle, as bytes a few."""
+LOCKSTEP_RAW_ARRAYS = frozenset({msgs_schema.GAIT_PHASE})
+"""Float64MultiArray cycle topics (element 0 the stamp) that lockstep cycles also take as CDR bytes
+(``subscribe_cycle``; their stamp read by ``array_cycle_key``): rclpy's deserialisation of the gait phase cost the
+trajectory generator and the controller more than its decode."""
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 """GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
 is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
@@ -110,25 +121,6 @@ class CycleSync:
         return bucket
 
 
-class CountingPublisher:
-    """An rclpy Publisher that counts its ``publish`` calls into ``counts[topic]``."""
-
-    def __init__(self, publisher: Any, counts: dict[str, int]) -> None:
-        self._publisher = publisher
-        self._counts = counts
-        self.last_msg: Any = None
-        self.topic = publisher.topic_name
-        counts.setdefault(self.topic, 0)
-
-    def publish(self, msg: Any) -> None:
-        self._publisher.publish(msg)
-        self._counts[self.topic] += 1
-        self.last_msg = msg
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._publisher, name)
-
-
 class GraphNode(Node):
     """Base of the graph's nodes: declares the node's parameters and builds the core configs once."""
 
@@ -175,9 +167,9 @@ class GraphNode(Node):
         self._sim_time = self._uses_sim_time()
         self._clock_seen_ns = 0
         """The node clock's last reading [ns] (``reject_future_stamp``)."""
-        self._cycle_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
-        self._cycle_cpu_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
-        self._stage_us: dict[str, deque[float]] = {}
+        self._cycle_ms = RecentSamples(RECENT_SAMPLES)
+        self._cycle_cpu_ms = RecentSamples(RECENT_SAMPLES)
+        self._stage_us: dict[str, RecentSamples] = {}
         self.cycles = 0
         self.on_loop_failure: Callable[[BaseException], None] | None = None
         """Set by the host (``nodes.host``): a realtime loop's exception goes there instead of ending the process."""
@@ -390,7 +382,7 @@ class GraphNode(Node):
                            f"{last * 1e-9:.4f} s: dropped"), on_repeat=self.republish_last)
 
         def on_message(topic: str, msg: Any) -> None:
-            key = cycle_key(msg)
+            key = array_cycle_key(msg) if topic in LOCKSTEP_RAW_ARRAYS else cycle_key(msg)
             if self.reject_future_stamp(topic, key):
                 return
             complete = sync.add(topic, key, msg)
@@ -401,7 +393,8 @@ class GraphNode(Node):
                     handler(complete)
 
         for topic in topics:
-            self.subscription(topic, lambda m, t=topic: on_message(t, m), raw=topic in RAW_TOPICS)
+            self.subscription(topic, lambda m, t=topic: on_message(t, m),
+                              raw=topic in RAW_TOPICS or topic in LOCKSTEP_RAW_ARRAYS)
         return sync
 
     def reject_future_stamp(self, topic: str, key: int) -> bool:
@@ -550,7 +543,10 @@ class GraphNode(Node):
     def record_stages(self, stages_us: dict[str, float]) -> None:
         """Wall times [us] of this cycle's stages (``anymal_lqr.control.cycle.StageTimes`` names)."""
         for name, value in stages_us.items():
-            self._stage_us.setdefault(name, deque(maxlen=RECENT_SAMPLES)).append(value)
+            samples = self._stage_us.get(name)
+            if samples is None:
+                samples = self._stage_us[name] = RecentSamples(RECENT_SAMPLES)
+            samples.append(value)
 
     def diagnostic_values(self) -> dict[str, float]:
         """Node-specific values; subclasses extend."""
@@ -562,14 +558,14 @@ class GraphNode(Node):
 
     def diagnostic_snapshot(self) -> dict[str, float]:
         """The key/value pairs of this node's next DiagnosticStatus."""
-        recent = np.asarray(self._cycle_ms) if self._cycle_ms else np.zeros(1)
-        recent_cpu = np.asarray(self._cycle_cpu_ms) if self._cycle_cpu_ms else np.zeros(1)
+        cycle_median, cycle_p99 = self._cycle_ms.percentiles(50, 99) if len(self._cycle_ms) else (0.0, 0.0)
+        cpu_median, cpu_p99 = self._cycle_cpu_ms.percentiles(50, 99) if len(self._cycle_cpu_ms) else (0.0, 0.0)
         values = {
             "cycles": float(self.cycles),
-            "cycle_ms_median": float(np.median(recent)),
-            "cycle_ms_p99": float(np.percentile(recent, 99)),
-            "cycle_cpu_ms_median": float(np.median(recent_cpu)),
-            "cycle_cpu_ms_p99": float(np.percentile(recent_cpu, 99)),
+            "cycle_ms_median": cycle_median,
+            "cycle_ms_p99": cycle_p99,
+            "cycle_cpu_ms_median": cpu_median,
+            "cycle_cpu_ms_p99": cpu_p99,
             # Everything the process spent since its first cycle (its loops, DDS and executor threads, the input
             # decoding outside the timed cycle), per cycle: what the node costs the machine.
             "process_cpu_ms_per_cycle": (float("nan") if self._first_cycle_cpu is None or self.cycles < 2 else
@@ -582,9 +578,7 @@ class GraphNode(Node):
             "realtime_priority": float(self.realtime_priority_in_force),
         }
         for name, samples in self._stage_us.items():
-            arr = np.asarray(samples)
-            values[f"{name}_median"] = float(np.median(arr))
-            values[f"{name}_p99"] = float(np.percentile(arr, 99))
+            values[f"{name}_median"], values[f"{name}_p99"] = samples.percentiles(50, 99)
         return values
 
     def publish_diagnostics(self) -> None:

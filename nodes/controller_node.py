@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +46,7 @@ from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_ref
 from nodes import conversions as cv
 from nodes import plan_messages as pm
 from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError
+from nodes.recent_samples import RecentSamples
 from nodes.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
@@ -83,7 +83,7 @@ class ControllerNode(GraphNode):
         self.max_friction_ratio = 0.0
         self.safe_mode_engagements = 0
         self.safe_mode_cycles = 0
-        self.reference_ages_ms: deque[float] = deque(maxlen=RECENT_SAMPLES)
+        self.reference_ages_ms = RecentSamples(RECENT_SAMPLES)
         self.cycles_without_reference = 0
         self._latest: tuple[float, LocomotionReference] | None = None
         self._by_stamp: dict[int, LocomotionReference] = {}
@@ -131,7 +131,7 @@ class ControllerNode(GraphNode):
             return
         self._latest = reference
         if self.mode == "lockstep":
-            self._by_stamp[cycle_key(msgs[msgs_schema.GAIT_PHASE])] = reference[1]
+            self._by_stamp[cycle_key(msgs[msgs_schema.REFERENCE])] = reference[1]  # header-first, also as CDR bytes
             while len(self._by_stamp) > KEPT_REFERENCES:
                 self._by_stamp.pop(min(self._by_stamp))
             if self._newest_state_s - reference[0] <= float(self.extra["reference_timeout_s"]):
@@ -247,8 +247,9 @@ class ControllerNode(GraphNode):
         if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
             return
         self._last_gain_s = stamp_s
-        self._gain_pub.publish(pm.gain_to_cdr(out.gain, stamp_s))
-        self._forces_pub.publish(pm.contact_forces_to_cdr(
+        # Read by the bridge and the viewer, not by the graph: built and sent only while somebody reads them.
+        self._gain_pub.publish_if_read(lambda: pm.gain_to_cdr(out.gain, stamp_s))
+        self._forces_pub.publish_if_read(lambda: pm.contact_forces_to_cdr(
             out.qp.contact_forces, reference.phase.stance, self.params.controller.qp.friction_coefficient, stamp_s))
 
     def diagnostic_level(self) -> bytes:
@@ -264,6 +265,6 @@ class ControllerNode(GraphNode):
                   "damped_leg_jacobians": float(self.controller.damped_leg_jacobians),
                   "cycles_without_reference": float(self.cycles_without_reference)}
         if self.mode == "realtime":
-            ages = np.asarray(self.reference_ages_ms) if self.reference_ages_ms else np.full(1, np.nan)
-            values.update(reference_age_ms_median=float(np.median(ages)), reference_age_ms_max=float(np.max(ages)))
+            (median,) = self.reference_ages_ms.percentiles(50)
+            values.update(reference_age_ms_median=median, reference_age_ms_max=self.reference_ages_ms.max())
         return values

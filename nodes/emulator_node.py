@@ -12,7 +12,7 @@ goes to /emulator/ground_truth/odom and the state_estimator node publishes /odom
   like hardware (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss. The command is
   sampled at each step (``nodes.sampling.TopicSampler``, no dispatch per message) and /clock is published
-  every ``realtime_clock_period_s`` of simulated time (lockstep: every step).
+  every ``clock_period_s`` of simulated time (both modes).
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
 no command arrived within ``lockstep_wait_s`` of wall time, so the emulator holds the last command
@@ -57,10 +57,9 @@ class EmulatorNode(GraphNode):
         catch_up = float(self.extra["realtime_max_catch_up_s"])
         if not (math.isfinite(catch_up) and 0.0 <= catch_up <= 1.0):
             raise NodeStartupError(f"node emulator: parameter realtime_max_catch_up_s={catch_up} must be in [0, 1] s")
-        clock_period = float(self.extra["realtime_clock_period_s"])
+        clock_period = float(self.extra["clock_period_s"])
         if not (math.isfinite(clock_period) and 0.0 <= clock_period <= 0.1):
-            raise NodeStartupError(f"node emulator: parameter realtime_clock_period_s={clock_period} must be in "
-                                   "[0, 0.1] s")
+            raise NodeStartupError(f"node emulator: parameter clock_period_s={clock_period} must be in [0, 0.1] s")
         self.robot = RobotModel()
         config = self.params.emulator
         self.sim = MujocoEmulator(replace(config, hardware=config.hardware.with_seed(int(self.extra["seed"]))),
@@ -94,14 +93,13 @@ class EmulatorNode(GraphNode):
         self._imu_pub = self.publisher(msgs_schema.IMU)
         self._odom_pub = self.publisher(msgs_schema.GROUND_TRUTH_ODOM if self.estimating else msgs_schema.ODOM)
         if self.mode == "lockstep":
-            self.subscription(msgs_schema.JOINT_COMMAND, self._on_command)
-            self._clock_every = 1
+            self.subscription(msgs_schema.JOINT_COMMAND, self._on_command, raw=True)  # CDR bytes, as realtime's
         else:
             self._command = self.sampler(msgs_schema.JOINT_COMMAND, raw=True)
-            self._clock_every = max(1, int(round(clock_period / self.dt)))
+        self._clock_every = max(1, int(round(clock_period / self.dt)))
         self.subscription(msgs_schema.PUSH, self._on_push)
         if self.mode == "lockstep":
-            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase, raw=True)
         else:
             # Sampled by the physics thread (CDR bytes): dispatching every 400 Hz phase through the executor
             # cost the emulator's main thread some 19 % of a core.
@@ -124,7 +122,7 @@ class EmulatorNode(GraphNode):
 
     # --------------------------------------------------------------------------- inputs
     def _on_command(self, msg: Any) -> None:
-        """A joint command: a message (lockstep subscription) or its CDR bytes (realtime sampler)."""
+        """A joint command: its CDR bytes (lockstep subscription, realtime sampler) or a message."""
         try:
             if isinstance(msg, bytes):
                 key, torque = cv.joints_from_cdr(msg, "effort")
@@ -262,7 +260,7 @@ class EmulatorNode(GraphNode):
     def _publish_state(self) -> None:
         t = self.now_s
         # Serialised here (nodes.cdr): the same messages for every reader, without rclpy's conversion.
-        publish_imu = self.mode == "lockstep" or self._imu_pub.get_subscription_count() > 0  # realtime: if read
+        publish_imu = self._imu_pub.get_subscription_count() > 0  # the estimator's input: sent while read
         # The sensor model runs when its output is read (realtime without the estimator reads neither).
         measured = self.sim.measure() if publish_imu or self.estimating else None
         state = self.state

@@ -153,11 +153,8 @@ class FootstepMpcNode(GraphNode):
         })
         self._phase_pub.publish(pm.gait_phase_to_cdr(plan.phase, time_s))
         self._cmd_pub.publish(cv.command_to_cdr(plan.command, stamp))
-        if self.mode == "lockstep" or self._zmp_pub.get_subscription_count() > 0:  # realtime: only if read
-            self._zmp_pub.publish(pm.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
-                                                     plan.ground_height_m, stamp))
-        else:
-            self._zmp_pub.last_msg = None  # a re-sent cycle must not re-send an older plan
+        self._zmp_pub.publish_if_read(lambda: pm.zmp_plan_to_cdr(plan.current_zmp_world, plan.zmp_plan_world,
+                                                                 plan.ground_height_m, stamp))
         self._foothold_pub.publish(pm.footholds_to_cdr(plan.footholds_world, stamp))
         self.last_mpc_us = plan.mpc.solve_time_us if plan.mpc is not None else float("nan")
 

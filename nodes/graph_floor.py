@@ -10,9 +10,9 @@ With ``--launcher``, a fifth process takes /odom, /joint_states and /joint_comma
 does (``nodes.launch.recorder``).
 
 ``--mode realtime``: the same processes with the realtime QoS (best-effort, depth 1). The emulator relay publishes
-every 2.5 ms of wall time, /clock every 20th time as the emulator does, and the others publish once per
-/joint_states (their trigger in realtime). A topic nobody reads is not published, as /imu/data and the ZMP plan are
-not. The relays' CPU per cycle is then the share of the machine that the graph's messages take at 400 Hz.
+every 2.5 ms of wall time and the others publish once per /joint_states (their trigger in realtime). In both
+modes /clock goes every 20th time, as the emulator sends it, and a topic nobody reads is not published, as
+/imu/data and the ZMP plan are not. The relays' CPU per cycle is then the share of the machine that the graph's messages take at 400 Hz.
 
 The real-time factor this prints (lockstep: cycles x 2.5 ms / wall time) is an upper bound on what the lockstep
 graph can reach here. Each relay's process CPU per cycle is what a node pays for its messages alone. The messages are the
@@ -42,8 +42,8 @@ RELAYS = ("emulator", "footstep_mpc", "trajectory_generator", "controller")
 LAUNCHER_TOPICS = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND)
 LAUNCHER_TAKE_PERIOD_S = {"lockstep": LOCKSTEP_TAKE_PERIOD_S, "realtime": REALTIME_SAMPLE_PERIOD_S}
 """As the launcher (``nodes.launch.recorder``): every message taken in lockstep; realtime samples the newest."""
-REALTIME_CLOCK_EVERY = 20
-"""Realtime: /clock every 20th state (the emulator's default ``realtime_clock_period_s``, 50 ms)."""
+CLOCK_EVERY = 20
+"""/clock every 20th state (the emulator's default ``clock_period_s``, 50 ms)."""
 REALTIME_QUIET_S = 1.0
 """Realtime: a relay that received no state for this long has seen the last one."""
 STATE_SOURCE = "ground_truth"
@@ -67,7 +67,7 @@ class RelayTopics:
 def relay_topics(name: str) -> RelayTopics:
     """``name``'s per-cycle inputs (published by another of the four) and outputs, as in the lockstep graph."""
     schema = msgs_schema.load()
-    per_cycle = [t for t in schema.topics.values() if t.rate_hz >= 400 and not t.derived]
+    per_cycle = [t for t in schema.topics.values() if (t.rate_hz >= 400 or t.name == msgs_schema.CLOCK) and not t.derived]
     inputs = tuple(t.name for t in per_cycle if name in t.subscribers
                    and any(t.published_with(other, STATE_SOURCE) for other in RELAYS if other != name))
     outputs = tuple(t.name for t in per_cycle if t.published_with(name, STATE_SOURCE))
@@ -86,7 +86,7 @@ class RelayResult:
     name: str
     cycles: int
     publishes_per_cycle: float
-    """Messages sent per cycle, on average (realtime: /clock every 20th cycle, an unread topic never)."""
+    """Messages sent per cycle, on average (/clock every 20th cycle, an unread topic never)."""
     process_cpu_per_cycle_us: float
     wall_s: float
     """From the relay's first publish to its last; the emulator's: to the last cycle's command."""
@@ -121,7 +121,7 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
         if published[0] == 1:
             cpu_start[0] = time.process_time()
         for publisher, payload, is_read in zip(publishers, payloads, read, strict=True):
-            if publisher.topic_name == msgs_schema.CLOCK and realtime and published[0] % REALTIME_CLOCK_EVERY:
+            if publisher.topic_name == msgs_schema.CLOCK and published[0] % CLOCK_EVERY:
                 continue
             if is_read:
                 publisher.publish(payload)
@@ -147,9 +147,9 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
     while (any(p.get_subscription_count() < expected[p.topic_name] for p in publishers if p.topic_name in expected)
            or any(sub.get_publisher_count() < 1 for sub in subscriptions)):
         executor.spin_once(timeout_sec=0.01)
-    if realtime:
-        read = [t == msgs_schema.CLOCK or p.get_subscription_count() > 0 for t, p in zip(topics.outputs, publishers,
-                                                                                         strict=True)]
+    # A topic nobody reads is not published (the emulator's /imu/data without the estimator, as the nodes do).
+    read = [t == msgs_schema.CLOCK or p.get_subscription_count() > 0 for t, p in zip(topics.outputs, publishers,
+                                                                                     strict=True)]
     print(READY, flush=True)
     if name == "emulator":
         sys.stdin.readline()  # the parent's go: every relay's readers have matched

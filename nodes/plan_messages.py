@@ -51,7 +51,7 @@ class _ArrayLayout:
     def to_cdr(self, stamp_s: float, values: FloatArray) -> bytes:
         """``to_msg`` serialised."""
         return cdr.encode_float64_array(self.dims, self.data_offset,
-                                        np.r_[float(stamp_s), np.asarray(values, dtype=np.float64).ravel()])
+                                        np.concatenate(((float(stamp_s),), np.asarray(values, dtype=np.float64).ravel())))
 
 
 _GAIT_PHASE_LAYOUT = _ArrayLayout((("gait_phase", GAIT_PHASE_SIZE, GAIT_PHASE_SIZE),), 0)

@@ -29,6 +29,20 @@ def cycle_key(msg: Any) -> int:
     return time_to_key(data[0]) if data is not None and len(data) else -1
 
 
+def array_cycle_key(msg: Any) -> int:
+    """``cycle_key`` of a Float64MultiArray whose element 0 is the stamp [s], also of its CDR bytes."""
+    if not isinstance(msg, bytes):
+        return cycle_key(msg)
+    from nodes.conversions import MessageError, _decoded, time_to_key
+    from nodes.cdr_read import decode_float64_array_data
+
+    try:
+        data = _decoded(decode_float64_array_data, msg)
+    except MessageError:
+        return -1  # no stamp: the cycle sync drops it as stale and the handler never sees it
+    return time_to_key(float(data[0])) if len(data) else -1
+
+
 class SampledCallbackGroup(CallbackGroup):
     """A callback group no executor runs: its subscriptions are read by ``TopicSampler.take``.
 

@@ -4,11 +4,11 @@ It starts ``anymal-lqr-launch --mode realtime`` for ``--duration`` simulated sec
 seeded sequence of Twist commands on /cmd_vel (a new one every ``--change-every`` seconds of wall
 time, at 20 Hz so the 0.5 s staleness ramp never triggers), and meanwhile samples
 
-* the resident memory (VmRSS) of every node process, from /proc, every ``--sample-every`` seconds;
+* the resident memory (VmRSS) of every process of the graph (a container, the emulator), from /proc, every ``--sample-every`` seconds;
 * the emulator's deadline misses from /diagnostics, giving the deadline-miss rate over time.
 
 It writes a JSON report (``--report``: the launcher's report under ``launch``, plus ``memory_mb``
-per node with its growth after the warm-up, ``deadline_miss_rate_windows`` and the commands sent)
+per process with its growth after the warm-up, ``deadline_miss_rate_windows`` and the commands sent)
 and, with ``--plot``, a PNG of memory and miss rate over time. Exit code: the launcher's (0 = the
 run completed without a fall).
 

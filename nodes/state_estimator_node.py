@@ -38,7 +38,7 @@ from nodes import cdr, cdr_read
 from nodes import conversions as cv
 from nodes import plan_messages as pm
 from nodes.base import GraphNode
-from nodes.sampling import cycle_key
+from nodes.sampling import array_cycle_key, cycle_key
 
 KEPT_PHASES = 64
 """Lockstep: gait phases kept by stamp, to find the previous cycle's (bounded memory)."""
@@ -58,7 +58,7 @@ class StateEstimatorNode(GraphNode):
         self._latest_stance = np.ones(4, dtype=bool)
         if self.mode == "lockstep":
             self.subscribe_cycle((msgs_schema.IMU, msgs_schema.JOINT_STATES), self._on_state)
-            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase)
+            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase, raw=True)  # CDR bytes (nodes.base.LOCKSTEP_RAW_ARRAYS)
         else:
             self._phase = self.sampler(msgs_schema.GAIT_PHASE)
             self._imu = self.sampler(msgs_schema.IMU)
@@ -69,7 +69,7 @@ class StateEstimatorNode(GraphNode):
     # ------------------------------------------------------------------ inputs
     def _on_phase(self, msg: Any) -> None:
         try:
-            key = cycle_key(msg)
+            key = array_cycle_key(msg)
             _, phase = pm.gait_phase_from_msg(msg)
         except cv.MessageError as exc:
             self.reject("phase", f"gait phase ignored: {exc}")

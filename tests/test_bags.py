@@ -415,7 +415,7 @@ def test_realtime_drops_are_counted_as_published_minus_recorded(tmp_path: Path) 
 @pytest.mark.slow
 def test_bag_info_lists_counts_rates_and_duration(recorded: RecordedRun) -> None:
     """`bag info --json`: counts equal mcap-ros2-support's, 400 Hz state topics (1 / control period, as log
-    time is simulated time), and a duration spanning the run."""
+    time is simulated time), /clock at its 20 Hz, and a duration spanning the run."""
     proc = cli("bag", "info", str(recorded.bag), "--json", timeout_s=60)
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
@@ -426,8 +426,10 @@ def test_bag_info_lists_counts_rates_and_duration(recorded: RecordedRun) -> None
     }
     period_s = locomotion_parameters(load_parameter_file(DEFAULT_PARAMS_PATH)).emulator.control_period_s
     rates = {t["name"]: t["rate_hz"] for t in info["topics"]}
-    for topic in (msgs_schema.CLOCK, msgs_schema.ODOM, msgs_schema.FOOTHOLDS):
+    for topic in (msgs_schema.ODOM, msgs_schema.FOOTHOLDS):
         assert rates[topic] == pytest.approx(1.0 / period_s, rel=0.01), topic
+    clock_hz = msgs_schema.load()[msgs_schema.CLOCK].rate_hz  # the emulator's clock_period_s: 20 Hz
+    assert rates[msgs_schema.CLOCK] == pytest.approx(clock_hz, rel=0.05)
     assert rates[msgs_schema.CMD_VEL] is None  # no message: no rate
     assert RUN_S <= info["duration_s"] < RUN_S + 2.0
     table = cli("bag", "info", str(recorded.bag), timeout_s=60)

@@ -118,13 +118,16 @@ def test_bad_containers_in_the_launch_file_are_refused_naming_the_field(tmp_path
 
 
 # ---------------------------------------------------------------------------------------------- faults
-def faulty_launch_file(tmp_path: Path, respawn: bool = False) -> Path:
-    """The project's launch file with the controller replaced by ``RaisingController`` (and respawning)."""
+def faulty_launch_file(tmp_path: Path, respawn: bool = False, emulator_args: list[str] | None = None) -> Path:
+    """The project's launch file with the controller replaced by ``RaisingController`` (and respawning), the
+    emulator with ``emulator_args``."""
     raw = yaml.safe_load(DEFAULT_LAUNCH_FILE.read_text())
     for entry in raw["nodes"]:
         if entry["name"] == "controller":
             entry["plugin"] = "faulty_nodes:RaisingController"
             entry["respawn"] = respawn
+        if entry["name"] == "emulator":
+            entry["ros_args"] = list(emulator_args or [])
     path = tmp_path / "launch.yaml"
     path.write_text(yaml.safe_dump(raw))
     return path
@@ -165,16 +168,19 @@ def test_a_node_that_raises_stops_the_container_and_the_graph_naming_it(mode: st
 
 @pytest.mark.slow
 def test_a_respawning_container_comes_back_and_the_run_goes_on(tmp_path: Path, domain_id: int) -> None:
-    """The same fault in realtime with ``respawn: true``: the launcher restarts the container (every node of it), the
-    emulator's watchdog damps the joints while no command comes, and commands come back from the new container:
-    the run reaches its end (or the fall the damping let happen) with the respawn counted."""
+    """The same fault with ``respawn: true`` (lockstep, the emulator waiting 0.5 s for a command): the launcher
+    restarts the container (every node of it); meanwhile the emulator free-runs with its watchdog damping the joints,
+    and commands come back from the new container: the run reaches its end (or the fall the damping let happen)
+    with the respawn counted."""
     once = tmp_path / "raised"
     proc = launch(domain_id, tmp_path, {"ANYMAL_TEST_FAULT_AFTER_CYCLES": "400", "ANYMAL_TEST_FAULT_ONCE_FILE": str(once)},
-                  "--mode", "realtime", "--duration", "12", "--launch-file", str(faulty_launch_file(tmp_path, True)))
+                  "--mode", "lockstep", "--duration", "3",
+                  "--launch-file", str(faulty_launch_file(tmp_path, respawn=True, emulator_args=["-p", "lockstep_wait_s:=0.5"])))
     assert proc.returncode in (0, 1), proc.stderr[-4000:]  # 1: it fell while damped; still a completed run
     assert once.exists()
     assert "container stack died (exit code 1); respawning (1/3)" in proc.stderr, proc.stderr[-4000:]
     assert "node controller raised InjectedFault" in proc.stderr
+    assert "[emulator]" in proc.stderr and "joints switched to damping" in proc.stderr
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["respawns"] == {"stack": 1}
     assert report["watchdog_engaged_at_s"] >= 1.0

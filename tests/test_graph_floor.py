@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 import msgs_schema
-from nodes.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, relay_topics
+from nodes.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, readers, relay_topics
 
 
 def test_relays_read_and_write_what_the_graph_nodes_do() -> None:
@@ -29,7 +29,12 @@ def test_every_relay_passes_every_cycle_and_the_launcher_loses_nothing() -> None
     assert [r.name for r in report.relays] == list(RELAYS)
     assert all(r.cycles == cycles for r in report.relays)
     assert report.launcher_taken == len(LAUNCHER_TOPICS) * cycles
-    assert [r.publishes_per_cycle for r in report.relays] == [len(relay_topics(n).outputs) for n in RELAYS]
+    # Every output with a reader every cycle (not /imu/data, the ZMP plan, K or the contact forces: no relay or
+    # launcher reads them), /clock every 20th.
+    clocks = len(range(0, cycles, 20)) / cycles
+    assert [r.publishes_per_cycle for r in report.relays] == [
+        sum(readers(t, True) > 0 for t in relay_topics(n).outputs if t != msgs_schema.CLOCK)
+        + (clocks if msgs_schema.CLOCK in relay_topics(n).outputs else 0) for n in RELAYS]
     assert report.wall_s > 0 and all(r.process_cpu_per_cycle_us > 0 for r in report.relays)
 
 

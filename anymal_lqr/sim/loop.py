@@ -92,7 +92,8 @@ class CommandLimits:
 
     def ramp(self, current: VelocityCommand, target: VelocityCommand, dt: float) -> VelocityCommand:
         def toward(a: float, b: float, rate: float) -> float:
-            return a + float(np.clip(b - a, -rate * dt, rate * dt))
+            step = rate * dt  # min/max: np.clip's result for these finite scalars, without its call overhead
+            return a + min(max(b - a, -step), step)
 
         return VelocityCommand(
             toward(current.vx, target.vx, self.linear_ramp_mps2),
