@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a launcher report (anymal-lqr-launch --report FILE) whose per-node CPU is tabled against "
                       "the in-process stages; repeat for several runs")
     perf.add_argument("--floor-report", type=Path, action="append", default=[], metavar="FILE",
-                      help="a floor report (python -m nodes.graph_floor --report FILE: the graph's messages without "
+                      help="a floor report (python -m nodes.tools.graph_floor --report FILE: the graph's messages without "
                       "its work) tabled beside the launcher reports; repeat for several runs")
 
     from anymal_lqr.experiments.report import ALL_NAMES, DEFAULT_VARIANTS

@@ -427,7 +427,7 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
 
 
 def _realtime_priority(default: int) -> tuple[int, str]:
-    """The shell parameter ``realtime_priority`` (``nodes.base.GraphNode``) with its default for one node."""
+    """The shell parameter ``realtime_priority`` (``nodes.shells.base.GraphNode``) with its default for one node."""
     return default, ("realtime: SCHED_FIFO priority 1..98 of every thread of the node (its 400 Hz loop and the "
                      "DDS threads feeding it), as a robot's control processes run; needs CAP_SYS_NICE or an "
                      "rtprio limit, without which the node warns and runs with normal scheduling; 0 = normal "

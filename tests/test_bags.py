@@ -31,8 +31,8 @@ import msgs_schema
 from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
-from nodes import conversions as cv
-from nodes import plan_messages as pm
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -604,7 +604,7 @@ def test_bag_cli_rejects_bad_input_naming_it(args: list[str], needle: str, tmp_p
 
 # ---------------------------------------------------------------------------------------------- standalone recorder
 def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) -> None:
-    """`anymal-lqr-record` (python -m nodes.bag_recorder) in its own process: after its subscriptions match,
+    """`anymal-lqr-record` (python -m nodes.tools.bag_recorder) in its own process: after its subscriptions match,
     every /clock and /odom the test publishes (reliable, acknowledged) is in the bag, in order, each /odom
     logged at a /clock stamp that was published, or 0 before the first (non-decreasing); SIGINT closes the
     bag and exits 0."""
@@ -624,7 +624,7 @@ def test_standalone_recorder_writes_every_message_at_sim_time(tmp_path: Path) ->
             [
                 PY,
                 "-m",
-                "nodes.bag_recorder",
+                "nodes.tools.bag_recorder",
                 str(bag),
                 "--topics",
                 f"{msgs_schema.CLOCK},{msgs_schema.ODOM}",
@@ -776,8 +776,8 @@ def test_plan_markers_wait_for_their_own_forces_when_the_recorder_lags(monkeypat
     contact forces of the waiting one arrive. Each plan's markers still use the forces of its own stamp (the
     newest at or before it), oldest plan first; at the end of a recording a plan whose forces never came is drawn
     with the newest before it."""
-    from nodes import viewer_messages
-    from nodes.bag_recorder import _ViewerTopics
+    from nodes.wire import viewer_messages
+    from nodes.tools.bag_recorder import _ViewerTopics
 
     cycle = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0)))
     for _ in range(100):
@@ -835,7 +835,7 @@ def test_lockstep_drain_waits_for_the_reported_counts_through_a_starved_spell() 
     without them, the quiet rule ends the drain in that spell, with messages still on their way."""
     from types import SimpleNamespace
 
-    from nodes.bag_recorder import DRAIN_QUIET_S, BagRecorder
+    from nodes.tools.bag_recorder import DRAIN_QUIET_S, BagRecorder
 
     def fake_recorder(gap_s: float) -> SimpleNamespace:
         start = time.monotonic()

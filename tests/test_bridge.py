@@ -29,7 +29,7 @@ from anymal_lqr.model import JOINT_NAMES
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.remote import zenoh_link
 from anymal_lqr.sim.loop import CommandLimits
-from nodes.bridge_node import BridgeNode
+from nodes.shells.bridge_node import BridgeNode
 
 pytestmark = pytest.mark.slow
 SCHEMA = msgs_schema.load()
@@ -328,7 +328,7 @@ def test_hostile_payloads_are_dropped_and_counted_and_the_robot_keeps_its_last_v
     gait) and 10 wrong-key messages are each counted as sent; a flood of 400 valid Twists is cut to the 50 Hz
     limit; ROS receives exactly the accepted commands; footstep_mpc keeps the last valid (clamped) command and
     ramps to zero once it is older than cmd_timeout_s; the bridge still accepts a gait afterwards."""
-    from nodes.footstep_mpc_node import FootstepMpcNode
+    from nodes.shells.footstep_mpc_node import FootstepMpcNode
 
     port = free_port()
     bridge = start_bridge(context, port)

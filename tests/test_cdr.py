@@ -1,4 +1,4 @@
-"""nodes.cdr writes and reads the standard messages: rclpy's own serialisation is the oracle both ways.
+"""nodes.wire.cdr writes and reads the standard messages: rclpy's own serialisation is the oracle both ways.
 
 (rclpy's bytes cannot be compared with ours directly: it leaves alignment padding uninitialised.)
 """
@@ -13,9 +13,10 @@ from sensor_msgs.msg import JointState
 from test_conversions import _random_state as random_state
 
 from anymal_lqr.model import JOINT_NAMES, RobotModel
-from nodes import cdr, cdr_read
-from nodes import conversions as cv
-from nodes import plan_messages as pm
+from nodes.wire import cdr
+from nodes.wire import cdr_read
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
 
 
 def _random_state(robot: RobotModel, seed: int):

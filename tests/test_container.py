@@ -1,4 +1,4 @@
-"""The container (``nodes.host``): several graph nodes in one process, each with its own arguments, and the
+"""The container (``nodes.shells.host``): several graph nodes in one process, each with its own arguments, and the
 launcher's layouts of the graph. Oracles: the launch file itself, a node's own traceback, a faulty node class whose
 fault we inject (``tests/plugins/faulty_nodes.py``) and the processes the launcher reports."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from nodes.host import HostUsageError, NodeSpec, container_argv, parse_container_argv, raising_node
+from nodes.shells.host import HostUsageError, NodeSpec, container_argv, parse_container_argv, raising_node
 from nodes.launch.description import DEFAULT_LAUNCH_FILE, LaunchDescription, LaunchError, NodeEntry
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,8 +46,8 @@ def test_unknown_node_or_plugin_exits_2_before_ros_starts() -> None:
     """``anymal-lqr-node container`` with an unknown node, or a plugin that does not load, exits 2 naming it."""
     for argv, text in ((["container", "stack", "planner"], "unknown node 'planner'"),
                        (["container", "stack", "controller=no_such_module:Cls"], "no_such_module"),
-                       (["controller=nodes.graph:NoSuchClass"], "NoSuchClass")):
-        proc = subprocess.run([PY, "-m", "nodes.main", *argv], capture_output=True, text=True, cwd=ROOT, timeout=60)
+                       (["controller=nodes.shells.graph:NoSuchClass"], "NoSuchClass")):
+        proc = subprocess.run([PY, "-m", "nodes.shells.main", *argv], capture_output=True, text=True, cwd=ROOT, timeout=60)
         assert proc.returncode == 2 and text in proc.stderr, (argv, proc.stderr)
 
 

@@ -12,8 +12,8 @@ from anymal_lqr.model import JOINT_NAMES, Leg, RobotModel
 from anymal_lqr.planning.gait import GaitConfig, GaitScheduler
 from anymal_lqr.planning.planner import VelocityCommand, desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.planning.swing import FootReference
-from nodes import conversions as cv
-from nodes import plan_messages as pm
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
 
 
 def _random_state(robot: RobotModel, seed: int):
@@ -72,7 +72,7 @@ def test_raw_stamp_key_reads_the_header_stamp_of_serialised_messages(robot) -> N
     /joint_states and /odom at stamps whose sec and nanosec both matter; non-CDR bytes are refused."""
     from rclpy.serialization import serialize_message
 
-    from nodes.sampling import cycle_key
+    from nodes.wire.sampling import cycle_key
 
     state = _random_state(robot, 3)
     for time_s in (0.0, 0.0025, 1.9975, 2147.4825):

@@ -1,9 +1,9 @@
-"""nodes.base.CycleSync: messages of one cycle matched by stamp, stale stamps reported, a re-sent
+"""nodes.shells.base.CycleSync: messages of one cycle matched by stamp, stale stamps reported, a re-sent
 complete cycle reported once (so nodes can re-send their outputs instead of advancing twice)."""
 
 from __future__ import annotations
 
-from nodes.base import CycleSync
+from nodes.shells.base import CycleSync
 
 
 def test_complete_once_stale_reported_and_a_resent_cycle_repeated_once() -> None:

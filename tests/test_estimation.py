@@ -274,9 +274,9 @@ def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(
     from rclpy.parameter import Parameter
 
     import msgs_schema
-    from nodes import cdr_read
-    from nodes import conversions as cv
-    from nodes.state_estimator_node import StateEstimatorNode
+    from nodes.wire import cdr_read
+    from nodes.wire import conversions as cv
+    from nodes.shells.state_estimator_node import StateEstimatorNode
 
     executor, sender = ros
     node = StateEstimatorNode(context=sender.context, parameter_overrides=[
@@ -344,8 +344,8 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
     from rclpy.parameter import Parameter
 
     import msgs_schema
-    from nodes import conversions as cv
-    from nodes.controller_node import ControllerNode
+    from nodes.wire import conversions as cv
+    from nodes.shells.controller_node import ControllerNode
 
     executor, sender = ros
     node = ControllerNode(context=sender.context, parameter_overrides=[
@@ -360,7 +360,7 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
                                schema[msgs_schema.JOINT_COMMAND].qos("realtime"), raw=True)
     from anymal_lqr.planning.planner import LocomotionPlanner, VelocityCommand
     from anymal_lqr.projected_dynamics import ProjectedDynamics
-    from nodes import plan_messages as pm
+    from nodes.wire import plan_messages as pm
 
     planner = LocomotionPlanner(locomotion_parameters(load_parameter_file()).planner, robot)
     dynamics = ProjectedDynamics(robot)

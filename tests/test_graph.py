@@ -23,9 +23,9 @@ from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_h
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.sim.metrics import LocomotionMetrics
-from nodes.base import NodeStartupError
-from nodes.footstep_mpc_node import FootstepMpcNode
-from nodes.graph import make_graph
+from nodes.shells.base import NodeStartupError
+from nodes.shells.footstep_mpc_node import FootstepMpcNode
+from nodes.shells.graph import make_graph
 
 pytestmark = pytest.mark.slow
 SCHEMA = msgs_schema.load()
@@ -196,7 +196,7 @@ def test_invalid_parameter_stops_the_node_naming_it(context, node, name, value) 
     """An invalid parameter value makes the node fail at start-up with a message naming the parameter or field."""
     from rclpy.parameter import Parameter
 
-    from nodes.graph import NODE_CLASSES
+    from nodes.shells.graph import NODE_CLASSES
 
     with pytest.raises(NodeStartupError) as info:
         NODE_CLASSES[node](context=context, parameter_overrides=[Parameter(name, value=value)])
@@ -305,7 +305,7 @@ def test_every_declared_parameter_can_be_set_in_the_parameter_file(context, tmp_
         load_parameter_file,
         locomotion_parameters,
     )
-    from nodes.graph import NODE_CLASSES
+    from nodes.shells.graph import NODE_CLASSES
 
     data = yaml.safe_load(DEFAULT_PARAMS_PATH.read_text())
     wanted = {}  # a valid value that is not the default: half a positive float, one more for an int

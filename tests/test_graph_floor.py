@@ -1,4 +1,4 @@
-"""The lockstep graph's floor (nodes.graph_floor): four relay processes over real DDS pass every cycle's messages
+"""The lockstep graph's floor (nodes.tools.graph_floor): four relay processes over real DDS pass every cycle's messages
 along the chain the schema gives, and none is lost. Its speed is a benchmark, not asserted here."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 import msgs_schema
-from nodes.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, readers, relay_topics
+from nodes.tools.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, readers, relay_topics
 
 
 def test_relays_read_and_write_what_the_graph_nodes_do() -> None:
@@ -52,7 +52,7 @@ def test_realtime_floor_runs_at_the_wall_clock_and_skips_unread_topics() -> None
 def test_a_relays_result_is_found_among_the_lines_fast_dds_prints() -> None:
     import json
 
-    from nodes.graph_floor import RESULT, _result
+    from nodes.tools.graph_floor import RESULT, _result
 
     warning = "[RTPS_TRANSPORT_SHM Error] Failed init_port fastrtps_port7413: open_and_lock_file failed"
     assert _result("emulator", f"{warning}\n{RESULT}{json.dumps({'taken': 3})}\n{warning}\n") == {"taken": 3}

@@ -221,8 +221,8 @@ def in_process_run(*options: str) -> Any:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("layout", ["composed", "processes"])
-@pytest.mark.parametrize("hardware", ["ideal", "anymal"])
+@pytest.mark.parametrize(("layout", "hardware"), [("processes", "ideal"), ("composed", "anymal"),
+                                                  ("processes", "anymal")])  # composed-ideal: the test above
 def test_lockstep_launch_equals_the_in_process_run_on_either_layout(layout: str, hardware: str, tmp_path: Path,
                                                                      domain_id: int) -> None:
     """The equivalence test: a 1.5 s lockstep trot through the composed container or one process per node, on
@@ -353,7 +353,7 @@ def test_teleop_one_shot_streams_the_twist_then_zero(ros: tuple[Any, Any], domai
         [
             PY,
             "-m",
-            "nodes.teleop",
+            "nodes.tools.teleop",
             "--vx",
             "0.3",
             "--duration",
@@ -394,7 +394,7 @@ def test_teleop_one_shot_streams_the_twist_then_zero(ros: tuple[Any, Any], domai
 def test_teleop_refuses_bad_values_with_exit_2(options: list[str], field: str, domain_id: int) -> None:
     """Non-finite or out-of-limit teleop values are refused (exit 2) with a message naming the field."""
     proc = subprocess.run(
-        [PY, "-m", "nodes.teleop", *options, "--domain-id", str(domain_id)],
+        [PY, "-m", "nodes.tools.teleop", *options, "--domain-id", str(domain_id)],
         capture_output=True,
         text=True,
         timeout=60,

@@ -113,3 +113,21 @@ def test_no_node_module_is_over_600_lines() -> None:
     long = {str(p.relative_to(ROOT)): n for p in (ROOT / "nodes").rglob("*.py")
             if (n := len(p.read_text().splitlines())) > 600}
     assert not long, long
+
+
+NODE_PARTS = {"wire": set(), "shells": {"wire"}, "tools": {"wire", "shells", "launch"},
+              "launch": {"wire", "shells", "tools"}}
+"""What each subpackage of ``nodes`` may import of the others: the wire (CDR, conversions, sampling) none; the node
+shells the wire; the launcher and the tools (the bag recorder, the floor, soak, teleop) both, and each other."""
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "nodes").rglob("*.py")), ids=lambda p: str(p.relative_to(ROOT)))
+def test_node_subpackages_import_only_the_parts_below_them(path: Path) -> None:
+    parts = path.relative_to(ROOT / "nodes").parts
+    if len(parts) == 1:  # nodes/__init__.py
+        return
+    own = parts[0]
+    for line, target in imported_modules(path):
+        pieces = target.split(".")
+        if pieces[0] == "nodes" and len(pieces) > 1 and pieces[1] in NODE_PARTS and pieces[1] != own:
+            assert pieces[1] in NODE_PARTS[own], f"{path}:{line} imports {target}: nodes.{own} may not import nodes.{pieces[1]}"

@@ -36,8 +36,8 @@ from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand, com_st
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.faults import TYPICAL_SENSOR_NOISE, FaultConfig, FaultInjector
 from anymal_lqr.sim.loop import CommandLimits, initial_state
-from nodes import conversions as cv
-from nodes.rejections import RejectionLog
+from nodes.wire import conversions as cv
+from nodes.shells.rejections import RejectionLog
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMA = msgs_schema.load()
@@ -92,7 +92,7 @@ def test_rejection_log_counts_every_input_and_rate_limits_the_lines() -> None:
 def test_footstep_mpc_node_rejects_non_finite_twists_and_clamps_huge_ones(context) -> None:
     """On /cmd_vel: NaN, +inf and -inf are each rejected and counted (the previous command stays in force);
     a huge value is clamped to the documented limits (CommandLimits, the oracle)."""
-    from nodes.footstep_mpc_node import FootstepMpcNode
+    from nodes.shells.footstep_mpc_node import FootstepMpcNode
 
     node, executor, sender = _single(context, FootstepMpcNode)
     pub = _publisher(sender, msgs_schema.CMD_VEL)
@@ -125,7 +125,7 @@ def test_footstep_mpc_node_rejects_non_finite_twists_and_clamps_huge_ones(contex
 def test_unknown_gait_on_the_topic_is_rejected_and_counted(context) -> None:
     """/gait 'gallop' and '' are rejected and counted; the requested gait stays; 'pace' is then accepted."""
     from anymal_lqr.planning.gait import GaitName
-    from nodes.footstep_mpc_node import FootstepMpcNode
+    from nodes.shells.footstep_mpc_node import FootstepMpcNode
 
     node, executor, sender = _single(context, FootstepMpcNode)
     pub = _publisher(sender, msgs_schema.GAIT)
@@ -148,7 +148,7 @@ def test_emulator_rejects_bad_joint_commands(context) -> None:
     """The emulator ignores (and counts) a NaN command, one with a wrong joint name, one stamped after its
     newest state and one older than the command in force; each leaves the command and the step unchanged.
     A valid command for the current state advances it (the control: the same path accepts good input)."""
-    from nodes.emulator_node import EmulatorNode
+    from nodes.shells.emulator_node import EmulatorNode
 
     node, executor, sender = _single(context, EmulatorNode, start_wait_s=60.0)
     pub = _publisher(sender, msgs_schema.JOINT_COMMAND)
@@ -429,7 +429,7 @@ def _run_node(args: list[str], extra_path: str | None = None, timeout_s: float =
     env["PYTHONPATH"] = os.pathsep.join([p for p in (extra_path, str(ROOT), env.get("PYTHONPATH")) if p])
     with domain_coordinator.domain_id() as domain:
         env["ROS_DOMAIN_ID"] = str(domain)
-        return subprocess.run([sys.executable, "-m", "nodes.main", *args], cwd=ROOT, env=env, capture_output=True,
+        return subprocess.run([sys.executable, "-m", "nodes.shells.main", *args], cwd=ROOT, env=env, capture_output=True,
                               text=True, timeout=timeout_s)
 
 
@@ -444,7 +444,7 @@ BAD_PARAMETER_FILES = [
 
 @pytest.mark.parametrize(("node", "line", "name"), BAD_PARAMETER_FILES)
 def test_bad_parameter_file_refuses_to_start_naming_the_key(tmp_path: Path, node: str, line: str, name: str) -> None:
-    """`python -m nodes.main NODE --ros-args --params-file BAD.yaml` exits 2 and names the key (or value)."""
+    """`python -m nodes.shells.main NODE --ros-args --params-file BAD.yaml` exits 2 and names the key (or value)."""
     path = tmp_path / "bad.yaml"
     path.write_text(f"{node}:\n  ros__parameters:\n    {line}\n")
     result = _run_node([node, "--ros-args", "--params-file", str(path)])
@@ -467,7 +467,7 @@ def test_controller_rejects_bad_states_in_realtime_mode(context, robot: RobotMod
     """In realtime mode the controller reads every new state on its own: a JointState of the wrong length, one
     with a reordered-but-incomplete name list, an /odom quaternion of norm 1.001 and a NaN velocity are each
     rejected and counted (``rejected_state``), each with a log line (the first) or a summary (rate limit)."""
-    from nodes.controller_node import ControllerNode
+    from nodes.shells.controller_node import ControllerNode
 
     node, executor, sender = _single(context, ControllerNode, mode="realtime")
     joint_pub = _publisher(sender, msgs_schema.JOINT_STATES)

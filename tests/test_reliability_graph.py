@@ -31,7 +31,7 @@ from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.sim.faults import TYPICAL_SENSOR_NOISE
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.sim.metrics import LocomotionMetrics
-from nodes import conversions as cv
+from nodes.wire import conversions as cv
 
 pytestmark = pytest.mark.slow
 SCHEMA = msgs_schema.load()
@@ -96,7 +96,7 @@ def test_graph_keeps_trotting_under_injected_faults(context, fault: str) -> None
 
 
 def _message(published, msg_type):
-    """The emulator publishes its 400 Hz messages as CDR bytes (nodes.cdr): the message they carry."""
+    """The emulator publishes its 400 Hz messages as CDR bytes (nodes.wire.cdr): the message they carry."""
     return deserialize_message(published, msg_type) if isinstance(published, bytes) else published
 
 

@@ -1,4 +1,4 @@
-"""Realtime sampling (nodes.sampling.SampledCallbackGroup / TopicSampler, nodes.base.GraphNode.sample_state): a sampled
+"""Realtime sampling (nodes.wire.sampling.SampledCallbackGroup / TopicSampler, nodes.shells.base.GraphNode.sample_state): a sampled
 subscription is never dispatched by an executor, ``take`` returns the newest message once, and a state is only
 formed from /joint_states and /odom of one stamp. Checked against real DDS delivery in an isolated domain."""
 
@@ -15,10 +15,10 @@ from rclpy.executors import SingleThreadedExecutor
 import msgs_schema
 from anymal_lqr.model import NUM_JOINTS
 from anymal_lqr.sim.loop import initial_state
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import STATE_SAMPLE_HISTORY, GraphNode
-from nodes.sampling import SampledCallbackGroup, TopicSampler, cycle_key
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import STATE_SAMPLE_HISTORY, GraphNode
+from nodes.wire.sampling import SampledCallbackGroup, TopicSampler, cycle_key
 
 SCHEMA = msgs_schema.load()
 
@@ -276,7 +276,7 @@ def test_one_trigger_thread_waits_on_every_trigger_in_registration_order(context
     interval while one of them computes)."""
     import threading
 
-    from nodes.sampling import SamplerWaitSet
+    from nodes.wire.sampling import SamplerWaitSet
 
     node = GraphNode("controller", context=context,
                      parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
@@ -323,7 +323,7 @@ def test_realtime_trajectory_generator_uses_the_state_the_plan_was_made_from(con
     from anymal_lqr.planning.planner import ReferenceGenerator, VelocityCommand
     from anymal_lqr.projected_dynamics import ProjectedDynamics
     from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
-    from nodes.trajectory_generator_node import PLAN_STATE_HISTORY, TrajectoryGeneratorNode
+    from nodes.shells.trajectory_generator_node import PLAN_STATE_HISTORY, TrajectoryGeneratorNode
 
     loop = LocomotionLoop(SimulationConfig(duration_s=1.0, command=VelocityCommand(0.5, 0.0, 0.0), seed=3), robot)
     states = []
@@ -419,7 +419,7 @@ def test_periodic_loop_drops_late_ticks_unless_it_may_catch_up(context) -> None:
 def test_skipped_states_count_the_stamps_between_processed_ones():
     """States every 2.5 ms; a node that processed the ones at cycles 0, 1, 4, 8, 8 (a repeat) and 6 (late,
     after 8) skipped 5 of the 9 (2, 3, 5, 6, 7) and processed 6: counted from the cycle list itself."""
-    from nodes.sampling import SkippedStates
+    from nodes.wire.sampling import SkippedStates
 
     period_ns = 2_500_000
     counter = SkippedStates(period_ns)

@@ -1,4 +1,4 @@
-"""nodes.scheduling: a realtime node process puts every thread under SCHED_FIFO, or, where the system refuses,
+"""nodes.shells.scheduling: a realtime node process puts every thread under SCHED_FIFO, or, where the system refuses,
 keeps the normal scheduler and says what to change. Run in a child process (never the test runner's own
 scheduling) and read back from the kernel (``os.sched_getscheduler`` of each thread)."""
 
@@ -11,11 +11,11 @@ import sys
 
 import pytest
 
-from nodes.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
+from nodes.shells.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
 
 CHILD = r"""
 import json, os, threading
-from nodes.scheduling import prioritise_process
+from nodes.shells.scheduling import prioritise_process
 started = threading.Event(); stop = threading.Event()
 def work():
     started.set(); stop.wait()

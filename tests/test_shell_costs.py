@@ -83,7 +83,7 @@ def test_a_node_reports_its_whole_process_cpu_per_cycle(context) -> None:
 
     import rclpy
 
-    from nodes.base import GraphNode
+    from nodes.shells.base import GraphNode
 
     node = GraphNode("controller", context=context,
                      parameter_overrides=[rclpy.parameter.Parameter("mode", value="realtime")])
@@ -146,5 +146,5 @@ def test_a_file_that_is_not_a_floor_report_is_refused_by_name(tmp_path: Path) ->
 
     bad = tmp_path / "launch.json"
     bad.write_text(json.dumps(_report({"controller": 0.9}, {"controller": 700.0})))
-    with pytest.raises(ConfigError, match=r"launch\.json.*nodes\.graph_floor --report"):
+    with pytest.raises(ConfigError, match=r"launch\.json.*nodes\.tools\.graph_floor --report"):
         load_floor_report(bad)

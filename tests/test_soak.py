@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from nodes.soak import command_sequence
+from nodes.tools.soak import command_sequence
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -22,7 +22,7 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
     report_path = tmp_path / "soak.json"
     # real_time_factor 0.25: the CI machine runs other tests on both cores at the same time.
     proc = subprocess.run(
-        [sys.executable, "-m", "nodes.soak", "--duration", "20", "--real-time-factor", "0.25", "--change-every",
+        [sys.executable, "-m", "nodes.tools.soak", "--duration", "20", "--real-time-factor", "0.25", "--change-every",
          "4", "--sample-every", "1", "--report", str(report_path), "--plot", str(tmp_path / "soak.png"), "--quiet"],
         capture_output=True, text=True, timeout=400, cwd=ROOT,
     )

@@ -28,9 +28,9 @@ from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.planning.swing import SwingConfig, SwingTrajectory, planned_swing_path
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.viewer.plan_scene import friction_pyramid_triangles, support_polygon
-from nodes.base import NodeStartupError
-from nodes.graph import make_graph
-from nodes.viewer_node import ViewerNode
+from nodes.shells.base import NodeStartupError
+from nodes.shells.graph import make_graph
+from nodes.shells.viewer_node import ViewerNode
 
 
 def _free_port() -> int:

@@ -40,8 +40,9 @@ from anymal_lqr.runtime import Percentiles
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 HORIZONS = tuple(range(2, 21))
-SHELL_BUDGET_US = 150.0
-"""Issue 16's target: a node's CPU per cycle is at most the in-process stage it wraps plus this [us]."""
+SHELL_BUDGET_US = 250.0
+"""The target: a node's CPU per cycle (in a container: its own callbacks'; alone: its process's) is at most the
+in-process stage it wraps plus this [us] (issue 31; issue 16 had 150 us for a process of its own)."""
 NODE_STAGES = {"footstep_mpc": "footstep_plan_us", "trajectory_generator": "references_us",
                "controller": "controller_us"}
 """The in-process stage (``anymal-lqr bench``, ``CycleStageTimes``) each graph node wraps; the emulator wraps
@@ -268,6 +269,9 @@ class ShellCost:
     node_stage_us: float | None
     inprocess_stage_us: float | None
     process_cpu_us: float = math.nan
+    own_cpu_us: float = math.nan
+    """In a container (``layout`` composed): the CPU of the node's own callbacks per cycle
+    (``node_cycle_ms.node_cpu_per_cycle``), its share of the process it shares; NaN otherwise."""
 
     @property
     def shell_us(self) -> float | None:
@@ -280,7 +284,7 @@ class ShellCost:
         reports without the process figure; None for the emulator)."""
         if self.inprocess_stage_us is None:
             return None
-        cpu = self.process_cpu_us if math.isfinite(self.process_cpu_us) else self.node_cpu_us
+        cpu = next((c for c in (self.own_cpu_us, self.process_cpu_us) if math.isfinite(c)), self.node_cpu_us)
         return cpu - self.inprocess_stage_us
 
     @property
@@ -303,7 +307,7 @@ def load_graph_report(path: Path) -> dict[str, Any]:
 
 
 def load_floor_report(path: Path) -> dict[str, Any]:
-    """A floor report (``python -m nodes.graph_floor --report FILE``), checked for the fields ``floor_lines`` reads."""
+    """A floor report (``python -m nodes.tools.graph_floor --report FILE``), checked for the fields ``floor_lines`` reads."""
     try:
         report = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -312,7 +316,7 @@ def load_floor_report(path: Path) -> dict[str, Any]:
     if not isinstance(report.get("mode"), str) or not isinstance(relays, list) or not all(
             isinstance(r, dict) and {"name", "process_cpu_per_cycle_us"} <= set(r) for r in relays):
         raise ConfigError(f"--floor-report {path}: lacks mode or relays; write one with "
-                          "python -m nodes.graph_floor --report FILE")
+                          "python -m nodes.tools.graph_floor --report FILE")
     return report
 
 
@@ -334,7 +338,7 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
     lines = [
         "## The graph's floor: the messages alone",
         "",
-        "`python -m nodes.graph_floor` runs four relay processes with each node's 400 Hz subscriptions and publishers "
+        "`python -m nodes.tools.graph_floor` runs four relay processes with each node's 400 Hz subscriptions and publishers "
         "(msgs_schema, rclpy's events executor, CDR bytes, use_sim_time) that count messages instead of computing; "
         "the lockstep relays pass each cycle on as soon as it is complete, the realtime ones at 400 Hz of wall time. "
         "What they cost is what a node pays for its messages before its shell or its stage does anything.",
@@ -380,10 +384,13 @@ def shell_costs(name: str, report: dict[str, Any], inprocess_stages_us: dict[str
         stage = NODE_STAGES.get(node)
         in_node = report["node_stage_times_us"].get(node, {}).get(stage) if stage else None
         in_process = inprocess_stages_us.get(stage) if stage else None
+        hosts = [p for p in (report.get("processes") or {}).values() if node in p.get("nodes", ())]
+        shared = bool(hosts) and len(hosts[0]["nodes"]) > 1  # a container: the process CPU is its nodes' together
         rows.append(ShellCost(name, str(report["mode"]), node, 1e3 * _number(cycle["cpu_median"]),
                               None if in_node is None else _number(in_node["median"]),
                               None if in_process is None else _number(in_process["median"]),
-                              1e3 * _number(cycle.get("process_cpu_per_cycle"))))
+                              1e3 * _number(cycle.get("process_cpu_per_cycle")),
+                              1e3 * _number(cycle.get("node_cpu_per_cycle")) if shared else math.nan))
     return rows
 
 
@@ -414,7 +421,7 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
     """Run the benchmark and the three studies; write ``performance.md`` and its figures to ``docs_dir``.
 
     ``graph_reports``: launcher reports whose node shells are tabled against this run's in-process stages.
-    ``floor_reports``: floor reports (``nodes.graph_floor``) tabled beside them.
+    ``floor_reports``: floor reports (``nodes.tools.graph_floor``) tabled beside them.
     """
     graphs = {Path(p).name: load_graph_report(p) for p in graph_reports}
     floors = {Path(p).name: load_floor_report(p) for p in floor_reports}
@@ -518,17 +525,19 @@ def write_report(base: SimulationConfig, docs_dir: Path, bench_duration_s: float
             "",
             "Each node's CPU time per processed cycle: the timed cycle's thread (`node_cycle_ms.cpu_median` of "
             "`anymal-lqr-launch --report`) and the whole process, every thread and the input decoding outside the "
-            "timed cycle included (`node_cycle_ms.process_cpu_per_cycle`); the core's stage timed inside that node; "
-            "the same stage in-process on the fast path (the benchmark above, same run of this report). Target: "
-            f"process CPU per cycle <= in-process stage + {SHELL_BUDGET_US:.0f} us.",
+            "timed cycle included (`node_cycle_ms.process_cpu_per_cycle`; in a container that is all its nodes' "
+            "together, and the node's own callbacks are `node_cpu_per_cycle`); the core's stage timed inside that "
+            "node; the same stage in-process on the fast path (the benchmark above, same run of this report). "
+            f"Target: the node's CPU per cycle (own in a container, else its process's) <= in-process stage + "
+            f"{SHELL_BUDGET_US:.0f} us.",
             "",
-            _row(["report", "mode", "node", "cycle CPU [us]", "process CPU per cycle [us]", "stage in the node [us]",
-                  "shell = cycle CPU - stage [us]", "stage in-process [us]", "process CPU - in-process stage [us]",
-                  "target"]),
-            _row(["---"] * 10),
+            _row(["report", "mode", "node", "cycle CPU [us]", "process CPU per cycle [us]", "own CPU in a container [us]",
+                  "stage in the node [us]", "shell = cycle CPU - stage [us]", "stage in-process [us]",
+                  "node CPU - in-process stage [us]", "target"]),
+            _row(["---"] * 11),
         ]
-        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.process_cpu_us), _us(r.node_stage_us),
-                        _us(r.shell_us), _us(r.inprocess_stage_us), _us(r.over_inprocess_us),
+        lines += [_row([r.report, r.mode, r.node, _us(r.node_cpu_us), _us(r.process_cpu_us), _us(r.own_cpu_us),
+                        _us(r.node_stage_us), _us(r.shell_us), _us(r.inprocess_stage_us), _us(r.over_inprocess_us),
                         "-" if r.within_budget is None else ("met" if r.within_budget else "**missed**")])
                   for r in shells]
         lines += [

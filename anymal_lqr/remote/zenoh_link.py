@@ -1,6 +1,6 @@
 """The zenoh link between the robot's graph and a remote operator, without ROS: the shared, testable core.
 
-Both ends use it: the ``bridge`` node (``nodes/bridge_node.py``) and ``anymal-lqr operator``.
+Both ends use it: the ``bridge`` node (``nodes/shells/bridge_node.py``) and ``anymal-lqr operator``.
 
 * Key expressions follow zenoh-bridge-ros2dds: topic ``/footstep_mpc/footholds`` under namespace ``anymal`` is
   the key ``anymal/footstep_mpc/footholds``; payloads are the topic's CDR bytes, unchanged.

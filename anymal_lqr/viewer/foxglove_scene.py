@@ -1,5 +1,5 @@
 """The live Foxglove stream's messages (foxglove-sdk's own schemas, no ROS types): the transform tree, the robot's
-link primitives and the plan markers as ``foxglove.messages`` objects. ``nodes.viewer_node`` logs them on the
+link primitives and the plan markers as ``foxglove.messages`` objects. ``nodes.shells.viewer_node`` logs them on the
 channels msgs_schema lists under ``foxglove_channels``.
 
 * ``frame_transforms``: a ``TransformTree``'s transforms (static and moving) as one FrameTransforms;

@@ -2,7 +2,7 @@
 pyramids, as a list of ``Marker`` primitives in the odom frame.
 
 ``plan_markers`` turns one cycle's plan (``PlanSnapshot``, decoded from the plan topics) into markers;
-``nodes.viewer_node`` publishes them as visualization_msgs/MarkerArray (live, /viewer/plan_markers), the bag
+``nodes.shells.viewer_node`` publishes them as visualization_msgs/MarkerArray (live, /viewer/plan_markers), the bag
 recorder writes the same topic at 20 Hz of simulated time, and ``anymal_lqr.viewer.foxglove_scene`` sends them
 to Foxglove as a SceneUpdate. Marker kinds carry visualization_msgs/Marker's type numbers.
 

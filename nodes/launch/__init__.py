@@ -1,4 +1,5 @@
-"""``anymal-lqr-launch``: run the four-node graph as separate processes, record the run, print a report.
+"""``anymal-lqr-launch``: run the node graph (by default the stack's nodes in one container, the emulator apart),
+record the run, print a report.
 
 It stands in for ``ros2 launch`` (no PyPI wheel). The modules, from the command line down:
 
@@ -9,11 +10,12 @@ It stands in for ``ros2 launch`` (no PyPI wheel). The modules, from the command 
     ``Launcher``: starts the graph, supervises it, records the run until it ends, stops the graph and
     assembles the report (with ``--record``, also the bag and its published/recorded counts); exit codes.
 ``description``
-    What is launched: ``params/launch.yaml`` read into a ``LaunchDescription`` (the nodes in start order),
-    and ``LaunchConfig``, the validated options of one launch.
+    What is launched: ``params/launch.yaml`` read into a ``LaunchDescription`` (the nodes in start order and
+    the containers that host them), its ``processes`` for a layout, and ``LaunchConfig``, the validated options
+    of one launch.
 ``processes``
-    The node processes: each one's command line, spawning in its own process group with its output
-    forwarded, respawn of a dead node its entry allows, the staged SIGINT/SIGTERM/SIGKILL stop.
+    The graph's processes (a node alone or a container, ``nodes.shells.host``): each one's command line,
+    spawning in its own process group with its output forwarded, respawn, the staged SIGINT/SIGTERM/SIGKILL stop.
 ``recorder``
     ``RunRecorder``, the launcher's own rclpy node: graph readiness, the run's metrics from the topics,
     the JSON report.

@@ -25,8 +25,8 @@ from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
-from nodes.bag_recorder import RecordConfig
-from nodes.cli_args import parse_finite_numbers
+from nodes.tools.bag_recorder import RecordConfig
+from nodes.tools.cli_args import parse_finite_numbers
 from nodes.launch.console import PROG
 from nodes.launch.description import DEFAULT_LAUNCH_FILE, LAYOUTS, LaunchConfig, LaunchDescription, LaunchError
 from nodes.launch.launcher import EXIT_USAGE, Launcher

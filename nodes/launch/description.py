@@ -17,7 +17,7 @@ import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.params import DEFAULT_PARAMS_PATH
 from anymal_lqr.planning.planner import VelocityCommand
-from nodes.bag_recorder import RecordConfig
+from nodes.tools.bag_recorder import RecordConfig
 
 DEFAULT_LAUNCH_FILE = DEFAULT_PARAMS_PATH.with_name("launch.yaml")
 LAUNCHABLE_NODES = msgs_schema.NODE_NAMES + msgs_schema.OPTIONAL_NODE_NAMES

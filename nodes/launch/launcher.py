@@ -8,7 +8,7 @@ the report. While the graph runs it checks every ``SUPERVISE_PERIOD_S`` for SIGI
 and ``--timeout-s``: a dead node whose entry allows it is respawned, anything else ends the run with its
 exit code (``GraphStopped``).
 
-With ``--record DIR`` a second launcher node (``nodes.bag_recorder``) writes the schema topics to a
+With ``--record DIR`` a second launcher node (``nodes.tools.bag_recorder``) writes the schema topics to a
 rosbag2 bag (MCAP by default) from before the emulator's first state until every node has stopped,
 then closes it, also on SIGINT/SIGTERM. Each node prints its publisher-side message counts when it
 stops; the report's ``recording`` section compares them with the recorded counts per topic
@@ -26,7 +26,7 @@ from typing import Any
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
-from nodes.bag_recorder import PUMP_PERIOD_S, BagRecorder
+from nodes.tools.bag_recorder import PUMP_PERIOD_S, BagRecorder
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig
 from nodes.launch.processes import GraphProcesses, process_argv, stop_processes

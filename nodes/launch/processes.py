@@ -1,7 +1,7 @@
 """The graph's processes: their command lines, spawning, output forwarding, respawn and the staged stop.
 
-A process is a node alone (``python -m nodes.main NAME --ros-args --params-file PARAMS ... -p mode:=M``) or a
-container of several (``python -m nodes.main container NAME NODE --ros-args ... -- NODE ...``, ``nodes.host``),
+A process is a node alone (``python -m nodes.shells.main NAME --ros-args --params-file PARAMS ... -p mode:=M``) or a
+container of several (``python -m nodes.shells.main container NAME NODE --ros-args ... -- NODE ...``, ``nodes.shells.host``),
 each in its own process group with ``ROS_DOMAIN_ID`` set; every line it prints is forwarded to the launcher's
 stderr prefixed with ``[name] ``. The kernel kills it if the launcher dies (``_BOOTSTRAP``), and an ``atexit``
 guard kills what is left when the launcher exits.
@@ -25,15 +25,14 @@ from collections.abc import Callable
 from typing import IO
 
 import msgs_schema
-from nodes.bag_recorder import parse_published_line
-from nodes.host import NodeSpec, container_argv
+from nodes.shells.host import NodeSpec, container_argv, parse_published_line
 from nodes.launch.console import Console
 from nodes.launch.description import LaunchConfig, NodeEntry, ProcessEntry
 
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 2.0
 
-# Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.main ...``: asks the kernel to SIGKILL the node if
+# Started as ``python -c BOOTSTRAP PARENT_PID -m nodes.shells.main ...``: asks the kernel to SIGKILL the node if
 # the launcher dies without cleaning up (even by SIGKILL), then becomes the node by exec (same pid).
 _BOOTSTRAP = """\
 import ctypes, os, signal, sys
@@ -95,16 +94,16 @@ def node_ros_args(entry: NodeEntry, config: LaunchConfig) -> list[str]:
 
 
 def process_argv(process: ProcessEntry, config: LaunchConfig) -> list[str]:
-    """The command line of one process: ``nodes.main NODE --ros-args ...`` for a node alone, ``nodes.main
-    container NAME NODE --ros-args ... -- ...`` for a container (each node its own arguments, ``nodes.host``)."""
+    """The command line of one process: ``nodes.shells.main NODE --ros-args ...`` for a node alone, ``nodes.shells.main
+    container NAME NODE --ros-args ... -- ...`` for a container (each node its own arguments, ``nodes.shells.host``)."""
     def token(entry: NodeEntry) -> str:
         return entry.name if entry.plugin is None else f"{entry.name}={entry.plugin}"
 
     if not process.container:
         (entry,) = process.entries
-        return [sys.executable, "-m", "nodes.main", token(entry), "--ros-args", *node_ros_args(entry, config)]
+        return [sys.executable, "-m", "nodes.shells.main", token(entry), "--ros-args", *node_ros_args(entry, config)]
     specs = [NodeSpec(e.name, tuple(node_ros_args(e, config)), e.plugin) for e in process.entries]
-    return [sys.executable, "-m", "nodes.main", *container_argv(process.name, specs)]
+    return [sys.executable, "-m", "nodes.shells.main", *container_argv(process.name, specs)]
 
 
 class NodeProcess:
@@ -120,7 +119,7 @@ class NodeProcess:
         self.published: dict[str, dict[str, int]] = {}  # per node, its own counts, printed when it stops
         self.respawned = False  # a restart: its counts cover only its own life
         self.label = f"container {entry.name}" if entry.container else f"node {entry.name}"
-        """How the process names itself in its own messages (``nodes.host.Host.label``) and in the launcher's."""
+        """How the process names itself in its own messages (``nodes.shells.host.Host.label``) and in the launcher's."""
         self.failure: str | None = None  # "node NAME raised ...", if a node of it raised
         self.popen = subprocess.Popen(
             [sys.executable, "-c", _BOOTSTRAP, str(os.getpid()), *argv[1:]],

@@ -43,7 +43,7 @@ class RunRecorder:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
 
-        from nodes import conversions as cv
+        from nodes.wire import conversions as cv
 
         self._cv = cv
         self.config = config
@@ -75,15 +75,15 @@ class RunRecorder:
             profile.depth = max(profile.depth, RECORDER_QUEUE_DEPTH)  # a recorder keeps every message
         sub = self.node.create_subscription
         self.realtime = config.mode == "realtime"
-        # The 400 Hz topics as CDR bytes (nodes.cdr decodes them), never dispatched by the executor: a timer takes
-        # what arrived (nodes.sampling). An executor dispatch per message cost the launcher a third of a core in
+        # The 400 Hz topics as CDR bytes (nodes.wire.cdr decodes them), never dispatched by the executor: a timer takes
+        # what arrived (nodes.wire.sampling). An executor dispatch per message cost the launcher a third of a core in
         # lockstep (1200 a second), beside the graph it measures on 2 cores. The simulated time comes from the
         # states' stamps: a /clock subscription would be one more 400 Hz stream taken from the emulator.
         # Lockstep takes every message (reliable, deep queues); realtime samples the newest ones at 10 Hz and
         # computes the metrics from those states.
         from rclpy.clock import Clock, ClockType
 
-        from nodes.sampling import SampledCallbackGroup, TopicSampler
+        from nodes.wire.sampling import SampledCallbackGroup, TopicSampler
 
         group = SampledCallbackGroup()
         topics = [self.state_odom, msgs_schema.JOINT_STATES, msgs_schema.JOINT_COMMAND]
@@ -280,7 +280,7 @@ class RunRecorder:
             return {n: {"median": values[f"{n}_median"], "p99": values.get(f"{n}_p99", math.nan)} for n in names}
 
         def skipped(values: dict[str, float]) -> dict[str, float]:
-            """The 400 Hz states the node processed and skipped (``nodes.sampling.SkippedStates``)."""
+            """The 400 Hz states the node processed and skipped (``nodes.wire.sampling.SkippedStates``)."""
             done, missed = values["states_processed"], values.get("states_skipped", 0.0)
             return {"processed": done, "skipped": missed, "fraction": missed / max(1.0, done + missed)}
 

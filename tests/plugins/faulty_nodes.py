@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from nodes.controller_node import ControllerNode
+from nodes.shells.controller_node import ControllerNode
 
 FAULT_AFTER_CYCLES_ENV = "ANYMAL_TEST_FAULT_AFTER_CYCLES"
 FAULT_ONCE_ENV = "ANYMAL_TEST_FAULT_ONCE_FILE"

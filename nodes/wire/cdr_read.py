@@ -1,4 +1,4 @@
-"""Reading the ROS 2 wire format (CDR, little endian) of the 400 Hz streams: ``nodes.cdr`` writes them.
+"""Reading the ROS 2 wire format (CDR, little endian) of the 400 Hz streams: ``nodes.wire.cdr`` writes them.
 
 Each ``decode_*`` reads the first message of a layout field by field (``Reader``: it validates and names what is
 wrong) and learns the layout; later messages of that layout are read at its offsets (``LearnedLayouts``).
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nodes.cdr import (
+from nodes.wire.cdr import (
     ENCAPSULATION_CDR_LE,
     NS_PER_S,
     ODOMETRY_DOUBLES,

@@ -1,4 +1,4 @@
-"""The ROS 2 wire format (CDR, little endian) of the 400 Hz streams, written with struct/NumPy (read by ``nodes.cdr_read``).
+"""The ROS 2 wire format (CDR, little endian) of the 400 Hz streams, written with struct/NumPy (read by ``nodes.wire.cdr_read``).
 
 rclpy converts a message between Python and C field by field: publishing an Odometry cost the
 emulator some 230 us of CPU here and taking one cost the controller 200 us, several times the
@@ -124,7 +124,7 @@ class Template:
 
     def read(self, data: bytes) -> TemplateRead | None:
         """The stamp and the doubles of ``data`` if it has exactly this layout (every byte but the stamp and the
-        doubles equal to the template's), else None: the caller reads it field by field (``nodes.cdr_read.Reader``),
+        doubles equal to the template's), else None: the caller reads it field by field (``nodes.wire.cdr_read.Reader``),
         which names what is wrong."""
         if len(data) != len(self._bytes) or not all(data.startswith(part, offset) for offset, part in self._constant):
             return None

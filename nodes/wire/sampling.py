@@ -3,7 +3,7 @@
 ``SampledCallbackGroup`` hides subscriptions from the executor, ``TopicSampler`` takes their newest messages
 (and keeps a few, to find the one of a given stamp), ``SamplerWaitSet`` waits on several of them in one
 thread. ``cycle_key`` is the integer-nanosecond stamp by which a cycle's messages are matched, sampled or
-dispatched (``nodes.base.CycleSync``). ``nodes.base.GraphNode`` builds its samplers, triggers and
+dispatched (``nodes.shells.base.CycleSync``). ``nodes.shells.base.GraphNode`` builds its samplers, triggers and
 ``sample_state`` on these.
 """
 
@@ -19,7 +19,7 @@ from rclpy.callback_groups import CallbackGroup
 
 def cycle_key(msg: Any) -> int:
     """Integer-nanosecond stamp of a cycle's message (-1 if it has none)."""
-    from nodes.conversions import raw_stamp_key, stamp_key, time_to_key
+    from nodes.wire.conversions import raw_stamp_key, stamp_key, time_to_key
 
     if isinstance(msg, bytes):  # a raw (serialised) header-first message
         return raw_stamp_key(msg)
@@ -33,8 +33,8 @@ def array_cycle_key(msg: Any) -> int:
     """``cycle_key`` of a Float64MultiArray whose element 0 is the stamp [s], also of its CDR bytes."""
     if not isinstance(msg, bytes):
         return cycle_key(msg)
-    from nodes.conversions import MessageError, _decoded, time_to_key
-    from nodes.cdr_read import decode_float64_array_data
+    from nodes.wire.conversions import MessageError, _decoded, time_to_key
+    from nodes.wire.cdr_read import decode_float64_array_data
 
     try:
         data = _decoded(decode_float64_array_data, msg)

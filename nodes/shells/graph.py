@@ -6,13 +6,13 @@ from typing import Any
 
 from rclpy.parameter import Parameter
 
-from nodes.bridge_node import BridgeNode
-from nodes.controller_node import ControllerNode
-from nodes.emulator_node import EmulatorNode
-from nodes.footstep_mpc_node import FootstepMpcNode
-from nodes.state_estimator_node import StateEstimatorNode
-from nodes.trajectory_generator_node import TrajectoryGeneratorNode
-from nodes.viewer_node import ViewerNode
+from nodes.shells.bridge_node import BridgeNode
+from nodes.shells.controller_node import ControllerNode
+from nodes.shells.emulator_node import EmulatorNode
+from nodes.shells.footstep_mpc_node import FootstepMpcNode
+from nodes.shells.state_estimator_node import StateEstimatorNode
+from nodes.shells.trajectory_generator_node import TrajectoryGeneratorNode
+from nodes.shells.viewer_node import ViewerNode
 
 NODE_CLASSES = {
     "emulator": EmulatorNode,

@@ -1,6 +1,6 @@
 """``anymal-lqr-node NAME [--ros-args ...]``: run one node of the graph, as ``ros2 run`` would; or
 ``anymal-lqr-node container NAME NODE [--ros-args ... --] NODE ...``: several in one process, as a ROS 2 component
-container does, each with its own arguments only (``nodes.host``).
+container does, each with its own arguments only (``nodes.shells.host``).
 
 NAME is one of emulator, footstep_mpc, trajectory_generator, controller, or the optional bridge (zenoh link to
 ``anymal-lqr operator``), state_estimator (with ``state_source: estimator``) and viewer (plan markers, Foxglove).
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
         print(USAGE)
         print(__doc__)
         return 0 if argv else 2
-    from nodes.host import CONTAINER, run_container, run_single
+    from nodes.shells.host import CONTAINER, run_container, run_single
 
     if argv[0] == CONTAINER:
         return run_container(argv[1:])

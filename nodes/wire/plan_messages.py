@@ -3,7 +3,7 @@ forces (Float64MultiArray, element 0 the stamp), the footholds and ZMP plan (Pos
 reference (MultiDOFJointTrajectory: the base and the swing feet), as messages and as CDR bytes.
 
 The state, time and command conversions, and the validation helpers both halves share, are
-``nodes.conversions``. Layouts follow ``msgs_schema/topics.yaml``; every ``*_from_msg`` raises
+``nodes.wire.conversions``. Layouts follow ``msgs_schema/topics.yaml``; every ``*_from_msg`` raises
 ``MessageError`` naming the field.
 """
 
@@ -23,8 +23,9 @@ from anymal_lqr.model import FOOT_FRAME_NAMES, LEGS, Leg
 from anymal_lqr.planning.gait import GaitName, GaitPhase
 from anymal_lqr.planning.planner import desired_orientation_xyzw, orientation_rpy
 from anymal_lqr.planning.swing import FootReference
-from nodes import cdr, cdr_read
-from nodes.conversions import WORLD, MessageError, _decoded, _finite, _set_vec, _vec, stamp_key
+from nodes.wire import cdr
+from nodes.wire import cdr_read
+from nodes.wire.conversions import WORLD, MessageError, _decoded, _finite, _set_vec, _vec, stamp_key
 
 FloatArray = NDArray[np.float64]
 GAIT_PHASE_SIZE = 12

@@ -11,7 +11,7 @@ goes to /emulator/ground_truth/odom and the state_estimator node publishes /odom
 * realtime: a 400 Hz wall-clock loop (a thread of its own) steps the physics with the newest command,
   like hardware (``real_time_factor`` < 1 slows that clock, e.g. 0.25 steps at 100 Hz of wall time).
   A step whose command was not computed from the previous state is a deadline miss. The command is
-  sampled at each step (``nodes.sampling.TopicSampler``, no dispatch per message) and /clock is published
+  sampled at each step (``nodes.wire.sampling.TopicSampler``, no dispatch per message) and /clock is published
   every ``clock_period_s`` of simulated time (both modes).
 
 Watchdog: if the newest command is older than ``watchdog_timeout_s`` of simulated time (in lockstep:
@@ -39,9 +39,9 @@ from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.sim.emulator import MujocoEmulator
 from anymal_lqr.sim.faults import FaultInjector
 from anymal_lqr.sim.loop import SlipMeter, cycle_time_s, initial_state
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import GraphNode, NodeStartupError
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import GraphNode, NodeStartupError
 
 LOCKSTEP_TIMER_S = 0.02
 LOCKSTEP_TIMEOUTS_BEFORE_FREE_RUN = 2
@@ -259,7 +259,7 @@ class EmulatorNode(GraphNode):
 
     def _publish_state(self) -> None:
         t = self.now_s
-        # Serialised here (nodes.cdr): the same messages for every reader, without rclpy's conversion.
+        # Serialised here (nodes.wire.cdr): the same messages for every reader, without rclpy's conversion.
         publish_imu = self._imu_pub.get_subscription_count() > 0  # the estimator's input: sent while read
         # The sensor model runs when its output is read (realtime without the estimator reads neither).
         measured = self.sim.measure() if publish_imu or self.estimating else None

@@ -30,9 +30,9 @@ from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import CommandLimits
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import GraphNode, NodeStartupError
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import GraphNode, NodeStartupError
 
 
 class FootstepMpcNode(GraphNode):

@@ -1,4 +1,4 @@
-"""``python -m nodes.graph_floor``: the lockstep graph with the work taken out, i.e. what the chain of four processes
+"""``python -m nodes.tools.graph_floor``: the lockstep graph with the work taken out, i.e. what the chain of four processes
 costs on this machine before any node computes anything.
 
 Four relay processes stand in for the emulator, footstep_mpc, trajectory_generator and controller. Each has the
@@ -19,7 +19,7 @@ graph can reach here. Each relay's process CPU per cycle is what a node pays for
 schema types' default values, a few bytes to a few kB shorter than the graph's: the copies that saves cost
 nanoseconds against the microseconds of a delivery.
 
-    .venv/bin/python -m nodes.graph_floor --cycles 4000 --launcher
+    .venv/bin/python -m nodes.tools.graph_floor --cycles 4000 --launcher
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ CLOCK_EVERY = 20
 REALTIME_QUIET_S = 1.0
 """Realtime: a relay that received no state for this long has seen the last one."""
 STATE_SOURCE = "ground_truth"
-PROG = "python -m nodes.graph_floor"
+PROG = "python -m nodes.tools.graph_floor"
 READY = "graph_floor: ready"
 RESULT = "graph_floor: result "
 """A relay's two lines to the parent on stdout. Fast DDS may print its own lines there too (SHM warnings):
@@ -189,7 +189,7 @@ def _run_launcher(cycles: int, mode: str) -> int:
     import rclpy
     from rclpy.node import Node
 
-    from nodes.sampling import SampledCallbackGroup, TopicSampler
+    from nodes.wire.sampling import SampledCallbackGroup, TopicSampler
 
     schema = msgs_schema.load()
     rclpy.init()
@@ -249,7 +249,7 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
     speed_before = measure_machine_speed()
     with domain_coordinator.domain_id() as domain_id:
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
-        procs = {n: subprocess.Popen([sys.executable, "-m", "nodes.graph_floor", "--relay", n, "--cycles", str(cycles),
+        procs = {n: subprocess.Popen([sys.executable, "-m", "nodes.tools.graph_floor", "--relay", n, "--cycles", str(cycles),
                                       "--mode", mode]
                                      + (["--launcher"] if launcher else []), stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, env=env) for n in names}

@@ -27,10 +27,10 @@ from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.viewer.plan_scene import plan_markers
 from anymal_lqr.viewer.ros_markers import marker_array_cdr
 from anymal_lqr.viewer.transforms import TransformTree
-from nodes import conversions as cv
-from nodes.base import RAW_TOPICS, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
-from nodes.sampling import cycle_key
-from nodes.viewer_messages import PLAN_TOPICS, LiftoffHeights, plan_snapshot
+from nodes.wire import conversions as cv
+from nodes.shells.base import RAW_TOPICS, STATE_SAMPLE_HISTORY, GraphNode, NodeStartupError
+from nodes.wire.sampling import cycle_key
+from nodes.wire.viewer_messages import PLAN_TOPICS, LiftoffHeights, plan_snapshot
 
 PLAN_HISTORY = 4
 """Plan messages kept per topic to find four of one stamp (the trajectory generator's come a hop later)."""

@@ -1,7 +1,7 @@
 """The bag recorder node: raw (CDR) subscriptions to schema topics, written unchanged to a rosbags bag.
 
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
-spun by the launcher's executor), or alone as ``python -m nodes.bag_recorder DIR`` (``anymal-lqr-record``).
+spun by the launcher's executor), or alone as ``python -m nodes.tools.bag_recorder DIR`` (``anymal-lqr-record``).
 Messages are never deserialised: raw subscriptions keep the CDR bytes, ``BagRecorder.pump`` takes them (no
 executor dispatch per message) and ``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
 (simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -44,28 +43,6 @@ DRAIN_EXPECTED_MAX_S = 20.0
 """Lockstep: how long ``drain`` waits for the counts the nodes reported. A quiet spell is no sign of the end
 there: a recorder starved of CPU (CI, beside a realtime SCHED_FIFO graph) heard nothing for 0.3 s with ten
 cycles still queued, and the bag lost them."""
-PUBLISHED_PREFIX = "published messages per topic: "
-"""Before the JSON of ``GraphNode.published`` in the line a node's host prints at shutdown (``published_line``):
-the publisher-side counts the launcher compares the bag with."""
-_PUBLISHED_LINE = re.compile(r"anymal-lqr-node: (\w+): " + re.escape(PUBLISHED_PREFIX) + r"(\{.*\})\s*$")
-
-
-def published_line(node: str, counts: dict[str, int]) -> str:
-    """``anymal-lqr-node: NODE: published messages per topic: {...}`` (one line per node of a process)."""
-    return f"anymal-lqr-node: {node}: {PUBLISHED_PREFIX}{json.dumps(counts, sort_keys=True)}"
-
-
-def parse_published_line(text: str) -> tuple[str, dict[str, int]] | None:
-    """(node, counts) of a ``published_line`` anywhere in ``text`` (a forwarded line has a prefix), else None."""
-    match = _PUBLISHED_LINE.search(text)
-    if match is None:
-        return None
-    try:
-        return match.group(1), {str(k): int(v) for k, v in json.loads(match.group(2)).items()}
-    except (ValueError, AttributeError):
-        return None
-
-
 @dataclass(frozen=True)
 class RecordConfig:
     """Attributes:
@@ -132,7 +109,7 @@ class BagRecorder:
             topics |= {msgs_schema.ODOM, msgs_schema.JOINT_STATES}
         if self.viewer.wants_markers:
             topics |= set(_MARKER_INPUTS)
-        from nodes.sampling import SampledCallbackGroup, TopicSampler
+        from nodes.wire.sampling import SampledCallbackGroup, TopicSampler
 
         group = SampledCallbackGroup()  # never dispatched: ``pump`` takes what arrived, topic by topic
         self._samplers: list[tuple[str, TopicSampler]] = []
@@ -244,7 +221,7 @@ class _ViewerTopics:
         self.wants_markers = msgs_schema.PLAN_MARKERS in topics
         if self.wants_markers:
             from anymal_lqr.params import load_parameter_file, locomotion_parameters
-            from nodes.viewer_messages import LiftoffHeights
+            from nodes.wire.viewer_messages import LiftoffHeights
 
             planner = locomotion_parameters(load_parameter_file(params)).planner
             self._swing_config, self._period_s = planner.swing, planner.control_period_s
@@ -269,7 +246,7 @@ class _ViewerTopics:
             writer.write(msgs_schema.TF_STATIC, 0,
                          TfMessageEncoder([(t.parent, t.child) for t in static]).encode(static, 0))
         if self.wants_states:
-            from nodes import conversions as cv
+            from nodes.wire import conversions as cv
 
             self._cv = cv
             self._encoder = TfMessageEncoder(self.tree.dynamic_frames)
@@ -296,8 +273,9 @@ class _ViewerTopics:
         self.writer.write(msgs_schema.TF, log_time_ns, self._encoder.encode(self.tree.transforms(state), key))
 
     def on_plan_message(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        from nodes import cdr, cdr_read
-        from nodes.viewer_messages import MARKER_PERIOD_NS
+        from nodes.wire import cdr
+        from nodes.wire import cdr_read
+        from nodes.wire.viewer_messages import MARKER_PERIOD_NS
 
         try:
             if topic in (msgs_schema.GAIT_PHASE, msgs_schema.CONTACT_FORCES):  # no header: the stamp is data[0]
@@ -336,8 +314,8 @@ class _ViewerTopics:
             self._write_plan_markers(key)
 
     def _write_plan_markers(self, key: int) -> None:
-        from nodes import conversions as cv
-        from nodes.viewer_messages import plan_snapshot
+        from nodes.wire import conversions as cv
+        from nodes.wire.viewer_messages import plan_snapshot
 
         bucket, log_time_ns = self._waiting.pop(key)
         forces = [f for f in self._forces if f[0] <= key]

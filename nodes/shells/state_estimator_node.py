@@ -11,7 +11,7 @@ k is planned from this node's estimate of k), as in ``anymal-lqr run``; the firs
 * lockstep: a state is estimated once its IMU and joint messages are in and the phase of the previous cycle
   has come (deterministic, bit-identical to the in-process loop).
 * realtime: each /joint_states starts an estimate in the node's trigger thread with the newest IMU reading
-  (``nodes.sampling``; the estimator checks its age) and the newest gait phase's contact set.
+  (``nodes.wire.sampling``; the estimator checks its age) and the newest gait phase's contact set.
 
 Bad input (non-finite, wrong length, non-unit quaternion, a stamp that does not advance, a jump) is counted
 (``rejected_estimator_<kind>`` in /diagnostics, rate-limited warning) and the last good estimate is published
@@ -34,11 +34,12 @@ from anymal_lqr.estimation.kalman import EstimationError
 from anymal_lqr.estimation.measurements import JointReading
 from anymal_lqr.estimation.state_estimator import Estimate, EstimatorInput, StateEstimator
 from anymal_lqr.model import JOINT_NAMES, RobotModel
-from nodes import cdr, cdr_read
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import GraphNode
-from nodes.sampling import array_cycle_key, cycle_key
+from nodes.wire import cdr
+from nodes.wire import cdr_read
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import GraphNode
+from nodes.wire.sampling import array_cycle_key, cycle_key
 
 KEPT_PHASES = 64
 """Lockstep: gait phases kept by stamp, to find the previous cycle's (bounded memory)."""
@@ -58,7 +59,7 @@ class StateEstimatorNode(GraphNode):
         self._latest_stance = np.ones(4, dtype=bool)
         if self.mode == "lockstep":
             self.subscribe_cycle((msgs_schema.IMU, msgs_schema.JOINT_STATES), self._on_state)
-            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase, raw=True)  # CDR bytes (nodes.base.LOCKSTEP_RAW_ARRAYS)
+            self.subscription(msgs_schema.GAIT_PHASE, self._on_phase, raw=True)  # CDR bytes (nodes.shells.base.LOCKSTEP_RAW_ARRAYS)
         else:
             self._phase = self.sampler(msgs_schema.GAIT_PHASE)
             self._imu = self.sampler(msgs_schema.IMU)

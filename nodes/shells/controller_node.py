@@ -12,7 +12,7 @@ friction ratio, safe mode).
   forward to the state's time (``anymal_lqr.planning.planner.hold_reference``); the planner stages may run
   slower and later than the controller. Their age is in diagnostics (``reference_age_ms_*``).
   Each such message starts a cycle in the node's trigger thread (``GraphNode.start_trigger_loop``,
-  no executor dispatch) and /odom (published just before it) is taken then (``nodes.sampling.TopicSampler``);
+  no executor dispatch) and /odom (published just before it) is taken then (``nodes.wire.sampling.TopicSampler``);
   each reference likewise brings in the gait phase of its stamp (same thread,
   handled before a state that waits with it). K and
   the contact forces are published every ``realtime_gain_period_s`` (the torques every cycle).
@@ -43,11 +43,11 @@ from anymal_lqr.control.controller import WholeBodyController
 from anymal_lqr.control.safe_mode import SafeStand, SafeStandConfig
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import LocomotionReference, com_state, hold_reference
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import RECENT_SAMPLES, GraphNode, NodeStartupError
-from nodes.recent_samples import RecentSamples
-from nodes.sampling import cycle_key
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import RECENT_SAMPLES, GraphNode, NodeStartupError
+from nodes.shells.recent_samples import RecentSamples
+from nodes.wire.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 REFERENCE_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.REFERENCE)

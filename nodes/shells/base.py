@@ -1,6 +1,6 @@
 """What every node shell shares: parameters from the spec table, schema-checked topics, cycle sync, diagnostics.
 
-The realtime sampling it builds on (samplers, their wait set, ``cycle_key``) is ``nodes.sampling``.
+The realtime sampling it builds on (samplers, their wait set, ``cycle_key``) is ``nodes.wire.sampling``.
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from anymal_lqr.params import (
     locomotion_parameters,
 )
 from anymal_lqr.runtime import limit_blas_threads
-from nodes.publishers import CountingPublisher
-from nodes.recent_samples import RecentSamples
-from nodes.rejections import RejectionLog
-from nodes.sampling import (
+from nodes.shells.publishers import CountingPublisher
+from nodes.shells.recent_samples import RecentSamples
+from nodes.shells.rejections import RejectionLog
+from nodes.wire.sampling import (
     SampledCallbackGroup,
     SamplerWaitSet,
     SkippedStates,
@@ -39,7 +39,7 @@ from nodes.sampling import (
     array_cycle_key,
     cycle_key,
 )
-from nodes.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
+from nodes.shells.scheduling import MAX_REALTIME_PRIORITY, prioritise_process
 
 SCHEMA = msgs_schema.load()
 MODES = msgs_schema.MODES
@@ -57,7 +57,7 @@ STATE_SAMPLE_HISTORY = 2
 """Realtime readers of /joint_states and /odom keep two: the pair of one stamp is found when a reader is
 caught between the emulator's two publishes (``GraphNode.sample_state``)."""
 RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
-"""Taken as CDR bytes in both modes (``nodes.cdr``; the handlers decode them with ``conversions.pinocchio_from_state``):
+"""Taken as CDR bytes in both modes (``nodes.wire.cdr``; the handlers decode them with ``conversions.pinocchio_from_state``):
 rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
 RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
                                  msgs_schema.REFERENCE}
@@ -172,7 +172,7 @@ class GraphNode(Node):
         self._stage_us: dict[str, RecentSamples] = {}
         self.cycles = 0
         self.on_loop_failure: Callable[[BaseException], None] | None = None
-        """Set by the host (``nodes.host``): a realtime loop's exception goes there instead of ending the process."""
+        """Set by the host (``nodes.shells.host``): a realtime loop's exception goes there instead of ending the process."""
         self.callback_cpu_s = 0.0
         """CPU time [s] this node's own callbacks and triggers took, in whichever thread ran them: the node's share
         of a process it shares with others (``node_cpu_ms_per_cycle``)."""
@@ -328,7 +328,7 @@ class GraphNode(Node):
         thread.start()
 
     def prioritise_process(self) -> None:
-        """Realtime: every thread of this process at the node's ``realtime_priority`` (``nodes.scheduling``).
+        """Realtime: every thread of this process at the node's ``realtime_priority`` (``nodes.shells.scheduling``).
         ``anymal-lqr-node`` calls it once the node is built; a node made inside another program (a test) leaves
         that program's scheduling alone.
 
@@ -457,7 +457,7 @@ class GraphNode(Node):
         That is /joint_states after the emulator's /odom, or with ``state_source: estimator`` the estimator's /odom
         after the /joint_states it was estimated from; the other one of the same stamp is taken then. A state
         whose successor has already half arrived is passed over (``superseded_states``): a node that fell behind
-        acts on the newest state instead of queueing. Both are CDR bytes (``nodes.cdr``). The last state re-sent
+        acts on the newest state instead of queueing. Both are CDR bytes (``nodes.wire.cdr``). The last state re-sent
         (the emulator's start-up handshake) re-sends the node's outputs (``republish_last``, as lockstep does).
         """
         estimated = self.params.state_source == "estimator"

@@ -10,7 +10,7 @@ import numpy as np
 import msgs_schema
 from anymal_lqr.model import LEGS
 from anymal_lqr.viewer.plan_scene import PlanSnapshot
-from nodes import plan_messages as pm
+from nodes.wire import plan_messages as pm
 
 PLAN_TOPICS = (msgs_schema.GAIT_PHASE, msgs_schema.FOOTHOLDS, msgs_schema.ZMP_PLAN, msgs_schema.REFERENCE)
 """The topics of one stamp a snapshot needs (the contact forces come separately: realtime publishes them less

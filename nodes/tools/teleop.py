@@ -35,7 +35,7 @@ from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.remote.keyboard import KEY_PUSH_FORCE_N, KEYS_HELP, KeyState, apply_key, raw_terminal
 from anymal_lqr.sim.loop import CommandLimits
-from nodes.cli_args import parse_finite_numbers
+from nodes.tools.cli_args import parse_finite_numbers
 
 PROG = "anymal-lqr-teleop"
 MAX_DOMAIN_ID = 232
@@ -203,7 +203,7 @@ class Teleop:
         return bool(self.pubs[topic].wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9))))
 
     def twist(self, command: VelocityCommand) -> None:
-        from nodes.conversions import twist_from_command
+        from nodes.wire.conversions import twist_from_command
 
         self.pubs[msgs_schema.CMD_VEL].publish(twist_from_command(command))
 

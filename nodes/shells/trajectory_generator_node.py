@@ -6,8 +6,8 @@ X_d with its feed-forward acceleration, and the swing-foot references).
 In realtime mode the plans may come less often than every cycle; the desired yaw then integrates the
 commanded yaw rate over the simulated time since the previous plan. There a cycle is one plan (its three
 messages) with the state the plan was made from: the node keeps the last ``PLAN_STATE_HISTORY`` states as
-CDR bytes (``nodes.sampling.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
-reads the pair of the plan's stamp (``nodes.cdr``). The outputs carry that stamp, whose gait phase they follow.
+CDR bytes (``nodes.wire.sampling.TopicSampler``, raw: no dispatch and no deserialisation per 400 Hz message) and
+reads the pair of the plan's stamp (``nodes.wire.cdr``). The outputs carry that stamp, whose gait phase they follow.
 References computed from a newer state than the plan's but stamped with the plan's time were carried
 forward twice by the controller's hold (``hold_reference``): in-process replays of that lag ran away in
 speed (4 cycles: 0.68 m/s for a 0.5 command; 8 cycles: a fall).
@@ -26,10 +26,10 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import RobotModel
 from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator, support_centre
 from anymal_lqr.projected_dynamics import ProjectedDynamics
-from nodes import conversions as cv
-from nodes import plan_messages as pm
-from nodes.base import GraphNode
-from nodes.sampling import cycle_key
+from nodes.wire import conversions as cv
+from nodes.wire import plan_messages as pm
+from nodes.shells.base import GraphNode
+from nodes.wire.sampling import cycle_key
 
 STATE_INPUTS = (msgs_schema.JOINT_STATES, msgs_schema.ODOM)
 PLAN_INPUTS = (msgs_schema.GAIT_PHASE, msgs_schema.MPC_COMMAND, msgs_schema.FOOTHOLDS)

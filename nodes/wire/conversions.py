@@ -1,5 +1,5 @@
 """Message <-> core-type conversions of time, the robot state, the velocity command and the IMU; with
-``nodes.plan_messages`` (the plan and reference topics) the only place that knows both ROS messages and
+``nodes.wire.plan_messages`` (the plan and reference topics) the only place that knows both ROS messages and
 anymal_lqr types.
 
 Layouts follow ``msgs_schema/topics.yaml``. Every ``*_from_msg`` validates what it reads and raises
@@ -25,7 +25,8 @@ from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.estimation.measurements import ImuReading
 from anymal_lqr.model import JOINT_NAMES, RobotModel, RobotState
 from anymal_lqr.planning.planner import VelocityCommand
-from nodes import cdr, cdr_read
+from nodes.wire import cdr
+from nodes.wire import cdr_read
 
 FloatArray = NDArray[np.float64]
 SCHEMA = msgs_schema.load()

@@ -22,8 +22,8 @@ from typing import Any
 import msgs_schema
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.remote import zenoh_link
-from nodes import conversions as cv
-from nodes.base import SCHEMA, GraphNode, NodeStartupError
+from nodes.wire import conversions as cv
+from nodes.shells.base import SCHEMA, GraphNode, NodeStartupError
 
 DRAIN_PERIOD_S = 0.01
 DIAGNOSTICS_PERIOD_S = 1.0

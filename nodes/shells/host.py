@@ -10,7 +10,7 @@ arguments only (``Node(cli_args=..., use_global_arguments=False)``, as launch_ro
 What a container shares between its nodes is process-wide by nature and changes no result:
 * one executor: rclpy's C++ events executor in lockstep (no node samples), the Python one otherwise;
 * one /clock subscription (``share_clock``): every node's clock is set from it, as from its own;
-* one decode of each state message (``nodes.conversions.pinocchio_from_state``'s per-process cache).
+* one decode of each state message (``nodes.wire.conversions.pinocchio_from_state``'s per-process cache).
 Messages between the nodes still go through rmw, so every other reader sees the same graph.
 """
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 import gc
 import importlib
 import json
+import re
 import signal
 import sys
 import threading
@@ -36,6 +37,28 @@ EXIT_NODE_RAISED = 1
 EXIT_USAGE = 2
 CONTAINER = "container"
 """``anymal-lqr-node container NAME ...``: the first argument that makes the process a container."""
+
+
+PUBLISHED_PREFIX = "published messages per topic: "
+"""Before the JSON of ``GraphNode.published`` in the line a node's host prints at shutdown (``published_line``):
+the publisher-side counts the launcher compares the bag with."""
+_PUBLISHED_LINE = re.compile(r"anymal-lqr-node: (\w+): " + re.escape(PUBLISHED_PREFIX) + r"(\{.*\})\s*$")
+
+
+def published_line(node: str, counts: dict[str, int]) -> str:
+    """``anymal-lqr-node: NODE: published messages per topic: {...}`` (one line per node of a process)."""
+    return f"anymal-lqr-node: {node}: {PUBLISHED_PREFIX}{json.dumps(counts, sort_keys=True)}"
+
+
+def parse_published_line(text: str) -> tuple[str, dict[str, int]] | None:
+    """(node, counts) of a ``published_line`` anywhere in ``text`` (a forwarded line has a prefix), else None."""
+    match = _PUBLISHED_LINE.search(text)
+    if match is None:
+        return None
+    try:
+        return match.group(1), {str(k): int(v) for k, v in json.loads(match.group(2)).items()}
+    except (ValueError, AttributeError):
+        return None
 
 
 class HostUsageError(Exception):
@@ -58,7 +81,7 @@ class NodeSpec:
     plugin: str | None = None
 
     def node_class(self) -> type:
-        from nodes.graph import NODE_CLASSES, OPTIONAL_NODE_CLASSES
+        from nodes.shells.graph import NODE_CLASSES, OPTIONAL_NODE_CLASSES
 
         if self.plugin is None:
             classes = {**NODE_CLASSES, **OPTIONAL_NODE_CLASSES}
@@ -189,7 +212,6 @@ class Host:
         from rclpy.experimental import EventsExecutor
 
         from anymal_lqr.errors import AnymalLqrError
-        from nodes.bag_recorder import published_line
 
         rclpy.init(args=init_args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         # The handlers only set a flag: a Python handler runs between bytecodes, so shutting rclpy down from it
