@@ -130,9 +130,10 @@ class GraphNode(Node):
         self.graph_name = name
         values: dict[str, Any] = {}
         try:
+            defaults = default_node_parameters(name)  # once: each call reads the parameter file (tens of ms)
             for spec in PARAMETER_SPECS[name]:
-                default = default_node_parameters(name)[spec.name]
-                values[spec.name] = self._declare(spec.name, default, spec.description, spec.low, spec.high)
+                values[spec.name] = self._declare(spec.name, defaults[spec.name], spec.description, spec.low,
+                                                  spec.high)
             values["mode"] = self._declare("mode", "lockstep", "lockstep (deterministic, sim time) or realtime")
             if values["mode"] not in MODES:
                 raise ConfigError(f"parameter mode={values['mode']!r} must be one of {MODES}")
