@@ -179,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
             context.try_shutdown()
         report: dict[str, Any] = {"exit_code": code, "wall_time_s": time.monotonic() - start}
+        if code != 0:  # why the graph stopped: the launcher's and the nodes' last lines
+            report["launcher_stderr_tail"] = [line.rstrip() for line in lines[-60:]]
         report["launch"] = json.loads(launch_report.read_text()) if launch_report.is_file() else None
         launch_report.unlink(missing_ok=True)
         report["memory_mb"] = {
