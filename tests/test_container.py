@@ -135,8 +135,9 @@ def faulty_launch_file(tmp_path: Path, respawn: bool = False, emulator_args: lis
 
 def launch(domain_id: int, tmp_path: Path, env: dict[str, str], *options: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PLUGINS), str(ROOT)]), **env)
-    return subprocess.run([PY, "-m", "nodes.launch", "--domain-id", str(domain_id), "--cmd", "0.5,0,0", "--report",
-                           str(tmp_path / "report.json"), *options], capture_output=True, text=True, cwd=ROOT,
+    return subprocess.run([PY, "-m", "nodes.launch", "--domain-id", str(domain_id), "--cmd", "0.5,0,0", "--layout",
+                           "composed", "--report", str(tmp_path / "report.json"), *options], capture_output=True,
+                          text=True, cwd=ROOT,
                           env=env, timeout=200)
 
 

@@ -36,7 +36,7 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
     # Realtime: the launcher samples the state, so the run closes on the first sample at or past 20 s.
     assert launch["fell"] is False and 20.0 - 1e-9 <= launch["sim_time_s"] <= 20.25, summary
     assert 0.0 <= launch["deadline_miss_rate"] <= 1.0
-    assert set(report["memory_mb"]) == set(launch["processes"]) == {"stack", "emulator"}  # the container, the robot
+    assert set(report["memory_mb"]) == set(launch["processes"])  # every process of the graph, as the launcher ran them
     for name, mem in report["memory_mb"].items():
         assert mem["samples"] >= 10, name
         assert 50.0 < mem["last"] < 2000.0, (name, mem)  # a real Python + Pinocchio process, not a stale pid

@@ -162,11 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--layout",
-        choices=LAYOUTS,
-        default="composed",
+        choices=("auto", *LAYOUTS),
+        default="auto",
         help="composed: the launch file's containers, i.e. the stack's nodes in one process and the emulator (the "
         "robot) in its own; processes: one process per node (debugging, isolation: a crash takes down one node, "
-        "not the container)",
+        "not the container); auto: composed in lockstep, processes in realtime, where a container's nodes share "
+        "one Python interpreter and on a 2-core machine do not yet hold 400 Hz (docs/composition.md)",
     )
     parser.add_argument(
         "--standalone",
@@ -403,7 +404,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         record=record,
         state_source=state_source,
         hardware=args.hardware,
-        layout=args.layout,
+        layout=args.layout if args.layout != "auto" else ("composed" if args.mode == "lockstep" else "processes"),
         standalone=standalone,
         external=excluded,
     )

@@ -95,7 +95,8 @@ class ProcessEntry:
 
 
 LAYOUTS = ("composed", "processes")
-"""composed: the launch file's containers (default); processes: one process per node (debugging, isolation)."""
+"""composed: the launch file's containers (lockstep's default); processes: one process per node (realtime's
+default, debugging, isolation). ``anymal-lqr-launch --layout auto`` picks by mode."""
 
 
 @dataclass(frozen=True)
