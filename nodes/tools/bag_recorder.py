@@ -3,9 +3,12 @@
 Used by ``anymal-lqr-launch --record DIR`` in the launcher's process (its own node ``bag_recorder``,
 spun by the launcher's executor), or alone as ``python -m nodes.tools.bag_recorder DIR`` (``anymal-lqr-record``).
 Messages are never deserialised: raw subscriptions keep the CDR bytes, ``BagRecorder.pump`` takes them (no
-executor dispatch per message) and ``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the latest ``/clock`` taken
-(simulated time, as ``ros2 bag record --use-sim-time``); ``/clock`` is always subscribed for that, and
-recorded only if selected. ``pump`` takes the messages topic by topic, not in arrival order, so a message of
+executor dispatch per message) and ``anymal_lqr.bags.storage.BagWriter`` appends them. Each message is logged at the
+latest simulated time taken (as ``ros2 bag record --use-sim-time``): the newest ``/clock`` or, when /joint_states
+is recorded, the newest /joint_states stamp, which the emulator gives each 2.5 ms step. /clock alone comes every
+50 ms of simulated time (the emulator's ``clock_period_s``), and log times on its grid would make a 400 Hz
+topic's rate over a 2 s bag off by up to 2.5 %. ``/clock`` is always subscribed, and recorded only if selected.
+``pump`` takes the messages topic by topic (the time sources first), not in arrival order, so a message of
 cycle k may be logged at k + 1; the stamps inside the messages are exact, and the inspector plots those.
 
 Queues keep the last ``RECORDER_QUEUE_DEPTH`` messages per topic, so nothing is lost while the
@@ -85,6 +88,10 @@ class RecordConfig:
                    Path(params).expanduser().absolute() if params is not None else None)
 
 
+TIME_SOURCES = (msgs_schema.CLOCK, msgs_schema.JOINT_STATES)
+"""Topics whose stamp is the simulated time they were sent at: /clock and the emulator's joint state."""
+
+
 class BagRecorder:
     """Records ``config.topics`` of the graph into ``config.path`` from a node in ``context``."""
 
@@ -113,7 +120,7 @@ class BagRecorder:
 
         group = SampledCallbackGroup()  # never dispatched: ``pump`` takes what arrived, topic by topic
         self._samplers: list[tuple[str, TopicSampler]] = []
-        for name in sorted(topics, key=lambda t: (t != msgs_schema.CLOCK, t)):  # /clock first: the log times
+        for name in sorted(topics, key=lambda t: (t not in TIME_SOURCES, t)):  # the log times first
             spec = schema[name]
             qos = spec.qos(mode)
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
@@ -137,7 +144,7 @@ class BagRecorder:
         return dict(self.writer.counts)
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        if topic == msgs_schema.CLOCK:
+        if topic in TIME_SOURCES:
             try:
                 self.clock_ns = max(self.clock_ns, stamp_ns_from_cdr(data))
             except BagError:

@@ -94,6 +94,7 @@ class RelayResult:
 
 def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: float) -> RelayResult:
     import rclpy
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -103,7 +104,16 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
     topics = relay_topics(name)
     rclpy.init()
     node = Node(f"floor_{name}", parameter_overrides=[Parameter("use_sim_time", value=True)])
-    publishers = [node.create_publisher(schema[t].msg_class, t, schema[t].qos(mode)) for t in topics.outputs]
+    # Matched counts from DDS's own endpoint matching (matched events), not from the ROS graph: the graph may list
+    # a reader before its DDS reader has matched the writer, and what the writer sends until then is lost.
+    matched: dict[tuple[str, str], int] = {}
+
+    def on_matched(kind: str, topic: str) -> Any:
+        return lambda status: matched.__setitem__((kind, topic), status.current_count)
+
+    publishers = [node.create_publisher(schema[t].msg_class, t, schema[t].qos(mode),
+                                        event_callbacks=PublisherEventCallbacks(matched=on_matched("pub", t)))
+                  for t in topics.outputs]
     payloads = [serialize_message(schema[t].msg_class()) for t in topics.outputs]
     counts = dict.fromkeys(topics.inputs, 0)
     # The emulator's state n + 1 answers the command of cycle n; every other relay answers cycle n with cycle n.
@@ -138,18 +148,19 @@ def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: floa
             publish()
 
     subscriptions = [node.create_subscription(schema[t].msg_class, t, lambda _data, t=t: on_message(t),
-                                              schema[t].qos(mode), raw=True) for t in topics.inputs]
+                                              schema[t].qos(mode), raw=True,
+                                              event_callbacks=SubscriptionEventCallbacks(matched=on_matched("sub", t)))
+                     for t in topics.inputs]
     executor = EventsExecutor()
     executor.add_node(node)
     expected = {t: readers(t, launcher) for t in topics.outputs if t != msgs_schema.CLOCK}
     # Ready once matched both ways: a reader that has not yet matched a writer drops what that writer sends, and
     # a lockstep chain whose first message is lost never starts (the graph's emulator re-sends it; the floor waits).
-    while (any(p.get_subscription_count() < expected[p.topic_name] for p in publishers if p.topic_name in expected)
-           or any(sub.get_publisher_count() < 1 for sub in subscriptions)):
+    while (any(matched.get(("pub", t), 0) < n for t, n in expected.items())
+           or any(matched.get(("sub", t), 0) < 1 for t in topics.inputs)):
         executor.spin_once(timeout_sec=0.01)
     # A topic nobody reads is not published (the emulator's /imu/data without the estimator, as the nodes do).
-    read = [t == msgs_schema.CLOCK or p.get_subscription_count() > 0 for t, p in zip(topics.outputs, publishers,
-                                                                                     strict=True)]
+    read = [t == msgs_schema.CLOCK or matched.get(("pub", t), 0) > 0 for t in topics.outputs]
     print(READY, flush=True)
     if name == "emulator":
         sys.stdin.readline()  # the parent's go: every relay's readers have matched
