@@ -8,8 +8,9 @@ latest simulated time taken (as ``ros2 bag record --use-sim-time``): the newest 
 is recorded, the newest /joint_states stamp, which the emulator gives each 2.5 ms step. /clock alone comes every
 50 ms of simulated time (the emulator's ``clock_period_s``), and log times on its grid would make a 400 Hz
 topic's rate over a 2 s bag off by up to 2.5 %. ``/clock`` is always subscribed, and recorded only if selected.
-``pump`` takes the messages topic by topic (the time sources first), not in arrival order, so a message of
-cycle k may be logged at k + 1; the stamps inside the messages are exact, and the inspector plots those.
+``pump`` takes what every reader holds and handles it in the order DDS received it (``received_timestamp``), so
+a message is logged at the simulated time of the last time source that arrived before it, however seldom the
+recorder pumps; the stamps inside the messages are exact, and the inspector plots those.
 
 Queues keep the last ``RECORDER_QUEUE_DEPTH`` messages per topic, so nothing is lost while the
 recorder keeps up; what it could not keep up with shows as published minus recorded in the
@@ -120,7 +121,7 @@ class BagRecorder:
 
         group = SampledCallbackGroup()  # never dispatched: ``pump`` takes what arrived, topic by topic
         self._samplers: list[tuple[str, TopicSampler]] = []
-        for name in sorted(topics, key=lambda t: (t not in TIME_SOURCES, t)):  # the log times first
+        for name in sorted(topics, key=lambda t: (t not in TIME_SOURCES, t)):  # the time sources first
             spec = schema[name]
             qos = spec.qos(mode)
             qos.depth = max(qos.depth, RECORDER_QUEUE_DEPTH)
@@ -131,12 +132,12 @@ class BagRecorder:
         """Take and record every message that arrived since the last call (each reader keeps up to
         ``RECORDER_QUEUE_DEPTH``); the number taken. A take costs some 10 us, an executor dispatch of each
         message 0.1-0.5 ms: call this every few milliseconds instead of spinning the node."""
-        taken = 0
-        for topic, sampler in self._samplers:
-            for message in sampler.take_all():
-                self._on_message(topic, message)
-                taken += 1
-        return taken
+        arrived = [(received_ns, rank, topic, message) for rank, (topic, sampler) in enumerate(self._samplers)
+                   for received_ns, message in sampler.take_all_received()]
+        arrived.sort(key=lambda entry: entry[:2])  # arrival order; a time source first at a tie
+        for _, _, topic, message in arrived:
+            self._on_message(topic, message)
+        return len(arrived)
 
     @property
     def counts(self) -> dict[str, int]:

@@ -88,17 +88,22 @@ class TopicSampler:
     def take_all(self) -> list[Any]:
         """Every message waiting, oldest first (a reliable reader with a deep queue loses none between calls);
         the last ``history`` of them are kept in ``recent`` too."""
+        return [message for _, message in self.take_all_received()]
+
+    def take_all_received(self) -> list[tuple[int, Any]]:
+        """``take_all`` with each message's reception time (DDS's ``received_timestamp``, wall clock [ns]), by
+        which the messages of several samplers can be put back in the order they arrived."""
         sub = self.subscription
-        messages = []
+        taken_all = []
         with sub.handle:
             while True:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
                     break
-                messages.append(taken[0])
-        self.recent.extend(messages)
-        self.taken += len(messages)
-        return messages
+                taken_all.append((taken[1]["received_timestamp"], taken[0]))
+        self.recent.extend(message for _, message in taken_all)
+        self.taken += len(taken_all)
+        return taken_all
 
     def with_key(self, key: int) -> Any:
         """The kept message stamped ``key`` (``cycle_key``), or None."""
