@@ -1,12 +1,21 @@
-"""The lockstep graph's floor (nodes.tools.graph_floor): four relay processes over real DDS pass every cycle's messages
-along the chain the schema gives, and none is lost. Its speed is a benchmark, not asserted here."""
+"""The lockstep graph's floor (nodes.tools.graph_floor): four relays over real DDS, one per process or the stack's three
+in one, pass every cycle's messages along the chain the schema gives, and none is lost. Its speed is a benchmark, not asserted here."""
 
 from __future__ import annotations
 
 import pytest
 
 import msgs_schema
-from nodes.tools.graph_floor import LAUNCHER_TOPICS, PERIOD_S, RELAYS, measure_floor, readers, relay_topics
+from nodes.tools.graph_floor import (
+    LAUNCHER_TOPICS,
+    LAYOUTS,
+    PERIOD_S,
+    RELAYS,
+    measure_floor,
+    process_groups,
+    readers,
+    relay_topics,
+)
 
 
 def test_relays_read_and_write_what_the_graph_nodes_do() -> None:
@@ -23,10 +32,13 @@ def test_relays_read_and_write_what_the_graph_nodes_do() -> None:
     assert set(LAUNCHER_TOPICS) <= {t for n in RELAYS for t in relay_topics(n).outputs}
 
 
-def test_every_relay_passes_every_cycle_and_the_launcher_loses_nothing() -> None:
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_every_relay_passes_every_cycle_and_the_launcher_loses_nothing(layout: str) -> None:
     cycles = 300
-    report = measure_floor(cycles, launcher=True, timeout_s=120.0)
+    report = measure_floor(cycles, launcher=True, timeout_s=120.0, layout=layout)
     assert [r.name for r in report.relays] == list(RELAYS)
+    assert [p.relays for p in report.processes] == list(process_groups(layout))
+    assert all(p.cpu_per_cycle_us > 0 for p in report.processes)
     assert all(r.cycles == cycles for r in report.relays)
     assert report.launcher_taken == len(LAUNCHER_TOPICS) * cycles
     # Every output with a reader every cycle (not /imu/data, the ZMP plan, K or the contact forces: no relay or
@@ -58,3 +70,10 @@ def test_a_relays_result_is_found_among_the_lines_fast_dds_prints() -> None:
     assert _result("emulator", f"{warning}\n{RESULT}{json.dumps({'taken': 3})}\n{warning}\n") == {"taken": 3}
     with pytest.raises(RuntimeError, match="relay controller printed 0 result lines"):
         _result("controller", f"{warning}\n")
+
+
+def test_a_layout_names_the_processes_and_an_unknown_one_is_refused() -> None:
+    assert process_groups("processes") == tuple((n,) for n in RELAYS)
+    assert process_groups("composed") == (("emulator",), ("footstep_mpc", "trajectory_generator", "controller"))
+    with pytest.raises(ValueError, match="layout='threads' must be one of"):
+        process_groups("threads")

@@ -141,6 +141,23 @@ def test_the_floor_section_sums_the_relays_and_sets_them_beside_the_graph(tmp_pa
     assert "realtime:" not in text  # no launcher report of that mode
 
 
+def test_a_composed_floor_counts_its_processes_whole_cpu_not_its_relays_callbacks(tmp_path: Path) -> None:
+    from anymal_lqr.experiments.performance import floor_lines, load_floor_report
+
+    hosted = {"footstep_mpc": 210.0, "trajectory_generator": 60.0, "controller": 100.0}
+    floor = _floor("lockstep", {"emulator": 600.0, **hosted}, 3.1)
+    floor["layout"] = "composed"
+    floor["processes"] = [{"name": "emulator", "relays": ["emulator"], "cpu_per_cycle_us": 600.0},
+                          {"name": "stack", "relays": list(hosted), "cpu_per_cycle_us": 1250.0}]
+    path = tmp_path / "floor_composed.json"
+    path.write_text(json.dumps(floor))
+    text = "\n".join(floor_lines({path.name: load_floor_report(path)}, []))
+    row = next(line for line in text.splitlines() if line.startswith("| floor_composed.json"))
+    assert "| composed |" in row and f"| {1850:.0f} | {1850 / 5000:.0%} |" in row  # not 600 + 370
+    assert "Each relay alone" not in text  # no relay had a process of its own
+    assert f"callbacks take {min(hosted.values()):.0f}-{max(hosted.values()):.0f} us" in text
+
+
 def test_a_file_that_is_not_a_floor_report_is_refused_by_name(tmp_path: Path) -> None:
     from anymal_lqr.experiments.performance import load_floor_report
 

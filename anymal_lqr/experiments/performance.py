@@ -321,8 +321,17 @@ def load_floor_report(path: Path) -> dict[str, Any]:
 
 
 def _relay_cpu_us(floor: dict[str, Any]) -> dict[str, float]:
-    """A floor report's process CPU per cycle of each relay [us]."""
+    """A floor report's CPU per cycle of each relay [us]: its process's, or in a container its callbacks'."""
     return {r["name"]: float(r["process_cpu_per_cycle_us"]) for r in floor["relays"]}
+
+
+def _floor_cpu_us(floor: dict[str, Any]) -> float:
+    """A floor report's CPU per cycle, all its relays' processes together [us] (a container's executor and DDS
+    threads included, which its relays' callbacks do not count)."""
+    processes = floor.get("processes")
+    if processes:
+        return sum(float(p["cpu_per_cycle_us"]) for p in processes)
+    return sum(_relay_cpu_us(floor).values())
 
 
 def _span(values: list[float]) -> str:
@@ -343,21 +352,30 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
         "the lockstep relays pass each cycle on as soon as it is complete, the realtime ones at 400 Hz of wall time. "
         "What they cost is what a node pays for its messages before its shell or its stage does anything.",
         "",
-        _row(["floor report", "mode", "cycles", "launcher's readers", "real-time factor", "CPU per cycle, all relays [us]",
-              "share of 2 cores at 400 Hz", *[f"{n} [us]" for n in names], "Python loop [us]", "12x12 Schur [us]"]),
-        _row(["---"] * (9 + len(names))),
+        _row(["floor report", "mode", "layout", "cycles", "launcher's readers", "real-time factor",
+              "CPU per cycle, all relays' processes [us]", "share of 2 cores at 400 Hz", *[f"{n} [us]" for n in names],
+              "Python loop [us]", "12x12 Schur [us]"]),
+        _row(["---"] * (10 + len(names))),
     ]
     for name, floor in floors.items():
         cpu = _relay_cpu_us(floor)
-        total = sum(cpu.values())
-        lines.append(_row([name, floor["mode"], floor.get("cycles", "-"),
+        total = _floor_cpu_us(floor)
+        lines.append(_row([name, floor["mode"], floor.get("layout", "processes"), floor.get("cycles", "-"),
                            "yes" if floor.get("launcher_taken") is not None else "no",
                            f"{float(floor['real_time_factor']):.2f}" if floor["mode"] == "lockstep" else "1 (paced)",
                            _us(total), f"{total / (2 * period_us):.0%}", *[_us(cpu.get(n)) for n in names],
                            *speed_cells(floor.get("machine_speed"))]))
-    relay_cpu = [cpu for f in floors.values() for cpu in _relay_cpu_us(f).values()]
-    lines += ["", f"* Each relay alone takes {_span(relay_cpu)} us of CPU per cycle, against "
-                  f"the {SHELL_BUDGET_US:.0f} us that the node-shell target above allows a node beyond its stage."]
+    relay_cpu = [cpu for f in floors.values() if f.get("layout", "processes") == "processes"
+                 for cpu in _relay_cpu_us(f).values()]
+    hosted_cpu = [cpu for f in floors.values() if f.get("layout") == "composed"
+                  for n, cpu in _relay_cpu_us(f).items() if n != "emulator"]
+    lines.append("")
+    if relay_cpu:
+        lines.append(f"* Each relay alone in its process takes {_span(relay_cpu)} us of CPU per cycle, against "
+                     f"the {SHELL_BUDGET_US:.0f} us that the node-shell target above allows a node beyond its stage.")
+    if hosted_cpu:
+        lines.append(f"* In a container, a relay's own callbacks take {_span(hosted_cpu)} us of CPU per cycle; the "
+                     "container's CPU beyond their sum is its executor's and DDS's.")
     lockstep_rtf = [float(f["real_time_factor"]) for f in floors.values() if f["mode"] == "lockstep"]
     if lockstep_rtf and serial_stages_us is not None:
         floor_us = [period_us / rtf for rtf in lockstep_rtf]
@@ -369,7 +387,7 @@ def floor_lines(floors: dict[str, dict[str, Any]], shells: list[ShellCost],
     for row in shells:
         by_mode.setdefault(row.mode, []).append(row)
     for mode, rows in sorted(by_mode.items()):
-        floor_cpu = [sum(_relay_cpu_us(f).values()) for f in floors.values() if f["mode"] == mode]
+        floor_cpu = [_floor_cpu_us(f) for f in floors.values() if f["mode"] == mode]
         graph_cpu = [sum(r.process_cpu_us for r in rows if r.report == report) for report in {r.report for r in rows}]
         if floor_cpu and all(math.isfinite(c) for c in graph_cpu):
             lines.append(f"* {mode}: the graph's nodes take {_span(graph_cpu)} us of process CPU per processed cycle in "

@@ -81,119 +81,195 @@ def readers(topic: str, launcher: bool) -> int:
 
 @dataclass(frozen=True)
 class RelayResult:
-    """One relay's cycles and its process CPU time per cycle [us], from its first cycle to its last."""
+    """One relay's cycles and its CPU time per cycle [us], from its first cycle to its last."""
 
     name: str
     cycles: int
     publishes_per_cycle: float
     """Messages sent per cycle, on average (/clock every 20th cycle, an unread topic never)."""
     process_cpu_per_cycle_us: float
+    """Its process's CPU per cycle when it runs alone; in a container, its own callbacks' thread CPU (its share of
+    the process, as the launcher reports a composed node's ``node_cpu_per_cycle``)."""
     wall_s: float
     """From the relay's first publish to its last; the emulator's: to the last cycle's command."""
 
 
-def _run_relay(name: str, cycles: int, launcher: bool, mode: str, period_s: float) -> RelayResult:
-    import rclpy
-    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-    from rclpy.experimental import EventsExecutor
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from rclpy.serialization import serialize_message
+@dataclass(frozen=True)
+class ProcessResult:
+    """One process of the floor: the relays it hosts and its whole CPU per cycle [us] (executor and DDS included)."""
 
-    schema = msgs_schema.load()
-    topics = relay_topics(name)
-    rclpy.init()
-    node = Node(f"floor_{name}", parameter_overrides=[Parameter("use_sim_time", value=True)])
-    # Matched counts from DDS's own endpoint matching (matched events), not from the ROS graph: the graph may list
-    # a reader before its DDS reader has matched the writer, and what the writer sends until then is lost.
-    matched: dict[tuple[str, str], int] = {}
+    name: str
+    relays: tuple[str, ...]
+    cpu_per_cycle_us: float
 
-    def on_matched(kind: str, topic: str) -> Any:
-        return lambda status: matched.__setitem__((kind, topic), status.current_count)
 
-    publishers = [node.create_publisher(schema[t].msg_class, t, schema[t].qos(mode),
-                                        event_callbacks=PublisherEventCallbacks(matched=on_matched("pub", t)))
-                  for t in topics.outputs]
-    payloads = [serialize_message(schema[t].msg_class()) for t in topics.outputs]
-    counts = dict.fromkeys(topics.inputs, 0)
-    # The emulator's state n + 1 answers the command of cycle n; every other relay answers cycle n with cycle n.
-    lead = 0 if name == "emulator" else 1
-    published, sent = [0], [0]
-    cpu_start, wall_start = [0.0], [0.0]
+LAYOUTS = ("processes", "composed")
+"""processes: one relay per process; composed: the stack's three relays in one process (one events executor), the
+emulator in its own, as ``anymal-lqr-launch --layout composed`` runs the graph."""
 
-    realtime = mode == "realtime"
-    read = [True] * len(publishers)
-    last_in = [time.monotonic()]
 
-    def publish() -> None:
-        if published[0] == 0:
-            wall_start[0] = time.monotonic()
-        if published[0] == 1:
-            cpu_start[0] = time.process_time()
-        for publisher, payload, is_read in zip(publishers, payloads, read, strict=True):
-            if publisher.topic_name == msgs_schema.CLOCK and published[0] % CLOCK_EVERY:
+def process_groups(layout: str) -> tuple[tuple[str, ...], ...]:
+    """The relays each process of ``layout`` hosts, the emulator's first."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout={layout!r} must be one of {LAYOUTS}")
+    return tuple((n,) for n in RELAYS) if layout == "processes" else (RELAYS[:1], RELAYS[1:])
+
+
+class _Relay:
+    """One relay on its own node: publishes its outputs of cycle n once it has cycle n of every input."""
+
+    def __init__(self, name: str, cycles: int, launcher: bool, mode: str, process_cpu: _ProcessCpu) -> None:
+        from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.serialization import serialize_message
+
+        schema = msgs_schema.load()
+        self.name, self.cycles, self.realtime = name, cycles, mode == "realtime"
+        self.topics = topics = relay_topics(name)
+        self.node = Node(f"floor_{name}", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        # Matched counts from DDS's own endpoint matching (matched events), not from the ROS graph: the graph may
+        # list a reader before its DDS reader has matched the writer, and what the writer sends until then is lost.
+        self.matched: dict[tuple[str, str], int] = {}
+
+        def on_matched(kind: str, topic: str) -> Any:
+            return lambda status: self.matched.__setitem__((kind, topic), status.current_count)
+
+        self.publishers = [self.node.create_publisher(
+            schema[t].msg_class, t, schema[t].qos(mode), event_callbacks=PublisherEventCallbacks(matched=on_matched("pub", t)))
+            for t in topics.outputs]
+        self.payloads = [serialize_message(schema[t].msg_class()) for t in topics.outputs]
+        self.counts = dict.fromkeys(topics.inputs, 0)
+        # The emulator's state n + 1 answers the command of cycle n; every other relay answers cycle n with cycle n.
+        self.lead = 0 if name == "emulator" else 1
+        self.published = self.sent = 0
+        self.wall_start = 0.0
+        self.callback_cpu_s = 0.0
+        self.read = [True] * len(self.publishers)
+        self.last_in = time.monotonic()
+        self.expected = {t: readers(t, launcher) for t in topics.outputs if t != msgs_schema.CLOCK}
+        self._process_cpu = process_cpu
+        self.subscriptions = [self.node.create_subscription(
+            schema[t].msg_class, t, lambda _data, t=t: self.on_message(t), schema[t].qos(mode), raw=True,
+            event_callbacks=SubscriptionEventCallbacks(matched=on_matched("sub", t))) for t in topics.inputs]
+
+    def matched_both_ways(self) -> bool:
+        """Every reader of its outputs and every writer of its inputs matched: a reader that has not yet matched a
+        writer drops what that writer sends, and a lockstep chain whose first message is lost never starts (the
+        graph's emulator re-sends it; the floor waits)."""
+        return (all(self.matched.get(("pub", t), 0) >= n for t, n in self.expected.items())
+                and all(self.matched.get(("sub", t), 0) >= 1 for t in self.topics.inputs))
+
+    def start(self) -> None:
+        # A topic nobody reads is not published (the emulator's /imu/data without the estimator, as the nodes do).
+        self.read = [t == msgs_schema.CLOCK or self.matched.get(("pub", t), 0) > 0 for t in self.topics.outputs]
+        self.last_in = time.monotonic()
+
+    def publish(self) -> None:
+        if self.published == 0:
+            self.wall_start = time.monotonic()
+        if self.published == 1:
+            self._process_cpu.started()
+        for publisher, payload, is_read in zip(self.publishers, self.payloads, self.read, strict=True):
+            if publisher.topic_name == msgs_schema.CLOCK and self.published % CLOCK_EVERY:
                 continue
             if is_read:
                 publisher.publish(payload)
-                sent[0] += 1
-        published[0] += 1
+                self.sent += 1
+        self.published += 1
 
-    def on_message(topic: str) -> None:
-        counts[topic] += 1
-        last_in[0] = time.monotonic()
-        if realtime:
+    def on_message(self, topic: str) -> None:
+        start = time.thread_time()
+        self.counts[topic] += 1
+        self.last_in = time.monotonic()
+        if self.realtime:
             if topic == msgs_schema.JOINT_STATES:
-                publish()
-        elif published[0] < cycles and min(counts.values()) >= published[0] + lead:
-            publish()
+                self.publish()
+        elif self.published < self.cycles and min(self.counts.values()) >= self.published + self.lead:
+            self.publish()
+        self.callback_cpu_s += time.thread_time() - start
 
-    subscriptions = [node.create_subscription(schema[t].msg_class, t, lambda _data, t=t: on_message(t),
-                                              schema[t].qos(mode), raw=True,
-                                              event_callbacks=SubscriptionEventCallbacks(matched=on_matched("sub", t)))
-                     for t in topics.inputs]
+    @property
+    def done(self) -> bool:
+        return self.published >= self.cycles
+
+    def result(self, wall_end: float, process_cpu_per_cycle_us: float | None) -> RelayResult:
+        cpu_us = (process_cpu_per_cycle_us if process_cpu_per_cycle_us is not None
+                  else self.callback_cpu_s / max(self.published, 1) * 1e6)
+        return RelayResult(self.name, self.published, self.sent / max(self.published, 1), cpu_us,
+                           wall_end - self.wall_start)
+
+
+class _ProcessCpu:
+    """The process's CPU time from the first relay's second publish (its first cycle is the start-up's) to ``stop``."""
+
+    def __init__(self) -> None:
+        self.start: float | None = None
+        self.cpu_s = 0.0
+
+    def started(self) -> None:
+        if self.start is None:
+            self.start = time.process_time()
+
+    def stop(self) -> None:
+        self.cpu_s = time.process_time() - (self.start if self.start is not None else time.process_time())
+
+
+def _run_relays(names: tuple[str, ...], cycles: int, launcher: bool, mode: str, period_s: float
+                ) -> tuple[ProcessResult, tuple[RelayResult, ...]]:
+    """Host the relays ``names`` in this process, each its own node, on one events executor."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init()
+    process_cpu = _ProcessCpu()
+    relays = [_Relay(name, cycles, launcher, mode, process_cpu) for name in names]
     executor = EventsExecutor()
-    executor.add_node(node)
-    expected = {t: readers(t, launcher) for t in topics.outputs if t != msgs_schema.CLOCK}
-    # Ready once matched both ways: a reader that has not yet matched a writer drops what that writer sends, and
-    # a lockstep chain whose first message is lost never starts (the graph's emulator re-sends it; the floor waits).
-    while (any(matched.get(("pub", t), 0) < n for t, n in expected.items())
-           or any(matched.get(("sub", t), 0) < 1 for t in topics.inputs)):
+    for relay in relays:
+        executor.add_node(relay.node)
+    while not all(relay.matched_both_ways() for relay in relays):
         executor.spin_once(timeout_sec=0.01)
-    # A topic nobody reads is not published (the emulator's /imu/data without the estimator, as the nodes do).
-    read = [t == msgs_schema.CLOCK or matched.get(("pub", t), 0) > 0 for t in topics.outputs]
+    for relay in relays:
+        relay.start()
     print(READY, flush=True)
-    if name == "emulator":
+    emulator = relays[0] if names == ("emulator",) else None
+    if emulator is not None:
         sys.stdin.readline()  # the parent's go: every relay's readers have matched
-        publish()
-    if realtime and name == "emulator":  # the 400 Hz physics clock
+        emulator.publish()
+    realtime = mode == "realtime"
+    if realtime and emulator is not None:  # the 400 Hz physics clock
         next_tick = time.monotonic() + period_s
-        while published[0] < cycles and rclpy.ok():
+        while not emulator.done and rclpy.ok():
             executor.spin_once(timeout_sec=max(next_tick - time.monotonic(), 0.0))
             if time.monotonic() >= next_tick:
                 next_tick += period_s
-                publish()
+                emulator.publish()
     elif realtime:
-        last_in[0] = time.monotonic() + 30.0  # the first state comes once every relay is ready
-        while time.monotonic() - last_in[0] < REALTIME_QUIET_S and rclpy.ok():
+        for relay in relays:
+            relay.last_in = time.monotonic() + 30.0  # the first state comes once every relay is ready
+        while time.monotonic() - max(r.last_in for r in relays) < REALTIME_QUIET_S and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     else:
-        while published[0] < cycles and rclpy.ok():
+        while not all(relay.done for relay in relays) and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    cpu = time.process_time() - cpu_start[0]
-    if name == "emulator" and not realtime:  # the command of the last cycle closes the run
-        while min(counts.values()) < cycles and rclpy.ok():
+    process_cpu.stop()
+    if emulator is not None and not realtime:  # the command of the last cycle closes the run
+        while min(emulator.counts.values()) < cycles and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    wall = time.monotonic() - wall_start[0]
+    wall_end = time.monotonic()
     # The last outputs reach their readers before the writers go (the acknowledgements of a reliable writer).
-    from rclpy.duration import Duration
-
-    for publisher in publishers:
-        publisher.wait_for_all_acked(Duration(seconds=1))
-    result = RelayResult(name, published[0], sent[0] / max(published[0], 1), cpu / max(published[0] - 1, 1) * 1e6,
-                         wall)
-    node.destroy_node()
+    for relay in relays:
+        for publisher in relay.publishers:
+            publisher.wait_for_all_acked(Duration(seconds=1))
+    published = max(max(r.published for r in relays) - 1, 1)
+    process = ProcessResult("+".join(names), tuple(names), process_cpu.cpu_s / published * 1e6)
+    alone = len(relays) == 1
+    results = tuple(r.result(wall_end, process.cpu_per_cycle_us if alone else None) for r in relays)
+    for relay in relays:
+        relay.node.destroy_node()
     rclpy.try_shutdown()
-    return result
+    return process, results
 
 
 def _run_launcher(cycles: int, mode: str) -> int:
@@ -231,9 +307,10 @@ def _run_launcher(cycles: int, mode: str) -> int:
 
 @dataclass(frozen=True)
 class FloorReport:
-    """The floor of the graph: cycles, wall time [s], real-time factor, the relays' CPU per cycle."""
+    """The floor of the graph: cycles, wall time [s], real-time factor, the relays' and the processes' CPU per cycle."""
 
     mode: str
+    layout: str
     cycles: int
     wall_s: float
     real_time_factor: float
@@ -241,13 +318,21 @@ class FloorReport:
     launcher_taken: int | None
     """Messages the launcher's stand-in took (None without ``--launcher``): 3 per cycle, if none was lost."""
     relays: tuple[RelayResult, ...]
+    processes: tuple[ProcessResult, ...]
+    """The relays' processes (not the launcher's stand-in): their CPU per cycle sums to the floor's."""
     machine_speed: dict[str, dict[str, float]]
     """The fixed yardstick before and after (``anymal_lqr.experiments.machine_speed``), as the launcher reports it."""
 
+    @property
+    def cpu_per_cycle_us(self) -> float:
+        """The relays' processes' CPU per cycle, all together [us]."""
+        return sum(p.cpu_per_cycle_us for p in self.processes)
+
 
 def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s: float = PERIOD_S,
-                  timeout_s: float = 600.0) -> FloorReport:
-    """Run the floor graph in ``mode`` for ``cycles`` cycles in a free ROS domain (``domain_coordinator``)."""
+                  timeout_s: float = 600.0, layout: str = "processes") -> FloorReport:
+    """Run the floor graph in ``mode`` for ``cycles`` cycles in a free ROS domain (``domain_coordinator``), its
+    relays in the processes of ``layout`` (``LAYOUTS``)."""
     import domain_coordinator
 
     from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
@@ -256,7 +341,8 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
         raise ValueError(f"cycles={cycles} must be >= 2")
     if mode not in msgs_schema.MODES:
         raise ValueError(f"mode={mode!r} must be one of {msgs_schema.MODES}")
-    names = [*RELAYS, *(["launcher"] if launcher else [])]
+    groups = {",".join(g): g for g in process_groups(layout)}
+    names = [*groups, *(["launcher"] if launcher else [])]
     speed_before = measure_machine_speed()
     with domain_coordinator.domain_id() as domain_id:
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
@@ -282,11 +368,14 @@ def measure_floor(cycles: int, launcher: bool, mode: str = "lockstep", period_s:
         if proc.returncode != 0:
             raise RuntimeError(f"relay {n} failed with exit code {proc.returncode}")
     results = {n: _result(n, outputs[n]) for n in names}
-    relays = tuple(RelayResult(**results[n]) for n in RELAYS)
+    processes = tuple(ProcessResult(**{**results[n]["process"], "relays": tuple(results[n]["process"]["relays"])})
+                      for n in groups)
+    by_name = {r["name"]: RelayResult(**r) for n in groups for r in results[n]["relays"]}
+    relays = tuple(by_name[n] for n in RELAYS)
     deliveries = sum(readers(t, launcher) for n in RELAYS for t in relay_topics(n).outputs)
     wall = relays[0].wall_s
-    return FloorReport(mode, cycles, wall, cycles * period_s / wall, deliveries,
-                       results["launcher"]["taken"] if launcher else None, relays,
+    return FloorReport(mode, layout, cycles, wall, cycles * period_s / wall, deliveries,
+                       results["launcher"]["taken"] if launcher else None, relays, processes,
                        machine_speed_entry(speed_before, measure_machine_speed()))
 
 
@@ -307,7 +396,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="lockstep: each cycle waits for the last; realtime: the states come at 400 Hz of wall time")
     parser.add_argument("--report", type=Path, metavar="FILE", help="also write the JSON report here "
                         "(anymal-lqr perf-report --floor-report FILE tables it)")
-    parser.add_argument("--relay", choices=[*RELAYS, "launcher"], help=argparse.SUPPRESS)
+    parser.add_argument("--layout", choices=LAYOUTS, default="processes",
+                        help="processes: one relay per process; composed: the stack's three relays in one process "
+                             "on one events executor, the emulator's apart (anymal-lqr-launch --layout composed)")
+    parser.add_argument("--relay", help=argparse.SUPPRESS)  # the relays (comma-separated) or launcher of one process
     args = parser.parse_args(argv)
     if args.cycles < 2:
         parser.error(f"--cycles={args.cycles} must be >= 2")
@@ -315,16 +407,23 @@ def main(argv: list[str] | None = None) -> int:
         print(RESULT + json.dumps({"taken": _run_launcher(args.cycles, args.mode)}))
         return 0
     if args.relay is not None:
-        print(RESULT + json.dumps(asdict(_run_relay(args.relay, args.cycles, args.launcher, args.mode, PERIOD_S))))
+        hosted = tuple(args.relay.split(","))
+        if not set(hosted) <= set(RELAYS):
+            parser.error(f"--relay {args.relay}: each must be one of {RELAYS}")
+        process, relays = _run_relays(hosted, args.cycles, args.launcher, args.mode, PERIOD_S)
+        print(RESULT + json.dumps({"process": asdict(process), "relays": [asdict(r) for r in relays]}))
         return 0
-    report = measure_floor(args.cycles, args.launcher, args.mode)
-    cpu_us = sum(r.process_cpu_per_cycle_us for r in report.relays)
-    print(f"floor of the {report.mode} graph: {report.cycles} cycles in {report.wall_s:.2f} s, real-time factor "
-          f"{report.real_time_factor:.3f}; {report.deliveries_per_cycle} deliveries per cycle, the relays' CPU "
-          f"{cpu_us:.0f} us per cycle ({cpu_us / (2 * 2500):.0%} of 2 cores at 400 Hz)"
+    report = measure_floor(args.cycles, args.launcher, args.mode, layout=args.layout)
+    cpu_us = report.cpu_per_cycle_us
+    print(f"floor of the {report.mode} graph, {report.layout}: {report.cycles} cycles in {report.wall_s:.2f} s, "
+          f"real-time factor {report.real_time_factor:.3f}; {report.deliveries_per_cycle} deliveries per cycle, the "
+          f"relays' processes' CPU {cpu_us:.0f} us per cycle ({cpu_us / (2 * 2500):.0%} of 2 cores at 400 Hz)"
           f"{' (the launcher reading too)' if report.launcher_taken is not None else ''}", file=sys.stderr)
+    for process in report.processes:
+        print(f"  process {process.name:40s} CPU {process.cpu_per_cycle_us:6.0f} us per cycle", file=sys.stderr)
     for relay in report.relays:
-        print(f"  {relay.name:22s} {relay.publishes_per_cycle:4.2f} publishes per cycle, process CPU "
+        cpu = "process CPU" if (relay.name,) in [p.relays for p in report.processes] else "callbacks' CPU"
+        print(f"  {relay.name:22s} {relay.publishes_per_cycle:4.2f} publishes per cycle, {cpu} "
               f"{relay.process_cpu_per_cycle_us:6.0f} us per cycle", file=sys.stderr)
     text = json.dumps(asdict(report), indent=2)
     print(text)
