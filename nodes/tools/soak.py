@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 import msgs_schema
+from nodes.launch.description import LAYOUTS
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
@@ -85,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the command sequence")
     parser.add_argument("--real-time-factor", type=float, default=1.0, metavar="F",
                         help="passed to anymal-lqr-launch (1 = hardware speed)")
+    parser.add_argument("--layout", choices=("auto", *LAYOUTS), default="auto",
+                        help="passed to anymal-lqr-launch (auto: one process per node, as in realtime)")
     parser.add_argument("--report", type=Path, default=None, metavar="PATH", help="write the JSON report here")
     parser.add_argument("--plot", type=Path, default=None, metavar="PNG", help="memory and miss rate over time")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         launcher = subprocess.Popen(
             [sys.executable, "-m", "nodes.launch", "--mode", "realtime", "--duration", repr(float(args.duration)),
              "--domain-id", str(domain_id), "--real-time-factor", repr(float(args.real_time_factor)),
-             "--report", str(launch_report)],
+             "--layout", args.layout, "--report", str(launch_report)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         pids: dict[str, int] = {}
