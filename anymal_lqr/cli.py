@@ -9,17 +9,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from anymal_lqr.control.compiled import Numerics  # noqa: E402
 from anymal_lqr.errors import AnymalLqrError, ConfigError  # noqa: E402
 from anymal_lqr.params import (  # noqa: E402
     DEFAULT_PARAMS_PATH,
     load_parameter_file,
     locomotion_parameters,
-    with_friction,
-    with_hardware,
 )
 from anymal_lqr.planning.gait import GaitName  # noqa: E402
 from anymal_lqr.planning.planner import PlannerKind, VelocityCommand  # noqa: E402
@@ -128,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="emulated hardware; anymal also walks on the state estimator (default: the parameter "
                            "file's, ideal)")
     scen.add_argument("--quiet", action="store_true", help="no progress bars")
+    scen.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="run on the Dask cluster of this scheduler (tcp://HOST:8786; `dask scheduler`, with `dask "
+                     "worker ADDRESS` on each host) instead of a local cluster of --jobs worker processes")
 
     rep = sub.add_parser(
         "report",
@@ -147,6 +146,29 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--reuse", default="", metavar="VARIANT[,VARIANT]",
                      help="take these variants' results from out/scenarios/VARIANT/*.json without re-running any")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="run on the Dask cluster of this scheduler (tcp://HOST:8786; `dask scheduler`, with `dask "
+                     "worker ADDRESS` on each host) instead of a local cluster of --jobs worker processes")
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="closed-loop runs over a grid or list of run options, on a Dask cluster; a table and a heat map",
+        description="Run every combination a sweep spec (YAML) gives, on a local Dask cluster or a running one, and "
+        "write OUTPUT/results.csv and results.parquet (one row per run: its options, the metrics of `anymal-lqr "
+        "run`'s report, wall time, worker, build) and, for a 2-D grid, OUTPUT/heatmap.png. Finished runs are cached "
+        "in OUTPUT/cache; --resume runs only the missing ones. See docs/sweeps.md for the spec.",
+    )
+    sweep.add_argument("spec", type=Path, help="the sweep spec (YAML: base, grid, runs, heatmap)")
+    sweep.add_argument("--output", type=Path, default=None, metavar="DIR",
+                       help="where the table, heat map and cache go (default: out/sweeps/SPEC_NAME)")
+    sweep.add_argument("--workers", type=int, default=None,
+                       help="worker processes of the local cluster (default: all cores)")
+    sweep.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler (tcp://HOST:8786) instead of a local one")
+    sweep.add_argument("--resume", action="store_true", help="take the runs cached in OUTPUT/cache, run the rest")
+    sweep.add_argument("--params", type=Path, default=DEFAULT_PARAMS_PATH,
+                       help="ROS 2 parameter file the runs start from (default: params/anymal_lqr.yaml)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
 
     from anymal_lqr.remote import operator
 
@@ -212,31 +234,21 @@ def add_bag_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> SimulationConfig:
-    params = locomotion_parameters(load_parameter_file(args.params), args.gait)
-    if args.friction is not None:
-        params = with_friction(params, args.friction)
-    controller = params.controller if args.controller is None else replace(params.controller, kind=args.controller)
-    if args.numerics == "reference":
-        controller = controller.reference_path()
-    elif args.numerics == "fast":
-        controller = replace(controller.fast_path(), numerics=Numerics.COMPILED)
-    elif args.numerics == "python":
-        controller = replace(controller.fast_path(), numerics=Numerics.PYTHON)
-    planner = params.planner if args.planner is None else replace(params.planner, kind=args.planner)
-    if args.hardware is not None:
-        params = with_hardware(params, args.hardware)
-    state_source = args.state_source or ("estimator" if args.hardware == "anymal" else params.state_source)
-    return SimulationConfig(
+    from anymal_lqr.experiments.run_options import RunOptions
+
+    return RunOptions(
         duration_s=args.duration,
+        gait=args.gait,
         command=VelocityCommand(args.vx, args.vy, args.yaw_rate),
         pushes=tuple(Push.parse(p) for p in args.push),
+        friction=args.friction,
+        planner=args.planner,
+        controller=args.controller,
+        hardware=args.hardware,
+        state_source=args.state_source,
+        numerics=args.numerics,
         seed=args.seed,
-        planner=planner,
-        controller=controller,
-        emulator=params.emulator,
-        estimator=params.estimator,
-        state_source=state_source,
-    )
+    ).config(load_parameter_file(args.params))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         return perf_main(args)
     if args.command in ("scenario", "report"):
         return scenario_main(args)
+    if args.command == "sweep":
+        return sweep_main(args)
     if args.command == "operator":
         from anymal_lqr.remote.operator import main as operator_main
 
@@ -301,12 +315,17 @@ def scenario_main(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         print(f"anymal-lqr: error: --jobs {args.jobs} must be >= 1", file=sys.stderr)
         return 2
+    if args.jobs is not None and args.scheduler is not None:
+        print("anymal-lqr: error: --jobs sizes the local cluster; a --scheduler's cluster has its own workers",
+              file=sys.stderr)
+        return 2
     try:
         if args.command == "scenario":
             results = run_scenarios([args.name], args.quick, args.jobs, args.output_dir, args.output_dir,
                                     progress=not args.quiet,
                                     planner=PlannerKind.parse(args.planner) if args.planner else None,
-                                    hardware=HardwareProfile.parse(args.hardware) if args.hardware else None)
+                                    hardware=HardwareProfile.parse(args.hardware) if args.hardware else None,
+                                    scheduler=args.scheduler)
         else:
             from anymal_lqr.experiments.report import Variant, load_results
             from anymal_lqr.experiments.scenarios import SCENARIOS
@@ -325,7 +344,7 @@ def scenario_main(args: argparse.Namespace) -> int:
                 fresh = {r.name: r for r in run_scenarios(rerun if variant.name not in skip else [], args.quick,
                                                           args.jobs, out_dir, args.docs_dir / figures_rel[variant.name],
                                                           progress=not args.quiet, planner=variant.planner,
-                                                          hardware=variant.hardware)}
+                                                          hardware=variant.hardware, scheduler=args.scheduler)}
                 kept = {r.name: r for r in load_results([n for n in SCENARIOS if n not in fresh], out_dir)}
                 by_variant[variant.name] = [fresh.get(n) or kept[n] for n in SCENARIOS]
             results = by_variant[variants[0].name]
@@ -336,6 +355,50 @@ def scenario_main(args: argparse.Namespace) -> int:
         return 2
     print(strict_json([{"scenario": r.name, "claims": r.claims} for r in results]))
     return 0
+
+
+def sweep_main(args: argparse.Namespace) -> int:
+    from anymal_lqr.experiments.engine import RunEngine
+    from anymal_lqr.experiments.sweep import load_spec, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        print(f"anymal-lqr: error: --workers {args.workers} must be >= 1", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.scheduler is not None:
+        print("anymal-lqr: error: --workers sizes the local cluster; a --scheduler's cluster has its own workers",
+              file=sys.stderr)
+        return 2
+    output = args.output or Path("out/sweeps") / args.spec.stem
+    bar = None
+    try:
+        spec = load_spec(args.spec, args.params)  # checked before any cluster starts
+        with RunEngine(args.scheduler, args.workers) as engine:
+            if not args.quiet:
+                from tqdm import tqdm
+
+                link = engine.dashboard_link
+                if link:
+                    print(f"anymal-lqr: dashboard {link}", file=sys.stderr)
+                bar = tqdm(total=len(spec.runs), desc=f"sweep {args.spec.stem}", unit="run")
+
+            def progress(done: int, total: int) -> None:
+                if bar is not None:
+                    bar.update(done - bar.n)
+
+            result = run_sweep(spec, output, engine, resume=args.resume, progress=progress)
+    except AnymalLqrError as exc:
+        print(f"anymal-lqr: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if bar is not None:
+            bar.close()
+    errors = [r for r in result.rows if r.get("error")]
+    print(strict_json({"runs": len(result.rows), "cached": result.cached, "errors": len(errors),
+                       "csv": str(result.csv), "parquet": str(result.parquet),
+                       "heatmap": str(result.heatmap) if result.heatmap else None}))
+    for row in errors:
+        print(f"anymal-lqr: run {row['run']} failed: {row['error']}", file=sys.stderr)
+    return 1 if errors else 0
 
 
 EXIT_TRUNCATED_BAG = 3

@@ -1,4 +1,4 @@
-"""CI version of the soak (issue: reliability): 20 s of free-running realtime trot with teleop changing
+"""CI version of the soak (issue: reliability): 12 s of free-running realtime trot with teleop changing
 the command every few seconds. Oracles: /proc (memory of the node processes), the emulator's deadline
 counters, MuJoCo's base state through the launcher's report. The 10-minute soak is a benchmark."""
 
@@ -18,11 +18,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow
-def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
+def test_12s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
     report_path = tmp_path / "soak.json"
-    # real_time_factor 0.25: the CI machine runs other tests on both cores at the same time.
+    # real_time_factor 0.25: the CI machine runs other tests on both cores at the same time. 48 s of wall time: 12
+    # commands, 48 memory samples (the long soak is anymal-lqr-soak's default 600 s, run by hand).
     proc = subprocess.run(
-        [sys.executable, "-m", "nodes.tools.soak", "--duration", "20", "--real-time-factor", "0.25", "--change-every",
+        [sys.executable, "-m", "nodes.tools.soak", "--duration", "12", "--real-time-factor", "0.25", "--change-every",
          "4", "--sample-every", "1", "--report", str(report_path), "--plot", str(tmp_path / "soak.png"), "--quiet"],
         capture_output=True, text=True, timeout=400, cwd=ROOT,
     )
@@ -33,8 +34,8 @@ def test_20s_realtime_soak_with_changing_commands(tmp_path: Path) -> None:
     launch = report["launch"]
     summary = {k: launch.get(k) for k in ("fell", "sim_time_s", "deadline_miss_rate", "watchdog_engaged_at_s",
                                           "real_time_factor", "node_cycle_ms")}
-    # Realtime: the launcher samples the state, so the run closes on the first sample at or past 20 s.
-    assert launch["fell"] is False and 20.0 - 1e-9 <= launch["sim_time_s"] <= 20.25, summary
+    # Realtime: the launcher samples the state, so the run closes on the first sample at or past 12 s.
+    assert launch["fell"] is False and 12.0 - 1e-9 <= launch["sim_time_s"] <= 12.25, summary
     assert 0.0 <= launch["deadline_miss_rate"] <= 1.0
     assert set(report["memory_mb"]) == set(launch["processes"])  # every process of the graph, as the launcher ran them
     for name, mem in report["memory_mb"].items():

@@ -8,14 +8,14 @@ A variant is a footstep planner with, optionally, the emulated hardware: ``robus
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments import suite
-from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, runs_with
+from anymal_lqr.experiments.engine import RunEngine, source_commit
+from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, runs_on, runs_with
 from anymal_lqr.planning.planner import PlannerKind
 from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.hardware import HardwareProfile
@@ -51,11 +51,13 @@ class Variant:
         return f"{self.planner.value} planner{hw}"
 
 
-def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, figures_dir: Path,
+def run_scenarios(names: list[str], quick: bool, jobs: int | None, output_dir: Path, figures_dir: Path,
                   progress: bool = True, planner: PlannerKind | None = None,
-                  hardware: HardwareProfile | None = None) -> list[ScenarioResult]:
+                  hardware: HardwareProfile | None = None, scheduler: str | None = None,
+                  engine: RunEngine | None = None) -> list[ScenarioResult]:
     """Run ``names`` (or every implemented one for ``["all"]``) with footstep planner ``planner`` and emulated
-    hardware ``hardware`` (None: the parameter file's); write ``output_dir/NAME.json``."""
+    hardware ``hardware`` (None: the parameter file's); write ``output_dir/NAME.json``. The runs go to ``engine``,
+    else to one ``RunEngine`` for them all: a local cluster of ``jobs`` workers, or the cluster at ``scheduler``."""
     if names == ["all"]:
         names = list(SCENARIOS)
     unknown = [n for n in names if n not in SCENARIOS]
@@ -64,6 +66,10 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         if missing:
             raise ConfigError(f"scenario {missing[0]!r} is not implemented yet: {suite.NOT_YET[missing[0]]}")
         raise ConfigError(f"unknown scenario(s) {unknown}; choose from {sorted(SCENARIOS)} or 'all'")
+    if engine is None and names:
+        with RunEngine(scheduler, None if scheduler else jobs) as own:
+            return run_scenarios(names, quick, jobs, output_dir, figures_dir, progress, planner, hardware,
+                                 engine=own)
     output_dir.mkdir(parents=True, exist_ok=True)
     results = []
     for name in names:
@@ -76,7 +82,7 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
             bar = tqdm(desc=f"{name} ({what})" if what else name, unit="run", leave=False)
         start = time.monotonic()
         try:
-            with runs_with(planner, hardware):
+            with runs_with(planner, hardware), runs_on(engine):
                 result = SCENARIOS[name](quick=quick, jobs=jobs, figures_dir=figures_dir,
                                          progress=bar.update if bar is not None else None)
         finally:
@@ -90,20 +96,6 @@ def run_scenarios(names: list[str], quick: bool, jobs: int, output_dir: Path, fi
         (output_dir / f"{name}.json").write_text(strict_json(asdict(result)) + "\n")
         results.append(result)
     return results
-
-
-def source_commit() -> str:
-    """The git commit of this source tree (short hash, "+changes" when tracked files differ from it), or
-    "unknown" outside a git checkout: each saved result says which code produced it."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=root, capture_output=True,
-                               timeout=10).returncode != 0
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head + ("+changes" if dirty else "")
 
 
 def load_results(names: list[str], output_dir: Path) -> list[ScenarioResult]:

@@ -3,7 +3,7 @@
 Each scenario runs closed-loop simulations (``anymal_lqr.sim.loop``) for the LQR controller and the
 impedance baseline, seeded, and returns a JSON-ready result with the measured value, the paper's
 value and pass/fail against it. The individual runs of a scenario are independent and are spread
-over the machine's cores with ``multiprocessing``.
+over the workers of a Dask cluster (``anymal_lqr.experiments.engine``: the machine's cores by default).
 
 Definitions used throughout:
 
@@ -19,8 +19,8 @@ Definitions used throughout:
 
 from __future__ import annotations
 
+import functools
 import math
-import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from anymal_lqr.control.controller import BaseControllerKind
+from anymal_lqr.errors import AnymalLqrError
 from anymal_lqr.params import (
     LocomotionParameters,
     load_parameter_file,
@@ -168,10 +169,6 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     )
 
 
-def _simulate_star(args: tuple[RunSpec, str | None]) -> RunTrace:
-    return simulate(*args)
-
-
 _OVERRIDES: list[dict[str, object]] = []
 
 
@@ -191,29 +188,48 @@ def runs_with(planner: PlannerKind | None = None, hardware: HardwareProfile | No
         _OVERRIDES.pop()
 
 
+_ENGINES: list[Any] = []
+
+
+@contextmanager
+def runs_on(engine: Any) -> Iterator[None]:
+    """Within this block ``run_all`` sends its runs to ``engine`` (an entered
+    ``anymal_lqr.experiments.engine.RunEngine``) instead of starting a local cluster of its own."""
+    _ENGINES.append(engine)
+    try:
+        yield
+    finally:
+        _ENGINES.pop()
+
+
 def run_all(specs: Sequence[RunSpec], params_path: str | None = None, jobs: int | None = None,
             progress: Callable[[int], None] | None = None) -> list[RunTrace]:
-    """Simulate ``specs`` on ``jobs`` processes (default: all cores), in order of ``specs``; inside
-    ``runs_with`` with that planner and hardware."""
+    """Simulate ``specs`` on the Dask cluster of ``runs_on``, else on a local cluster of ``jobs`` worker processes
+    (default: all cores; ``anymal_lqr.experiments.engine``), in order of ``specs``; inside ``runs_with`` with that
+    planner and hardware. A run that raised raises here, naming it."""
+    from anymal_lqr.experiments.engine import RunEngine, RunFailure
+
     if _OVERRIDES and _OVERRIDES[-1]:
         specs = [replace(s, **_OVERRIDES[-1]) for s in specs]
-    jobs = jobs or os.cpu_count() or 1
-    work = [(s, params_path) for s in specs]
-    if jobs <= 1 or len(work) <= 1:
-        out = []
-        for w in work:
-            out.append(_simulate_star(w))
-            if progress:
-                progress(1)
-        return out
-    ctx = multiprocessing.get_context("spawn")  # MuJoCo and Pinocchio state must not be forked
-    results: list[RunTrace] = []
-    with ctx.Pool(jobs) as pool:
-        for trace in pool.imap(_simulate_star, work):
-            results.append(trace)
-            if progress:
-                progress(1)
-    return results
+    if not _ENGINES:
+        with RunEngine(workers=min(jobs or os.cpu_count() or 1, max(len(specs), 1))) as engine, runs_on(engine):
+            return run_all(specs, params_path, jobs, progress)
+    results: list[RunTrace | None] = [None] * len(specs)
+    for i, trace in _ENGINES[-1].map(functools.partial(_simulate_spec, params_path=params_path), list(specs)):
+        if isinstance(trace, RunFailure):
+            raise RunError(f"run {specs[i].label!r} failed: {trace.error}")
+        results[i] = trace
+        if progress:
+            progress(1)
+    return [r for r in results if r is not None]
+
+
+def _simulate_spec(spec: RunSpec, params_path: str | None) -> RunTrace:
+    return simulate(spec, params_path)
+
+
+class RunError(AnymalLqrError):
+    """A scenario's run raised on its worker."""
 
 
 # ----------------------------------------------------------------------------------------- measures
