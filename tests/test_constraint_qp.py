@@ -3,6 +3,7 @@ rigid-contact forces and accelerations from pin.constraintDynamics, M from pin.c
 solver (SciPy trust-constr)."""
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -259,11 +260,13 @@ def test_infeasible_qp_gives_the_least_violating_torques(make_qp, robot, dynamic
     """Infeasible constraints: the command is the relaxed QP's (slack on every contact row, rho/2 ||s||^2),
     equal to the second solver's optimum of that problem, within the limits, ok False and relaxed True,
     and it violates the contact rows less than tau_m clipped to the limits (the old fallback). Quick
-    (< 1 s; an infeasible solve once took 15 s)."""
+    (< 1 s of the thread's CPU; an infeasible solve once took 15 s)."""
     for name, terms, q, v, stance, tau_m, cfg in _infeasible_cases(robot, dynamics, standing):
-        result = make_qp(cfg).solve(terms, tau_m)
+        qp = make_qp(cfg)
+        cpu_start = time.thread_time()
+        result = qp.solve(terms, tau_m)
+        assert time.thread_time() - cpu_start < 1.0, name
         assert not result.ok and result.relaxed, name
-        assert result.solve_time_us < 1e6, name
         tau = result.joint_torque
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= cfg.torque_limit_nm + 1e-9), name
         offset, matrix = _oracle_affine_map(robot, q, v, stance)
@@ -280,15 +283,19 @@ def test_infeasible_qp_gives_the_least_violating_torques(make_qp, robot, dynamic
 
 def test_unsolvable_relaxed_qp_falls_back_to_clipped_motion_torque(make_qp, dynamics, standing):
     """An unreachable f_min (1e5 N with 40 N m): neither QP converges within its iteration caps, so the
-    command is tau_m clipped to the limits, finite, ok False, relaxed False, in < 1 s."""
+    command is tau_m clipped to the limits, finite, ok False, relaxed False, within 1 s of CPU (the caps bound the
+    work; the thread's CPU time, not the wall time, which a loaded machine stretches: CI once saw 2.3 s of wall)."""
     q, v = standing
     terms = dynamics.compute(q, v, ALL)
     tau_m = np.random.default_rng(2).uniform(-70.0, 70.0, 12)
-    result = make_qp(ConstraintQpConfig(min_normal_force_n=1e5)).solve(terms, tau_m)
+    qp = make_qp(ConstraintQpConfig(min_normal_force_n=1e5))
+    cpu_start = time.thread_time()
+    result = qp.solve(terms, tau_m)
+    cpu_s = time.thread_time() - cpu_start
     assert not result.ok and not result.relaxed
     assert np.all(np.isfinite(result.joint_torque)) and np.all(np.isfinite(result.contact_forces))
     np.testing.assert_array_equal(result.joint_torque, np.clip(tau_m, -LIMIT, LIMIT))
-    assert result.solve_time_us < 1e6
+    assert cpu_s < 1.0
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])

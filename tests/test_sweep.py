@@ -203,3 +203,62 @@ def test_the_cli_refuses_a_bad_spec_before_starting_a_cluster(tmp_path: Path) ->
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2 and "grid.friction: [] must be a non-empty list" in proc.stderr
     assert not (tmp_path / "o").exists() and time.monotonic() - start < 60
+
+
+# ---------------------------------------------------------------------------------------------- across an interface
+def _ip(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+
+
+@pytest.fixture
+def network_namespace() -> Iterator[tuple[str, str, str]]:
+    """A network namespace joined to this one by a veth pair: (namespace, host address, namespace address)."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root (ip netns add)")
+    tag = f"{os.getpid() % 100000}"
+    name, host_if, ns_if = f"anymal_sw{tag}", f"vh{tag}", f"vn{tag}"
+    subnet = f"10.231.{os.getpid() % 250}"
+    host_address, ns_address = f"{subnet}.1", f"{subnet}.2"
+    steps = [("netns", "add", name), ("link", "add", host_if, "type", "veth", "peer", "name", ns_if),
+             ("link", "set", ns_if, "netns", name), ("addr", "add", f"{host_address}/30", "dev", host_if),
+             ("link", "set", host_if, "up"), ("netns", "exec", name, "ip", "addr", "add", f"{ns_address}/30", "dev", ns_if),
+             ("netns", "exec", name, "ip", "link", "set", ns_if, "up"), ("netns", "exec", name, "ip", "link", "set", "lo", "up")]
+    try:
+        for step in steps:
+            proc = _ip(*step)
+            if proc.returncode != 0:
+                pytest.skip(f"this machine does not allow `ip {' '.join(step)}`: {proc.stderr.strip()}")
+        yield name, host_address, ns_address
+    finally:
+        _ip("netns", "del", name)
+        _ip("link", "del", host_if)
+
+
+@pytest.mark.slow
+def test_a_sweep_whose_workers_are_in_another_network_namespace_equals_the_serial_runs(network_namespace,
+                                                                                      tmp_path: Path) -> None:
+    """The scheduler listens on the host's end of a veth pair, the two workers run in a namespace of their own on
+    the other end: every task, result and heartbeat crosses a real interface."""
+    name, host_address, ns_address = network_namespace
+    scheduler_file = tmp_path / "scheduler.json"
+    procs = [_start([DASK, "scheduler", "--host", host_address, "--port", "0", "--no-dashboard",
+                     "--scheduler-file", str(scheduler_file)])]
+    try:
+        deadline = time.monotonic() + 60
+        while not scheduler_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith(f"tcp://{host_address}:")
+        procs += [_start(["ip", "netns", "exec", name, DASK, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                          "--no-dashboard", "--host", ns_address]) for _ in range(2)]
+        spec = parse_spec("base: {duration_s: 0.4, command: [0.3, 0.0, 0.0]}\ngrid: {seed: [0, 1, 2, 3]}", PARAMS)
+        with RunEngine(address) as engine:
+            engine.client.wait_for_workers(2, timeout=60)
+            workers = engine.client.scheduler_info()["workers"]
+            assert workers and all(w.startswith(f"tcp://{ns_address}:") for w in workers)
+            result = run_sweep(spec, tmp_path / "sweep", engine)
+    finally:
+        for proc in procs:
+            _stop(proc)
+    serial = [row_of(run, run_one(run)) for run in spec.runs]
+    assert [_metrics(r) for r in result.rows] == [_metrics(r) for r in serial]
