@@ -262,3 +262,16 @@ def test_a_sweep_whose_workers_are_in_another_network_namespace_equals_the_seria
             _stop(proc)
     serial = [row_of(run, run_one(run)) for run in spec.runs]
     assert [_metrics(r) for r in result.rows] == [_metrics(r) for r in serial]
+
+
+def test_the_projected_makespan_is_bounded_by_the_longest_run_and_by_the_total_over_the_workers() -> None:
+    from anymal_lqr.experiments.sweep import projected_makespan
+
+    walls = [3.0, 1.0, 2.0, 2.0, 5.0, 1.0]
+    assert projected_makespan(walls, 1) == sum(walls)
+    assert projected_makespan(walls, 100) == max(walls)
+    # two workers by hand: 3 | 1, 2 (3) | 2 (5) ... -> worker A 3, 2 (after 3: 5), 1 -> 6; worker B 1, 2, 5 -> 8
+    assert projected_makespan(walls, 2) == 8.0
+    assert projected_makespan(walls, 2, overhead_s=0.5) == 9.5  # A: 3.5, 6.0, 7.5; B: 1.5, 4.0, 9.5
+    with pytest.raises(ValueError, match="workers=0"):
+        projected_makespan(walls, 0)

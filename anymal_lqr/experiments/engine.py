@@ -36,8 +36,7 @@ class Build:
     """What decides a run's bits besides its inputs: the commit and the numerical libraries."""
 
     commit: str
-    """``git rev-parse HEAD`` of the checkout (``+dirty`` with uncommitted changes to tracked files), else
-    ``unknown``."""
+    """``source_commit()``: the checkout's commit (``+dirty.HASH`` with uncommitted changes), else ``unknown``."""
     native: str
     """SHA-256 (first 16 hex digits) of the compiled extension ``anymal_lqr._native``."""
     numpy: str
@@ -60,11 +59,13 @@ def _git(*args: str) -> str | None:
 
 
 def source_commit() -> str:
-    """The git commit of this source tree (``+dirty`` when tracked files differ from it), or "unknown" outside a
-    git checkout: each saved result says which code produced it."""
+    """The git commit of this source tree, or "unknown" outside a git checkout: each saved result says which code
+    produced it. With uncommitted changes to tracked files it is ``HEAD+dirty.HASH``, HASH a digest of the diff,
+    so that two different sets of changes never pass for one build (a sweep's cache is keyed by it)."""
     commit = _git("rev-parse", "HEAD") or "unknown"
     if commit != "unknown" and _git("status", "--porcelain", "--untracked-files=no"):
-        commit += "+dirty"
+        diff = _git("diff", "HEAD") or ""
+        commit += f"+dirty.{hashlib.sha256(diff.encode()).hexdigest()[:12]}"
     return commit
 
 

@@ -433,8 +433,10 @@ def write_heatmap(spec: SweepSpec, rows: tuple[dict[str, Any], ...], path: Path)
     ax.set_yticks(range(len(y_values)), [str(v) for v in y_values])
     ax.set_xlabel(x_name)
     ax.set_ylabel(y_name)
-    for (yi, xi), values in sums.items():
-        ax.text(xi, yi, f"{cells[yi, xi]:.3g}", ha="center", va="center", color="w", fontsize=8)
+    middle = 0.5 if flags else float(np.nanmean(cells))
+    for (yi, xi), values in sums.items():  # dark text on the bright end of viridis
+        ax.text(xi, yi, f"{cells[yi, xi]:.3g}", ha="center", va="center", fontsize=9,
+                color="k" if cells[yi, xi] > middle else "w")
     fig.colorbar(image, ax=ax, label=f"share of runs: {spec.heatmap_metric}" if flags else spec.heatmap_metric)
     ax.set_title(f"{spec.heatmap_metric} over {x_name} x {y_name} ({len(spec.runs)} runs)")
     fig.savefig(path, dpi=110)
@@ -446,6 +448,19 @@ def _axis_value(run: SweepRun, name: str) -> Any:
     head, _, tail = name.partition(".")
     value = run.spec_options.get(name) if not tail or head == "params" else run.spec_options[head][tail]
     return value
+
+
+def projected_makespan(wall_s: list[float], workers: int, overhead_s: float = 0.0) -> float:
+    """The makespan of runs of these wall times [s] on ``workers`` workers, each run going to the first worker that
+    is free, in the given order (as a Dask scheduler hands out queued tasks), ``overhead_s`` added to each run."""
+    if workers < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+    import heapq
+
+    free_at = [0.0] * workers
+    for wall in wall_s:
+        heapq.heappush(free_at, heapq.heappop(free_at) + wall + overhead_s)
+    return max(free_at)
 
 
 def load_spec(path: Path, params_path: Path | None = None) -> SweepSpec:
