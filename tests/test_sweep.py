@@ -158,10 +158,10 @@ def test_a_worker_of_another_build_is_refused_naming_both_commits(cluster) -> No
 
 def test_an_unreachable_scheduler_is_a_clear_error_within_10_s() -> None:
     start = time.monotonic()
-    with pytest.raises(EngineError, match=r"tcp://127\.0\.0\.1:9 not reachable within 10 s.*dask scheduler"):
+    with pytest.raises(EngineError, match=r"tcp://127\.0\.0\.1:9 not reachable within 5 s.*dask scheduler"):
         with RunEngine("tcp://127.0.0.1:9"):
             pass
-    assert time.monotonic() - start < 15.0
+    assert time.monotonic() - start < 10.0
 
 
 # ---------------------------------------------------------------------------------------------- local cluster

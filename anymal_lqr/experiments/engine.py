@@ -21,8 +21,11 @@ from typing import Any
 from anymal_lqr.errors import AnymalLqrError
 
 ROOT = Path(__file__).resolve().parents[2]
-CONNECT_TIMEOUT_S = 10.0
-"""A scheduler that does not answer within this is reported unreachable."""
+CONNECT_TIMEOUT_S = 5.0
+"""A scheduler that does not answer within this is reported unreachable (with the start-up's imports, a user hears
+of it within 10 s)."""
+WORKERS_TIMEOUT_S = 30.0
+"""How long a running cluster may take to have its first worker."""
 RUN_RETRIES = 3
 """How often a run whose worker died is started again (on another worker) before the sweep gives up."""
 
@@ -159,12 +162,12 @@ class RunEngine:
             return None
 
     def _check_workers(self) -> None:
-        """Refuse workers of another build; wait up to CONNECT_TIMEOUT_S for a running cluster's first worker."""
+        """Refuse workers of another build; wait up to WORKERS_TIMEOUT_S for a running cluster's first worker."""
         if self.scheduler is not None:
             try:
-                self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+                self.client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
             except TimeoutError:
-                raise EngineError(f"Dask scheduler {self.scheduler} has no worker after {CONNECT_TIMEOUT_S:.0f} s; "
+                raise EngineError(f"Dask scheduler {self.scheduler} has no worker after {WORKERS_TIMEOUT_S:.0f} s; "
                                   f"start some with `dask worker {self.scheduler}`") from None
         mine = current_build()
         for address, theirs in self.client.run(_worker_build).items():
