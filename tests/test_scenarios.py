@@ -108,6 +108,8 @@ def test_gain_matrix_scenario_end_to_end(tmp_path):
     assert claims["first 6 rows of K are zero"]["lqr"] is True
     for stats in result["details"]["stats"].values():
         assert stats["max_abs_base_rows"] == 0.0 and stats["max_abs_joint_rows"] > 1.0
+    walls = result["details"]["run_wall_s"]  # the one run's wall time, within the scenario's
+    assert len(walls) == 1 and 0.0 < walls[0] < result["details"]["wall_time_s"]
 
 
 def test_unknown_scenario_is_a_clear_error(tmp_path):

@@ -15,7 +15,7 @@ from pathlib import Path
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.experiments import suite
 from anymal_lqr.experiments.engine import RunEngine, source_commit
-from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, runs_on, runs_with
+from anymal_lqr.experiments.scenarios import SCENARIOS, ScenarioResult, recording_walls, runs_on, runs_with
 from anymal_lqr.planning.planner import PlannerKind
 from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.hardware import HardwareProfile
@@ -82,13 +82,14 @@ def run_scenarios(names: list[str], quick: bool, jobs: int | None, output_dir: P
             bar = tqdm(desc=f"{name} ({what})" if what else name, unit="run", leave=False)
         start = time.monotonic()
         try:
-            with runs_with(planner, hardware), runs_on(engine):
+            with runs_with(planner, hardware), runs_on(engine), recording_walls() as walls:
                 result = SCENARIOS[name](quick=quick, jobs=jobs, figures_dir=figures_dir,
                                          progress=bar.update if bar is not None else None)
         finally:
             if bar is not None:
                 bar.close()
         result.details["wall_time_s"] = time.monotonic() - start
+        result.details["run_wall_s"] = walls  # each run's, in the order they finished: the makespan's inputs
         result.details["quick"] = quick
         result.details["planner"] = planner.value if planner is not None else None
         result.details["hardware"] = hardware.value if hardware is not None else None

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -95,6 +96,8 @@ class RunTrace:
     gains: dict[int, np.ndarray] = field(default_factory=dict)  # support sign -> K at mid-swing
     contact_forces: np.ndarray | None = None  # (n, 4, 3) MuJoCo foot forces, world frame
     in_contact: np.ndarray | None = None  # (n, 4)
+    wall_s: float = 0.0
+    """Wall time the run took on its worker [s] (a sweep's makespan on more workers is projected from these)."""
 
 
 def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
@@ -120,6 +123,7 @@ def _parameters(spec: RunSpec, params_path: str | None) -> LocomotionParameters:
 
 def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     """Run ``spec`` to its end or to a fall, recording the trace."""
+    start = time.perf_counter()
     params = _parameters(spec, params_path)
     config = SimulationConfig(
         duration_s=spec.duration_s, command=spec.command, pushes=spec.pushes, seed=spec.seed,
@@ -166,6 +170,7 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     return RunTrace(
         spec.label, spec.controller.value, fell_at is not None, fell_at, t[trim], vel[trim], cmd[trim], pos[trim],
         sign[trim], gains, forces[trim] if forces is not None else None, contact[trim] if contact is not None else None,
+        time.perf_counter() - start,
     )
 
 
@@ -189,6 +194,18 @@ def runs_with(planner: PlannerKind | None = None, hardware: HardwareProfile | No
 
 
 _ENGINES: list[Any] = []
+_WALLS: list[list[float]] = []
+
+
+@contextmanager
+def recording_walls() -> Iterator[list[float]]:
+    """Within this block ``run_all`` appends each finished run's wall time [s] to the list this yields."""
+    walls: list[float] = []
+    _WALLS.append(walls)
+    try:
+        yield walls
+    finally:
+        _WALLS.pop()
 
 
 @contextmanager
@@ -219,6 +236,8 @@ def run_all(specs: Sequence[RunSpec], params_path: str | None = None, jobs: int 
         if isinstance(trace, RunFailure):
             raise RunError(f"run {specs[i].label!r} failed: {trace.error}")
         results[i] = trace
+        if _WALLS:
+            _WALLS[-1].append(trace.wall_s)
         if progress:
             progress(1)
     return [r for r in results if r is not None]
