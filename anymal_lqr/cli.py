@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run every combination a sweep spec (YAML) gives, on a local Dask cluster or a running one, and "
         "write OUTPUT/results.csv and results.parquet (one row per run: its options, the metrics of `anymal-lqr "
         "run`'s report, wall time, worker, build) and, for a 2-D grid, OUTPUT/heatmap.png. Finished runs are cached "
-        "in OUTPUT/cache; --resume runs only the missing ones. See docs/sweeps.md for the spec.",
+        "in OUTPUT/cache; --resume runs only the missing ones. The spec format: the README's Sweeps section; a worked "
+        "study: docs/sweeps.md.",
     )
     sweep.add_argument("spec", type=Path, help="the sweep spec (YAML: base, grid, runs, heatmap)")
     sweep.add_argument("--output", type=Path, default=None, metavar="DIR",
