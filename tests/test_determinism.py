@@ -22,11 +22,11 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_a_run_on_ice_replays_bit_for_bit_in_fresh_processes_and_other_environments() -> None:
     argv = [sys.executable, "-m", "anymal_lqr.cli", "run", "--friction", "0.07", "--duration", "10", "--quiet"]
     pads = (0, 1, 7, 4096, 65537)  # bytes of one extra environment variable: other stack and heap offsets
-    procs = [subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                              env={**os.environ, "ANYMAL_TEST_PAD": "x" * pad}) for pad in pads]
     reports = []
-    for proc in procs:
-        out, err = proc.communicate(timeout=300)
+    for pad in pads:  # one at a time: five at once would starve the tests the other pytest worker runs
+        proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=300,
+                              env={**os.environ, "ANYMAL_TEST_PAD": "x" * pad})
+        out, err = proc.stdout, proc.stderr
         assert proc.returncode in (0, 1), err[-2000:]  # 1: it fell (a result like any other)
         report = json.loads(out)
         reports.append({k: v for k, v in report.items() if k not in TIMING_FIELDS})

@@ -29,7 +29,7 @@ TIME_COLUMNS = ("wall_s", "worker")
 """Columns that say where and how long a run ran: the only ones that may differ between two executions."""
 
 SMALL = """
-base: {duration_s: 0.5, command: [0.3, 0.0, 0.0], push: {time_s: 0.2, duration_s: 0.1}}
+base: {duration_s: 0.3, command: [0.3, 0.0, 0.0], push: {time_s: 0.1, duration_s: 0.1}}
 grid:
   friction: [0.4, 0.8]
   push.force_n: [60, 160, 260]
@@ -71,7 +71,7 @@ def test_a_spec_expands_to_the_product_of_its_grid_and_runs_with_sub_fields_merg
     assert [name for name, _ in spec.grid_axes] == ["friction", "push.force_n"]
     last = spec.runs[-1]
     assert last.options.planner == "paper" and last.options.friction == 0.8
-    assert last.options.pushes[0].force_world_n == (0.0, 260.0, 0.0) and last.options.pushes[0].start_s == 0.2
+    assert last.options.pushes[0].force_world_n == (0.0, 260.0, 0.0) and last.options.pushes[0].start_s == 0.1
     assert last.parameters.nodes["footstep_mpc"]["velocity_weight"] == 500.0
     assert PARAMS.nodes["footstep_mpc"]["velocity_weight"] != 500.0  # the file itself unchanged
     shared = parse_spec("base: {params.shared.gravity_mps2: 9.81}", PARAMS).runs[0].parameters
@@ -183,7 +183,7 @@ def test_a_run_that_raises_is_an_error_row_and_the_others_complete() -> None:
 
 @pytest.mark.slow
 def test_resume_takes_the_cached_runs_and_runs_only_the_rest(tmp_path: Path) -> None:
-    spec = parse_spec("base: {duration_s: 0.3}\ngrid: {seed: [0, 1, 2]}", PARAMS)
+    spec = parse_spec("base: {duration_s: 0.2}\ngrid: {seed: [0, 1, 2]}", PARAMS)
     out = tmp_path / "sweep"
     with RunEngine(workers=2) as engine:
         first = run_sweep(spec, out, engine)
@@ -251,7 +251,7 @@ def test_a_sweep_whose_workers_are_in_another_network_namespace_equals_the_seria
         assert address.startswith(f"tcp://{host_address}:")
         procs += [_start(["ip", "netns", "exec", name, DASK, "worker", address, "--nthreads", "1", "--nworkers", "1",
                           "--no-dashboard", "--host", ns_address]) for _ in range(2)]
-        spec = parse_spec("base: {duration_s: 0.4, command: [0.3, 0.0, 0.0]}\ngrid: {seed: [0, 1, 2, 3]}", PARAMS)
+        spec = parse_spec("base: {duration_s: 0.2, command: [0.3, 0.0, 0.0]}\ngrid: {seed: [0, 1, 2, 3]}", PARAMS)
         with RunEngine(address) as engine:
             engine.client.wait_for_workers(2, timeout=60)
             workers = engine.client.scheduler_info()["workers"]
