@@ -310,15 +310,20 @@ def _fast_trot(params_path: Path, gait: str, duration_s: float, vx: float, seed:
     )
 
 
+def _cluster_size_error(flag: str, workers: int | None, scheduler: str | None) -> str | None:
+    """Why a local cluster's size ``flag`` cannot be taken with ``scheduler``, or None if it can."""
+    if workers is not None and workers < 1:
+        return f"{flag} {workers} must be >= 1"
+    if workers is not None and scheduler is not None:
+        return f"{flag} sizes the local cluster; a --scheduler's cluster has its own workers"
+    return None
+
+
 def scenario_main(args: argparse.Namespace) -> int:
     from anymal_lqr.experiments.report import run_scenarios, write_results_markdown
 
-    if args.jobs is not None and args.jobs < 1:
-        print(f"anymal-lqr: error: --jobs {args.jobs} must be >= 1", file=sys.stderr)
-        return 2
-    if args.jobs is not None and args.scheduler is not None:
-        print("anymal-lqr: error: --jobs sizes the local cluster; a --scheduler's cluster has its own workers",
-              file=sys.stderr)
+    if (error := _cluster_size_error("--jobs", args.jobs, args.scheduler)) is not None:
+        print(f"anymal-lqr: error: {error}", file=sys.stderr)
         return 2
     try:
         if args.command == "scenario":
@@ -362,12 +367,8 @@ def sweep_main(args: argparse.Namespace) -> int:
     from anymal_lqr.experiments.engine import RunEngine
     from anymal_lqr.experiments.sweep import load_spec, run_sweep
 
-    if args.workers is not None and args.workers < 1:
-        print(f"anymal-lqr: error: --workers {args.workers} must be >= 1", file=sys.stderr)
-        return 2
-    if args.workers is not None and args.scheduler is not None:
-        print("anymal-lqr: error: --workers sizes the local cluster; a --scheduler's cluster has its own workers",
-              file=sys.stderr)
+    if (error := _cluster_size_error("--workers", args.workers, args.scheduler)) is not None:
+        print(f"anymal-lqr: error: {error}", file=sys.stderr)
         return 2
     output = args.output or Path("out/sweeps") / args.spec.stem
     bar = None
