@@ -235,6 +235,8 @@ class ControllerNode(GraphNode):
         terms = self.controller.dynamics.compute(q, v, reference.phase.stance)
         dynamics_done = time.perf_counter()
         out = self.controller.step(q, v, reference, terms)
+        # The command first: the emulator steps while this node does its bookkeeping (lockstep's chain).
+        self._torque_pub.publish(cv.torque_to_cdr(out.joint_torque, stamp))  # serialised without rclpy
         self.record_stages({
             "dynamics_us": (dynamics_done - start) * 1e6,
             "linearization_us": out.linearization_time_us,
@@ -244,7 +246,6 @@ class ControllerNode(GraphNode):
         })
         self.qp_failures += int(not out.qp.ok)
         self.max_friction_ratio = max(self.max_friction_ratio, out.qp.max_friction_ratio)
-        self._torque_pub.publish(cv.torque_to_cdr(out.joint_torque, stamp))  # serialised without rclpy
         stamp_s = cv.time_from_msg(stamp)
         if stamp_s - self._last_gain_s < self._gain_period_s - 1e-9:
             return
