@@ -214,6 +214,7 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         friction_coefficient=ctrl_r.get("friction_coefficient", c.qp.friction_coefficient),
         min_normal_force_n=ctrl_r.get("min_normal_force_n", c.qp.min_normal_force_n),
         torque_limit_nm=ctrl_r.get("torque_limit_nm", c.qp.torque_limit_nm),
+        max_joint_speed_radps=ctrl_r.get("max_joint_speed_radps", c.qp.max_joint_speed_radps),
         objective=ctrl_r.get("qp_objective", c.qp.objective.value),
         torque_regularization=ctrl_r.get("qp_torque_regularization", c.qp.torque_regularization),
     )
@@ -256,10 +257,20 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
 
 def with_hardware(params: LocomotionParameters, profile: str | HardwareProfile) -> LocomotionParameters:
     """Same parameters with the emulator's hardware model set to ``profile`` (``ideal`` or ``anymal``: the
-    file's ``hardware.*`` values)."""
+    file's ``hardware.*`` values), and the controller's QP bounding its torques by those drives' torque-speed
+    envelope (``controller_joint_speed_limit``), as ``with_friction`` gives it the ground's mu."""
     chosen = HardwareProfile.parse(profile)
     hardware = params.anymal_hardware if chosen is HardwareProfile.ANYMAL else HardwareConfig.ideal()
-    return replace(params, emulator=replace(params.emulator, hardware=hardware))
+    qp = replace(params.controller.qp, max_joint_speed_radps=controller_joint_speed_limit(hardware))
+    return replace(params, emulator=replace(params.emulator, hardware=hardware),
+                   controller=replace(params.controller, qp=qp))
+
+
+def controller_joint_speed_limit(hardware: HardwareConfig) -> float:
+    """The controller's ``max_joint_speed_radps`` on this hardware: its drives' maximum speed when they have a
+    torque-speed envelope, else 0 (the flat torque limit; the ideal profile's torque acts as commanded)."""
+    envelope = hardware.envelope
+    return envelope.max_speed_radps if envelope is not None else 0.0
 
 
 _CONTROLLER_FLOATS = (
@@ -380,6 +391,8 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("friction_coefficient", "mu of the constraint QP's friction cones", 1e-3, 5.0),
         ParameterSpec("min_normal_force_n", "minimum stance normal force [N]", 0.0, 1e4),
         ParameterSpec("torque_limit_nm", "joint torque limit [N m]", 1e-3, 1e3),
+        ParameterSpec("max_joint_speed_radps", "the constraint QP's torque-speed envelope: the drives' maximum joint "
+                      "speed [rad/s] (0: the flat torque limit)", 0.0, 1e3),
         ParameterSpec("latency_compensation_cycles", "act on the state predicted this many cycles ahead", 0, 10),
         ParameterSpec("qp_objective", "constraint QP distance to tau_m: acceleration (Gauss) or torque"),
         ParameterSpec("qp_torque_regularization", "eps on ||tau - tau_m||^2 in the acceleration objective",

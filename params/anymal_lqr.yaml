@@ -89,6 +89,9 @@ controller:
     friction_coefficient: 0.8       # mu of the constraint QP's friction cones
     min_normal_force_n: 5.0         # ours: unilateral-contact margin [N]
     torque_limit_nm: 40.0           # ANYmal's actuator limit
+    max_joint_speed_radps: 0.0      # the QP's torque-speed envelope (anymal_lqr/control/actuator_envelope.py):
+                                    # a drive turning at w motors only torque_limit_nm (1 - |w| / this); 0: the flat limit (the paper's).
+                                    # --hardware anymal sets the drives' hardware.actuator_max_speed_radps, ideal 0
     latency_compensation_cycles: 0  # ours: predict the state this many cycles ahead (the command's delay)
     qp_objective: acceleration      # ours: Gauss's least constraint, (qdd - qdd_m)^T M (qdd - qdd_m) | torque: ||tau - tau_m||^2
     qp_torque_regularization: 1.0e-3  # ours: eps on ||tau - tau_m||^2 beside the acceleration energy

@@ -14,11 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from anymal_lqr.control.actuator_envelope import TorqueEnvelope
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.model import NUM_JOINTS
 from anymal_lqr.params import load_parameter_file, locomotion_parameters
 from anymal_lqr.sim.emulator import EmulatorConfig, MujocoEmulator
-from anymal_lqr.sim.hardware import ActuatorModel, HardwareConfig, TorqueEnvelope
+from anymal_lqr.sim.hardware import ActuatorModel, HardwareConfig
 
 PEAK, MAX_SPEED, COULOMB, VISCOUS = 40.0, 12.0, 0.3, 0.05
 ANYDRIVE = HardwareConfig(actuator_peak_torque_nm=PEAK, actuator_max_speed_radps=MAX_SPEED,

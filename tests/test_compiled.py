@@ -368,8 +368,9 @@ def test_compiled_footstep_mpc_falls_back_as_the_python_one(monkeypatch):
 def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, objective):
     """``ConstraintQp(compiled=True)`` against the Python path over one sequence of warm-started problems: random
     states with 0-4 stance feet, motion torques that meet every constraint, break the cones, the normal-force bound
-    or the limits, and (low friction, high f_min, low limits) cannot be met at all, so that the check, the QP with
-    its polish and the relaxed QP are all exercised. Torques and forces agree to 1e-9; flags and ratios match.
+    or the limits (the low-friction solver's with the drives' torque-speed envelope at random joint speeds), and (low
+    friction, high f_min, low limits) cannot be met at all, so that the check, the QP with its polish and the relaxed
+    QP are all exercised. Torques and forces agree to 1e-9; flags and ratios match.
 
     The problems that cannot be met get fresh solvers: ProxQP warm-started from a solve that failed (iteration cap,
     infeasible) takes a path that rounding decides, and one path then converged within the cap where the other did
@@ -379,6 +380,7 @@ def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, o
     python_dynamics = ProjectedDynamics(robot)
     rng = np.random.default_rng(11)
     configs = [ConstraintQpConfig(objective=objective), ConstraintQpConfig(friction_coefficient=0.1,
+                                                                            max_joint_speed_radps=12.0,
                                                                             objective=objective),
                ConstraintQpConfig(torque_limit_nm=12.0, min_normal_force_n=150.0, friction_coefficient=0.2,
                                   objective=objective)]
@@ -391,7 +393,8 @@ def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, o
         tau_m = tau_g + rng.normal(0.0, [0.5, 8.0, 40.0][i % 3], 12)
         python, compiled = solvers[i % 3] if i % 3 < 2 else (ConstraintQp(configs[2]),
                                                               ConstraintQp(configs[2], compiled=True))
-        a, b = python.solve(terms, tau_m), compiled.solve(terms, tau_m)
+        joint_speed = rng.uniform(-10.0, 10.0, 12)
+        a, b = python.solve(terms, tau_m, joint_speed), compiled.solve(terms, tau_m, joint_speed)
         assert (b.ok, b.active, b.relaxed) == (a.ok, a.active, a.relaxed), i
         np.testing.assert_allclose(b.joint_torque, a.joint_torque, rtol=0, atol=TIGHT, err_msg=str(i))
         np.testing.assert_allclose(b.contact_forces, a.contact_forces, rtol=0, atol=TIGHT * 100, err_msg=str(i))

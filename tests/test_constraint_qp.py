@@ -98,7 +98,7 @@ def _contact_rows(offset, matrix, mu, f_min):
 
 def _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian, slack_weight=None):
     """SciPy's trust-constr (interior point): min 1/2 (tau - tau_m)^T H (tau - tau_m) s.t. the pyramid,
-    f_n >= f_min and |tau| <= limit.
+    f_n >= f_min and |tau| <= limit (a number; or a pair (lower, upper) of per-joint bounds).
 
     With ``slack_weight`` rho, the relaxed problem instead: every contact row G_i tau + g_i + s_i >= 0
     with s >= 0 [N] and + rho/2 ||s||^2 in the objective. (SLSQP, used before, stalls in its line
@@ -108,18 +108,19 @@ def _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian, slack_weigh
     n = 12 if slack_weight is None else 12 + rows
     h = np.zeros((n, n))
     h[:12, :12] = hessian
+    joint_low, joint_high = (np.full(12, -limit), np.full(12, limit)) if np.isscalar(limit) else limit
     if slack_weight is None:
         norms = np.linalg.norm(g_mat, axis=1)
         a_mat, a_off = g_mat / norms[:, None], g_off / norms
-        low, high = np.full(12, -limit), np.full(12, limit)
+        low, high = joint_low, joint_high
     else:
         h[12:, 12:] = slack_weight * np.eye(rows)
         a_mat, a_off = np.hstack([g_mat, np.eye(rows)]), g_off
-        low, high = np.r_[np.full(12, -limit), np.zeros(rows)], np.r_[np.full(12, limit), np.full(rows, np.inf)]
+        low, high = np.r_[joint_low, np.zeros(rows)], np.r_[joint_high, np.full(rows, np.inf)]
     target = np.r_[tau_m, np.zeros(n - 12)]
     scale = 1.0 / np.max(np.diag(h))
-    start = np.r_[np.clip(tau_m, -limit, limit), np.maximum(0.0, -(g_mat @ np.clip(tau_m, -limit, limit) + g_off))
-                  if slack_weight is not None else np.zeros(0)]
+    clipped = np.clip(tau_m, joint_low, joint_high)
+    start = np.r_[clipped, np.maximum(0.0, -(g_mat @ clipped + g_off)) if slack_weight is not None else np.zeros(0)]
     res = minimize(
         lambda x: 0.5 * scale * (x - target) @ h @ (x - target), start,
         jac=lambda x: scale * h @ (x - target), hess=lambda x: scale * h, method="trust-constr",
@@ -337,3 +338,53 @@ def test_the_same_problem_gives_the_same_bits_in_fresh_solvers(make_qp, robot, d
             answers.add(make_qp(cfg).solve(terms, tau_m.copy()).joint_torque.tobytes())
             del clutter
         assert len(answers) == 1, name
+
+
+def _envelope_bounds(joint_speed, peak, max_speed):
+    """The drives' torque bounds at these joint speeds, written out: motoring (torque along the speed) falls on the
+    line from (0, peak) to (max_speed, 0) and is 0 beyond; braking has the peak."""
+    motoring = peak * np.maximum(0.0, 1.0 - np.abs(joint_speed) / max_speed)
+    lower = np.where(joint_speed < 0.0, -motoring, -peak)
+    upper = np.where(joint_speed > 0.0, motoring, peak)
+    return lower, upper
+
+
+def test_torque_speed_envelope_bounds_the_qp(make_qp, robot, dynamics, standing):
+    """With ``max_joint_speed_radps``, each torque stays within its drive's envelope at the state's joint speed: the
+    optimum equals SciPy trust-constr's with those bounds written out (1e-4), and a motion torque inside the flat
+    limit but beyond the envelope is not sent unchanged."""
+    rng = np.random.default_rng(34)
+    q, v = _random_config(robot, rng, ALL, dynamics)
+    v = v.copy()
+    v[6:] = rng.uniform(-9.0, 9.0, 12)  # a drive has 10-100 % of its peak left to motor at these speeds
+    terms = dynamics.compute(q, v, ALL)
+    tau_g = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))[6:]
+    flat = ConstraintQpConfig()
+    cfg = replace(flat, max_joint_speed_radps=12.0)
+    lower, upper = _envelope_bounds(v[6:], cfg.torque_limit_nm, 12.0)
+    offset, matrix = _oracle_affine_map(robot, q, v, ALL)
+    hessian = _oracle_hessian(robot, q, v, ALL, cfg)
+    along = np.sign(v[6:])  # motoring: the torque the way each joint turns
+    for tau_m in (tau_g + 15.0 * along, tau_g + along * rng.uniform(5.0, 25.0, 12)):
+        tau_m = np.clip(tau_m, -cfg.torque_limit_nm, cfg.torque_limit_nm)
+        outside = (tau_m > upper + 1e-3) | (tau_m < lower - 1e-3)
+        assert outside.any()  # the case tests the envelope, not only the flat limit
+        result = make_qp(cfg).solve(terms, tau_m, v[6:])
+        assert result.ok and result.active
+        tau = result.joint_torque
+        assert np.all(tau <= upper + 1e-7) and np.all(tau >= lower - 1e-7)
+        expected = _second_solver(offset, matrix, tau_m, cfg.friction_coefficient, cfg.min_normal_force_n,
+                                  (lower, upper), hessian)
+        np.testing.assert_allclose(tau, expected, atol=1e-4)
+        assert not np.allclose(tau, make_qp(flat).solve(terms, tau_m, v[6:]).joint_torque, atol=1e-3)
+
+
+def test_without_max_speed_the_joint_speed_does_not_matter(make_qp, robot, dynamics, standing):
+    """``max_joint_speed_radps`` 0 is the paper's flat limit: any joint speed gives the bits of the QP at rest."""
+    q, v = standing
+    terms = dynamics.compute(q, v, ALL)
+    tau_m = np.random.default_rng(3).uniform(-80.0, 80.0, 12)
+    at_rest = make_qp(ConstraintQpConfig()).solve(terms, tau_m).joint_torque
+    moving = make_qp(ConstraintQpConfig()).solve(terms, tau_m, np.full(12, 20.0)).joint_torque
+    assert at_rest.tobytes() == moving.tobytes()
+    assert np.max(np.abs(at_rest)) == pytest.approx(LIMIT)

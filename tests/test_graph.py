@@ -53,17 +53,20 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context, estimator) -> No
     node and the emulated ANYmal hardware (`anymal-lqr run --hardware anymal`)."""
     duration = 2.0
     emulator_overrides = {"seed": 7, **({"hardware_profile": "anymal"} if estimator else {})}
+    params = locomotion_parameters(load_parameter_file())
+    if estimator:
+        params = with_hardware(params, "anymal")
+    # As anymal-lqr-launch --hardware anymal: the controller's QP bounds its torques by the drives' envelope.
+    controller_overrides = {"max_joint_speed_radps": params.controller.qp.max_joint_speed_radps} if estimator else {}
     nodes, executor = _start(context, SingleThreadedExecutor,
-                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": emulator_overrides}, estimator)
+                             {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": emulator_overrides,
+                              "controller": controller_overrides}, estimator)
     emulator = nodes["emulator"]
     graph_steps = record_emulator_steps(emulator)
     try:
         assert spin_until(executor, lambda: emulator.now_s >= duration - 1e-12, timeout_s=240.0)
     finally:
         _stop(nodes, executor)
-    params = locomotion_parameters(load_parameter_file())
-    if estimator:
-        params = with_hardware(params, "anymal")
     loop = LocomotionLoop(SimulationConfig(duration_s=duration, command=VelocityCommand(0.5, 0.0, 0.0), seed=7,
                                            planner=params.planner, controller=params.controller,
                                            emulator=params.emulator, estimator=params.estimator,

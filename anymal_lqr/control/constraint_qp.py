@@ -8,9 +8,14 @@ torques. From the KKT system of M qdd + h = S tau + J_c^T lambda and J_c qdd + J
 The QP returns the torques closest to the motion torques tau_m (LQR base + swing impedance +
 feedforward) such that every stance force lies in an inscribed 8-sided friction pyramid
 (|f_t| <= mu f_n is implied exactly, not only per axis), f_n >= ``min_normal_force_n`` and
-|tau| <= the torque limit:
+every torque is one its drive can apply:
 
-    min_tau 1/2 (tau - tau_m)^T H (tau - tau_m)  s.t.  F lambda(tau) <= 0,  lambda_n(tau) >= f_min,  |tau| <= tau_max.
+    min_tau 1/2 (tau - tau_m)^T H (tau - tau_m)  s.t.  F lambda(tau) <= 0,  lambda_n(tau) >= f_min,
+                                                       tau_low(qd) <= tau <= tau_up(qd).
+
+The torque bounds are the drives' envelope at the joint speeds qd of the state (``actuator_envelope``):
+|tau| <= ``torque_limit_nm`` when ``max_joint_speed_radps`` is 0 (the paper's flat limit), else a drive
+that pushes the way its joint turns has only torque_limit_nm (1 - |qd| / max_joint_speed_radps).
 
 "Closest" is ``QpObjective``: ``acceleration`` (default) weighs a torque change by the acceleration
 energy it causes (Gauss's principle of least constraint, ``ConstraintQp.hessian``), so tracking is
@@ -36,6 +41,7 @@ import numpy as np
 import proxsuite
 from numpy.typing import NDArray
 
+from anymal_lqr.control.actuator_envelope import TorqueEnvelope, TorqueLimits
 from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.model import NUM_JOINTS, TORQUE_LIMIT_NM, native_module
 from anymal_lqr.projected_dynamics import ContactTerms
@@ -78,7 +84,9 @@ class ConstraintQpConfig:
     """Attributes:
     friction_coefficient: mu of the friction cones the controller enforces.
     min_normal_force_n: lower bound on every stance normal force [N].
-    torque_limit_nm: |tau| bound [N m].
+    torque_limit_nm: |tau| bound [N m]: the drives' peak torque.
+    max_joint_speed_radps: the drives' maximum joint speed [rad/s] of their torque-speed envelope
+        (``actuator_envelope.TorqueEnvelope``); 0: the flat box |tau| <= torque_limit_nm at any speed.
     objective: ``acceleration`` (Gauss's least constraint, default) or ``torque`` (Euclidean distance).
     torque_regularization: eps of the ``acceleration`` objective [1/(kg m^2)], the weight of
         ||tau - tau_m||^2 beside the acceleration energy; it picks the smallest internal-force change.
@@ -87,6 +95,7 @@ class ConstraintQpConfig:
     friction_coefficient: float = 0.8
     min_normal_force_n: float = 5.0
     torque_limit_nm: float = TORQUE_LIMIT_NM
+    max_joint_speed_radps: float = 0.0
     objective: QpObjective = QpObjective.ACCELERATION
     torque_regularization: float = 1e-3
 
@@ -100,6 +109,14 @@ class ConstraintQpConfig:
                 raise ConfigError(f"{name}={value} must be finite and > 0")
         if not (math.isfinite(self.min_normal_force_n) and self.min_normal_force_n >= 0.0):
             raise ConfigError(f"min_normal_force_n={self.min_normal_force_n} must be finite and >= 0")
+        if not (math.isfinite(self.max_joint_speed_radps) and self.max_joint_speed_radps >= 0.0):
+            raise ConfigError(f"max_joint_speed_radps={self.max_joint_speed_radps} must be finite and >= 0 "
+                              "(0: no torque-speed envelope)")
+
+    @property
+    def envelope(self) -> TorqueEnvelope:
+        """The drives' torque at a joint speed that bounds the QP's torques."""
+        return TorqueEnvelope(self.torque_limit_nm, self.max_joint_speed_radps)
 
 
 @dataclass(frozen=True)
@@ -191,7 +208,8 @@ class ConstraintQp:
         self._qp = _dense_qp(NUM_JOINTS, ROWS_PER_CONTACT * MAX_CONTACTS)
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
-        self._limit = np.full(NUM_JOINTS, config.torque_limit_nm)
+        self._envelope = config.envelope
+        self._at_rest = config.envelope.limits(np.zeros(NUM_JOINTS))
         self._identity = np.eye(NUM_JOINTS)
         self._relaxed: proxsuite.proxqp.dense.QP | None = None
 
@@ -201,7 +219,6 @@ class ConstraintQp:
         settings = native.ConstraintQpSettings()
         settings.friction_coefficient = config.friction_coefficient
         settings.min_normal_force_n = config.min_normal_force_n
-        settings.torque_limit_nm = config.torque_limit_nm
         settings.acceleration_objective = config.objective is QpObjective.ACCELERATION
         settings.torque_regularization = config.torque_regularization
         settings.cone_margin = CONE_MARGIN
@@ -247,7 +264,7 @@ class ConstraintQp:
         return force.T @ minv @ force + self.config.torque_regularization * self._identity
 
     def polish(self, hessian: FloatArray, tau_m: FloatArray, c: FloatArray, lower: FloatArray, upper: FloatArray,
-               tau: FloatArray) -> FloatArray:
+               tau: FloatArray, limits: TorqueLimits) -> FloatArray:
         """The exact optimum on ProxQP's active set: the KKT system of the constraints active at ``tau``
         (within ``ACTIVE_TOLERANCE``) held as equalities, solved by NumPy.
 
@@ -260,9 +277,10 @@ class ConstraintQp:
         rows = c @ tau
         at_upper = (upper < _INF) & (rows >= upper - ACTIVE_TOLERANCE)
         at_lower = (lower > -_INF) & (rows <= lower + ACTIVE_TOLERANCE)
-        at_box = np.abs(tau) >= self._limit - ACTIVE_TOLERANCE
+        at_box_upper = tau >= limits.upper - ACTIVE_TOLERANCE
+        at_box = at_box_upper | (tau <= limits.lower + ACTIVE_TOLERANCE)
         a = np.vstack([c[at_upper], c[at_lower], np.eye(NUM_JOINTS)[at_box]])
-        b = np.r_[upper[at_upper], lower[at_lower], np.sign(tau[at_box]) * self._limit[at_box]]
+        b = np.r_[upper[at_upper], lower[at_lower], np.where(at_box_upper, limits.upper, limits.lower)[at_box]]
         k = a.shape[0]
         kkt = np.zeros((NUM_JOINTS + k, NUM_JOINTS + k))
         kkt[:NUM_JOINTS, :NUM_JOINTS] = hessian
@@ -272,13 +290,14 @@ class ConstraintQp:
         polished = solution[:NUM_JOINTS]
         rows = c @ polished
         feasible = ((rows <= upper + POLISH_AGREEMENT).all() and (rows >= lower - POLISH_AGREEMENT).all()
-                    and (np.abs(polished) <= self._limit + POLISH_AGREEMENT).all())
+                    and (polished <= limits.upper + POLISH_AGREEMENT).all()
+                    and (polished >= limits.lower - POLISH_AGREEMENT).all())
         if feasible and np.isfinite(polished).all() and np.max(np.abs(polished - tau)) <= POLISH_AGREEMENT:
             return polished
         return tau
 
     def solve_relaxed(self, hessian: FloatArray, tau_m: FloatArray, c: FloatArray, lower: FloatArray,
-                      upper: FloatArray) -> FloatArray | None:
+                      upper: FloatArray, limits: TorqueLimits) -> FloatArray | None:
         """When the QP is infeasible: the torques within the limits that violate the contact rows least.
 
         Every pyramid and normal-force row gets a slack s >= 0 [N], penalised by
@@ -293,8 +312,8 @@ class ConstraintQp:
         g = np.r_[-hessian @ tau_m, np.zeros(rows)]
         sign = np.tile(np.r_[-np.ones(PYRAMID_FACES), 1.0], MAX_CONTACTS)  # C tau - s <= u ; C tau + s >= l
         c_relaxed = np.hstack([c, np.diag(sign)])
-        box_low = np.r_[-self._limit, np.zeros(rows)]
-        box_up = np.r_[self._limit, np.full(rows, _INF)]
+        box_low = np.r_[limits.lower, np.zeros(rows)]
+        box_up = np.r_[limits.upper, np.full(rows, _INF)]
         if self._relaxed is None:
             self._relaxed = _dense_qp(n + rows, rows)
             self._relaxed.init(h, g, None, None, c_relaxed, lower, upper, box_low, box_up)
@@ -305,11 +324,20 @@ class ConstraintQp:
         solved = self._relaxed.results.info.status == _SOLVED
         return tau if solved and np.isfinite(tau).all() else None
 
-    def solve(self, terms: ContactTerms, motion_torque: FloatArray) -> ConstraintQpResult:
-        """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints."""
+    def torque_limits(self, joint_velocity_radps: FloatArray | None) -> TorqueLimits:
+        """The torque bounds at these joint speeds (12, any joint order; None: at rest, the full limit)."""
+        if joint_velocity_radps is None or self._envelope.max_speed_radps == 0.0:
+            return self._at_rest
+        return self._envelope.limits(joint_velocity_radps)
+
+    def solve(self, terms: ContactTerms, motion_torque: FloatArray,
+              joint_velocity_radps: FloatArray | None = None) -> ConstraintQpResult:
+        """Closest torques to ``motion_torque`` (12, Pinocchio joint order) satisfying the constraints, with the
+        torque bounds of the drives at ``joint_velocity_radps`` (12, Pinocchio joint order; None: at rest)."""
         start = time.perf_counter()
+        limits = self.torque_limits(joint_velocity_radps)
         if self._native is not None:
-            return self._solve_compiled(terms, motion_torque, start)
+            return self._solve_compiled(terms, motion_torque, limits, start)
         cfg = self.config
         minv = cast(FloatArray, np.linalg.inv(terms.mass_matrix))
         force_map = contact_force_map(terms, minv)
@@ -319,29 +347,29 @@ class ConstraintQp:
         tol = 1e-9
         rows_ok = (c @ tau_m <= upper + tol).all() and (c @ tau_m >= lower - tol).all()
         relaxed = False
-        if finite_motion and rows_ok and (np.abs(tau_m) <= cfg.torque_limit_nm).all():
+        if finite_motion and rows_ok and (tau_m <= limits.upper).all() and (tau_m >= limits.lower).all():
             tau, ok, active = tau_m.copy(), True, False
         else:
             qp = self._qp
             hessian = self.hessian(terms, force_map, minv)
             g = -hessian @ tau_m
             if not self._initialized:
-                qp.init(hessian, g, None, None, c, lower, upper, -self._limit, self._limit)
+                qp.init(hessian, g, None, None, c, lower, upper, limits.lower, limits.upper)
                 self._initialized = True
             else:
-                qp.update(H=hessian, g=g, C=c, l=lower, u=upper, l_box=-self._limit, u_box=self._limit)
+                qp.update(H=hessian, g=g, C=c, l=lower, u=upper, l_box=limits.lower, u_box=limits.upper)
             qp.solve()
             tau = np.asarray(qp.results.x, dtype=np.float64).copy()
             solved = qp.results.info.status == _SOLVED
             solved = bool(solved and np.isfinite(tau).all())
             if solved:
-                tau = self.polish(hessian, tau_m, c, lower, upper, tau)
+                tau = self.polish(hessian, tau_m, c, lower, upper, tau, limits)
             ok = solved and finite_motion
             if not solved:
-                relaxed_tau = self.solve_relaxed(hessian, tau_m, c, lower, upper)
+                relaxed_tau = self.solve_relaxed(hessian, tau_m, c, lower, upper, limits)
                 relaxed = relaxed_tau is not None
-                tau = relaxed_tau if relaxed_tau is not None else np.clip(tau_m, -self._limit, self._limit)
-            tau = np.clip(tau, -self._limit, self._limit)  # remove solver tolerance beyond the limit
+                tau = relaxed_tau if relaxed_tau is not None else np.clip(tau_m, limits.lower, limits.upper)
+            tau = np.clip(tau, limits.lower, limits.upper)  # remove solver tolerance beyond the limit
             active = True
         forces = (force_map.offset + force_map.matrix @ tau).reshape(-1, 3)
         return ConstraintQpResult(
@@ -349,9 +377,10 @@ class ConstraintQp:
             (time.perf_counter() - start) * 1e6, relaxed,
         )
 
-    def _solve_compiled(self, terms: ContactTerms, motion_torque: FloatArray, start: float) -> ConstraintQpResult:
+    def _solve_compiled(self, terms: ContactTerms, motion_torque: FloatArray, limits: TorqueLimits,
+                        start: float) -> ConstraintQpResult:
         tau = np.empty(NUM_JOINTS)
         ok, active, relaxed, ratio, forces = self._native.solve(
             terms.mass_matrix, terms.nonlinear, terms.contact_jacobian, terms.contact_drift,
-            np.ascontiguousarray(motion_torque, dtype=np.float64), tau)
+            np.ascontiguousarray(motion_torque, dtype=np.float64), limits.lower, limits.upper, tau)
         return ConstraintQpResult(tau, forces, ratio, ok, active, (time.perf_counter() - start) * 1e6, relaxed)

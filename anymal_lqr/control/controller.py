@@ -395,7 +395,7 @@ class WholeBodyController:
             lin_us, lqr_us = (t1 - t0) * 1e6, (t2 - t1) * 1e6
             tau_m = tau_m + self._gain_pin @ error
         motion_pin = tau_m[6:]
-        qp_result = self.qp.solve(terms, motion_pin)
+        qp_result = self.qp.solve(terms, motion_pin, v[6:])  # the drives' torque at these joint speeds
         gain = self._gain_pin[self._canonical_rows] if cfg.kind is BaseControllerKind.LQR else np.zeros((NV, STATE_DIM))
         joint_torque, guard = self.guard_torque(self.robot.joints_from_pinocchio(qp_result.joint_torque),
                                                 self.robot.joints_from_pinocchio(v[6:]))

@@ -83,6 +83,8 @@ class RunOptions:
         resolved = locomotion_parameters(parameter_overrides(params, dict(self.parameters)), self.gait)
         if self.friction is not None:
             resolved = with_friction(resolved, self.friction)
+        if self.hardware is not None:  # before the controller is read: the QP takes the drives' envelope
+            resolved = with_hardware(resolved, self.hardware)
         # controller, planner and state_source are str here: the configs' __post_init__ parse them into enums
         controller = resolved.controller if self.controller is None else replace(
             resolved.controller, kind=cast(BaseControllerKind, self.controller))
@@ -96,8 +98,6 @@ class RunOptions:
             raise ConfigError(f"numerics={self.numerics!r} must be fast, python or reference")
         planner = resolved.planner if self.planner is None else replace(resolved.planner,
                                                                          kind=cast(PlannerKind, self.planner))
-        if self.hardware is not None:
-            resolved = with_hardware(resolved, self.hardware)
         state_source = self.state_source or ("estimator" if self.hardware == "anymal" else resolved.state_source)
         return SimulationConfig(
             duration_s=self.duration_s,

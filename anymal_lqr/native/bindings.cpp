@@ -158,7 +158,6 @@ NB_MODULE(_native, m) {
       .def(nb::init<>())
       .def_rw("friction_coefficient", &ConstraintQpSettings::friction_coefficient)
       .def_rw("min_normal_force_n", &ConstraintQpSettings::min_normal_force_n)
-      .def_rw("torque_limit_nm", &ConstraintQpSettings::torque_limit_nm)
       .def_rw("acceleration_objective", &ConstraintQpSettings::acceleration_objective)
       .def_rw("torque_regularization", &ConstraintQpSettings::torque_regularization)
       .def_rw("cone_margin", &ConstraintQpSettings::cone_margin)
@@ -178,14 +177,15 @@ NB_MODULE(_native, m) {
           [](ConstraintQpSolver& self, const Eigen::Ref<const RowMatrix>& mass,
              const Eigen::Ref<const Eigen::VectorXd>& nonlinear, const RowMatrix& contact_jacobian,
              const Eigen::VectorXd& contact_drift, const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
-             OutVector torque) {
+             const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
+             const Eigen::Ref<const Eigen::VectorXd>& torque_upper, OutVector torque) {
             RowMatrix forces(contact_jacobian.rows() / 3, 3);
-            const ConstraintQpOutcome r =
-                self.solve(mass, nonlinear, contact_jacobian, contact_drift, motion_torque, torque, forces);
+            const ConstraintQpOutcome r = self.solve(mass, nonlinear, contact_jacobian, contact_drift, motion_torque,
+                                                     torque_lower, torque_upper, torque, forces);
             return std::make_tuple(r.ok, r.active, r.relaxed, r.max_friction_ratio, std::move(forces));
           },
           nb::arg("mass_matrix"), nb::arg("nonlinear"), nb::arg("contact_jacobian"), nb::arg("contact_drift"),
-          nb::arg("motion_torque"), nb::arg("torque").noconvert(),
+          nb::arg("motion_torque"), nb::arg("torque_lower"), nb::arg("torque_upper"), nb::arg("torque").noconvert(),
           "-> (ok, active, relaxed, max_friction_ratio, forces (k, 3)); torque (nv-6) is written.");
 
   nb::class_<ReferenceSettings>(m, "ReferenceSettings")

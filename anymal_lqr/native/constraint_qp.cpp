@@ -22,14 +22,15 @@ struct ConstraintQpSolver::Impl {
   ConstraintQpSettings cfg;
   Eigen::Matrix<double, kPyramidFaces, 3> pyramid;
   std::unique_ptr<pq::dense::QP<double>> qp, relaxed;
-  Eigen::VectorXd limit;
-  // Per-cycle workspaces (the joint count is fixed by the first call).
+  int joints = -1;
+  // Per-cycle workspaces (the joint count is fixed by the first call); box_lower/box_upper: this cycle's torque
+  // bounds (the drives' envelope at the state's joint speeds, ConstraintQp.torque_limits).
   Eigen::MatrixXd minv, minv_jt, gram, rhs, solution, force_map, c, hessian, force;
-  Eigen::VectorXd offset, lower, upper, tau_m, g, rows;
+  Eigen::VectorXd offset, lower, upper, tau_m, g, rows, box_lower, box_upper;
 
   void configure(int nj) {
-    if (limit.size() == nj) return;
-    limit = Eigen::VectorXd::Constant(nj, cfg.torque_limit_nm);
+    if (joints == nj) return;
+    joints = nj;
     qp = std::make_unique<pq::dense::QP<double>>(nj, 0, kRows, true);
     settle(*qp);
     qp->settings.initial_guess = pq::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
@@ -57,7 +58,8 @@ struct ConstraintQpSolver::Impl {
       if (lower[i] > -kInf && at[i] <= lower[i] + cfg.active_tolerance) lower_rows.push_back(i);
     }
     for (Eigen::Index j = 0; j < nj; ++j) {
-      if (std::abs(tau[j]) >= limit[j] - cfg.active_tolerance) box_rows.push_back(j);
+      if (tau[j] >= box_upper[j] - cfg.active_tolerance || tau[j] <= box_lower[j] + cfg.active_tolerance)
+        box_rows.push_back(j);
     }
     const Eigen::Index k = static_cast<Eigen::Index>(upper_rows.size() + lower_rows.size() + box_rows.size());
     Eigen::MatrixXd kkt = Eigen::MatrixXd::Zero(nj + k, nj + k);
@@ -75,7 +77,7 @@ struct ConstraintQpSolver::Impl {
     }
     for (Eigen::Index j : box_rows) {
       kkt(r, j) = 1.0;
-      right[r++] = (tau[j] > 0.0 ? 1.0 : (tau[j] < 0.0 ? -1.0 : 0.0)) * limit[j];
+      right[r++] = tau[j] >= box_upper[j] - cfg.active_tolerance ? box_upper[j] : box_lower[j];
     }
     kkt.topRightCorner(nj, k) = kkt.bottomLeftCorner(k, nj).transpose();
     // The least-squares, least-norm solution (NumPy's lstsq on the Python path).
@@ -84,7 +86,8 @@ struct ConstraintQpSolver::Impl {
     const double agree = cfg.polish_agreement;
     const bool feasible = (at_polished.array() <= upper.array() + agree).all() &&
                           (at_polished.array() >= lower.array() - agree).all() &&
-                          (polished.array().abs() <= limit.array() + agree).all();
+                          (polished.array() <= box_upper.array() + agree).all() &&
+                          (polished.array() >= box_lower.array() - agree).all();
     if (feasible && polished.allFinite() && (polished - tau).cwiseAbs().maxCoeff() <= agree) return polished;
     return tau;
   }
@@ -101,8 +104,8 @@ struct ConstraintQpSolver::Impl {
     cr.leftCols(nj) = c;
     for (Eigen::Index i = 0; i < kRows; ++i) cr(i, nj + i) = (i % kRowsPerContact) < kPyramidFaces ? -1.0 : 1.0;
     Eigen::VectorXd box_low(n), box_up(n);
-    box_low << -limit, Eigen::VectorXd::Zero(kRows);
-    box_up << limit, Eigen::VectorXd::Constant(kRows, kInf);
+    box_low << box_lower, Eigen::VectorXd::Zero(kRows);
+    box_up << box_upper, Eigen::VectorXd::Constant(kRows, kInf);
     if (!relaxed) {
       relaxed = std::make_unique<pq::dense::QP<double>>(n, 0, kRows, true);
       settle(*relaxed);
@@ -138,15 +141,19 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
                                               const Eigen::Ref<const RowMatrix>& contact_jacobian,
                                               const Eigen::Ref<const Eigen::VectorXd>& contact_drift,
                                               const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
+                                              const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
+                                              const Eigen::Ref<const Eigen::VectorXd>& torque_upper,
                                               Eigen::Ref<Eigen::VectorXd> torque, Eigen::Ref<RowMatrix> forces) {
   Impl& s = *impl_;
   const Eigen::Index nv = mass.rows(), nj = nv - 6, rows3 = contact_jacobian.rows(), k = rows3 / 3;
   if (nv < 7 || mass.cols() != nv || nonlinear.size() != nv || contact_jacobian.cols() != nv || rows3 % 3 != 0 ||
       k > kMaxContacts || contact_drift.size() != rows3 || motion_torque.size() != nj || torque.size() != nj ||
-      forces.rows() != k || forces.cols() != 3)
+      forces.rows() != k || forces.cols() != 3 || torque_lower.size() != nj || torque_upper.size() != nj)
     throw std::invalid_argument("constraint QP: M (nv x nv), h (nv), J_c (3k x nv), Jdot_c v (3k), tau_m (nv-6), "
-                                "torque (nv-6) and forces (k x 3) expected, k <= 4");
+                                "torque bounds (nv-6 each), torque (nv-6) and forces (k x 3) expected, k <= 4");
   s.configure(static_cast<int>(nj));
+  s.box_lower = torque_lower;
+  s.box_upper = torque_upper;
   const ConstraintQpSettings& cfg = s.cfg;
 
   // contact_force_map: lambda = offset + force_map tau (see the Python module's docstring).
@@ -185,7 +192,8 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
                        (s.rows.array() >= s.lower.array() - kMotionTolerance).all();
   ConstraintQpOutcome outcome{true, false, false, 0.0};
   Eigen::VectorXd tau;
-  if (finite_motion && rows_ok && (s.tau_m.array().abs() <= cfg.torque_limit_nm).all()) {
+  if (finite_motion && rows_ok && (s.tau_m.array() <= s.box_upper.array()).all() &&
+      (s.tau_m.array() >= s.box_lower.array()).all()) {
     tau = s.tau_m;
   } else {
     // ConstraintQp.hessian
@@ -200,10 +208,12 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
     s.g.noalias() = -(s.hessian * s.tau_m);
     pq::dense::QP<double>& qp = *s.qp;
     if (!s.qp_initialized) {
-      qp.init(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, -s.limit, s.limit);
+      qp.init(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, s.box_lower,
+              s.box_upper);
       s.qp_initialized = true;
     } else {
-      qp.update(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, -s.limit, s.limit);
+      qp.update(s.hessian, s.g, proxsuite::nullopt, proxsuite::nullopt, s.c, s.lower, s.upper, s.box_lower,
+                s.box_upper);
     }
     qp.solve();
     tau = qp.results.x;
@@ -212,9 +222,9 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
     outcome.ok = solved && finite_motion;
     if (!solved) {
       outcome.relaxed = s.solve_relaxed(tau);
-      if (!outcome.relaxed) tau = s.tau_m.cwiseMax(-s.limit).cwiseMin(s.limit);
+      if (!outcome.relaxed) tau = s.tau_m.cwiseMax(s.box_lower).cwiseMin(s.box_upper);
     }
-    tau = tau.cwiseMax(-s.limit).cwiseMin(s.limit);  // remove solver tolerance beyond the limit
+    tau = tau.cwiseMax(s.box_lower).cwiseMin(s.box_upper);  // remove solver tolerance beyond the limit
     outcome.active = true;
   }
   torque = tau;

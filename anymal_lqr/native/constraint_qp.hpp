@@ -15,7 +15,6 @@ namespace anymal_native {
 struct ConstraintQpSettings {
   double friction_coefficient;
   double min_normal_force_n;
-  double torque_limit_nm;
   bool acceleration_objective;  ///< true: Gauss's least constraint (H = F^T M^-1 F + eps I); false: H = I
   double torque_regularization;
   double cone_margin;
@@ -42,12 +41,14 @@ class ConstraintQpSolver {
   ConstraintQpSolver& operator=(const ConstraintQpSolver&) = delete;
 
   /// mass (nv x nv), nonlinear (nv), contact_jacobian (3k x nv, world-aligned), contact_drift (3k), the motion
-  /// torques (nv - 6, Pinocchio joint order). Writes the command into torque and the planned stance forces
+  /// torques and this cycle's torque bounds (nv - 6 each, Pinocchio joint order). Writes the command into torque and the planned stance forces
   /// (k x 3) into forces.
   ConstraintQpOutcome solve(const Eigen::Ref<const RowMatrix>& mass, const Eigen::Ref<const Eigen::VectorXd>& nonlinear,
                             const Eigen::Ref<const RowMatrix>& contact_jacobian,
                             const Eigen::Ref<const Eigen::VectorXd>& contact_drift,
-                            const Eigen::Ref<const Eigen::VectorXd>& motion_torque, Eigen::Ref<Eigen::VectorXd> torque,
+                            const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
+                            const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
+                            const Eigen::Ref<const Eigen::VectorXd>& torque_upper, Eigen::Ref<Eigen::VectorXd> torque,
                             Eigen::Ref<RowMatrix> forces);
 
  private:

@@ -30,6 +30,9 @@ Each part has its own fields and its own zero ("ideal") setting. The ``anymal`` 
   * tau_p = 40 N m: "SEAs with maximum torque of 40 N m" (the paper, Sec. IV; also the QP's limit).
   * w_max = 12 rad/s: ANYdrive's maximum output speed as we read Hutter et al., "ANYmal - a highly mobile and
     dynamic quadrupedal robot" (IROS 2016), not checked here against a data sheet.
+  * The controller's constraint QP bounds its torques by the same envelope (``control.actuator_envelope``) at the
+    state's joint speeds when the hardware is ``anymal`` (``params.with_hardware``); the command still acts one
+    cycle late through the lag, so ``max_envelope_ratio`` can exceed 1 where a joint sped up in between.
   * The straight line from (0, tau_p) to (w_max, 0) is ours: no source here gives the drive's knee speed (where a
     voltage-limited motor starts to lose torque), and the line is the conservative bound of a DC motor whose stall
     torque at its supply voltage is the peak torque.
@@ -56,6 +59,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from anymal_lqr.control.actuator_envelope import TorqueEnvelope
 from anymal_lqr.errors import ConfigError, parse_choice
 from anymal_lqr.estimation.measurements import ImuReading, JointReading
 
@@ -166,36 +170,6 @@ class HardwareConfig:
     @property
     def is_ideal(self) -> bool:
         return self.ideal_sensors and self.ideal_actuators and not self.joint_friction
-
-
-@dataclass(frozen=True)
-class TorqueLimits:
-    """Per joint, the torque a drive can apply now [N m]: ``lower`` <= tau <= ``upper``."""
-
-    lower: FloatArray
-    upper: FloatArray
-
-    def ratio(self, torque_nm: FloatArray) -> FloatArray:
-        """|tau| over what is available in its direction (a torque where none is available: 1e6)."""
-        available = np.where(torque_nm >= 0.0, self.upper, -self.lower)
-        return np.abs(torque_nm) / np.maximum(available, 1e-6 * np.max(np.abs(self.upper - self.lower)))
-
-
-@dataclass(frozen=True)
-class TorqueEnvelope:
-    """An ANYdrive's torque against its joint speed (module doc): motoring tau_p (1 - |w| / w_max), clipped at 0;
-    braking tau_p; ``max_speed_radps`` 0: tau_p either way at any speed."""
-
-    peak_torque_nm: float
-    max_speed_radps: float = 0.0
-
-    def limits(self, joint_velocity_radps: FloatArray) -> TorqueLimits:
-        w = np.asarray(joint_velocity_radps, dtype=np.float64)
-        peak = np.full(w.shape, self.peak_torque_nm)
-        if self.max_speed_radps == 0.0:
-            return TorqueLimits(-peak, peak)
-        motoring = self.peak_torque_nm * np.clip(1.0 - np.abs(w) / self.max_speed_radps, 0.0, 1.0)
-        return TorqueLimits(np.where(w < 0.0, -motoring, -peak), np.where(w > 0.0, motoring, peak))
 
 
 class ActuatorModel:
