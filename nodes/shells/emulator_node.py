@@ -263,15 +263,13 @@ class EmulatorNode(GraphNode):
                 self.applied = np.clip(self._torque(), -self.params.emulator.torque_limit_nm,
                                        self.params.emulator.torque_limit_nm)
                 self.state = self.sim.step(self.applied)
-                self.step_index += 1
-                published = not self.faults.drop_state()
-                if published:
-                    self._publish_state()
-                # The slip metric once the state is out, while the stack computes the next command: in lockstep
-                # it is then off the cycle's chain (the stance it reads is this cycle's either way).
                 self.slip.update(self.stance, self.dt)
-                if published or self.mode == "realtime":
-                    return  # realtime: the next timer tick steps with the last command
+                self.step_index += 1
+                if not self.faults.drop_state():
+                    self._publish_state()
+                    return
+                if self.mode == "realtime":
+                    return  # the next timer tick steps with the last command
                 # Lockstep: the state is lost and no command can come for it; step again with the last one.
 
         self.timed(work)
