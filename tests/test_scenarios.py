@@ -7,11 +7,16 @@ import json
 import numpy as np
 import pytest
 
+from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.experiments.scenarios import (
+    BALANCE_TILT_RAD,
     IN_PLACE_RADIUS_M,
+    RunSpec,
     RunTrace,
     moving_average,
     push_outcome,
+    simulate,
+    swing_limit,
     tracked,
     trotted_in_place,
 )
@@ -185,3 +190,38 @@ def test_a_fraction_of_no_pushes_is_reported_as_not_available_never_as_zero(tmp_
                            {"robust": "f"}, quick=True)
     row = next(line for line in path.read_text().splitlines() if "lateral >= 1 m/s" in line).split(" | ")
     assert row[3:5] == [NO_PUSH_AT_1MPS, "0.5"]
+
+
+def _balance_trace(drift_m: float, fell: bool, demand: np.ndarray, tilt: np.ndarray) -> RunTrace:
+    n = len(demand)
+    position = np.zeros((n, 3))
+    position[:, 0] = np.linspace(0.0, drift_m, n)
+    return RunTrace("t", "lqr", fell, None, np.arange(n) * 0.0025, np.zeros((n, 3)), np.zeros((n, 3)), position,
+                    np.zeros(n), torque_demand=demand, tilt_rad=tilt)
+
+
+def test_swing_limit_names_what_ended_a_trot_in_place():
+    """No fall: the drift decides (footholds beyond IN_PLACE_RADIUS_M, else none). A fall: whichever came first of
+    the motion torques passing the limit and the base tilting past BALANCE_TILT_RAD."""
+    quiet, level = np.full(100, 0.5), np.full(100, 0.01)
+    assert swing_limit(_balance_trace(IN_PLACE_RADIUS_M + 0.1, False, quiet, level)).cause == "footholds"
+    assert swing_limit(_balance_trace(IN_PLACE_RADIUS_M - 0.1, False, quiet, level)).cause == "none"
+    ramp = np.linspace(0.0, 2.0, 100)  # passes 1 at sample 50
+    tilt_late, tilt_early = np.linspace(0.0, BALANCE_TILT_RAD * 1.2, 100), np.linspace(0.0, 4 * BALANCE_TILT_RAD, 100)
+    saturated = swing_limit(_balance_trace(0.0, True, ramp, tilt_late))
+    assert saturated.cause == "torque saturation"
+    assert saturated.peak_torque_demand == pytest.approx(2.0) and saturated.peak_tilt_rad == pytest.approx(0.24)
+    assert swing_limit(_balance_trace(0.0, True, ramp, tilt_early)).cause == "base tilt"
+    assert swing_limit(_balance_trace(0.0, True, quiet, level)).cause == "base tilt"  # fell, never saturated
+    with pytest.raises(ValueError, match="record_limits"):
+        swing_limit(_trace(np.zeros((10, 3)), np.zeros((10, 3))))
+
+
+def test_recorded_limits_follow_the_run():
+    """A recorded run has one torque demand and one tilt per cycle; standing still for 0.5 s stays inside both
+    limits, and counts as trotting in place."""
+    trace = simulate(RunSpec("stand", BaseControllerKind.LQR, 0.5, record_limits=True))
+    assert trace.torque_demand is not None and trace.tilt_rad is not None
+    assert len(trace.torque_demand) == len(trace.time_s) == len(trace.tilt_rad)
+    assert 0.0 < float(trace.torque_demand.max()) < 1.0 and float(trace.tilt_rad.max()) < BALANCE_TILT_RAD
+    assert swing_limit(trace).cause == "none"

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, cast
 
 import numpy as np
+import pinocchio as pin
 
 from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.errors import AnymalLqrError
@@ -69,6 +70,8 @@ class RunSpec:
     """At this time, request this gait (it takes effect at the next support-phase boundary)."""
     record_gains: bool = False
     record_contacts: bool = False
+    record_limits: bool = False
+    """Also record what could end a balance experiment each cycle (``RunTrace.torque_demand``, ``tilt_rad``)."""
     terrain_amplitude_m: float = 0.0
     """Peak height of the emulator's seeded random heightfield (0: flat); the controller is not told."""
     feet: str = "sphere"
@@ -96,6 +99,10 @@ class RunTrace:
     gains: dict[int, np.ndarray] = field(default_factory=dict)  # support sign -> K at mid-swing
     contact_forces: np.ndarray | None = None  # (n, 4, 3) MuJoCo foot forces, world frame
     in_contact: np.ndarray | None = None  # (n, 4)
+    torque_demand: np.ndarray | None = None
+    """(n,) max |tau_m| / torque limit: the motion torques before the constraint QP (> 1: saturated)."""
+    tilt_rad: np.ndarray | None = None
+    """(n,) max(|roll|, |pitch|) of the base [rad] (a fall: 1)."""
     wall_s: float = 0.0
     """Wall time the run took on its worker [s] (a sweep's makespan on more workers is projected from these)."""
 
@@ -141,6 +148,8 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
                               np.zeros((cycles, 3)), np.zeros(cycles))
     forces = np.zeros((cycles, 4, 3)) if spec.record_contacts else None
     contact = np.zeros((cycles, 4), dtype=bool) if spec.record_contacts else None
+    demand, tilt = (np.zeros(cycles), np.zeros(cycles)) if spec.record_limits else (None, None)
+    limit = params.controller.qp.torque_limit_nm
     gains: dict[int, np.ndarray] = {}
     fell_at = None
     n = 0
@@ -158,6 +167,9 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
         sign[k] = phase.support_sign if phase.swing_legs else 0
         if spec.record_gains and phase.swing_legs and abs(phase.swing_elapsed_s - 0.5 * phase.swing_duration_s) < 1e-3:
             gains[int(phase.support_sign)] = record.output.gain.copy()
+        if demand is not None and tilt is not None:
+            demand[k] = float(np.max(np.abs(record.output.motion_torque))) / limit
+            tilt[k] = float(np.max(np.abs(pin.rpy.matrixToRpy(loop.state.base_rotation)[:2])))
         if forces is not None and contact is not None:
             feet = loop.emulator.foot_contacts()
             forces[k] = feet.force_world_n
@@ -170,6 +182,7 @@ def simulate(spec: RunSpec, params_path: str | None = None) -> RunTrace:
     return RunTrace(
         spec.label, spec.controller.value, fell_at is not None, fell_at, t[trim], vel[trim], cmd[trim], pos[trim],
         sign[trim], gains, forces[trim] if forces is not None else None, contact[trim] if contact is not None else None,
+        demand[trim] if demand is not None else None, tilt[trim] if tilt is not None else None,
         time.perf_counter() - start,
     )
 
@@ -280,6 +293,50 @@ def trotted_in_place(trace: RunTrace) -> bool:
         return False
     drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
     return bool(np.hypot(drift[0], drift[1]) <= IN_PLACE_RADIUS_M)
+
+
+BALANCE_TILT_RAD = 0.2
+"""``swing_limit``: a base tilted past this [rad] (a fifth of a fall's 1 rad) is losing its balance."""
+
+
+@dataclass(frozen=True)
+class SwingLimit:
+    """What ended a trot in place (``swing_limit``).
+
+    Attributes:
+        cause: ``none`` (it trotted in place); ``footholds`` (no fall, but the base ended more than
+            ``IN_PLACE_RADIUS_M`` from its start: the planner's footholds walked it away under a zero command);
+            ``torque saturation`` (a fall, and the motion torques passed the drives' limit before the base tilted
+            past ``BALANCE_TILT_RAD``); ``base tilt`` (a fall, the base tilting first).
+        drift_m: the base's final horizontal distance from its start [m].
+        peak_torque_demand: max |tau_m| / torque limit over the run (> 1: the QP clipped the motion torques).
+        peak_tilt_rad: max(|roll|, |pitch|) over the run [rad].
+    """
+
+    cause: str
+    drift_m: float
+    peak_torque_demand: float
+    peak_tilt_rad: float
+
+    def describe(self) -> str:
+        return (f"{self.cause} (drift {self.drift_m:.2f} m, peak |tau_m| {100 * self.peak_torque_demand:.0f} % of "
+                f"the limit, tilt {self.peak_tilt_rad:.2f} rad)")
+
+
+def swing_limit(trace: RunTrace) -> SwingLimit:
+    """What ended a trot in place, from a trace recorded with ``record_limits`` (``SwingLimit``)."""
+    if trace.torque_demand is None or trace.tilt_rad is None:
+        raise ValueError(f"run {trace.label!r} was not recorded with record_limits")
+    drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
+    drift_m = float(np.hypot(drift[0], drift[1]))
+    demand, tilt = trace.torque_demand, trace.tilt_rad
+    if trace.fell:
+        saturated, tilted = np.flatnonzero(demand > 1.0), np.flatnonzero(tilt > BALANCE_TILT_RAD)
+        first_tilt = tilted[0] if tilted.size else len(tilt)
+        cause = "torque saturation" if saturated.size and saturated[0] < first_tilt else "base tilt"
+    else:
+        cause = "footholds" if drift_m > IN_PLACE_RADIUS_M else "none"
+    return SwingLimit(cause, drift_m, float(demand.max()), float(tilt.max()))
 
 
 def last_before_failure(values: Sequence[Any], succeeded: dict[str, bool]) -> Any:

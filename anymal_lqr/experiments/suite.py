@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, cast
 
@@ -15,16 +16,19 @@ import numpy as np
 
 from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.experiments.scenarios import (
+    BALANCE_TILT_RAD,
     CONTROLLERS,
     IN_PLACE_RADIUS_M,
     PUSH_DURATION_S,
     RunSpec,
     ScenarioResult,
+    SwingLimit,
     _claim,
     last_before_failure,
     push_outcome,
     run_all,
     scenario,
+    swing_limit,
     tracked,
     trotted_in_place,
 )
@@ -246,33 +250,57 @@ def push_recovery(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
 # -------------------------------------------------------------------------------------- longest-swing
 @scenario("longest-swing")
 def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress = None) -> ScenarioResult:
-    """Trot in place for 10 s (6 s quick) with longer and longer swing durations T_s.
+    """Trot in place for 10 s (6 s quick) with longer and longer swing durations T_s (Sec. IV-C's balance claim).
 
     "In place": no fall, and the base ends within ``IN_PLACE_RADIUS_M`` of where it started
-    (a sway that grows into a run under a zero command is not trotting in place).
+    (a sway that grows into a run under a zero command is not trotting in place). Each run also records what could
+    end it (``scenarios.swing_limit``): the base's drift (the planner's footholds), the motion torques against the
+    drives' limit, the base tilt; the claims name what ended the first swing duration that failed.
     """
     durations = [0.4, 0.6, 0.8] if quick else [round(0.3 + 0.05 * i, 2) for i in range(15)]
     sim = 6.0 if quick else 10.0
-    specs = [RunSpec(f"{c.value} Ts{ts}", c, sim, swing_duration_s=ts) for c in CONTROLLERS for ts in durations]
+    specs = [RunSpec(f"{c.value} Ts{ts}", c, sim, swing_duration_s=ts, record_limits=True)
+             for c in CONTROLLERS for ts in durations]
     traces = run_all(specs, jobs=jobs, progress=progress)
     ok: dict[str, dict[str, bool]] = {}
+    limits: dict[str, dict[str, SwingLimit]] = {}
     for spec, trace in zip(specs, traces, strict=True):
         ok.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = trotted_in_place(trace)
+        limits.setdefault(spec.controller.value, {})[str(spec.swing_duration_s)] = swing_limit(trace)
 
     lqr, imp = (last_before_failure(durations, ok[c]) or 0.0 for c in ("lqr", "impedance"))
+
+    def ended_by(controller: str) -> str:
+        failed = [t for t in durations if not ok[controller][str(t)]]
+        if not failed:
+            return f"none up to T_s {durations[-1]}"
+        return f"T_s {failed[0]}: {limits[controller][str(failed[0])].describe()}"
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 3.0))
-    for i, c in enumerate(CONTROLLERS):
-        ax.scatter(durations, [i] * len(durations), c=["green" if ok[c.value][str(t)] else "red" for t in durations])
-    ax.set_yticks([0, 1], [c.value for c in CONTROLLERS])
-    ax.set_xlabel(f"swing duration T_s [s] (green: trots in place, red: falls or drifts > {IN_PLACE_RADIUS_M} m)")
-    ax.set_title("Longest swing (paper: LQR 0.63 s, impedance 0.40 s)")
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 7.0), sharex=True)
+    panels = (("drift_m", "drift [m]", IN_PLACE_RADIUS_M), ("peak_torque_demand", "peak |tau_m| / limit", 1.0),
+              ("peak_tilt_rad", "peak tilt [rad]", BALANCE_TILT_RAD))
+    for ax, (key, label, bound) in zip(axes, panels, strict=True):
+        for c, marker in zip(CONTROLLERS, ("o", "s"), strict=True):
+            values = [getattr(limits[c.value][str(t)], key) for t in durations]
+            ax.plot(durations, values, "-", color="0.6", lw=0.8)
+            ax.scatter(durations, values, marker=marker, label=c.value,
+                       c=["green" if ok[c.value][str(t)] else "red" for t in durations])
+        ax.axhline(bound, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(label)
+    axes[0].legend(title="green: trots in place", fontsize=8)
+    axes[-1].set_xlabel("swing duration T_s [s]")
+    axes[0].set_title("Longest swing: what ends it (paper: LQR 0.63 s, impedance 0.40 s)")
+    fig.tight_layout()
     fig_name = _save(fig, figures_dir, "longest_swing.png")
     return ScenarioResult(
         "longest-swing",
         [_claim(f"longest swing duration trotting in place {sim:g} s [s]", "LQR 0.63, impedance 0.40", lqr, imp,
-                lqr >= 0.63 and lqr > imp)],
-        {"durations": durations, "survived": ok},
+                lqr >= 0.63 and lqr > imp),
+         _claim("what ended the first swing duration that failed (swing_limit: footholds = drift without a fall)",
+                "a fall (balance)", ended_by("lqr"), ended_by("impedance"), None)],
+        {"durations": durations, "survived": ok,
+         "limits": {c: {t: asdict(limit) for t, limit in by_t.items()} for c, by_t in limits.items()}},
         [fig_name],
     )
 
