@@ -288,6 +288,8 @@ def longest_swing(quick: bool, jobs: int, figures_dir: Path, progress: Progress 
                        c=["green" if ok[c.value][str(t)] else "red" for t in durations])
         ax.axhline(bound, color="k", ls="--", lw=0.8)
         ax.set_ylabel(label)
+        if key == "peak_torque_demand":
+            ax.set_yscale("log")  # a falling robot's motion torques reach hundreds of times the limit
     axes[0].legend(title="green: trots in place", fontsize=8)
     axes[-1].set_xlabel("swing duration T_s [s]")
     axes[0].set_title("Longest swing: what ends it (paper: LQR 0.63 s, impedance 0.40 s)")
