@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -193,11 +194,12 @@ def test_a_fraction_of_no_pushes_is_reported_as_not_available_never_as_zero(tmp_
 
 
 def _balance_trace(drift_m: float, fell: bool, demand: np.ndarray, tilt: np.ndarray) -> RunTrace:
+    """``_trace`` standing still, with its base moving ``drift_m`` along x and the recorded limits."""
     n = len(demand)
     position = np.zeros((n, 3))
     position[:, 0] = np.linspace(0.0, drift_m, n)
-    return RunTrace("t", "lqr", fell, None, np.arange(n) * 0.0025, np.zeros((n, 3)), np.zeros((n, 3)), position,
-                    np.zeros(n), torque_demand=demand, tilt_rad=tilt)
+    return replace(_trace(np.zeros((n, 3)), np.zeros((n, 3)), fell), base_position=position, torque_demand=demand,
+                   tilt_rad=tilt)
 
 
 def test_swing_limit_names_what_ended_a_trot_in_place():

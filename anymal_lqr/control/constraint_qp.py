@@ -209,7 +209,7 @@ class ConstraintQp:
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
         self._envelope = config.envelope
-        self._at_rest = config.envelope.limits(np.zeros(NUM_JOINTS))
+        self._at_rest = self._envelope.limits(np.zeros(NUM_JOINTS))
         self._identity = np.eye(NUM_JOINTS)
         self._relaxed: proxsuite.proxqp.dense.QP | None = None
 

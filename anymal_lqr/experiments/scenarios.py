@@ -287,12 +287,17 @@ IN_PLACE_RADIUS_M = 0.5
 """A run "trots in place" if it does not fall and its base ends within this of its start [m]."""
 
 
+def final_drift_m(trace: RunTrace) -> float:
+    """The base's final horizontal distance from its start [m]."""
+    drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
+    return float(np.hypot(drift[0], drift[1]))
+
+
 def trotted_in_place(trace: RunTrace) -> bool:
     """No fall, and the base's final horizontal distance from its start is at most ``IN_PLACE_RADIUS_M``."""
     if trace.fell or len(trace.base_position) == 0:
         return False
-    drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
-    return bool(np.hypot(drift[0], drift[1]) <= IN_PLACE_RADIUS_M)
+    return final_drift_m(trace) <= IN_PLACE_RADIUS_M
 
 
 BALANCE_TILT_RAD = 0.2
@@ -327,8 +332,7 @@ def swing_limit(trace: RunTrace) -> SwingLimit:
     """What ended a trot in place, from a trace recorded with ``record_limits`` (``SwingLimit``)."""
     if trace.torque_demand is None or trace.tilt_rad is None:
         raise ValueError(f"run {trace.label!r} was not recorded with record_limits")
-    drift = trace.base_position[-1, :2] - trace.base_position[0, :2]
-    drift_m = float(np.hypot(drift[0], drift[1]))
+    drift_m = final_drift_m(trace)
     demand, tilt = trace.torque_demand, trace.tilt_rad
     if trace.fell:
         saturated, tilted = np.flatnonzero(demand > 1.0), np.flatnonzero(tilt > BALANCE_TILT_RAD)
