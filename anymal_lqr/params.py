@@ -215,6 +215,7 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         min_normal_force_n=ctrl_r.get("min_normal_force_n", c.qp.min_normal_force_n),
         torque_limit_nm=ctrl_r.get("torque_limit_nm", c.qp.torque_limit_nm),
         max_joint_speed_radps=ctrl_r.get("max_joint_speed_radps", c.qp.max_joint_speed_radps),
+        envelope_lookahead_s=ctrl_r.get("envelope_lookahead_s", c.qp.envelope_lookahead_s),
         objective=ctrl_r.get("qp_objective", c.qp.objective.value),
         torque_regularization=ctrl_r.get("qp_torque_regularization", c.qp.torque_regularization),
     )
@@ -258,10 +259,12 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
 def with_hardware(params: LocomotionParameters, profile: str | HardwareProfile) -> LocomotionParameters:
     """Same parameters with the emulator's hardware model set to ``profile`` (``ideal`` or ``anymal``: the
     file's ``hardware.*`` values), and the controller's QP bounding its torques by those drives' torque-speed
-    envelope (``controller_joint_speed_limit``), as ``with_friction`` gives it the ground's mu."""
+    envelope (``controller_joint_speed_limit``) at the speeds its commands act at (``controller_envelope_lookahead``),
+    as ``with_friction`` gives it the ground's mu."""
     chosen = HardwareProfile.parse(profile)
     hardware = params.anymal_hardware if chosen is HardwareProfile.ANYMAL else HardwareConfig.ideal()
-    qp = replace(params.controller.qp, max_joint_speed_radps=controller_joint_speed_limit(hardware))
+    qp = replace(params.controller.qp, max_joint_speed_radps=controller_joint_speed_limit(hardware),
+                 envelope_lookahead_s=controller_envelope_lookahead(hardware, params.planner.control_period_s))
     return replace(params, emulator=replace(params.emulator, hardware=hardware),
                    controller=replace(params.controller, qp=qp))
 
@@ -271,6 +274,21 @@ def controller_joint_speed_limit(hardware: HardwareConfig) -> float:
     torque-speed envelope, else 0 (the flat torque limit; the ideal profile's torque acts as commanded)."""
     envelope = hardware.envelope
     return envelope.max_speed_radps if envelope is not None else 0.0
+
+
+def hardware_controller_parameters(params: LocomotionParameters, profile: str | HardwareProfile) -> dict[str, float]:
+    """The controller node's parameters that ``with_hardware`` sets for ``profile``: its QP's envelope, by name."""
+    qp = with_hardware(params, profile).controller.qp
+    return {"max_joint_speed_radps": qp.max_joint_speed_radps, "envelope_lookahead_s": qp.envelope_lookahead_s}
+
+
+def controller_envelope_lookahead(hardware: HardwareConfig, control_period_s: float) -> float:
+    """The controller's ``envelope_lookahead_s`` on this hardware [s]: from a command to the torque it becomes,
+    the drives' transport delay plus their lag's time constant 1 / (2 pi f); 0 without an envelope."""
+    if hardware.envelope is None:
+        return 0.0
+    lag_s = 1.0 / (2.0 * math.pi * hardware.actuator_bandwidth_hz) if hardware.actuator_bandwidth_hz > 0.0 else 0.0
+    return hardware.actuator_delay_cycles * control_period_s + lag_s
 
 
 _CONTROLLER_FLOATS = (
@@ -393,6 +411,8 @@ PARAMETER_SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec("torque_limit_nm", "joint torque limit [N m]", 1e-3, 1e3),
         ParameterSpec("max_joint_speed_radps", "the constraint QP's torque-speed envelope: the drives' maximum joint "
                       "speed [rad/s] (0: the flat torque limit)", 0.0, 1e3),
+        ParameterSpec("envelope_lookahead_s", "the envelope also at the joint speeds predicted this far ahead: the "
+                      "drives' delay and lag [s] (0: at the state's speeds only)", 0.0, 0.1),
         ParameterSpec("latency_compensation_cycles", "act on the state predicted this many cycles ahead", 0, 10),
         ParameterSpec("qp_objective", "constraint QP distance to tau_m: acceleration (Gauss) or torque"),
         ParameterSpec("qp_torque_regularization", "eps on ||tau - tau_m||^2 in the acceleration objective",

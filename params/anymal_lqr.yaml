@@ -92,6 +92,8 @@ controller:
     max_joint_speed_radps: 0.0      # the QP's torque-speed envelope (anymal_lqr/control/actuator_envelope.py):
                                     # a drive turning at w motors only torque_limit_nm (1 - |w| / this); 0: the flat limit (the paper's).
                                     # --hardware anymal sets the drives' hardware.actuator_max_speed_radps, ideal 0
+    envelope_lookahead_s: 0.0       # ours: the envelope also at the joint speeds predicted this far ahead [s], the
+                                    # command's delay and lag; --hardware anymal: delay_cycles * period + 1 / (2 pi bandwidth)
     latency_compensation_cycles: 0  # ours: predict the state this many cycles ahead (the command's delay)
     qp_objective: acceleration      # ours: Gauss's least constraint, (qdd - qdd_m)^T M (qdd - qdd_m) | torque: ||tau - tau_m||^2
     qp_torque_regularization: 1.0e-3  # ours: eps on ||tau - tau_m||^2 beside the acceleration energy

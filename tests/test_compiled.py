@@ -368,9 +368,10 @@ def test_compiled_footstep_mpc_falls_back_as_the_python_one(monkeypatch):
 def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, objective):
     """``ConstraintQp(compiled=True)`` against the Python path over one sequence of warm-started problems: random
     states with 0-4 stance feet, motion torques that meet every constraint, break the cones, the normal-force bound
-    or the limits (the low-friction solver's with the drives' torque-speed envelope at random joint speeds), and (low
-    friction, high f_min, low limits) cannot be met at all, so that the check, the QP with its polish and the relaxed
-    QP are all exercised. Torques and forces agree to 1e-9; flags and ratios match.
+    or the limits (the low-friction solver's with the drives' torque-speed envelope at random joint speeds, now and
+    predicted ahead), and (low friction, high f_min, low limits, the envelope) cannot be met at all, so that the
+    check, the QP with its polish and the relaxed QP with the envelope rows' slack are all exercised. Torques and
+    forces agree to 1e-9; flags and ratios match.
 
     The problems that cannot be met get fresh solvers: ProxQP warm-started from a solve that failed (iteration cap,
     infeasible) takes a path that rounding decides, and one path then converged within the cap where the other did
@@ -379,11 +380,12 @@ def test_compiled_constraint_qp_equals_the_python_one_solve_after_solve(robot, o
 
     python_dynamics = ProjectedDynamics(robot)
     rng = np.random.default_rng(11)
-    configs = [ConstraintQpConfig(objective=objective), ConstraintQpConfig(friction_coefficient=0.1,
-                                                                            max_joint_speed_radps=12.0,
-                                                                            objective=objective),
+    ahead_s = 0.0048  # the ANYmal hardware's envelope_lookahead_s, to 2 digits
+    configs = [ConstraintQpConfig(objective=objective),
+               ConstraintQpConfig(friction_coefficient=0.1, max_joint_speed_radps=12.0, envelope_lookahead_s=ahead_s,
+                                  objective=objective),
                ConstraintQpConfig(torque_limit_nm=12.0, min_normal_force_n=150.0, friction_coefficient=0.2,
-                                  objective=objective)]
+                                  max_joint_speed_radps=12.0, envelope_lookahead_s=ahead_s, objective=objective)]
     solvers = [(ConstraintQp(c), ConstraintQp(c, compiled=True)) for c in configs]
     seen = {"unchanged": 0, "qp": 0, "relaxed": 0}
     for i, (q, v, _) in enumerate(_random_states(robot, 60, seed=5)):

@@ -96,14 +96,17 @@ def _contact_rows(offset, matrix, mu, f_min):
     return np.vstack(rows), np.concatenate(rhs)
 
 
-def _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian, slack_weight=None):
+def _second_solver(offset, matrix, tau_m, mu, f_min, limit, hessian, slack_weight=None, extra_rows=None):
     """SciPy's trust-constr (interior point): min 1/2 (tau - tau_m)^T H (tau - tau_m) s.t. the pyramid,
-    f_n >= f_min and |tau| <= limit (a number; or a pair (lower, upper) of per-joint bounds).
+    f_n >= f_min, |tau| <= limit (a number; or a pair (lower, upper) of per-joint bounds) and, if given,
+    ``extra_rows`` (G, g): G tau + g >= 0.
 
     With ``slack_weight`` rho, the relaxed problem instead: every contact row G_i tau + g_i + s_i >= 0
     with s >= 0 [N] and + rho/2 ||s||^2 in the objective. (SLSQP, used before, stalls in its line
     search on the ``acceleration`` objective, whose H has a condition number of ~1e6.)"""
     g_mat, g_off = _contact_rows(offset, matrix, mu, f_min)
+    if extra_rows is not None:
+        g_mat, g_off = np.vstack([g_mat, extra_rows[0]]), np.r_[g_off, extra_rows[1]]
     rows = g_mat.shape[0]
     n = 12 if slack_weight is None else 12 + rows
     h = np.zeros((n, n))
@@ -318,7 +321,8 @@ def test_non_finite_motion_torque_gives_finite_output(make_qp, dynamics, standin
     ("field", "value"),
     [("friction_coefficient", 0.0), ("friction_coefficient", np.nan), ("torque_limit_nm", -1.0),
      ("min_normal_force_n", -1.0), ("min_normal_force_n", np.inf), ("objective", "gauss"),
-     ("torque_regularization", 0.0), ("torque_regularization", np.nan)],
+     ("torque_regularization", 0.0), ("torque_regularization", np.nan), ("envelope_lookahead_s", -0.001),
+     ("envelope_lookahead_s", 0.5), ("envelope_lookahead_s", np.nan)],
 )
 def test_bad_config_raises(field, value):
     """Invalid QP settings raise ConfigError naming the field."""
@@ -388,3 +392,85 @@ def test_without_max_speed_the_joint_speed_does_not_matter(make_qp, robot, dynam
     moving = make_qp(ConstraintQpConfig()).solve(terms, tau_m, np.full(12, 20.0)).joint_torque
     assert at_rest.tobytes() == moving.tobytes()
     assert np.max(np.abs(at_rest)) == pytest.approx(LIMIT)
+
+
+LOOKAHEAD_S = 0.0025 + 1.0 / (2.0 * math.pi * 70.0)
+"""The ANYmal hardware's command-to-torque time: one cycle's delay and the 70 Hz lag's time constant."""
+
+
+def _predicted_speed(robot, q, v, stance, tau, lookahead_s):
+    """The joint speeds lookahead_s after the state under tau, by pin.constraintDynamics' acceleration."""
+    qdd = pinocchio_contact_dynamics(robot, q, v, tau, stance)[0]
+    return v[6:] + lookahead_s * qdd[6:]
+
+
+@pytest.mark.parametrize("stance", [ALL, TROT, np.array([False] * 4)], ids=["stand", "trot", "flight"])
+def test_envelope_rows_bound_the_torque_at_the_predicted_speed(robot, dynamics, stance):
+    """Each predicted-envelope row's margin is the envelope line's at the speed pin.constraintDynamics predicts: for
+    random torques, u - (C tau) = tau_p - tau - k w and (C tau) - l = tau + tau_p + k w, k = tau_p / w_max."""
+    rng = np.random.default_rng(7)
+    cfg = ConstraintQpConfig(max_joint_speed_radps=12.0, envelope_lookahead_s=LOOKAHEAD_S)
+    qp = ConstraintQp(cfg)
+    for _ in range(3):
+        q, v = _random_config(robot, rng, stance, dynamics)
+        v = v.copy()
+        v[6:] = rng.uniform(-10.0, 10.0, 12)
+        terms = dynamics.compute(q, v, stance)
+        minv = np.linalg.inv(terms.mass_matrix)
+        c, lower, upper = qp.envelope_rows(terms, contact_force_map(terms, minv), minv, v[6:])
+        assert c.shape == (24, 12)
+        for _ in range(3):
+            tau = rng.uniform(-40.0, 40.0, 12)
+            speed = _predicted_speed(robot, q, v, stance, tau, LOOKAHEAD_S)
+            k = LIMIT / 12.0
+            rows = c @ tau
+            np.testing.assert_allclose(upper[:12] - rows[:12], LIMIT - tau - k * speed, atol=1e-7)
+            np.testing.assert_allclose(rows[12:] - lower[12:], tau + LIMIT + k * speed, atol=1e-7)
+
+
+def test_predictive_envelope_keeps_the_command_within_the_envelope_when_it_acts(make_qp, robot, dynamics):
+    """With ``envelope_lookahead_s``, the torques are within the envelope at the state's speed and at the speed
+    pin.constraintDynamics predicts that much later (1e-6), where without it the second is exceeded; the optimum
+    equals SciPy trust-constr's with those rows written out from the oracle's affine acceleration (1e-4)."""
+    rng = np.random.default_rng(35)
+    q, v = _random_config(robot, rng, TROT, dynamics)
+    v = v.copy()
+    v[6:] = rng.uniform(-8.0, 8.0, 12)
+    terms = dynamics.compute(q, v, TROT)
+    tau_g = ProjectedDynamics.inverse_dynamics(terms, np.zeros(NV))[6:]
+    now = replace(ConstraintQpConfig(), max_joint_speed_radps=12.0)
+    ahead = replace(now, envelope_lookahead_s=LOOKAHEAD_S)
+    lower, upper = _envelope_bounds(v[6:], LIMIT, 12.0)
+    tau_m = np.clip(tau_g + 20.0 * np.sign(v[6:]), lower, upper)  # motoring hard, within the envelope now
+    k = LIMIT / 12.0
+
+    def worst_margin(tau):
+        speed = _predicted_speed(robot, q, v, TROT, tau, LOOKAHEAD_S)
+        return float(np.min(np.r_[LIMIT - tau - k * speed, tau + LIMIT + k * speed]))
+
+    assert worst_margin(make_qp(now).solve(terms, tau_m, v[6:]).joint_torque) < -1.0
+    result = make_qp(ahead).solve(terms, tau_m, v[6:])
+    assert result.ok and result.active
+    tau = result.joint_torque
+    assert worst_margin(tau) >= -1e-6
+    assert np.all(tau <= upper + 1e-7) and np.all(tau >= lower - 1e-7)
+    # The oracle's rows: w(tau) = v + dt (qdd0 + A tau), both from constraintDynamics.
+    qdd0 = pinocchio_contact_dynamics(robot, q, v, np.zeros(12), TROT)[0][6:]
+    a = np.column_stack([pinocchio_contact_dynamics(robot, q, v, e, TROT)[0][6:] - qdd0 for e in np.eye(12)])
+    w0 = v[6:] + LOOKAHEAD_S * qdd0
+    row = np.eye(12) + k * LOOKAHEAD_S * a  # -tau_p <= tau + k w(tau) <= tau_p
+    env, env_off = np.vstack([-row, row]), np.r_[LIMIT - k * w0, LIMIT + k * w0]
+    offset, matrix = _oracle_affine_map(robot, q, v, TROT)
+    expected = _second_solver(offset, matrix, tau_m, ahead.friction_coefficient, ahead.min_normal_force_n,
+                              (lower, upper), _oracle_hessian(robot, q, v, TROT, ahead), extra_rows=(env, env_off))
+    np.testing.assert_allclose(tau, expected, atol=1e-4)
+
+
+def test_predictive_envelope_rows_need_a_max_speed(make_qp, robot, dynamics, standing):
+    """``envelope_lookahead_s`` without a torque-speed envelope is the flat limit: the bits of the QP without it."""
+    q, v = standing
+    terms = dynamics.compute(q, v, ALL)
+    tau_m = np.random.default_rng(4).uniform(-80.0, 80.0, 12)
+    flat = make_qp(ConstraintQpConfig()).solve(terms, tau_m, np.full(12, 5.0)).joint_torque
+    looking = make_qp(ConstraintQpConfig(envelope_lookahead_s=LOOKAHEAD_S)).solve(terms, tau_m, np.full(12, 5.0))
+    assert flat.tobytes() == looking.joint_torque.tobytes()

@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from spinning import spin_until
 
 import msgs_schema
-from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_hardware
+from anymal_lqr.params import hardware_controller_parameters, load_parameter_file, locomotion_parameters, with_hardware
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 from anymal_lqr.sim.metrics import LocomotionMetrics
@@ -54,10 +54,10 @@ def test_lockstep_graph_reproduces_the_in_process_loop(context, estimator) -> No
     duration = 2.0
     emulator_overrides = {"seed": 7, **({"hardware_profile": "anymal"} if estimator else {})}
     params = locomotion_parameters(load_parameter_file())
+    # As anymal-lqr-launch --hardware anymal: the controller's QP bounds its torques by the drives' envelope.
+    controller_overrides = hardware_controller_parameters(params, "anymal") if estimator else {}
     if estimator:
         params = with_hardware(params, "anymal")
-    # As anymal-lqr-launch --hardware anymal: the controller's QP bounds its torques by the drives' envelope.
-    controller_overrides = {"max_joint_speed_radps": params.controller.qp.max_joint_speed_radps} if estimator else {}
     nodes, executor = _start(context, SingleThreadedExecutor,
                              {"footstep_mpc": {"command": [0.5, 0.0, 0.0]}, "emulator": emulator_overrides,
                               "controller": controller_overrides}, estimator)

@@ -17,6 +17,17 @@ The torque bounds are the drives' envelope at the joint speeds qd of the state (
 |tau| <= ``torque_limit_nm`` when ``max_joint_speed_radps`` is 0 (the paper's flat limit), else a drive
 that pushes the way its joint turns has only torque_limit_nm (1 - |qd| / max_joint_speed_radps).
 
+A command acts later than the state it was computed from (the drives' delay and lag), and by then a joint
+has sped up. With ``envelope_lookahead_s`` dt > 0 the torques are also bounded by the envelope at the speed
+the joint reaches that much later, qd + dt qdd(tau), with qdd affine in tau through the same KKT system:
+
+    qdd(tau) = M^-1 (S tau + J_c^T lambda(tau) - h).
+
+The envelope is the intersection of the half-planes tau <= tau_p, tau <= tau_p (1 - w / w_max) and their
+mirror images, so each bound is a linear row in tau (``ConstraintQp.envelope_rows``, two per joint). Being
+within the envelope at both ends of the interval, a convex set in (w, tau), the command is within it along
+the way as far as the speed changes linearly.
+
 "Closest" is ``QpObjective``: ``acceleration`` (default) weighs a torque change by the acceleration
 energy it causes (Gauss's principle of least constraint, ``ConstraintQp.hessian``), so tracking is
 given up where it is cheapest (light swing legs, internal forces) and the heavy base keeps its
@@ -87,6 +98,9 @@ class ConstraintQpConfig:
     torque_limit_nm: |tau| bound [N m]: the drives' peak torque.
     max_joint_speed_radps: the drives' maximum joint speed [rad/s] of their torque-speed envelope
         (``actuator_envelope.TorqueEnvelope``); 0: the flat box |tau| <= torque_limit_nm at any speed.
+    envelope_lookahead_s: dt [s] from a command to the torque it becomes (the drives' delay and lag time
+        constant); the torques also respect the envelope at the joint speed predicted dt ahead (module doc).
+        0: only at the state's speed. Used only with a torque-speed envelope.
     objective: ``acceleration`` (Gauss's least constraint, default) or ``torque`` (Euclidean distance).
     torque_regularization: eps of the ``acceleration`` objective [1/(kg m^2)], the weight of
         ||tau - tau_m||^2 beside the acceleration energy; it picks the smallest internal-force change.
@@ -96,6 +110,7 @@ class ConstraintQpConfig:
     min_normal_force_n: float = 5.0
     torque_limit_nm: float = TORQUE_LIMIT_NM
     max_joint_speed_radps: float = 0.0
+    envelope_lookahead_s: float = 0.0
     objective: QpObjective = QpObjective.ACCELERATION
     torque_regularization: float = 1e-3
 
@@ -112,11 +127,19 @@ class ConstraintQpConfig:
         if not (math.isfinite(self.max_joint_speed_radps) and self.max_joint_speed_radps >= 0.0):
             raise ConfigError(f"max_joint_speed_radps={self.max_joint_speed_radps} must be finite and >= 0 "
                               "(0: no torque-speed envelope)")
+        if not (math.isfinite(self.envelope_lookahead_s) and 0.0 <= self.envelope_lookahead_s <= 0.1):
+            raise ConfigError(f"envelope_lookahead_s={self.envelope_lookahead_s} must be in [0, 0.1] s "
+                              "(0: the envelope at the state's joint speeds only)")
 
     @property
     def envelope(self) -> TorqueEnvelope:
         """The drives' torque at a joint speed that bounds the QP's torques."""
         return TorqueEnvelope(self.torque_limit_nm, self.max_joint_speed_radps)
+
+    @property
+    def predictive_envelope(self) -> bool:
+        """True when the QP has the envelope rows at the predicted joint speeds (``ConstraintQp.envelope_rows``)."""
+        return self.max_joint_speed_radps > 0.0 and self.envelope_lookahead_s > 0.0
 
 
 @dataclass(frozen=True)
@@ -193,7 +216,8 @@ def _dense_qp(variables: int, inequalities: int) -> proxsuite.proxqp.dense.QP:
 
 
 class ConstraintQp:
-    """The constraint-space QP with its proxsuite structure built once (12 torques, 36 rows, box).
+    """The constraint-space QP with its proxsuite structure built once (12 torques, 36 contact rows, 24 more with
+    ``ConstraintQpConfig.predictive_envelope``, box).
 
     ``compiled``: ``solve`` runs in C++ (``anymal_lqr._native.ConstraintQpSolver``: the same force map, rows,
     check, warm-started ProxQP, polish and relaxed QP), with this Python path as its oracle (1e-9)."""
@@ -205,7 +229,11 @@ class ConstraintQp:
         inner = config.friction_coefficient * math.cos(math.pi / PYRAMID_FACES) * (1.0 - CONE_MARGIN)
         # Rows n_k . f_t - mu cos(pi/8) f_n <= 0: the pyramid inscribed in the cone |f_t| <= mu f_n.
         self._pyramid = np.column_stack([np.cos(angles), np.sin(angles), -inner * np.ones(PYRAMID_FACES)])
-        self._qp = _dense_qp(NUM_JOINTS, ROWS_PER_CONTACT * MAX_CONTACTS)
+        envelope_rows = 2 * NUM_JOINTS if config.predictive_envelope else 0
+        self._qp = _dense_qp(NUM_JOINTS, ROWS_PER_CONTACT * MAX_CONTACTS + envelope_rows)
+        # The relaxed QP's slack signs: C tau - s <= u on the rows bounded above, C tau + s >= l below.
+        self._slack_sign = np.r_[np.tile(np.r_[-np.ones(PYRAMID_FACES), 1.0], MAX_CONTACTS),
+                                 -np.ones(envelope_rows // 2), np.ones(envelope_rows // 2)]
         self._qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._initialized = False
         self._envelope = config.envelope
@@ -228,6 +256,10 @@ class ConstraintQp:
         settings.eps_abs = QP_EPS_ABS
         settings.max_iter = QP_MAX_ITER
         settings.max_iter_in = QP_MAX_ITER_IN
+        if config.predictive_envelope:
+            settings.envelope_peak_torque_nm = config.torque_limit_nm
+            settings.envelope_max_speed_radps = config.max_joint_speed_radps
+            settings.envelope_lookahead_s = config.envelope_lookahead_s
         return native.ConstraintQpSolver(settings)
 
     def constraint_rows(self, force_map: ContactForceMap) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -247,6 +279,35 @@ class ConstraintQp:
         lower[:k, PYRAMID_FACES] = self.config.min_normal_force_n - offset[:, 2]
         rows = ROWS_PER_CONTACT * MAX_CONTACTS
         return c.reshape(rows, NUM_JOINTS), lower.reshape(rows), upper.reshape(rows)
+
+    def envelope_rows(self, terms: ContactTerms, force_map: ContactForceMap, minv: FloatArray,
+                      joint_velocity_radps: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(C, l, u) with l <= C tau <= u: the envelope at the joint speeds dt = ``envelope_lookahead_s`` ahead.
+
+        The predicted speed is w(tau) = qd + dt qdd(tau), qdd(tau) = M^-1 (S tau + J_c^T lambda(tau) - h) =
+        a + B tau (joint rows). With k = tau_p / w_max, the motoring bounds tau <= tau_p (1 - w / w_max) and
+        tau >= -tau_p (1 + w / w_max) are -tau_p <= tau + k w <= tau_p, per joint
+
+            -tau_p - k (qd + dt a) <= (I + k dt B) tau <= tau_p - k (qd + dt a),
+
+        written as 12 rows bounded above and then the same 12 bounded below, so that each side has its own
+        slack in ``solve_relaxed``. Beyond w_max they ask for braking where the envelope allows zero torque:
+        the line, not its clip at 0, so that each bound stays one linear row."""
+        cfg = self.config
+        jt = terms.contact_jacobian.T
+        force = jt @ force_map.matrix  # generalized force per unit joint torque: S + J_c^T dlambda/dtau
+        force[6:] += self._identity
+        acc_matrix = (minv @ force)[6:]
+        acc_offset = (minv @ (jt @ force_map.offset - terms.nonlinear))[6:]
+        dt = cfg.envelope_lookahead_s
+        k = cfg.torque_limit_nm / cfg.max_joint_speed_radps
+        speed_at_zero_torque = joint_velocity_radps + dt * acc_offset
+        row = self._identity + (k * dt) * acc_matrix
+        c = np.vstack([row, row])
+        inf = np.full(NUM_JOINTS, _INF)
+        lower = np.r_[-inf, -cfg.torque_limit_nm - k * speed_at_zero_torque]
+        upper = np.r_[cfg.torque_limit_nm - k * speed_at_zero_torque, inf]
+        return c, lower, upper
 
     def hessian(self, terms: ContactTerms, force_map: ContactForceMap, minv: FloatArray) -> FloatArray:
         """H of 1/2 (tau - tau_m)^T H (tau - tau_m).
@@ -300,7 +361,7 @@ class ConstraintQp:
                       upper: FloatArray, limits: TorqueLimits) -> FloatArray | None:
         """When the QP is infeasible: the torques within the limits that violate the contact rows least.
 
-        Every pyramid and normal-force row gets a slack s >= 0 [N], penalised by
+        Every pyramid, normal-force and predicted-envelope row gets a slack s >= 0 [N, N m], penalised by
         ``SLACK_WEIGHT`` x mean(diag H) per N^2, so the contact constraints are traded against tracking
         only as far as the torque limits force it (Sec. IV.D). Always feasible; None if it still did not
         converge (the caller then sends tau_m clipped to the limits).
@@ -310,8 +371,7 @@ class ConstraintQp:
         h[:n, :n] = hessian
         h[n:, n:] = SLACK_WEIGHT * float(np.mean(np.diag(hessian))) * np.eye(rows)
         g = np.r_[-hessian @ tau_m, np.zeros(rows)]
-        sign = np.tile(np.r_[-np.ones(PYRAMID_FACES), 1.0], MAX_CONTACTS)  # C tau - s <= u ; C tau + s >= l
-        c_relaxed = np.hstack([c, np.diag(sign)])
+        c_relaxed = np.hstack([c, np.diag(self._slack_sign)])
         box_low = np.r_[limits.lower, np.zeros(rows)]
         box_up = np.r_[limits.upper, np.full(rows, _INF)]
         if self._relaxed is None:
@@ -336,12 +396,16 @@ class ConstraintQp:
         torque bounds of the drives at ``joint_velocity_radps`` (12, Pinocchio joint order; None: at rest)."""
         start = time.perf_counter()
         limits = self.torque_limits(joint_velocity_radps)
+        speed = np.zeros(NUM_JOINTS) if joint_velocity_radps is None else joint_velocity_radps
         if self._native is not None:
-            return self._solve_compiled(terms, motion_torque, limits, start)
+            return self._solve_compiled(terms, motion_torque, limits, speed, start)
         cfg = self.config
         minv = cast(FloatArray, np.linalg.inv(terms.mass_matrix))
         force_map = contact_force_map(terms, minv)
         c, lower, upper = self.constraint_rows(force_map)
+        if self.config.predictive_envelope:
+            c_env, lower_env, upper_env = self.envelope_rows(terms, force_map, minv, speed)
+            c, lower, upper = np.vstack([c, c_env]), np.r_[lower, lower_env], np.r_[upper, upper_env]
         finite_motion = bool(np.isfinite(motion_torque).all())
         tau_m = motion_torque if finite_motion else np.zeros(NUM_JOINTS)
         tol = 1e-9
@@ -378,9 +442,10 @@ class ConstraintQp:
         )
 
     def _solve_compiled(self, terms: ContactTerms, motion_torque: FloatArray, limits: TorqueLimits,
-                        start: float) -> ConstraintQpResult:
+                        joint_velocity_radps: FloatArray, start: float) -> ConstraintQpResult:
         tau = np.empty(NUM_JOINTS)
         ok, active, relaxed, ratio, forces = self._native.solve(
             terms.mass_matrix, terms.nonlinear, terms.contact_jacobian, terms.contact_drift,
-            np.ascontiguousarray(motion_torque, dtype=np.float64), limits.lower, limits.upper, tau)
+            np.ascontiguousarray(motion_torque, dtype=np.float64), limits.lower, limits.upper,
+            np.ascontiguousarray(joint_velocity_radps, dtype=np.float64), tau)
         return ConstraintQpResult(tau, forces, ratio, ok, active, (time.perf_counter() - start) * 1e6, relaxed)

@@ -166,7 +166,10 @@ NB_MODULE(_native, m) {
       .def_rw("slack_weight", &ConstraintQpSettings::slack_weight)
       .def_rw("eps_abs", &ConstraintQpSettings::eps_abs)
       .def_rw("max_iter", &ConstraintQpSettings::max_iter)
-      .def_rw("max_iter_in", &ConstraintQpSettings::max_iter_in);
+      .def_rw("max_iter_in", &ConstraintQpSettings::max_iter_in)
+      .def_rw("envelope_peak_torque_nm", &ConstraintQpSettings::envelope_peak_torque_nm)
+      .def_rw("envelope_max_speed_radps", &ConstraintQpSettings::envelope_max_speed_radps)
+      .def_rw("envelope_lookahead_s", &ConstraintQpSettings::envelope_lookahead_s);
 
   nb::class_<ConstraintQpSolver>(m, "ConstraintQpSolver")
       .def(nb::init<const ConstraintQpSettings&>(), nb::arg("settings"),
@@ -178,14 +181,16 @@ NB_MODULE(_native, m) {
              const Eigen::Ref<const Eigen::VectorXd>& nonlinear, const RowMatrix& contact_jacobian,
              const Eigen::VectorXd& contact_drift, const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
              const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
-             const Eigen::Ref<const Eigen::VectorXd>& torque_upper, OutVector torque) {
+             const Eigen::Ref<const Eigen::VectorXd>& torque_upper,
+             const Eigen::Ref<const Eigen::VectorXd>& joint_velocity, OutVector torque) {
             RowMatrix forces(contact_jacobian.rows() / 3, 3);
             const ConstraintQpOutcome r = self.solve(mass, nonlinear, contact_jacobian, contact_drift, motion_torque,
-                                                     torque_lower, torque_upper, torque, forces);
+                                                     torque_lower, torque_upper, joint_velocity, torque, forces);
             return std::make_tuple(r.ok, r.active, r.relaxed, r.max_friction_ratio, std::move(forces));
           },
           nb::arg("mass_matrix"), nb::arg("nonlinear"), nb::arg("contact_jacobian"), nb::arg("contact_drift"),
-          nb::arg("motion_torque"), nb::arg("torque_lower"), nb::arg("torque_upper"), nb::arg("torque").noconvert(),
+          nb::arg("motion_torque"), nb::arg("torque_lower"), nb::arg("torque_upper"), nb::arg("joint_velocity"),
+          nb::arg("torque").noconvert(),
           "-> (ok, active, relaxed, max_friction_ratio, forces (k, 3)); torque (nv-6) is written.");
 
   nb::class_<ReferenceSettings>(m, "ReferenceSettings")

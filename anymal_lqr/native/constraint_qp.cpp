@@ -13,7 +13,7 @@ namespace {
 constexpr int kPyramidFaces = 8;
 constexpr int kRowsPerContact = kPyramidFaces + 1;
 constexpr int kMaxContacts = 4;
-constexpr int kRows = kRowsPerContact * kMaxContacts;
+constexpr int kContactRows = kRowsPerContact * kMaxContacts;
 constexpr double kInf = 1e20;  // constraint_qp._INF
 constexpr double kMotionTolerance = 1e-9;
 }  // namespace
@@ -23,15 +23,19 @@ struct ConstraintQpSolver::Impl {
   Eigen::Matrix<double, kPyramidFaces, 3> pyramid;
   std::unique_ptr<pq::dense::QP<double>> qp, relaxed;
   int joints = -1;
+  int rows_total = kContactRows;  // the contact rows, then 2 nj predicted-envelope rows (predictive())
   // Per-cycle workspaces (the joint count is fixed by the first call); box_lower/box_upper: this cycle's torque
   // bounds (the drives' envelope at the state's joint speeds, ConstraintQp.torque_limits).
-  Eigen::MatrixXd minv, minv_jt, gram, rhs, solution, force_map, c, hessian, force;
-  Eigen::VectorXd offset, lower, upper, tau_m, g, rows, box_lower, box_upper;
+  Eigen::MatrixXd minv, minv_jt, gram, rhs, solution, force_map, c, hessian, force, acc_matrix;
+  Eigen::VectorXd offset, lower, upper, tau_m, g, rows, box_lower, box_upper, acc_offset;
+
+  bool predictive() const { return cfg.envelope_max_speed_radps > 0.0 && cfg.envelope_lookahead_s > 0.0; }
 
   void configure(int nj) {
     if (joints == nj) return;
     joints = nj;
-    qp = std::make_unique<pq::dense::QP<double>>(nj, 0, kRows, true);
+    rows_total = kContactRows + (predictive() ? 2 * nj : 0);
+    qp = std::make_unique<pq::dense::QP<double>>(nj, 0, rows_total, true);
     settle(*qp);
     qp->settings.initial_guess = pq::InitialGuessStatus::WARM_START_WITH_PREVIOUS_RESULT;
     relaxed.reset();
@@ -51,10 +55,10 @@ struct ConstraintQpSolver::Impl {
     const Eigen::Index nj = tau.size();
     const Eigen::VectorXd at = c * tau;
     std::vector<Eigen::Index> upper_rows, lower_rows, box_rows;
-    for (Eigen::Index i = 0; i < kRows; ++i) {
+    for (Eigen::Index i = 0; i < rows_total; ++i) {
       if (upper[i] < kInf && at[i] >= upper[i] - cfg.active_tolerance) upper_rows.push_back(i);
     }
-    for (Eigen::Index i = 0; i < kRows; ++i) {
+    for (Eigen::Index i = 0; i < rows_total; ++i) {
       if (lower[i] > -kInf && at[i] <= lower[i] + cfg.active_tolerance) lower_rows.push_back(i);
     }
     for (Eigen::Index j = 0; j < nj; ++j) {
@@ -92,22 +96,25 @@ struct ConstraintQpSolver::Impl {
     return tau;
   }
 
-  /// ConstraintQp.solve_relaxed: slack on every contact row; false if it did not converge.
+  /// ConstraintQp.solve_relaxed: slack on every contact and predicted-envelope row; false if it did not converge.
   bool solve_relaxed(Eigen::VectorXd& tau) {
-    const Eigen::Index nj = tau_m.size(), n = nj + kRows;
+    const Eigen::Index nj = tau_m.size(), m = rows_total, n = nj + m;
     Eigen::MatrixXd h = Eigen::MatrixXd::Zero(n, n);
     h.topLeftCorner(nj, nj) = hessian;
-    h.bottomRightCorner(kRows, kRows).diagonal().setConstant(cfg.slack_weight * hessian.diagonal().mean());
+    h.bottomRightCorner(m, m).diagonal().setConstant(cfg.slack_weight * hessian.diagonal().mean());
     Eigen::VectorXd gr = Eigen::VectorXd::Zero(n);
     gr.head(nj).noalias() = -(hessian * tau_m);
-    Eigen::MatrixXd cr = Eigen::MatrixXd::Zero(kRows, n);
+    Eigen::MatrixXd cr = Eigen::MatrixXd::Zero(m, n);
     cr.leftCols(nj) = c;
-    for (Eigen::Index i = 0; i < kRows; ++i) cr(i, nj + i) = (i % kRowsPerContact) < kPyramidFaces ? -1.0 : 1.0;
+    // ConstraintQp._slack_sign: C tau - s <= u on the rows bounded above, C tau + s >= l below.
+    for (Eigen::Index i = 0; i < kContactRows; ++i)
+      cr(i, nj + i) = (i % kRowsPerContact) < kPyramidFaces ? -1.0 : 1.0;
+    for (Eigen::Index i = kContactRows; i < m; ++i) cr(i, nj + i) = i < kContactRows + nj ? -1.0 : 1.0;
     Eigen::VectorXd box_low(n), box_up(n);
-    box_low << box_lower, Eigen::VectorXd::Zero(kRows);
-    box_up << box_upper, Eigen::VectorXd::Constant(kRows, kInf);
+    box_low << box_lower, Eigen::VectorXd::Zero(m);
+    box_up << box_upper, Eigen::VectorXd::Constant(m, kInf);
     if (!relaxed) {
-      relaxed = std::make_unique<pq::dense::QP<double>>(n, 0, kRows, true);
+      relaxed = std::make_unique<pq::dense::QP<double>>(n, 0, m, true);
       settle(*relaxed);
       relaxed->init(h, gr, proxsuite::nullopt, proxsuite::nullopt, cr, lower, upper, box_low, box_up);
     } else {
@@ -143,14 +150,17 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
                                               const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
                                               const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
                                               const Eigen::Ref<const Eigen::VectorXd>& torque_upper,
+                                              const Eigen::Ref<const Eigen::VectorXd>& joint_velocity,
                                               Eigen::Ref<Eigen::VectorXd> torque, Eigen::Ref<RowMatrix> forces) {
   Impl& s = *impl_;
   const Eigen::Index nv = mass.rows(), nj = nv - 6, rows3 = contact_jacobian.rows(), k = rows3 / 3;
   if (nv < 7 || mass.cols() != nv || nonlinear.size() != nv || contact_jacobian.cols() != nv || rows3 % 3 != 0 ||
       k > kMaxContacts || contact_drift.size() != rows3 || motion_torque.size() != nj || torque.size() != nj ||
-      forces.rows() != k || forces.cols() != 3 || torque_lower.size() != nj || torque_upper.size() != nj)
+      forces.rows() != k || forces.cols() != 3 || torque_lower.size() != nj || torque_upper.size() != nj ||
+      joint_velocity.size() != nj)
     throw std::invalid_argument("constraint QP: M (nv x nv), h (nv), J_c (3k x nv), Jdot_c v (3k), tau_m (nv-6), "
-                                "torque bounds (nv-6 each), torque (nv-6) and forces (k x 3) expected, k <= 4");
+                                "torque bounds and joint speeds (nv-6 each), torque (nv-6) and forces (k x 3) "
+                                "expected, k <= 4");
   s.configure(static_cast<int>(nj));
   s.box_lower = torque_lower;
   s.box_upper = torque_upper;
@@ -173,9 +183,9 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
   s.force_map = -s.solution.rightCols(nj);
 
   // constraint_rows: 8 pyramid rows and one normal-force row per stance contact, padded to 4 contacts.
-  s.c.setZero(kRows, nj);
-  s.lower.setConstant(kRows, -kInf);
-  s.upper.setConstant(kRows, kInf);
+  s.c.setZero(s.rows_total, nj);
+  s.lower.setConstant(s.rows_total, -kInf);
+  s.upper.setConstant(s.rows_total, kInf);
   for (Eigen::Index i = 0; i < k; ++i) {
     const auto matrix = s.force_map.middleRows(3 * i, 3);
     const Eigen::Vector3d off = s.offset.segment<3>(3 * i);
@@ -183,6 +193,24 @@ ConstraintQpOutcome ConstraintQpSolver::solve(const Eigen::Ref<const RowMatrix>&
     s.upper.segment(kRowsPerContact * i, kPyramidFaces) = -(s.pyramid * off);
     s.c.row(kRowsPerContact * i + kPyramidFaces) = matrix.row(2);
     s.lower[kRowsPerContact * i + kPyramidFaces] = cfg.min_normal_force_n - off[2];
+  }
+  if (s.predictive()) {
+    // ConstraintQp.envelope_rows: -tau_p <= tau + k w(tau) <= tau_p at w(tau) = qd + dt (a + B tau), with
+    // qdd = M^-1 (S tau + J_c^T lambda - h) and k = tau_p / w_max; the rows bounded above, then the same below.
+    s.force.noalias() = contact_jacobian.transpose() * s.force_map;
+    s.force.bottomRows(nj).diagonal().array() += 1.0;
+    s.acc_matrix.noalias() = (s.minv * s.force).bottomRows(nj);
+    Eigen::VectorXd generalized = -nonlinear;
+    generalized.noalias() += contact_jacobian.transpose() * s.offset;
+    s.acc_offset.noalias() = (s.minv * generalized).tail(nj);
+    const double dt = cfg.envelope_lookahead_s, peak = cfg.envelope_peak_torque_nm;
+    const double slope = peak / cfg.envelope_max_speed_radps;
+    const Eigen::VectorXd speed_at_zero_torque = joint_velocity + dt * s.acc_offset;
+    s.c.middleRows(kContactRows, nj) = (slope * dt) * s.acc_matrix;
+    s.c.middleRows(kContactRows, nj).diagonal().array() += 1.0;
+    s.c.middleRows(kContactRows + nj, nj) = s.c.middleRows(kContactRows, nj);
+    s.upper.segment(kContactRows, nj) = (peak - slope * speed_at_zero_torque.array()).matrix();
+    s.lower.segment(kContactRows + nj, nj) = (-peak - slope * speed_at_zero_torque.array()).matrix();
   }
 
   const bool finite_motion = motion_torque.allFinite();

@@ -24,6 +24,12 @@ struct ConstraintQpSettings {
   double eps_abs;
   int max_iter;
   int max_iter_in;
+  /// ConstraintQp.envelope_rows: the torque-speed envelope at the joint speeds envelope_lookahead_s ahead
+  /// (tau_p = envelope_peak_torque_nm, w_max = envelope_max_speed_radps); no rows unless both w_max and the
+  /// lookahead are > 0.
+  double envelope_peak_torque_nm = 0.0;
+  double envelope_max_speed_radps = 0.0;
+  double envelope_lookahead_s = 0.0;
 };
 
 struct ConstraintQpOutcome {
@@ -41,14 +47,15 @@ class ConstraintQpSolver {
   ConstraintQpSolver& operator=(const ConstraintQpSolver&) = delete;
 
   /// mass (nv x nv), nonlinear (nv), contact_jacobian (3k x nv, world-aligned), contact_drift (3k), the motion
-  /// torques and this cycle's torque bounds (nv - 6 each, Pinocchio joint order). Writes the command into torque and the planned stance forces
-  /// (k x 3) into forces.
+  /// torques, this cycle's torque bounds and the joint speeds (nv - 6 each, Pinocchio joint order). Writes the
+  /// command into torque and the planned stance forces (k x 3) into forces.
   ConstraintQpOutcome solve(const Eigen::Ref<const RowMatrix>& mass, const Eigen::Ref<const Eigen::VectorXd>& nonlinear,
                             const Eigen::Ref<const RowMatrix>& contact_jacobian,
                             const Eigen::Ref<const Eigen::VectorXd>& contact_drift,
                             const Eigen::Ref<const Eigen::VectorXd>& motion_torque,
                             const Eigen::Ref<const Eigen::VectorXd>& torque_lower,
-                            const Eigen::Ref<const Eigen::VectorXd>& torque_upper, Eigen::Ref<Eigen::VectorXd> torque,
+                            const Eigen::Ref<const Eigen::VectorXd>& torque_upper,
+                            const Eigen::Ref<const Eigen::VectorXd>& joint_velocity, Eigen::Ref<Eigen::VectorXd> torque,
                             Eigen::Ref<RowMatrix> forces);
 
  private:

@@ -31,8 +31,10 @@ Each part has its own fields and its own zero ("ideal") setting. The ``anymal`` 
   * w_max = 12 rad/s: ANYdrive's maximum output speed as we read Hutter et al., "ANYmal - a highly mobile and
     dynamic quadrupedal robot" (IROS 2016), not checked here against a data sheet.
   * The controller's constraint QP bounds its torques by the same envelope (``control.actuator_envelope``) at the
-    state's joint speeds when the hardware is ``anymal`` (``params.with_hardware``); the command still acts one
-    cycle late through the lag, so ``max_envelope_ratio`` can exceed 1 where a joint sped up in between.
+    state's joint speeds when the hardware is ``anymal`` (``params.with_hardware``), and at the speeds predicted
+    for when the command acts, one cycle's delay plus the lag's time constant later (``envelope_lookahead_s``).
+    The prediction assumes the planned stance feet are on the ground, so ``max_envelope_ratio`` can still exceed 1
+    where a foot lands late and its stance torque spins a free leg, or a joint speeds up faster than predicted.
   * The straight line from (0, tau_p) to (w_max, 0) is ours: no source here gives the drive's knee speed (where a
     voltage-limited motor starts to lose torque), and the line is the conservative bound of a DC motor whose stall
     torque at its supply voltage is the peak torque.

@@ -20,7 +20,12 @@ from pathlib import Path
 
 import msgs_schema
 from anymal_lqr.errors import AnymalLqrError, ConfigError
-from anymal_lqr.params import DEFAULT_PARAMS_PATH, load_parameter_file, locomotion_parameters, with_hardware
+from anymal_lqr.params import (
+    DEFAULT_PARAMS_PATH,
+    hardware_controller_parameters,
+    load_parameter_file,
+    locomotion_parameters,
+)
 from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.runtime import strict_json
@@ -410,8 +415,8 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         record=record,
         state_source=state_source,
         hardware=args.hardware,
-        controller_joint_speed_limit=(None if args.hardware is None else
-                                      with_hardware(params, args.hardware).controller.qp.max_joint_speed_radps),
+        controller_overrides=(() if args.hardware is None else
+                              tuple(hardware_controller_parameters(params, args.hardware).items())),
         layout=args.layout if args.layout != "auto" else ("composed" if args.mode == "lockstep" else "processes"),
         standalone=standalone,
         external=excluded,

@@ -251,7 +251,8 @@ class LaunchConfig:
     record: RecordConfig | None = None  # --record: the bag to write
     state_source: str = "ground_truth"  # /odom from the emulator or from the state_estimator node
     hardware: str | None = None  # --hardware: the emulator's hardware_profile (None: the parameter file's)
-    controller_joint_speed_limit: float | None = None  # --hardware: the controller's max_joint_speed_radps, its drives'
+    # --hardware: the controller parameters params.with_hardware sets (its QP's envelope), as (name, value)
+    controller_overrides: tuple[tuple[str, float], ...] = ()
     layout: str = "composed"  # --layout: the launch file's containers, or one process per node
     standalone: tuple[str, ...] = ()  # --standalone: nodes left out of their container, in a process of their own
     external: tuple[str, ...] = ()  # --exclude: nodes not launched; a user's own nodes stand in for them

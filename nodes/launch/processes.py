@@ -73,8 +73,9 @@ def node_ros_args(entry: NodeEntry, config: LaunchConfig) -> list[str]:
         argv += ["-p", f"{entry.name}:state_source:={config.state_source}"]
     if entry.name == "emulator" and config.hardware is not None:
         argv += ["-p", f"emulator:hardware_profile:={config.hardware}"]
-    if entry.name == "controller" and config.controller_joint_speed_limit is not None:  # as params.with_hardware
-        argv += ["-p", f"controller:max_joint_speed_radps:={_float_param(config.controller_joint_speed_limit)}"]
+    if entry.name == "controller":  # as params.with_hardware
+        for name, value in config.controller_overrides:
+            argv += ["-p", f"controller:{name}:={_float_param(value)}"]
     if entry.name == "footstep_mpc":
         c = config.command
         argv += ["-p", f"command:=[{_float_param(c.vx)},{_float_param(c.vy)},{_float_param(c.yaw_rate)}]"]
