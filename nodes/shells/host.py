@@ -264,8 +264,10 @@ class Host:
             for node in self.nodes:
                 node.stop_realtime_loops()  # no publishing after the counts below
             # rmw_fastrtps publishes asynchronously: give its sender thread a moment to put the last messages on
-            # the wire before the writers are destroyed (returns early once every reader acknowledged them).
-            deadline = time.monotonic() + SHUTDOWN_FLUSH_S
+            # the wire before the writers are destroyed (returns early once every reader acknowledged them). Not
+            # after a node raised: the process then exits at once, so that the launcher sees the failure before
+            # what follows from it (in realtime the robot, without commands, falls within a second).
+            deadline = time.monotonic() + (SHUTDOWN_FLUSH_S if self.failure is None else 0.0)
             for node in self.nodes:
                 for publisher in node.publishers:
                     remaining = max(int((deadline - time.monotonic()) * 1e9), 0)
