@@ -6,7 +6,8 @@ until every schema topic a launched node publishes has its publishers, and lets 
 waits at most 1 s for a diagnostics message of every node, stops the graph and returns the exit code and
 the report. While the graph runs it checks every ``SUPERVISE_PERIOD_S`` for SIGINT/SIGTERM, dead nodes
 and ``--timeout-s``: a dead node whose entry allows it is respawned, anything else ends the run with its
-exit code (``GraphStopped``).
+exit code (``GraphStopped``). A node that raised ends the run as a node failure (exit 3) even when the fall that
+follows it was seen first.
 
 With ``--record DIR`` a second launcher node (``nodes.tools.bag_recorder``) writes the schema topics to a
 rosbag2 bag (MCAP by default) from before the emulator's first state until every node has stopped,
@@ -41,6 +42,9 @@ EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
 
 FINAL_DIAGNOSTICS_WAIT_S = 1.0
+FAILED_NODE_EXIT_WAIT_S = 5.0
+"""How long a process that printed a node's exception is given to exit before the launcher reports the
+failure without its exit code (``Launcher._stop_if_a_node_raised``)."""
 SUPERVISE_PERIOD_S = 0.05
 PROGRESS_PERIOD_S = 0.1
 
@@ -305,3 +309,19 @@ class Launcher:
                 f"no final diagnostics from {', '.join(stale)} within {FINAL_DIAGNOSTICS_WAIT_S:g} s; "
                 "reporting their latest"
             )
+        self._stop_if_a_node_raised()
+
+    def _stop_if_a_node_raised(self) -> None:
+        """A node that raised ends the run as its failure (exit code 3), also when the robot fell, or the run
+        reached its end, before that node's process had exited: the fall follows from the failure (nobody
+        commands the joints), and the verdict must not depend on which of the two the launcher saw first.
+        A process that respawns is left to ``_supervise``."""
+        for p in self.nodes.processes:
+            if p.failure is None or p.entry.respawn:
+                continue
+            deadline = time.monotonic() + FAILED_NODE_EXIT_WAIT_S
+            while p.poll() is None and time.monotonic() < deadline:
+                self._tick()  # reaps it (GraphStopped with its exit code) once it exited
+            died = self.nodes.reap()
+            raise GraphStopped(EXIT_NODE_DIED, died or f"{p.label} did not exit within "
+                                                       f"{FAILED_NODE_EXIT_WAIT_S:g} s after: {p.failure}")

@@ -259,6 +259,11 @@ class Host:
             self._spin(executors[0])
         finally:
             self._stop.set()
+            if self.failure is not None:  # first: the launcher takes the run's verdict from this line
+                name, exc = self.failure
+                where = f"node {name}" if name else "a callback of no node"
+                self._error(f"{where} raised {type(exc).__name__}: {exc}\n"
+                            + "".join(traceback.format_exception(exc)))
             for thread in side:
                 thread.join(timeout=2.0)
             for node in self.nodes:
@@ -276,11 +281,6 @@ class Host:
             # bag against them).
             for node in self.nodes:
                 print(published_line(node.graph_name, node.published), flush=True)
-            if self.failure is not None:
-                name, exc = self.failure
-                where = f"node {name}" if name else "a callback of no node"
-                self._error(f"{where} raised {type(exc).__name__}: {exc}\n"
-                            + "".join(traceback.format_exception(exc)))
             for executor in executors:
                 executor.shutdown(timeout_sec=1.0)
             for node in self.nodes:
