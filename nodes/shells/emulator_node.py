@@ -263,10 +263,13 @@ class EmulatorNode(GraphNode):
                 self.applied = np.clip(self._torque(), -self.params.emulator.torque_limit_nm,
                                        self.params.emulator.torque_limit_nm)
                 self.state = self.sim.step(self.applied)
-                self.slip.update(self.stance, self.dt)
                 self.step_index += 1
-                if not self.faults.drop_state():
+                dropped = self.faults.drop_state()
+                if not dropped:
                     self._publish_state()
+                # After the state is out: the graph computes the next command meanwhile (lockstep's chain).
+                self.slip.update(self.stance, self.dt)
+                if not dropped:
                     return
                 if self.mode == "realtime":
                     return  # the next timer tick steps with the last command
