@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from anymal_lqr.errors import ConfigError
@@ -166,3 +167,30 @@ def test_a_file_that_is_not_a_floor_report_is_refused_by_name(tmp_path: Path) ->
     bad.write_text(json.dumps(_report({"controller": 0.9}, {"controller": 700.0})))
     with pytest.raises(ConfigError, match=r"launch\.json.*nodes\.tools\.graph_floor --report"):
         load_floor_report(bad)
+
+
+@pytest.mark.parametrize("appended", [1, 2, 7, 4000, 9001])
+def test_recent_samples_percentiles_match_numpy_over_the_kept_window(appended: int) -> None:
+    """The diagnostics' percentiles (one sort, linear interpolation) against ``np.percentile`` of the same
+    window: the newest ``capacity`` samples, also after the ring buffer wrapped."""
+    from nodes.shells.recent_samples import RecentSamples
+
+    capacity = 4000
+    samples = RecentSamples(capacity)
+    values = np.random.default_rng(appended).lognormal(size=appended)
+    for value in values:
+        samples.append(float(value))
+    window = values[-capacity:]
+    q = (0.0, 1.0, 50.0, 99.0, 99.9, 100.0)
+    assert samples.percentiles(*q) == pytest.approx(np.percentile(window, q), rel=1e-12, abs=0.0)
+    assert samples.max() == window.max()
+
+
+def test_recent_samples_refuse_a_percentile_out_of_range_and_are_nan_while_empty() -> None:
+    from nodes.shells.recent_samples import RecentSamples
+
+    samples = RecentSamples(10)
+    assert all(math.isnan(v) for v in samples.percentiles(50, 99))
+    samples.append(1.0)
+    with pytest.raises(ValueError, match="101"):
+        samples.percentiles(101)
