@@ -76,6 +76,67 @@ def test_raising_node_is_the_innermost_node_on_the_traceback() -> None:
     assert raising_node(info.value, []) is None
 
 
+def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(context, robot) -> None:
+    """Realtime nodes built in ``collecting_triggers`` (as a container's host builds them) start no trigger thread
+    of their own: their triggers go to one ``ProcessTriggers``, ordered controller before planner, whose one thread
+    then runs both nodes' cycles from the states a sender publishes, charging each node its own CPU time."""
+    import threading
+
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    import msgs_schema
+    from anymal_lqr.model import NUM_JOINTS
+    from nodes.shells.base import GraphNode, collecting_triggers
+    from nodes.shells.controller_node import ControllerNode
+    from nodes.shells.footstep_mpc_node import FootstepMpcNode
+    from nodes.wire import conversions as cv
+    from tests.spinning import spin_until
+
+    overrides = [Parameter("mode", value="realtime"), Parameter("use_sim_time", value=False)]
+    with collecting_triggers() as triggers:
+        planner = FootstepMpcNode(context=context, parameter_overrides=overrides)
+        controller = ControllerNode(context=context, parameter_overrides=overrides)
+    assert GraphNode.process_triggers is None
+    assert not planner._loops and not controller._loops
+    # The controller's two (its references, the state), then the planner's one (the state).
+    assert triggers.dispatch_order() == ["controller", "controller", "footstep_mpc"]
+
+    schema = msgs_schema.load()
+    sender = rclpy.create_node("test_sender", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sender)
+    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime"))
+            for t in (msgs_schema.ODOM, msgs_schema.JOINT_STATES)}
+    footholds: list[bytes] = []
+    sub = sender.create_subscription(schema[msgs_schema.FOOTHOLDS].msg_class, msgs_schema.FOOTHOLDS, footholds.append,
+                                     schema[msgs_schema.FOOTHOLDS].qos("realtime"), raw=True)
+    stop = threading.Event()
+    thread = threading.Thread(target=triggers.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        assert spin_until(executor, lambda: all(p.get_subscription_count() >= 2 for p in pubs.values())
+                          and sub.get_publisher_count() > 0, 20.0)
+        state = robot.standing_state()
+        for k in range(1, 11):
+            joints, odom = cv.state_to_cdr(state, k * 0.0025, np.zeros(NUM_JOINTS))
+            count = len(footholds)
+            pubs[msgs_schema.ODOM].publish(odom)
+            pubs[msgs_schema.JOINT_STATES].publish(joints)
+            assert spin_until(executor, lambda n=count: len(footholds) > n, 10.0), k
+        assert controller.cycles_without_reference >= 1  # its state trigger ran too (no references were sent)
+        assert planner.callback_cpu_s > 0.0 and controller.callback_cpu_s > 0.0
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        assert not thread.is_alive()
+        executor.shutdown()
+        for node in (planner, controller, sender):
+            node.destroy_node()
+
+
 def test_default_launch_composes_the_stack_and_keeps_the_robot_alone() -> None:
     """The project's launch file: composed, one container with the stack's nodes in start order and the emulator in
     its own process after it; ``processes`` and ``--standalone`` give a node its own process."""
@@ -146,9 +207,9 @@ def launch(domain_id: int, tmp_path: Path, env: dict[str, str], *options: str) -
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_a_node_that_raises_stops_the_container_and_the_graph_naming_it(mode: str, tmp_path: Path,
                                                                         domain_id: int) -> None:
-    """A controller that raises inside the container (lockstep: in the executor; realtime: in its trigger thread):
-    the container exits 1 naming the node and its exception, the launcher stops the graph (exit 3) and says why, and
-    every other node still reports what it published."""
+    """A controller that raises inside the container (lockstep: in the executor; realtime: in the container's trigger
+    thread): the container exits 1 naming the node and its exception, the launcher stops the graph (exit 3) and says
+    why, and every other node still reports what it published."""
     proc = launch(domain_id, tmp_path, {"ANYMAL_TEST_FAULT_AFTER_CYCLES": "100"}, "--mode", mode, "--duration", "20",
                   "--launch-file", str(faulty_launch_file(tmp_path)))
     assert proc.returncode == 3, proc.stderr[-4000:]

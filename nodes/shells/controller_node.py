@@ -68,6 +68,8 @@ class _State:
 
 
 class ControllerNode(GraphNode):
+    TRIGGER_RANK = 10  # in a container's trigger thread: the command waits for nothing but the state
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("controller", **kwargs)
         for pname, high in (("reference_timeout_s", 10.0), ("reference_wait_s", 600.0),

@@ -38,6 +38,8 @@ from nodes.wire import plan_messages as pm
 
 
 class FootstepMpcNode(GraphNode):
+    TRIGGER_RANK = 20  # in a container's trigger thread: after the command: its plan is the next cycle's
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("footstep_mpc", **kwargs)
         self.limits = CommandLimits()

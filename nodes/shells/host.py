@@ -11,6 +11,7 @@ What a container shares between its nodes is process-wide by nature and changes 
 * one executor: rclpy's C++ events executor in lockstep (no node samples), the Python one otherwise;
 * one /clock subscription (``share_clock``): every node's clock is set from it, as from its own;
 * one decode of each state message (``nodes.wire.conversions.pinocchio_from_state``'s per-process cache).
+* in realtime, one thread for every node's triggers (``nodes.shells.base.ProcessTriggers``), in data-flow order.
 Messages between the nodes still go through rmw, so every other reader sees the same graph.
 """
 
@@ -174,18 +175,30 @@ class Host:
         self.nodes: list[Any] = []
         self.failure: tuple[str | None, BaseException] | None = None
         self._stop = threading.Event()
+        self.triggers: Any = None
+        """The realtime triggers of the nodes it built (``nodes.shells.base.ProcessTriggers``), run in one thread."""
 
     def _error(self, text: str) -> None:
         print(f"anymal-lqr-node: {self.label}: {text}", file=sys.stderr, flush=True)
 
     def _build(self) -> None:
-        for spec in self.specs:
-            cls = spec.node_class()
-            if self.container:
-                node = cls(cli_args=["--ros-args", *spec.ros_args], use_global_arguments=False)
-            else:
-                node = cls()
-            self.nodes.append(node)
+        from nodes.shells.base import collecting_triggers
+
+        with collecting_triggers() as triggers:  # a container's realtime triggers: one thread (ProcessTriggers)
+            for spec in self.specs:
+                cls = spec.node_class()
+                if self.container:
+                    node = cls(cli_args=["--ros-args", *spec.ros_args], use_global_arguments=False)
+                else:
+                    node = cls()
+                self.nodes.append(node)
+        self.triggers = triggers
+
+    def _run_triggers(self) -> None:
+        try:
+            self.triggers.run(self._stop)
+        except Exception as exc:  # noqa: BLE001 - a node's bug: reported with its name, the process exits 1
+            self._fail(exc)
 
     def _fail(self, exc: BaseException) -> None:
         if self.failure is None:
@@ -253,6 +266,8 @@ class Host:
             node.on_loop_failure = self._fail
         side = [threading.Thread(target=self._spin, args=(e,), name=f"{self.label}.executor", daemon=True)
                 for e in executors[1:]]
+        if len(self.triggers):
+            side.append(threading.Thread(target=self._run_triggers, name=f"{self.label}.triggers", daemon=True))
         for thread in side:
             thread.start()
         try:

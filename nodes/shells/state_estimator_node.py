@@ -45,6 +45,8 @@ KEPT_PHASES = 64
 
 
 class StateEstimatorNode(GraphNode):
+    TRIGGER_RANK = 0  # in a container's trigger thread: its /odom is the others' state
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("state_estimator", **kwargs)
         self.robot = RobotModel()

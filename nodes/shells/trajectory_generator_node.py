@@ -44,6 +44,8 @@ here is some 25 ms)."""
 
 
 class TrajectoryGeneratorNode(GraphNode):
+    TRIGGER_RANK = 30  # in a container's trigger thread: after the plan it follows
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trajectory_generator", **kwargs)
         self.robot = RobotModel()
