@@ -306,22 +306,30 @@ class StateEstimator:
         # Kinematic foot positions, every foot.
         omega = imu.angular_velocity_body
         h_rows = [self._h_feet]
-        y_rows = [rotation @ feet_base[i] for i in range(4)]
+        y_rows = [(feet_base @ rotation.T).reshape(-1)]
         r_diag = [self._r_feet]
         # Stance feet in trusted contact: base velocity and foot height, gated.
         trusted = stance & (t - self._stance_since >= cfg.contact_settle_s - 1e-12)
-        gate_covariance = kf.p[3:6, 3:6] + self._r_velocity  # H P H^T + R of a velocity row block
-        relative = np.cross(omega, feet_base) + feet_velocity_base  # each foot's velocity relative to the base
-        for i in np.flatnonzero(trusted):
-            velocity = -rotation @ relative[i]
-            residual = velocity - kf.x[3:6]
-            if float(residual @ np.linalg.solve(gate_covariance, residual)) > cfg.contact_gate_chi2:
-                trusted[i] = False
-                self.rejected_contacts += 1
-                continue
-            h_rows += (self._h_velocity, self._h_height[i])
-            y_rows += (velocity, self._y_height)
-            r_diag += (self._r_velocity_diag, self._r_height)
+        candidates = np.flatnonzero(trusted)
+        if candidates.size:
+            # Each foot's velocity relative to the base, omega x r + J qd (np.cross's arithmetic, without its
+            # argument handling), then the base velocity each stance foot implies; one gate solve for all of them.
+            r = feet_base[candidates]
+            relative = np.column_stack((omega[1] * r[:, 2] - omega[2] * r[:, 1],
+                                        omega[2] * r[:, 0] - omega[0] * r[:, 2],
+                                        omega[0] * r[:, 1] - omega[1] * r[:, 0])) + feet_velocity_base[candidates]
+            velocities = -(relative @ rotation.T)
+            residuals = velocities - kf.x[3:6]
+            gate_covariance = kf.p[3:6, 3:6] + self._r_velocity  # H P H^T + R of a velocity row block
+            distances = np.einsum("ij,ji->i", residuals, np.linalg.solve(gate_covariance, residuals.T))
+            for i, velocity, distance in zip(candidates, velocities, distances, strict=True):
+                if float(distance) > cfg.contact_gate_chi2:
+                    trusted[i] = False
+                    self.rejected_contacts += 1
+                    continue
+                h_rows += (self._h_velocity, self._h_height[i])
+                y_rows += (velocity, self._y_height)
+                r_diag += (self._r_velocity_diag, self._r_height)
         kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
         state = RobotState(
             base_position_world=kf.x[0:3].copy(),
