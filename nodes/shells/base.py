@@ -125,7 +125,7 @@ class CycleSync:
 
 
 class ProcessTriggers:
-    """The realtime triggers (``GraphNode.add_trigger``) of every node a container builds, waited on by one thread.
+    """The realtime triggers (``GraphNode.add_trigger``) of the nodes of one process, waited on by one thread.
 
     One thread per node was the way to keep a busy node from holding the GIL against another one's messages
     (``SamplerWaitSet``); in a container the nodes' cycles follow one another anyway, and three trigger threads
@@ -352,24 +352,11 @@ class GraphNode(Node):
         """Start the one thread that waits on every trigger of this node (``add_trigger``), or, in a container,
         hand them to the container's one trigger thread (``ProcessTriggers``)."""
         self._trigger_loop_started = True
-        if GraphNode.process_triggers is not None:
-            GraphNode.process_triggers.add(self, self._triggers)
-            return
-        handlers = {id(sampler): handler for sampler, handler in self._triggers}
-        wait_set = SamplerWaitSet([sampler for sampler, _ in self._triggers], self.context)
-
-        def loop(stop: threading.Event) -> None:
-            with wait_set.held():
-                while not stop.is_set():
-                    for sampler in wait_set.wait(0.1):
-                        start = time.thread_time()
-                        msg = sampler.take()
-                        if msg is not None:
-                            with self.lock:
-                                handlers[id(sampler)](msg)
-                        self.callback_cpu_s += time.thread_time() - start
-
-        self.start_realtime_loop("triggers", loop)
+        shared = GraphNode.process_triggers
+        triggers = shared if shared is not None else ProcessTriggers()
+        triggers.add(self, self._triggers)
+        if shared is None:  # a node built on its own (a test's): its triggers in a thread of its own
+            self.start_realtime_loop("triggers", triggers.run)
 
     def start_realtime_loop(self, name: str, body: Callable[[threading.Event], None]) -> None:
         """Run ``body(stop)`` in a thread of its own until the node is destroyed (realtime mode).
