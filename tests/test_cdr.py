@@ -354,3 +354,31 @@ def test_learned_layouts_decode_as_field_by_field_and_never_confuse_two_layouts(
     reference[-4:] = (2 * 10**9).to_bytes(4, "little")
     with pytest.raises(cdr.CdrError, match="time_from_start.nanosec"):
         cdr_read.decode_multi_dof_trajectory(bytes(reference))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_imu_bytes_decode_as_rclpy_reads_them(seed) -> None:
+    """/imu/data as CDR bytes (ours, and rclpy's serialisation of a message with another frame and non-zero
+    covariances): ``imu_from_msg`` of the bytes equals ``imu_from_msg`` of the message rclpy deserialises from
+    them, the first time (field by field) and again (the learned layout); truncated bytes are refused."""
+    from sensor_msgs.msg import Imu
+
+    rng = np.random.default_rng(seed)
+    orientation = rng.normal(size=4)
+    orientation /= np.linalg.norm(orientation)
+    ours = cv.imu_to_cdr(orientation, rng.normal(size=3), rng.normal(size=3), float(rng.uniform(0.0, 100.0)))
+    other = deserialize_message(ours, Imu)
+    other.header.frame_id = f"imu_link_{seed}"
+    other.orientation_covariance = list(rng.random(9))
+    other.linear_acceleration_covariance = list(rng.random(9))
+    for data in (ours, serialize_message(other)):
+        expected = cv.imu_from_msg(deserialize_message(data, Imu))
+        for _ in range(2):
+            got = cv.imu_from_msg(data)
+            for field in ("orientation_xyzw", "angular_velocity_body", "linear_acceleration_body"):
+                np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
+        decoded = cdr_read.decode_imu(data)
+        assert decoded.stamp_ns == cv.stamp_key(deserialize_message(data, Imu).header.stamp)
+        assert decoded.frame_id == deserialize_message(data, Imu).header.frame_id
+        with pytest.raises(cv.MessageError, match="truncated"):
+            cv.imu_from_msg(data[:-16], checked=False)

@@ -61,7 +61,7 @@ RAW_STATE_TOPICS = frozenset({msgs_schema.JOINT_STATES, msgs_schema.ODOM})
 """Taken as CDR bytes in both modes (``nodes.wire.cdr``; the handlers decode them with
 ``conversions.pinocchio_from_state``):
 rclpy's deserialisation of an Odometry into Python objects cost more than the decode of its bytes."""
-RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
+RAW_TOPICS = RAW_STATE_TOPICS | {msgs_schema.IMU, msgs_schema.MPC_COMMAND, msgs_schema.ZMP_PLAN, msgs_schema.FOOTHOLDS,
                                  msgs_schema.REFERENCE}
 """Every header-first 400 Hz topic a cycle reads, taken and published as CDR bytes (``plan_messages.*_to_cdr``):
 through rclpy's Python objects the plan's PoseArrays and the reference cost 100-200 us each per cycle, as bytes a

@@ -63,8 +63,9 @@ class StateEstimatorNode(GraphNode):
             self.subscription(msgs_schema.GAIT_PHASE, self._on_phase,
                               raw=True)  # CDR bytes (nodes.shells.base.LOCKSTEP_RAW_ARRAYS)
         else:
-            self._phase = self.sampler(msgs_schema.GAIT_PHASE)
-            self._imu = self.sampler(msgs_schema.IMU)
+            # CDR bytes: rclpy's conversion of an Imu took 28-31 us, its decode 4-5 us.
+            self._phase = self.sampler(msgs_schema.GAIT_PHASE, raw=True)
+            self._imu = self.sampler(msgs_schema.IMU, raw=True)
             self._last_key = -1
             self.add_trigger(self.sampler(msgs_schema.JOINT_STATES, raw=True), self._on_joints_realtime)
             self.start_trigger_loop()
@@ -129,11 +130,15 @@ class StateEstimatorNode(GraphNode):
         except (cv.MessageError, cdr.CdrError) as exc:
             self._hold(stamp_ns, "estimator_joint_names", f"holding the last estimate: {exc}")
             return
+        imu_msg = msgs[msgs_schema.IMU]
+        try:
+            imu = cv.imu_from_msg(imu_msg, checked=False)
+        except cv.MessageError as exc:  # bytes that are not an Imu (another writer's encoding)
+            self._hold(stamp_ns, "estimator_imu_message", f"holding the last estimate: {exc}")
+            return
         start = time.perf_counter()
         try:
-            imu_msg = msgs[msgs_schema.IMU]
-            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, cv.imu_from_msg(imu_msg, checked=False),
-                                                            joints, stance,
+            estimate = self.estimator.update(EstimatorInput(stamp_ns / 1e9, imu, joints, stance,
                                                             cycle_key(imu_msg) / 1e9))
         except EstimationError as exc:  # the very first input is invalid: nothing to hold yet
             self.reject("estimator_first_input", f"no estimate yet: {exc}")

@@ -320,14 +320,16 @@ IMU_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9
 """orientation, its covariance, angular_velocity, its covariance, linear_acceleration, its covariance."""
 
 
+def imu_template(frame_id: str) -> Template:
+    """sensor_msgs/Imu: a header, then ``IMU_DOUBLES`` doubles."""
+    writer = _header_writer(frame_id)
+    return Template(writer, [(writer.doubles(IMU_DOUBLES), IMU_DOUBLES)])
+
+
 def encode_imu(stamp_ns: int, frame_id: str, orientation_xyzw: FloatArray, angular_velocity: FloatArray,
                linear_acceleration: FloatArray) -> bytes:
     """sensor_msgs/Imu with zero covariances."""
-    def build() -> Template:
-        writer = _header_writer(frame_id)
-        return Template(writer, [(writer.doubles(IMU_DOUBLES), IMU_DOUBLES)])
-
-    buf, (doubles,) = cached_template(("imu", frame_id), build).fill(stamp_ns)
+    buf, (doubles,) = cached_template(("imu", frame_id), lambda: imu_template(frame_id)).fill(stamp_ns)
     doubles[0:4] = orientation_xyzw
     doubles[13:16] = angular_velocity
     doubles[25:28] = linear_acceleration

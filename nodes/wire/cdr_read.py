@@ -13,6 +13,7 @@ import numpy as np
 
 from nodes.wire.cdr import (
     ENCAPSULATION_CDR_LE,
+    IMU_DOUBLES,
     NS_PER_S,
     ODOMETRY_DOUBLES,
     POSE_COVARIANCE_DIAGONAL,
@@ -27,6 +28,7 @@ from nodes.wire.cdr import (
     TemplateRead,
     cached_template,
     float64_array_template,
+    imu_template,
     multi_dof_template,
     pose_array_template,
     vector6_template,
@@ -270,6 +272,34 @@ def decode_odometry(data: bytes) -> OdometryData:
     _LAYOUTS.learn("Odometry", data, lambda: OdometryEncoder(frame_id, child_frame_id)._template,
                    (frame_id, child_frame_id))
     return _odometry_data(stamp_ns, frame_id, child_frame_id, doubles)
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """The fields of a sensor_msgs/Imu the state estimator uses (``decode_imu``; the covariances are not read)."""
+
+    stamp_ns: int
+    frame_id: str
+    orientation_xyzw: FloatArray
+    angular_velocity: FloatArray
+    linear_acceleration: FloatArray
+
+
+def _imu_data(stamp_ns: int, frame_id: str, doubles: FloatArray) -> ImuData:
+    return ImuData(stamp_ns, frame_id, doubles[0:4], doubles[13:16], doubles[25:28])
+
+
+def decode_imu(data: bytes) -> ImuData:
+    known = _LAYOUTS.read("Imu", data)
+    if known is not None:
+        read, frame_id = known
+        return _imu_data(read.stamp_ns, str(frame_id), read.span)
+    reader = Reader(data, "Imu")
+    stamp_ns = reader.stamp_ns()
+    frame_id = reader.string()
+    doubles = reader.doubles(IMU_DOUBLES)
+    _LAYOUTS.learn("Imu", data, lambda: imu_template(frame_id), frame_id)
+    return _imu_data(stamp_ns, frame_id, doubles)
 
 
 def decode_vector6_stamped(data: bytes, what: str = "TwistStamped") -> Vector6StampedData:

@@ -333,11 +333,16 @@ def imu_to_cdr(orientation_xyzw: FloatArray, gyro: FloatArray, accel: FloatArray
     return cdr.encode_imu(time_to_key(time_s), BASE, orientation_xyzw, gyro, accel)
 
 
-def imu_from_msg(msg: Imu, checked: bool = True) -> ImuReading:
-    """/imu/data -> ``ImuReading``; a non-finite field or a non-unit orientation raises MessageError, unless
-    ``checked`` is False (the state estimator checks its input itself and counts what it rejects)."""
-    quat = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w])
-    gyro, accel = _vec(msg.angular_velocity), _vec(msg.linear_acceleration)
+def imu_from_msg(msg: Imu | bytes, checked: bool = True) -> ImuReading:
+    """/imu/data (the message or its CDR bytes) -> ``ImuReading``; a non-finite field or a non-unit orientation
+    raises MessageError, unless ``checked`` is False (the state estimator checks its input itself and counts what
+    it rejects). Bytes that are not an Imu raise MessageError either way."""
+    if isinstance(msg, bytes):
+        data = _decoded(cdr_read.decode_imu, msg)
+        quat, gyro, accel = data.orientation_xyzw, data.angular_velocity, data.linear_acceleration
+    else:
+        quat = np.array([msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w])
+        gyro, accel = _vec(msg.angular_velocity), _vec(msg.linear_acceleration)
     if not checked:
         return ImuReading(quat, gyro, accel)
     return ImuReading(
