@@ -89,9 +89,9 @@ def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(c
 
     import msgs_schema
     from anymal_lqr.model import NUM_JOINTS
-    from nodes.shells.base import GraphNode, collecting_triggers
     from nodes.shells.controller_node import ControllerNode
     from nodes.shells.footstep_mpc_node import FootstepMpcNode
+    from nodes.shells.triggers import collecting_triggers, collector
     from nodes.wire import conversions as cv
     from tests.spinning import spin_until
 
@@ -99,7 +99,7 @@ def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(c
     with collecting_triggers() as triggers:
         planner = FootstepMpcNode(context=context, parameter_overrides=overrides)
         controller = ControllerNode(context=context, parameter_overrides=overrides)
-    assert GraphNode.process_triggers is None
+    assert collector() is None
     assert not planner._loops and not controller._loops
     # The controller's two (its references, the state), then the planner's one (the state).
     assert triggers.dispatch_order() == ["controller", "controller", "footstep_mpc"]

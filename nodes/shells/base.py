@@ -5,11 +5,10 @@ The realtime sampling it builds on (samplers, their wait set, ``cycle_key``) is 
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -33,9 +32,9 @@ from nodes.shells import scheduling
 from nodes.shells.publishers import CountingPublisher
 from nodes.shells.recent_samples import RecentSamples
 from nodes.shells.rejections import RejectionLog
+from nodes.shells.triggers import REALTIME_SWITCH_INTERVAL_S, ProcessTriggers, collector
 from nodes.wire.sampling import (
     SampledCallbackGroup,
-    SamplerWaitSet,
     SkippedStates,
     TopicSampler,
     array_cycle_key,
@@ -70,9 +69,6 @@ LOCKSTEP_RAW_ARRAYS = frozenset({msgs_schema.GAIT_PHASE})
 """Float64MultiArray cycle topics (element 0 the stamp) that lockstep cycles also take as CDR bytes
 (``subscribe_cycle``; their stamp read by ``array_cycle_key``): rclpy's deserialisation of the gait phase cost the
 trajectory generator and the controller more than its decode."""
-REALTIME_SWITCH_INTERVAL_S = 0.0005
-"""GIL switch interval of a process running realtime loops (``sys.setswitchinterval``; Python's default 5 ms
-is two control periods: the executor thread's callbacks or the loop could wait that long for the GIL)."""
 ALWAYS_KNOWN_PARAMETERS = ("use_sim_time", "mode")
 
 
@@ -124,71 +120,11 @@ class CycleSync:
         return bucket
 
 
-class ProcessTriggers:
-    """The realtime triggers (``GraphNode.add_trigger``) of the nodes of one process, waited on by one thread.
-
-    One thread per node was the way to keep a busy node from holding the GIL against another one's messages
-    (``SamplerWaitSet``); in a container the nodes' cycles follow one another anyway, and three trigger threads
-    woke on every state and passed the GIL between them. Here one wait set covers every node's triggers; those
-    ready together run by the nodes' ``TRIGGER_RANK`` (the state estimator, then the controller, whose command
-    waits for nothing but the state, then the planner and the trajectory generator), each under its node's lock,
-    its CPU time charged to that node. The host of a single node runs its triggers the same way; a node built
-    outside ``collecting_triggers`` (a test's) starts its own trigger thread."""
-
-    def __init__(self) -> None:
-        self._entries: list[tuple[int, int, GraphNode, TopicSampler, Callable[[Any], None]]] = []
-
-    def add(self, node: GraphNode, triggers: list[tuple[TopicSampler, Callable[[Any], None]]]) -> None:
-        for sampler, handler in triggers:
-            self._entries.append((node.TRIGGER_RANK, len(self._entries), node, sampler, handler))
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    def _ordered(self) -> list[tuple[int, int, GraphNode, TopicSampler, Callable[[Any], None]]]:
-        return sorted(self._entries, key=lambda e: (e[0], e[1]))
-
-    def dispatch_order(self) -> list[str]:
-        """The node of each trigger, in the order triggers ready together run."""
-        return [node.graph_name for _, _, node, _, _ in self._ordered()]
-
-    def run(self, stop: threading.Event) -> None:
-        """Wait on every trigger and dispatch each message until ``stop`` is set (the host's thread)."""
-        entries = self._ordered()
-        sys.setswitchinterval(min(sys.getswitchinterval(), REALTIME_SWITCH_INTERVAL_S))
-        handlers = {id(sampler): (node, handler) for _, _, node, sampler, handler in entries}
-        wait_set = SamplerWaitSet([sampler for *_, sampler, _ in entries], entries[0][2].context)
-        with wait_set.held():
-            while not stop.is_set():
-                for sampler in wait_set.wait(0.1):
-                    node, handler = handlers[id(sampler)]
-                    start = time.thread_time()
-                    msg = sampler.take()
-                    if msg is not None:
-                        with node.lock:
-                            handler(msg)
-                    node.callback_cpu_s += time.thread_time() - start
-
-
-@contextlib.contextmanager
-def collecting_triggers() -> Iterator[ProcessTriggers]:
-    """Nodes built in this block give their realtime triggers to the yielded ``ProcessTriggers`` (a container's
-    host runs it in one thread) instead of starting a trigger thread each."""
-    triggers = ProcessTriggers()
-    GraphNode.process_triggers = triggers
-    try:
-        yield triggers
-    finally:
-        GraphNode.process_triggers = None
-
-
 class GraphNode(Node):
     """Base of the graph's nodes: declares the node's parameters and builds the core configs once."""
 
     TRIGGER_RANK: ClassVar[int] = 100
     """Where this node's realtime triggers run among a container's (``ProcessTriggers``): lower first."""
-    process_triggers: ClassVar[ProcessTriggers | None] = None
-    """Set while a container builds its nodes (``collecting_triggers``): their triggers go there."""
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
@@ -352,7 +288,7 @@ class GraphNode(Node):
         """Start the one thread that waits on every trigger of this node (``add_trigger``), or, in a container,
         hand them to the container's one trigger thread (``ProcessTriggers``)."""
         self._trigger_loop_started = True
-        shared = GraphNode.process_triggers
+        shared = collector()
         triggers = shared if shared is not None else ProcessTriggers()
         triggers.add(self, self._triggers)
         if shared is None:  # a node built on its own (a test's): its triggers in a thread of its own

@@ -11,7 +11,7 @@ What a container shares between its nodes is process-wide by nature and changes 
 * one executor: rclpy's C++ events executor in lockstep (no node samples), the Python one otherwise;
 * one /clock subscription (``share_clock``): every node's clock is set from it, as from its own;
 * one decode of each state message (``nodes.wire.conversions.pinocchio_from_state``'s per-process cache).
-* in realtime, one thread for every node's triggers (``nodes.shells.base.ProcessTriggers``), in data-flow order.
+* in realtime, one thread for every node's triggers (``nodes.shells.triggers.ProcessTriggers``), in data-flow order.
 Messages between the nodes still go through rmw, so every other reader sees the same graph.
 """
 
@@ -176,13 +176,13 @@ class Host:
         self.failure: tuple[str | None, BaseException] | None = None
         self._stop = threading.Event()
         self.triggers: Any = None
-        """The realtime triggers of the nodes it built (``nodes.shells.base.ProcessTriggers``), run in one thread."""
+        """The realtime triggers of the nodes it built (``nodes.shells.triggers.ProcessTriggers``): one thread."""
 
     def _error(self, text: str) -> None:
         print(f"anymal-lqr-node: {self.label}: {text}", file=sys.stderr, flush=True)
 
     def _build(self) -> None:
-        from nodes.shells.base import collecting_triggers
+        from nodes.shells.triggers import collecting_triggers
 
         with collecting_triggers() as triggers:  # a container's realtime triggers: one thread (ProcessTriggers)
             for spec in self.specs:
