@@ -58,3 +58,17 @@ def context() -> Iterator[Any]:
     """A fresh isolated rclpy Context per test (graph tests spin their nodes in it)."""
     with isolated_ros_context() as ctx:
         yield ctx
+
+
+@pytest.fixture
+def ros(context):
+    """A test node (the sender) in a SingleThreadedExecutor of the test's context: (executor, sender)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    sender = rclpy.create_node("test_sender", context=context)
+    executor.add_node(sender)
+    yield executor, sender
+    executor.shutdown()
+    sender.destroy_node()

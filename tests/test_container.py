@@ -76,15 +76,13 @@ def test_raising_node_is_the_innermost_node_on_the_traceback() -> None:
     assert raising_node(info.value, []) is None
 
 
-def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(context, robot) -> None:
+def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(ros, robot) -> None:
     """Realtime nodes built in ``collecting_triggers`` (as a container's host builds them) start no trigger thread
     of their own: their triggers go to one ``ProcessTriggers``, ordered controller before planner, whose one thread
     then runs both nodes' cycles from the states a sender publishes, charging each node its own CPU time."""
     import threading
 
     import numpy as np
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     import msgs_schema
@@ -93,32 +91,27 @@ def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(c
     from nodes.shells.footstep_mpc_node import FootstepMpcNode
     from nodes.shells.triggers import collecting_triggers, collector
     from nodes.wire import conversions as cv
-    from tests.spinning import spin_until
+    from tests.spinning import realtime_probe, spin_until
 
     overrides = [Parameter("mode", value="realtime"), Parameter("use_sim_time", value=False)]
+    executor, sender = ros
     with collecting_triggers() as triggers:
-        planner = FootstepMpcNode(context=context, parameter_overrides=overrides)
-        controller = ControllerNode(context=context, parameter_overrides=overrides)
+        planner = FootstepMpcNode(context=sender.context, parameter_overrides=overrides)
+        controller = ControllerNode(context=sender.context, parameter_overrides=overrides)
     assert collector() is None
     assert not planner._loops and not controller._loops
     # The controller's two (its references, the state), then the planner's one (the state).
     assert triggers.dispatch_order() == ["controller", "controller", "footstep_mpc"]
 
-    schema = msgs_schema.load()
-    sender = rclpy.create_node("test_sender", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(sender)
-    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime"))
-            for t in (msgs_schema.ODOM, msgs_schema.JOINT_STATES)}
-    footholds: list[bytes] = []
-    sub = sender.create_subscription(schema[msgs_schema.FOOTHOLDS].msg_class, msgs_schema.FOOTHOLDS, footholds.append,
-                                     schema[msgs_schema.FOOTHOLDS].qos("realtime"), raw=True)
+    probe = realtime_probe(sender, (msgs_schema.ODOM, msgs_schema.JOINT_STATES), msgs_schema.FOOTHOLDS)
+    pubs, footholds = probe.publishers, probe.received
     stop = threading.Event()
     thread = threading.Thread(target=triggers.run, args=(stop,), daemon=True)
     thread.start()
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() >= 2 for p in pubs.values())
-                          and sub.get_publisher_count() > 0, 20.0)
+        # Both nodes read the state: two subscribers of each publisher.
+        assert spin_until(executor, lambda: probe.connected()
+                          and all(p.get_subscription_count() >= 2 for p in pubs.values()), 20.0)
         state = robot.standing_state()
         for k in range(1, 11):
             joints, odom = cv.state_to_cdr(state, k * 0.0025, np.zeros(NUM_JOINTS))
@@ -132,8 +125,7 @@ def test_a_containers_realtime_triggers_run_in_one_thread_the_controller_first(c
         stop.set()
         thread.join(timeout=5.0)
         assert not thread.is_alive()
-        executor.shutdown()
-        for node in (planner, controller, sender):
+        for node in (planner, controller):
             node.destroy_node()
 
 

@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from spinning import spin_until
+from spinning import realtime_probe, spin_until
 
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.estimation.kalman import LinearKalmanFilter
@@ -252,19 +252,6 @@ def test_ideal_hardware_measures_the_exact_state() -> None:
 
 
 # ----------------------------------------------------------------------------- the node shells
-@pytest.fixture
-def ros(context):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=context)
-    sender = rclpy.create_node("test_sender", context=context)
-    executor.add_node(sender)
-    yield executor, sender
-    executor.shutdown()
-    sender.destroy_node()
-
-
 def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(ros, robot: RobotModel) -> None:
     """Realtime node: a NaN gyro and a non-unit quaternion are counted in /diagnostics (``rejected_estimator_*``)
     and the last estimate is published again; an IMU that stops makes the /odom orientation 'not measured'."""
@@ -280,16 +267,11 @@ def test_estimator_node_counts_bad_imu_holds_its_estimate_and_flags_a_stale_imu(
         Parameter("mode", value="realtime"), Parameter("state_source", value="estimator"),
         Parameter("use_sim_time", value=False)])
     executor.add_node(node)
-    schema = msgs_schema.load()
-    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime"))
-            for t in (msgs_schema.IMU, msgs_schema.JOINT_STATES)}
-    odoms: list[bytes] = []
-    sub = sender.create_subscription(schema[msgs_schema.ODOM].msg_class, msgs_schema.ODOM, odoms.append,
-                                     schema[msgs_schema.ODOM].qos("realtime"), raw=True)
+    probe = realtime_probe(sender, (msgs_schema.IMU, msgs_schema.JOINT_STATES), msgs_schema.ODOM)
+    pubs, odoms = probe.publishers, probe.received
     state = robot.standing_state()
     try:
-        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
-                           and sub.get_publisher_count() > 0, 20.0)
+        assert spin_until(executor, probe.connected, 20.0)
 
         def send(k: int, imu_k: int | None = None, corrupt=None) -> None:
             t = k * DT
@@ -349,12 +331,9 @@ def test_controller_stands_in_safe_mode_when_the_estimate_has_no_orientation(ros
         Parameter("mode", value="realtime"), Parameter("state_source", value="estimator"),
         Parameter("use_sim_time", value=False)])
     executor.add_node(node)
-    schema = msgs_schema.load()
     topics = (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.GAIT_PHASE, msgs_schema.REFERENCE)
-    pubs = {t: sender.create_publisher(schema[t].msg_class, t, schema[t].qos("realtime")) for t in topics}
-    torques: list[bytes] = []
-    sender.create_subscription(schema[msgs_schema.JOINT_COMMAND].msg_class, msgs_schema.JOINT_COMMAND, torques.append,
-                               schema[msgs_schema.JOINT_COMMAND].qos("realtime"), raw=True)
+    probe = realtime_probe(sender, topics, msgs_schema.JOINT_COMMAND)
+    pubs, torques = probe.publishers, probe.received
     from anymal_lqr.planning.planner import LocomotionPlanner, VelocityCommand
     from anymal_lqr.projected_dynamics import ProjectedDynamics
     from nodes.wire import plan_messages as pm
