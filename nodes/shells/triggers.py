@@ -33,28 +33,28 @@ class ProcessTriggers:
     outside ``collecting_triggers`` (a test's) starts its own trigger thread."""
 
     def __init__(self) -> None:
-        self._entries: list[tuple[int, int, GraphNode, TopicSampler, Callable[[Any], None]]] = []
+        self._entries: list[tuple[GraphNode, TopicSampler, Callable[[Any], None]]] = []
 
     def add(self, node: GraphNode, triggers: list[tuple[TopicSampler, Callable[[Any], None]]]) -> None:
-        for sampler, handler in triggers:
-            self._entries.append((node.TRIGGER_RANK, len(self._entries), node, sampler, handler))
+        self._entries += [(node, sampler, handler) for sampler, handler in triggers]
 
     def __len__(self) -> int:
         return len(self._entries)
 
-    def _ordered(self) -> list[tuple[int, int, GraphNode, TopicSampler, Callable[[Any], None]]]:
-        return sorted(self._entries, key=lambda e: (e[0], e[1]))
+    def _ordered(self) -> list[tuple[GraphNode, TopicSampler, Callable[[Any], None]]]:
+        """By ``TRIGGER_RANK``, and in registration order within a rank (a stable sort)."""
+        return sorted(self._entries, key=lambda entry: entry[0].TRIGGER_RANK)
 
     def dispatch_order(self) -> list[str]:
         """The node of each trigger, in the order triggers ready together run."""
-        return [node.graph_name for _, _, node, _, _ in self._ordered()]
+        return [node.graph_name for node, _, _ in self._ordered()]
 
     def run(self, stop: threading.Event) -> None:
         """Wait on every trigger and dispatch each message until ``stop`` is set (the host's thread)."""
         entries = self._ordered()
         sys.setswitchinterval(min(sys.getswitchinterval(), REALTIME_SWITCH_INTERVAL_S))
-        handlers = {id(sampler): (node, handler) for _, _, node, sampler, handler in entries}
-        wait_set = SamplerWaitSet([sampler for *_, sampler, _ in entries], entries[0][2].context)
+        handlers = {id(sampler): (node, handler) for node, sampler, handler in entries}
+        wait_set = SamplerWaitSet([sampler for _, sampler, _ in entries], entries[0][0].context)
         with wait_set.held():
             while not stop.is_set():
                 for sampler in wait_set.wait(0.1):
