@@ -95,15 +95,16 @@ def first_decoded(bag: Path, topic: str) -> Any:
 
 
 def _stamps(bag: Path, topic: str) -> set[int]:
-    """The distinct header stamps [ns] of ``topic`` in the bag (mcap-ros2-support)."""
+    """The distinct header stamps [ns] of ``topic`` in the bag (mcap-ros2-support); of /tf, its first transform's."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
     (path,) = bag.glob("*.mcap")
     with path.open("rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        return {d.header.stamp.sec * 1_000_000_000 + d.header.stamp.nanosec
-                for _s, _c, _m, d in reader.iter_decoded_messages(topics=[topic])}
+        headers = (d.transforms[0].header if topic == msgs_schema.TF else d.header
+                   for _s, _c, _m, d in reader.iter_decoded_messages(topics=[topic]))
+        return {h.stamp.sec * 1_000_000_000 + h.stamp.nanosec for h in headers}
 
 
 def cli(*args: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess[str]:
@@ -350,8 +351,12 @@ def test_signal_closes_the_bag_with_every_message(sig: int, code: int, tmp_path:
         for t in schema.topics
         if not schema[t].derived and counts[t] != published.get(t, 0)
     }
-    assert counts[msgs_schema.TF] == len(_stamps(bag, msgs_schema.ODOM)) > 0  # one /tf per recorded state
     assert not mismatched, f"(published, recorded): {mismatched}\n{err[-3000:]}"
+    odom, joints, tf = (_stamps(bag, t) for t in (msgs_schema.ODOM, msgs_schema.JOINT_STATES, msgs_schema.TF))
+    assert counts[msgs_schema.TF] == len(tf)
+    assert odom and odom == joints == tf, (  # one /tf per recorded state
+        f"odom without joints {sorted(odom - joints)}, joints without odom {sorted(joints - odom)}, "
+        f"states without /tf {sorted((odom & joints) - tf)}, /tf without a state {sorted(tf - odom)}\n{err[-3000:]}")
     assert (bag / "metadata.yaml").is_file()
 
 

@@ -183,11 +183,13 @@ class EmulatorNode(GraphNode):
 
     # --------------------------------------------------------------------------- stepping
     def _graph_ready(self) -> bool:
+        """The state's readers matched by its writers, not only seen in the graph: a reader discovered but not yet
+        matched would miss the first state (a bag's first /joint_states, and so its first /tf)."""
         min_state = int(self.extra["min_state_subscribers"])
         min_odom = int(self.extra["min_odom_subscribers"])
-        odom = msgs_schema.GROUND_TRUTH_ODOM if self.estimating else msgs_schema.ODOM
-        for topic, needed in ((msgs_schema.JOINT_STATES, min_state), (odom, min_odom if min_odom >= 0 else min_state)):
-            if self.count_subscribers(topic) < needed:
+        min_odom = min_odom if min_odom >= 0 else min_state
+        for publisher, needed in ((self._joint_pub, min_state), (self._odom_pub, min_odom)):
+            if publisher.get_subscription_count() < needed:
                 return False
         return self.count_publishers(msgs_schema.JOINT_COMMAND) >= 1
 
