@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from anymal_lqr.errors import ModelError
+from anymal_lqr.errors import ModelError, parse_choice
 
 try:  # the compiled stages (anymal_lqr/native, built by pip install); see RobotModel.native
     from anymal_lqr import _native  # type: ignore[attr-defined]  # the nanobind extension has no stub
@@ -147,6 +147,18 @@ def base_rotation_from_q(q: FloatArray) -> FloatArray:
     rotation = pin.Quaternion(key[3], key[0], key[1], key[2]).toRotationMatrix()
     _last_rotation = (key, rotation)
     return rotation.copy()
+
+
+class Numerics(str, enum.Enum):
+    """Where the fast path's dynamics terms, linearisation, Newton-Kleinman steps, the footstep MPC's QPs and the
+    estimator's filter cycle run: C++ (``anymal_lqr._native``, default) or Python (their oracle)."""
+
+    COMPILED = "compiled"
+    PYTHON = "python"
+
+    @classmethod
+    def parse(cls, value: str | Numerics) -> Numerics:
+        return parse_choice(cls, value, "numerics")
 
 
 def native_module():

@@ -243,10 +243,11 @@ def locomotion_parameters(params: ParameterFile, gait: str | GaitName | None = N
         hardware=anymal_hardware if profile is HardwareProfile.ANYMAL else HardwareConfig.ideal(),
     )
     ec = EstimatorConfig()
-    estimator = EstimatorConfig(**{
-        k.name: est_r.get("estimator_gravity_mps2" if k.name == "gravity_mps2" else k.name, getattr(ec, k.name))
-        for k in fields(EstimatorConfig)
-    })
+    estimator = EstimatorConfig(
+        **{k.name: est_r.get("estimator_gravity_mps2" if k.name == "gravity_mps2" else k.name, getattr(ec, k.name))
+           for k in fields(EstimatorConfig) if k.name != "numerics"},
+        numerics=est_r.get("numerics", ec.numerics.value),
+    )
     source = next((r.params["state_source"] for r in readers.values() if "state_source" in r.params), "ground_truth")
     state_source = StateSource.parse(source).value
     f = FaultConfig()
@@ -326,8 +327,9 @@ _SHARED_SPECS = (
     ParameterSpec("pace.transition_steps", "trot steps that narrow the stance before pacing", 0, 100),
     ParameterSpec("state_source", "what the planner and controller read on /odom: ground_truth (the emulator "
                                   "publishes its exact state) or estimator (the state_estimator node's)"),
-    ParameterSpec("numerics", "where the fast path's dynamics terms, linearisation, Newton-Kleinman and the "
-                              "footstep MPC's QPs run: compiled (C++) or python (their oracle)"),
+    ParameterSpec("numerics", "where the fast path's dynamics terms, linearisation, Newton-Kleinman, the "
+                              "footstep MPC's QPs and the estimator's filter cycle run: compiled (C++) or python "
+                              "(their oracle)"),
 )
 _HARDWARE_SPECS = (
     ParameterSpec("hardware_profile",

@@ -16,8 +16,9 @@
     gravity_mps2: 9.8               # |g|
     state_source: ground_truth      # ours: what the planner and controller read: ground_truth (the emulator's
                                     # exact state) | estimator (anymal_lqr/estimation, from the emulated sensors)
-    numerics: compiled              # ours: the fast path's dynamics terms, linearisation, Newton-Kleinman and the
-                                    # footstep MPC's QPs in C++ (anymal_lqr/native) | python (their oracle); every node the same
+    numerics: compiled              # ours: the fast path's dynamics terms, linearisation, Newton-Kleinman, the
+                                    # footstep MPC's QPs and the state estimator's filter cycle in C++
+                                    # (anymal_lqr/native) | python (their oracle); every node the same
 
 footstep_mpc:
   ros__parameters:

@@ -17,11 +17,11 @@ import pytest
 import scipy.linalg
 
 from anymal_lqr.control.base_linearization import AnalyticBaseLinearizer
-from anymal_lqr.control.compiled import CompiledBaseLinearizer, Numerics, newton_kleinman_compiled
+from anymal_lqr.control.compiled import CompiledBaseLinearizer, newton_kleinman_compiled
 from anymal_lqr.control.controller import ControllerConfig, WholeBodyController
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod, newton_kleinman, solve_lqr
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.model import NV, native_module
+from anymal_lqr.model import NV, Numerics, native_module
 from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig

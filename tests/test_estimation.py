@@ -127,6 +127,35 @@ def test_a_foot_wrongly_marked_in_contact_is_gated_out() -> None:
     assert gated <= 2.0 * scheduled + 0.02, (gated, scheduled)
 
 
+@pytest.mark.parametrize("claimed", ["scheduled", "every foot"])
+def test_compiled_filter_cycle_equals_the_python_one(claimed: str) -> None:
+    """numerics: compiled (anymal_lqr._native.KalmanCycle) against its oracle, the Python filter, fed the same
+    emulated ANYmal sensors of a ground-truth trot: every cycle's mean and covariance to 1e-9 relative, the
+    same trusted feet and gate rejections. "every foot" claims the swing feet in contact, so the gate rejects."""
+    loop = LocomotionLoop(replace(_config(2.0), state_source="ground_truth"))
+    estimators = {n: StateEstimator(EstimatorConfig(numerics=n), loop.robot, DT) for n in ("compiled", "python")}
+    stance = np.ones(4, dtype=bool)
+    worst = 0.0
+    for _ in range(int(2.0 / DT)):
+        t = loop.next_time_s()
+        m = loop.emulator.measure()
+        told = stance if claimed == "scheduled" else np.ones(4, dtype=bool)
+        out = {n: e.update(EstimatorInput(t, m.imu, m.joints, told)) for n, e in estimators.items()}
+        np.testing.assert_array_equal(out["compiled"].trusted_feet, out["python"].trusted_feet)
+        fast, oracle = estimators["compiled"].filter, estimators["python"].filter
+        assert fast is not None and oracle is not None
+        for a, b in ((fast.x, oracle.x), (fast.p, oracle.p)):
+            worst = max(worst, float(np.abs(a - b).max() / np.abs(b).max()))
+        result = loop.cycle_compute.run(t, loop.state, loop.command)
+        loop.apply(t, result)
+        stance = result.reference.phase.stance
+    assert worst <= 1e-9, worst
+    rejected = {n: e.rejected_contacts for n, e in estimators.items()}
+    assert rejected["compiled"] == rejected["python"]
+    if claimed == "every foot":
+        assert rejected["python"] > 0  # the gate's branch was taken
+
+
 # ----------------------------------------------------------------------------- bad input
 @pytest.fixture(scope="module")
 def robot() -> RobotModel:
@@ -167,6 +196,8 @@ def test_estimator_parameters_are_validated_by_name() -> None:
         EstimatorConfig(kinematic_velocity_noise_mps=-1.0)
     with pytest.raises(ConfigError, match="estimator.contact_gate_chi2"):
         EstimatorConfig(contact_gate_chi2=float("nan"))
+    with pytest.raises(ConfigError, match="numerics"):
+        EstimatorConfig(numerics="fortran")
     with pytest.raises(ConfigError, match="hardware.actuator_bandwidth_hz"):
         HardwareConfig(actuator_bandwidth_hz=-70.0)
     with pytest.raises(ConfigError, match="hardware.encoder_bits"):

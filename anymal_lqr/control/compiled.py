@@ -16,8 +16,6 @@ The Python fast path is their oracle (tests compare them to 1e-9); ``ControllerC
 
 from __future__ import annotations
 
-import enum
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,7 +31,6 @@ from anymal_lqr.control.lqr import (
     RiccatiMethod,
     no_convergence,
 )
-from anymal_lqr.errors import parse_choice
 from anymal_lqr.model import NV, RobotModel, native_module
 from anymal_lqr.projected_dynamics import ContactTerms
 
@@ -46,16 +43,6 @@ _STATUS_MESSAGES = {
 }
 
 
-class Numerics(str, enum.Enum):
-    """Where the fast path's dynamics terms, linearisation and Newton-Kleinman steps run: C++ (default) or
-    Python (their oracle)."""
-
-    COMPILED = "compiled"
-    PYTHON = "python"
-
-    @classmethod
-    def parse(cls, value: str | Numerics) -> Numerics:
-        return parse_choice(cls, value, "numerics")
 
 
 class CompiledBaseLinearizer:

@@ -41,12 +41,12 @@ from anymal_lqr.control.base_linearization import (
     LinearizationMethod,
     cross3,
 )
-from anymal_lqr.control.compiled import CompiledBaseLinearizer, Numerics, newton_kleinman_compiled
+from anymal_lqr.control.compiled import CompiledBaseLinearizer, newton_kleinman_compiled
 from anymal_lqr.control.constraint_qp import ConstraintQp, ConstraintQpConfig, ConstraintQpResult
 from anymal_lqr.control.latency import StatePredictor, validate_cycles
 from anymal_lqr.control.lqr import LqrError, LqrSolver, RiccatiMethod
 from anymal_lqr.errors import ConfigError, parse_choice
-from anymal_lqr.model import LEGS, NUM_JOINTS, NV, RobotModel, base_rotation_from_q, native_module
+from anymal_lqr.model import LEGS, NUM_JOINTS, NV, Numerics, RobotModel, base_rotation_from_q, native_module
 from anymal_lqr.planning.planner import LocomotionReference, hold_reference
 from anymal_lqr.projected_dynamics import ContactTerms, ProjectedDynamics
 

@@ -11,9 +11,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, fields
 
-from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.control.controller import ControllerConfig, ControllerOutput, WholeBodyController
-from anymal_lqr.model import RobotModel, RobotState
+from anymal_lqr.model import Numerics, RobotModel, RobotState
 from anymal_lqr.planning.planner import LocomotionPlanner, LocomotionReference, PlannerConfig, VelocityCommand
 from anymal_lqr.runtime import Percentiles
 

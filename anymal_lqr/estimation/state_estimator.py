@@ -26,6 +26,9 @@ Bad input (non-finite values, a wrong length, a quaternion that is not unit, a s
 advance, an IMU reading older than ``imu_timeout_s``, a jump of the joints or of the orientation within one
 cycle) is not used: the estimator keeps
 its last good estimate, counts the reason (``input_rejections``) and reports ``held``.
+
+With ``numerics: compiled`` (the default) a cycle's kinematics, predict, gate and update run in C++
+(``anymal_lqr._native.KalmanCycle``); the Python path, ``numerics: python``, is its oracle (tests/test_estimation.py).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -41,7 +45,7 @@ from numpy.typing import NDArray
 from anymal_lqr.errors import ConfigError
 from anymal_lqr.estimation.kalman import EstimationError, LinearKalmanFilter
 from anymal_lqr.estimation.measurements import ImuReading, JointReading
-from anymal_lqr.model import NUM_JOINTS, RobotModel, RobotState
+from anymal_lqr.model import NUM_JOINTS, NV, Numerics, RobotModel, RobotState, native_module
 
 FloatArray = NDArray[np.float64]
 STATE_SIZE = 18
@@ -68,6 +72,8 @@ class EstimatorConfig:
         max_orientation_step_rad: a larger orientation change within one cycle is a jump [rad].
         initial_velocity_std_mps / initial_position_std_m: the prior's std.
         imu_timeout_s: an IMU reading older than this (against the joint state's stamp) is stale [s].
+        numerics: the cycle's kinematics, predict, gate and update in C++ (``anymal_lqr._native.KalmanCycle``)
+            or in Python (its oracle); the shared parameter ``numerics``.
     """
 
     accel_noise_mps2_sqrthz: float = 0.5
@@ -85,9 +91,13 @@ class EstimatorConfig:
     initial_velocity_std_mps: float = 0.1
     initial_position_std_m: float = 0.01
     imu_timeout_s: float = 0.02
+    numerics: Numerics = Numerics.COMPILED
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "numerics", Numerics.parse(self.numerics))
         for f in fields(self):
+            if f.name == "numerics":
+                continue
             value = getattr(self, f.name)
             minimum_ok = value >= 0.0 if f.name == "contact_settle_s" else value > 0.0
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -138,6 +148,10 @@ class Estimate:
         return self.rejection is not None
 
 
+_LEG_BITS = 1 << np.arange(4)
+"""Leg l's bit in the compiled filter's foot masks."""
+
+
 def _rotation_from_xyzw(quaternion_xyzw: FloatArray) -> FloatArray:
     x, y, z, w = quaternion_xyzw
     return pin.Quaternion(w, x, y, z).toRotationMatrix()
@@ -185,18 +199,30 @@ class StateEstimator:
             h[0, 8 + 3 * i] = 1.0
         self._y_height = np.full(1, self._foot_height)
         self._r_height = np.full(1, config.foot_height_noise_m**2)
-        self._noise_by_stance: dict[bytes, FloatArray] = {}
+        self._noise_by_stance: dict[bytes, tuple[FloatArray, FloatArray]] = {}
+        self._native: Any = None
+        if config.numerics is Numerics.COMPILED:
+            native = native_module()
+            model = native.EstimatorModel()
+            model.dt, model.gravity, model.foot_height = dt, g, self._foot_height
+            model.foot_position_variance = config.kinematic_position_noise_m**2
+            model.velocity_variance = config.kinematic_velocity_noise_mps**2
+            model.height_variance = config.foot_height_noise_m**2
+            model.gate_chi2 = config.contact_gate_chi2
+            self._native = native.KalmanCycle(robot.native, model)
+            self._v_local = np.zeros(NV)
 
     @property
     def last(self) -> Estimate | None:
         """The last good estimate (None before the first)."""
         return self._last
 
-    def _process_noise(self, stance: NDArray[np.bool_]) -> FloatArray:
-        """Q of the predict step for this stance set (stance feet drift, swing feet are free), cached."""
+    def _process_noise(self, stance: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+        """Q of the predict step for this stance set (stance feet drift, swing feet are free) and its diagonal,
+        cached (read-only)."""
         key = stance.tobytes()
-        q = self._noise_by_stance.get(key)
-        if q is None:
+        cached = self._noise_by_stance.get(key)
+        if cached is None:
             cfg, dt = self.config, self.dt
             diag = np.empty(STATE_SIZE)
             diag[0:3] = cfg.position_noise_m_sqrts**2 * dt
@@ -206,8 +232,9 @@ class StateEstimator:
                 diag[6 + 3 * i: 9 + 3 * i] = density**2 * dt
             q = np.diag(diag)
             q.setflags(write=False)
-            self._noise_by_stance[key] = q
-        return q
+            diag.setflags(write=False)
+            cached = self._noise_by_stance[key] = (q, diag)
+        return cached
 
     # ------------------------------------------------------------------ kinematics
     def leg_kinematics(self, joint_position: FloatArray, joint_velocity: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -273,6 +300,63 @@ class StateEstimator:
                           np.full(12, cfg.initial_position_std_m**2)])
         self.filter = LinearKalmanFilter(x, p)
 
+    def _filter_python(self, kf: LinearKalmanFilter, measurement: EstimatorInput, candidates: NDArray[np.bool_],
+                       noise: FloatArray) -> NDArray[np.bool_]:
+        """Predict and update ``kf`` (module docstring); the candidates that passed the gate."""
+        cfg, dt = self.config, self.dt
+        imu, joints = measurement.imu, measurement.joints
+        rotation = _rotation_from_xyzw(imu.orientation_xyzw)
+        feet_base, feet_velocity_base = self.leg_kinematics(joints.position_rad, joints.velocity_radps)
+        # Predict.
+        acc = rotation @ imu.linear_acceleration_body + self._gravity
+        u = np.zeros(STATE_SIZE)
+        u[0:3] = 0.5 * dt * dt * acc
+        u[3:6] = dt * acc
+        kf.predict(self._f, u, noise)
+        # Kinematic foot positions, every foot.
+        omega = imu.angular_velocity_body
+        h_rows = [self._h_feet]
+        y_rows = [(feet_base @ rotation.T).reshape(-1)]
+        r_diag = [self._r_feet]
+        trusted = candidates.copy()
+        indices = np.flatnonzero(candidates)
+        if indices.size:
+            # Each foot's velocity relative to the base, omega x r + J qd (np.cross's arithmetic, without its
+            # argument handling), then the base velocity each stance foot implies; one gate solve for all of them.
+            r = feet_base[indices]
+            relative = np.column_stack((omega[1] * r[:, 2] - omega[2] * r[:, 1],
+                                        omega[2] * r[:, 0] - omega[0] * r[:, 2],
+                                        omega[0] * r[:, 1] - omega[1] * r[:, 0])) + feet_velocity_base[indices]
+            velocities = -(relative @ rotation.T)
+            residuals = velocities - kf.x[3:6]
+            gate_covariance = kf.p[3:6, 3:6] + self._r_velocity  # H P H^T + R of a velocity row block
+            distances = np.einsum("ij,ji->i", residuals, np.linalg.solve(gate_covariance, residuals.T))
+            for i, velocity, distance in zip(indices, velocities, distances, strict=True):
+                if float(distance) > cfg.contact_gate_chi2:
+                    trusted[i] = False
+                    self.rejected_contacts += 1
+                    continue
+                h_rows += (self._h_velocity, self._h_height[i])
+                y_rows += (velocity, self._y_height)
+                r_diag += (self._r_velocity_diag, self._r_height)
+        kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
+        return trusted
+
+    def _filter_compiled(self, kf: LinearKalmanFilter, measurement: EstimatorInput, candidates: NDArray[np.bool_],
+                         noise_diagonal: FloatArray) -> NDArray[np.bool_]:
+        """``_filter_python`` in C++ (``anymal_lqr._native.KalmanCycle``), ``kf``'s mean and covariance in place."""
+        imu, joints = measurement.imu, measurement.joints
+        q, v = self._q_local, self._v_local
+        q[7:] = self.robot.joints_to_pinocchio(joints.position_rad)
+        v[6:] = self.robot.joints_to_pinocchio(joints.velocity_radps)
+        bits = self._native.step(
+            np.asarray(imu.orientation_xyzw, dtype=np.float64), np.asarray(imu.linear_acceleration_body, np.float64),
+            np.asarray(imu.angular_velocity_body, dtype=np.float64), q, v,
+            int(candidates @ _LEG_BITS), noise_diagonal, kf.x, kf.p)
+        trusted = (bits & _LEG_BITS) != 0
+        self.rejected_contacts += int(np.count_nonzero(candidates)) - int(np.count_nonzero(trusted))
+        return trusted
+
     def update(self, measurement: EstimatorInput) -> Estimate:
         rejection = self.check_input(measurement)
         if rejection is not None:
@@ -282,55 +366,27 @@ class StateEstimator:
             last = self._last
             return Estimate(last.state, last.position_std_m, last.velocity_std_mps, np.zeros(4, dtype=bool),
                             rejection)
-        cfg, dt = self.config, self.dt
         imu, joints = measurement.imu, measurement.joints
         stance = np.asarray(measurement.stance, dtype=bool)
-        rotation = _rotation_from_xyzw(imu.orientation_xyzw)
-        feet_base, feet_velocity_base = self.leg_kinematics(joints.position_rad, joints.velocity_radps)
         t = measurement.stamp_s
         entered = stance & ~self._previous_stance
         self._stance_since[entered] = t
         self._stance_since[~stance] = math.inf
         self._previous_stance = stance.copy()
         if self.filter is None:
-            self._initialise(rotation, feet_base)
+            feet_base, _ = self.leg_kinematics(joints.position_rad, joints.velocity_radps)
+            self._initialise(_rotation_from_xyzw(imu.orientation_xyzw), feet_base)
             self._stance_since[stance] = -math.inf  # standing at start-up: trusted at once
         kf = self.filter
         assert kf is not None
-        # Predict.
-        acc = rotation @ imu.linear_acceleration_body + self._gravity
-        u = np.zeros(STATE_SIZE)
-        u[0:3] = 0.5 * dt * dt * acc
-        u[3:6] = dt * acc
-        kf.predict(self._f, u, self._process_noise(stance))
-        # Kinematic foot positions, every foot.
+        # Stance feet in trusted contact give base velocity and foot height rows, gated.
+        candidates = stance & (t - self._stance_since >= self.config.contact_settle_s - 1e-12)
+        noise, noise_diagonal = self._process_noise(stance)
+        if self._native is not None:
+            trusted = self._filter_compiled(kf, measurement, candidates, noise_diagonal)
+        else:
+            trusted = self._filter_python(kf, measurement, candidates, noise)
         omega = imu.angular_velocity_body
-        h_rows = [self._h_feet]
-        y_rows = [(feet_base @ rotation.T).reshape(-1)]
-        r_diag = [self._r_feet]
-        # Stance feet in trusted contact: base velocity and foot height, gated.
-        trusted = stance & (t - self._stance_since >= cfg.contact_settle_s - 1e-12)
-        candidates = np.flatnonzero(trusted)
-        if candidates.size:
-            # Each foot's velocity relative to the base, omega x r + J qd (np.cross's arithmetic, without its
-            # argument handling), then the base velocity each stance foot implies; one gate solve for all of them.
-            r = feet_base[candidates]
-            relative = np.column_stack((omega[1] * r[:, 2] - omega[2] * r[:, 1],
-                                        omega[2] * r[:, 0] - omega[0] * r[:, 2],
-                                        omega[0] * r[:, 1] - omega[1] * r[:, 0])) + feet_velocity_base[candidates]
-            velocities = -(relative @ rotation.T)
-            residuals = velocities - kf.x[3:6]
-            gate_covariance = kf.p[3:6, 3:6] + self._r_velocity  # H P H^T + R of a velocity row block
-            distances = np.einsum("ij,ji->i", residuals, np.linalg.solve(gate_covariance, residuals.T))
-            for i, velocity, distance in zip(candidates, velocities, distances, strict=True):
-                if float(distance) > cfg.contact_gate_chi2:
-                    trusted[i] = False
-                    self.rejected_contacts += 1
-                    continue
-                h_rows += (self._h_velocity, self._h_height[i])
-                y_rows += (velocity, self._y_height)
-                r_diag += (self._r_velocity_diag, self._r_height)
-        kf.update(np.vstack(h_rows), np.concatenate(y_rows), np.diag(np.concatenate(r_diag)))
         state = RobotState(
             base_position_world=kf.x[0:3].copy(),
             base_quaternion_xyzw=np.asarray(imu.orientation_xyzw, dtype=np.float64),

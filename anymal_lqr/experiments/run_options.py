@@ -11,9 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any, cast
 
-from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.control.controller import BaseControllerKind
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.model import Numerics
 from anymal_lqr.params import NODE_NAMES, ParameterFile, locomotion_parameters, with_friction, with_hardware
 from anymal_lqr.planning.planner import PlannerKind, VelocityCommand
 from anymal_lqr.sim.loop import Push, SimulationConfig, StateSource

@@ -25,7 +25,7 @@ message(STATUS "anymal_lqr native: header directories ${ANYMAL_HEADER_DIRS}")
 
 nanobind_add_module(_native NB_STATIC bindings.cpp robot.cpp contact_dynamics.cpp linearization.cpp riccati.cpp
   leg_acceleration.cpp footstep_mpc.cpp footstep_plan.cpp constraint_qp.cpp
-  references.cpp)
+  references.cpp state_estimator.cpp)
 target_include_directories(_native SYSTEM PRIVATE ${ANYMAL_HEADER_DIRS})
 # Pinocchio header-only (no libpinocchio linked); its joint variant needs the larger Boost.MPL limits.
 target_compile_definitions(_native PRIVATE

@@ -13,6 +13,7 @@
 #include "references.hpp"
 #include "riccati.hpp"
 #include "robot.hpp"
+#include "state_estimator.hpp"
 
 namespace nb = nanobind;
 using namespace anymal_native;
@@ -65,6 +66,23 @@ NB_MODULE(_native, m) {
           "Writes the terms of Eqs. (11)-(14) into C-ordered float64 arrays (foot_jacobians as (feet*3, nv)).")
       .def("foot_positions", &ContactDynamics::foot_positions, nb::arg("q"), nb::arg("out").noconvert(),
            "Writes the feet's world positions (feet x 3) at q (forward kinematics alone).");
+
+  nb::class_<EstimatorModel>(m, "EstimatorModel")
+      .def(nb::init<>())
+      .def_rw("dt", &EstimatorModel::dt)
+      .def_rw("gravity", &EstimatorModel::gravity)
+      .def_rw("foot_height", &EstimatorModel::foot_height)
+      .def_rw("foot_position_variance", &EstimatorModel::foot_position_variance)
+      .def_rw("velocity_variance", &EstimatorModel::velocity_variance)
+      .def_rw("height_variance", &EstimatorModel::height_variance)
+      .def_rw("gate_chi2", &EstimatorModel::gate_chi2);
+
+  nb::class_<KalmanCycle>(m, "KalmanCycle")
+      .def(nb::init<const Robot&, const EstimatorModel&>(), nb::arg("robot"), nb::arg("model"))
+      .def("step", &KalmanCycle::step, nb::arg("quaternion_xyzw"), nb::arg("linear_acceleration_body"),
+           nb::arg("angular_velocity_body"), nb::arg("q"), nb::arg("v"), nb::arg("candidates"),
+           nb::arg("process_noise_diagonal"), nb::arg("x").noconvert(), nb::arg("p").noconvert(),
+           "Predicts and updates x (18) and p (18x18, C-ordered float64) in place; returns the trusted feet's bits.");
 
   nb::class_<BaseLinearizer>(m, "BaseLinearizer")
       .def(nb::init<const Robot&>(), nb::arg("robot"))

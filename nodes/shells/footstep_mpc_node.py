@@ -24,9 +24,8 @@ import time
 from typing import Any
 
 import msgs_schema
-from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.model import RobotModel
+from anymal_lqr.model import Numerics, RobotModel
 from anymal_lqr.params import locomotion_parameters
 from anymal_lqr.planning.gait import GaitName
 from anymal_lqr.planning.planner import FootstepPlanner, VelocityCommand

@@ -22,9 +22,8 @@ from typing import Any
 import numpy as np
 
 import msgs_schema
-from anymal_lqr.control.compiled import Numerics
 from anymal_lqr.errors import ConfigError
-from anymal_lqr.model import RobotModel
+from anymal_lqr.model import Numerics, RobotModel
 from anymal_lqr.planning.planner import FootstepPlan, ReferenceGenerator, support_centre
 from anymal_lqr.projected_dynamics import ProjectedDynamics
 from nodes.shells.base import GraphNode

@@ -1,0 +1,48 @@
+// One cycle of the contact-aided Kalman filter after its input checks: the compiled twin of the numerics of
+// anymal_lqr.estimation.state_estimator.StateEstimator.update (the Python path is its oracle).
+#pragma once
+
+#include <memory>
+
+#include "robot.hpp"
+
+namespace anymal_native {
+
+/// The filter's constant model (see the Python module's docstring): dt, |g|, the FOOT frame's height on the
+/// ground, the measurement variances of a kinematic foot position, a stance leg's base velocity and a stance
+/// foot's height, and the chi-squared gate of the velocity innovations.
+struct EstimatorModel {
+  double dt = 0.0025;
+  double gravity = 9.81;
+  double foot_height = 0.0;
+  double foot_position_variance = 0.0;
+  double velocity_variance = 0.0;
+  double height_variance = 0.0;
+  double gate_chi2 = 16.27;
+};
+
+class KalmanCycle {
+ public:
+  KalmanCycle(const Robot& robot, const EstimatorModel& model);
+  ~KalmanCycle();
+  KalmanCycle(const KalmanCycle&) = delete;
+  KalmanCycle& operator=(const KalmanCycle&) = delete;
+
+  /// Predict with the IMU (orientation x y z w, specific force and angular velocity in the base frame) and the
+  /// process-noise diagonal, then update with every foot's kinematic position and the candidate stance feet's
+  /// velocity and height rows that pass the gate. q: the joints in a configuration whose base is at the origin
+  /// (nq), v: the joint velocities with a zero base twist (nv). x (18) and p (18 x 18) are updated in place.
+  /// Returns the trusted feet (bit l: leg l) among ``candidates``.
+  unsigned step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_xyzw,
+                const Eigen::Ref<const Eigen::Vector3d>& linear_acceleration_body,
+                const Eigen::Ref<const Eigen::Vector3d>& angular_velocity_body,
+                const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
+                unsigned candidates, const Eigen::Ref<const Eigen::VectorXd>& process_noise_diagonal,
+                Eigen::Ref<Eigen::VectorXd> x, Eigen::Ref<RowMatrix> p);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace anymal_native
