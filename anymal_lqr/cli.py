@@ -520,6 +520,14 @@ def bench_main(args: argparse.Namespace) -> int:
             f"{report['equality']['max_gain_relative_difference']:.1e} (relative)",
             file=sys.stderr,
         )
+        estimator = report["estimator"]
+        print(
+            f"  state estimator update median {estimator['update_us']['compiled']['median']:.0f} us compiled, "
+            f"{estimator['update_us']['python']['median']:.0f} us in Python "
+            f"({estimator['ratio_python_over_compiled_median']:.1f}x; max relative difference "
+            f"{estimator['max_relative_difference']:.1e})",
+            file=sys.stderr,
+        )
         for name, met in report["targets"].items():
             print(f"  {'met   ' if met else 'MISSED'} {name}", file=sys.stderr)
         loop_us, schur_us = speed_cells(report["machine_speed"])

@@ -194,6 +194,11 @@ def test_bench_cli_reports_both_paths_and_their_agreement(tmp_path):
     assert report["equality"]["max_gain_relative_difference"] <= RELATIVE
     assert report["equality"]["max_joint_torque_difference_nm"] <= 1e-4
     assert set(report["targets"]) and all(isinstance(v, bool) for v in report["targets"].values())
+    estimator = report["estimator"]  # the Python filter against the compiled one, on the same measurements
+    for numerics in ("python", "compiled"):
+        p = estimator["update_us"][numerics]
+        assert 0.0 < p["median"] <= p["p99"] <= p["max"], (numerics, p)
+    assert estimator["max_relative_difference"] <= 1e-9
     for when in ("before", "after"):  # the machine yardstick beside the run
         speed = report["machine_speed"][when]
         assert set(speed) == {"python_loop_us", "schur_12x12_us"}

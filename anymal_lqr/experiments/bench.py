@@ -5,6 +5,8 @@ also given to a second planner + controller built with the paper's reference num
 differences at 1e-5, a fresh CARE); its torques are discarded. Both pipelines see identical inputs,
 so their stage times are measured on the same states, interleaved (the order alternates every
 cycle), and their outputs can be compared: the gain difference is reported next to the speed-up.
+The state estimator's update is timed the same way, Python filter against the compiled one
+(``numerics``), on the emulator's measurements and the scheduled stance of each cycle.
 Absolute times on a shared 2-core machine are noisy; the ratios measured in the same run are the
 headline figures. ``machine_speed`` times a fixed yardstick just before and after the run
 (``anymal_lqr.experiments.machine_speed``), so that absolute times of two runs can be compared.
@@ -16,7 +18,8 @@ import collections
 import math
 import os
 import platform
-from dataclasses import asdict, dataclass
+import time
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import mujoco
@@ -27,7 +30,9 @@ import scipy
 
 from anymal_lqr.control.cycle import STAGE_NAMES, ControlCycle, StageTimes, stage_percentiles
 from anymal_lqr.errors import ConfigError
+from anymal_lqr.estimation.state_estimator import EstimatorInput, StateEstimator
 from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
+from anymal_lqr.model import Numerics
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 # The whole 400 Hz cycle near the hardware limit, with K still recomputed every cycle.
@@ -75,6 +80,11 @@ def _machine() -> dict[str, object]:
     }
 
 
+def _percentiles_us(seconds: list[float]) -> dict[str, float]:
+    us = np.asarray(seconds) * 1e6
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+
+
 def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
     """Run the benchmark and return its JSON-ready report (see the module docstring)."""
     sim = config.simulation
@@ -86,6 +96,10 @@ def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
     times: dict[str, list[StageTimes]] = {"reference": [], "fast": []}
     gain_error = torque_error = 0.0
     iterations: collections.Counter[int] = collections.Counter()
+    estimators = {n: StateEstimator(replace(sim.estimator, numerics=n), loop.robot, loop.dt) for n in Numerics}
+    estimator_s: dict[Numerics, list[float]] = {n: [] for n in Numerics}
+    estimator_error = 0.0
+    stance = np.ones(4, dtype=bool)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -97,11 +111,24 @@ def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
             pair = (fast, reference) if loop.cycle % 2 == 0 else (reference, fast)
             results = {id(c): c.run(time_s, loop.state, loop.command) for c in pair}
             fast_result, ref_result = results[id(fast)], results[id(reference)]
+            measured = loop.emulator.measure()
+            measurement = EstimatorInput(time_s, measured.imu, measured.joints, stance)
+            update_s = {}
+            for numerics in (tuple(Numerics) if loop.cycle % 2 == 0 else tuple(reversed(Numerics))):
+                start = time.perf_counter()
+                estimators[numerics].update(measurement)
+                update_s[numerics] = time.perf_counter() - start
+            stance = fast_result.reference.phase.stance
             record = loop.apply(time_s, fast_result)
             if bar is not None:
                 bar.update(1)
             if time_s < config.warmup_s:
                 continue
+            for numerics, seconds in update_s.items():
+                estimator_s[numerics].append(seconds)
+            compiled, python = (estimators[n].filter for n in (Numerics.COMPILED, Numerics.PYTHON))
+            if compiled is not None and python is not None:
+                estimator_error = max(estimator_error, _relative(compiled.x, python.x), _relative(compiled.p, python.p))
             times["fast"].append(fast_result.times)
             times["reference"].append(ref_result.times)
             gain_error = max(gain_error, _relative(fast_result.output.gain, ref_result.output.gain))
@@ -162,5 +189,11 @@ def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
         },
         "stages_us": {path: {name: asdict(p) for name, p in s.items()} for path, s in stats.items()},
         "ratio_reference_over_fast": ratio,
+        "estimator": {
+            "update_us": {n.value: _percentiles_us(estimator_s[n]) for n in Numerics},
+            "ratio_python_over_compiled_median": float(np.median(estimator_s[Numerics.PYTHON])
+                                                       / np.median(estimator_s[Numerics.COMPILED])),
+            "max_relative_difference": estimator_error,
+        },
     }
 
