@@ -454,3 +454,20 @@ def test_bad_catch_up_is_refused_before_any_node_starts(options: list[str], reas
     proc = subprocess.run(launcher_argv(domain_id, *options), capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
     assert "started" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("options", "layout"),
+    [
+        (["--mode", "lockstep"], "composed"),
+        (["--mode", "lockstep", "--hardware", "anymal"], "composed"),
+        (["--mode", "realtime"], "processes"),
+        (["--mode", "realtime", "--hardware", "anymal"], "composed"),  # the estimator runs
+        (["--mode", "realtime", "--hardware", "anymal", "--layout", "processes"], "processes"),
+        (["--mode", "lockstep", "--layout", "processes"], "processes"),
+    ],
+)
+def test_layout_auto_composes_in_lockstep_and_with_the_estimator(options: list[str], layout: str) -> None:
+    from nodes.launch.cli import build_parser, config_from_args
+
+    assert config_from_args(build_parser().parse_args(options)).layout == layout

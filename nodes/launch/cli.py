@@ -31,7 +31,14 @@ from anymal_lqr.planning.planner import VelocityCommand
 from anymal_lqr.runtime import strict_json
 from anymal_lqr.sim.loop import CommandLimits
 from nodes.launch.console import PROG
-from nodes.launch.description import DEFAULT_LAUNCH_FILE, LAYOUTS, LaunchConfig, LaunchDescription, LaunchError
+from nodes.launch.description import (
+    DEFAULT_LAUNCH_FILE,
+    LAYOUTS,
+    LaunchConfig,
+    LaunchDescription,
+    LaunchError,
+    auto_layout,
+)
 from nodes.launch.launcher import EXIT_USAGE, Launcher
 from nodes.tools.bag_recorder import RecordConfig
 from nodes.tools.cli_args import parse_finite_numbers
@@ -175,8 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="composed: the launch file's containers, i.e. the stack's nodes in one process and the emulator (the "
         "robot) in its own; processes: one process per node (debugging, isolation: a crash takes down one node, "
-        "not the container); auto: composed in lockstep, processes in realtime, where a container's nodes share "
-        "one Python interpreter and on a 2-core machine do not yet hold 400 Hz (docs/composition.md)",
+        "not the container); auto: composed in lockstep and with the state estimator, processes in realtime on "
+        "the exact state, where a container's nodes share one Python interpreter and on a 2-core machine miss "
+        "more deadlines (docs/composition.md)",
     )
     parser.add_argument(
         "--standalone",
@@ -417,7 +425,7 @@ def config_from_args(args: argparse.Namespace) -> LaunchConfig:
         hardware=args.hardware,
         controller_overrides=(() if args.hardware is None else
                               tuple(hardware_controller_parameters(params, args.hardware).items())),
-        layout=args.layout if args.layout != "auto" else ("composed" if args.mode == "lockstep" else "processes"),
+        layout=args.layout if args.layout != "auto" else auto_layout(args.mode, state_source),
         standalone=standalone,
         external=excluded,
     )

@@ -96,7 +96,16 @@ class ProcessEntry:
 
 LAYOUTS = ("composed", "processes")
 """composed: the launch file's containers (lockstep's default); processes: one process per node (realtime's
-default, debugging, isolation). ``anymal-lqr-launch --layout auto`` picks by mode."""
+default, debugging, isolation). ``anymal-lqr-launch --layout auto`` picks by mode (``auto_layout``)."""
+
+
+def auto_layout(mode: str, state_source: str) -> str:
+    """``--layout auto``: composed in lockstep, and in realtime when the state estimator runs; processes in realtime
+    on the exact state, where one process per node missed fewer deadlines on 2 cores, while with the estimator the
+    container's lower CPU per cycle made it miss fewer (docs/composition.md)."""
+    if mode == "lockstep" or state_source == "estimator":
+        return "composed"
+    return "processes"
 
 
 @dataclass(frozen=True)
