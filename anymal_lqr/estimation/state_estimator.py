@@ -148,10 +148,6 @@ class Estimate:
         return self.rejection is not None
 
 
-_LEG_BITS = 1 << np.arange(4)
-"""Leg l's bit in the compiled filter's foot masks."""
-
-
 def _rotation_from_xyzw(quaternion_xyzw: FloatArray) -> FloatArray:
     x, y, z, w = quaternion_xyzw
     return pin.Quaternion(w, x, y, z).toRotationMatrix()
@@ -349,11 +345,10 @@ class StateEstimator:
         q, v = self._q_local, self._v_local
         q[7:] = self.robot.joints_to_pinocchio(joints.position_rad)
         v[6:] = self.robot.joints_to_pinocchio(joints.velocity_radps)
-        bits = self._native.step(
+        trusted = np.array(self._native.step(
             np.asarray(imu.orientation_xyzw, dtype=np.float64), np.asarray(imu.linear_acceleration_body, np.float64),
             np.asarray(imu.angular_velocity_body, dtype=np.float64), q, v,
-            int(candidates @ _LEG_BITS), noise_diagonal, kf.x, kf.p)
-        trusted = (bits & _LEG_BITS) != 0
+            candidates.tolist(), noise_diagonal, kf.x, kf.p), dtype=bool)
         self.rejected_contacts += int(np.count_nonzero(candidates)) - int(np.count_nonzero(trusted))
         return trusted
 

@@ -82,7 +82,7 @@ NB_MODULE(_native, m) {
       .def("step", &KalmanCycle::step, nb::arg("quaternion_xyzw"), nb::arg("linear_acceleration_body"),
            nb::arg("angular_velocity_body"), nb::arg("q"), nb::arg("v"), nb::arg("candidates"),
            nb::arg("process_noise_diagonal"), nb::arg("x").noconvert(), nb::arg("p").noconvert(),
-           "Predicts and updates x (18) and p (18x18, C-ordered float64) in place; returns the trusted feet's bits.");
+           "Predicts and updates x (18) and p (18x18, C-ordered float64) in place; returns the feet the gate trusted.");
 
   nb::class_<BaseLinearizer>(m, "BaseLinearizer")
       .def(nb::init<const Robot&>(), nb::arg("robot"))

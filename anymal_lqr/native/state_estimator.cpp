@@ -34,14 +34,16 @@ KalmanCycle::KalmanCycle(const Robot& robot, const EstimatorModel& model)
 }
 KalmanCycle::~KalmanCycle() = default;
 
-unsigned KalmanCycle::step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_xyzw,
-                           const Eigen::Ref<const Eigen::Vector3d>& linear_acceleration_body,
-                           const Eigen::Ref<const Eigen::Vector3d>& angular_velocity_body,
-                           const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
-                           unsigned candidates, const Eigen::Ref<const Eigen::VectorXd>& process_noise_diagonal,
-                           Eigen::Ref<Eigen::VectorXd> x, Eigen::Ref<RowMatrix> p) {
+std::vector<bool> KalmanCycle::step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_xyzw,
+                                    const Eigen::Ref<const Eigen::Vector3d>& linear_acceleration_body,
+                                    const Eigen::Ref<const Eigen::Vector3d>& angular_velocity_body,
+                                    const Eigen::Ref<const Eigen::VectorXd>& q,
+                                    const Eigen::Ref<const Eigen::VectorXd>& v, const std::vector<bool>& candidates,
+                                    const Eigen::Ref<const Eigen::VectorXd>& process_noise_diagonal,
+                                    Eigen::Ref<Eigen::VectorXd> x, Eigen::Ref<RowMatrix> p) {
   Impl& impl = *impl_;
   check_sizes(impl.robot, q.size(), v.size(), v.size());
+  const unsigned offered = stance_key(impl.robot, candidates);
   if (x.size() != kState || p.rows() != kState || p.cols() != kState || process_noise_diagonal.size() != kState) {
     throw std::invalid_argument("estimator: x, p and the process noise must have 18, 18 x 18 and 18 entries");
   }
@@ -86,18 +88,18 @@ unsigned KalmanCycle::step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_x
   }
   r.head(3 * kFeet).setConstant(cfg.foot_position_variance);
   Eigen::Index rows = 3 * kFeet;
-  unsigned trusted = 0;
-  if (candidates != 0) {
+  std::vector<bool> trusted(kFeet, false);
+  if (offered != 0) {
     const Eigen::Matrix3d gate = (cov.block<3, 3>(3, 3) + cfg.velocity_variance * Eigen::Matrix3d::Identity());
     const Eigen::PartialPivLU<Eigen::Matrix3d> gate_lu(gate);
     for (Eigen::Index leg = 0; leg < kFeet; ++leg) {
-      if (!((candidates >> leg) & 1u)) continue;
+      if (!((offered >> leg) & 1u)) continue;
       const Eigen::Vector3d foot = feet_base.row(leg).transpose();
       const Eigen::Vector3d relative = angular_velocity_body.cross(foot) + feet_velocity_base.row(leg).transpose();
       const Eigen::Vector3d velocity = -(rotation * relative);
       const Eigen::Vector3d residual = velocity - mean.segment<3>(3);
       if (residual.dot(gate_lu.solve(residual)) > cfg.gate_chi2) continue;
-      trusted |= 1u << leg;
+      trusted[static_cast<std::size_t>(leg)] = true;
       h.block<3, 3>(rows, 3) = Eigen::Matrix3d::Identity();
       y.segment<3>(rows) = velocity;
       r.segment<3>(rows).setConstant(cfg.velocity_variance);

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <memory>
+#include <vector>
 
 #include "robot.hpp"
 
@@ -11,14 +12,15 @@ namespace anymal_native {
 /// The filter's constant model (see the Python module's docstring): dt, |g|, the FOOT frame's height on the
 /// ground, the measurement variances of a kinematic foot position, a stance leg's base velocity and a stance
 /// foot's height, and the chi-squared gate of the velocity innovations.
+/// Every field is set from EstimatorConfig by StateEstimator (no defaults of its own).
 struct EstimatorModel {
-  double dt = 0.0025;
-  double gravity = 9.81;
+  double dt = 0.0;
+  double gravity = 0.0;
   double foot_height = 0.0;
   double foot_position_variance = 0.0;
   double velocity_variance = 0.0;
   double height_variance = 0.0;
-  double gate_chi2 = 16.27;
+  double gate_chi2 = 0.0;
 };
 
 class KalmanCycle {
@@ -32,13 +34,14 @@ class KalmanCycle {
   /// process-noise diagonal, then update with every foot's kinematic position and the candidate stance feet's
   /// velocity and height rows that pass the gate. q: the joints in a configuration whose base is at the origin
   /// (nq), v: the joint velocities with a zero base twist (nv). x (18) and p (18 x 18) are updated in place.
-  /// Returns the trusted feet (bit l: leg l) among ``candidates``.
-  unsigned step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_xyzw,
+  /// ``candidates``: the feet whose velocity and height rows are offered to the gate; returns those it trusted.
+  std::vector<bool> step(const Eigen::Ref<const Eigen::Vector4d>& quaternion_xyzw,
                 const Eigen::Ref<const Eigen::Vector3d>& linear_acceleration_body,
                 const Eigen::Ref<const Eigen::Vector3d>& angular_velocity_body,
                 const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& v,
-                unsigned candidates, const Eigen::Ref<const Eigen::VectorXd>& process_noise_diagonal,
-                Eigen::Ref<Eigen::VectorXd> x, Eigen::Ref<RowMatrix> p);
+                const std::vector<bool>& candidates,
+                const Eigen::Ref<const Eigen::VectorXd>& process_noise_diagonal, Eigen::Ref<Eigen::VectorXd> x,
+                Eigen::Ref<RowMatrix> p);
 
  private:
   struct Impl;
