@@ -43,8 +43,6 @@ _STATUS_MESSAGES = {
 }
 
 
-
-
 class CompiledBaseLinearizer:
     """``AnalyticBaseLinearizer`` in C++: the same A, B of Eq. (18) (to rounding), one call per cycle."""
 

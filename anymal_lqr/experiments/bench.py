@@ -33,6 +33,7 @@ from anymal_lqr.errors import ConfigError
 from anymal_lqr.estimation.state_estimator import EstimatorInput, StateEstimator
 from anymal_lqr.experiments.machine_speed import machine_speed_entry, measure_machine_speed
 from anymal_lqr.model import Numerics
+from anymal_lqr.runtime import Percentiles
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig
 
 # The whole 400 Hz cycle near the hardware limit, with K still recomputed every cycle.
@@ -78,11 +79,6 @@ def _machine() -> dict[str, object]:
         "proxsuite": getattr(proxsuite, "__version__", "unknown"),
         "mujoco": mujoco.__version__,
     }
-
-
-def _percentiles_us(seconds: list[float]) -> dict[str, float]:
-    us = np.asarray(seconds) * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
 
 
 def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
@@ -190,7 +186,7 @@ def run_bench(config: BenchConfig, progress: bool = False) -> dict[str, Any]:
         "stages_us": {path: {name: asdict(p) for name, p in s.items()} for path, s in stats.items()},
         "ratio_reference_over_fast": ratio,
         "estimator": {
-            "update_us": {n.value: _percentiles_us(estimator_s[n]) for n in Numerics},
+            "update_us": {n.value: asdict(Percentiles.of([s * 1e6 for s in estimator_s[n]])) for n in Numerics},
             "ratio_python_over_compiled_median": float(np.median(estimator_s[Numerics.PYTHON])
                                                        / np.median(estimator_s[Numerics.COMPILED])),
             "max_relative_difference": estimator_error,
