@@ -3,11 +3,14 @@
 
 One `anymal_lqr.sim.loop.LocomotionLoop.step` is a whole 2.5 ms cycle of the paper's pipeline in one
 process (footstep MPC, references, LQR in projected inverse dynamics, constraint QP, MuJoCo step). Run
-back to back it stays in warm caches; in the realtime graph each node sleeps between cycles, which this
-measures by sleeping ``--gap-ms`` after each step. Both runs trot at 0.5 m/s from the same seed; the
-first ``--warmup`` cycles are not timed. Prints the medians and their ratio (same run, same machine).
+back to back it stays in warm caches; in the graph each node waits between cycles (in realtime for the
+next period, in lockstep for the other process), which this measures by waiting ``--gap-ms`` after each
+step of every other block of ``--block`` cycles: asleep (``--wait sleep``, as a node blocked on its next
+message) or busy in a loop that touches none of the cycle's data (``--wait spin``: the CPU never idles, so
+what remains of the slow-down is the cycle's data and code going cold). One trot at 0.5 m/s; the first
+``--warmup`` cycles are not timed. Prints the two medians and their ratio (same run, same machine).
 
-    .venv/bin/python scripts/bench_cycle_spacing.py --cycles 800 --gap-ms 2
+    .venv/bin/python scripts/bench_cycle_spacing.py --gap-ms 2 --wait spin
 """
 
 from __future__ import annotations
@@ -25,32 +28,45 @@ from anymal_lqr.planning.planner import VelocityCommand  # noqa: E402
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig  # noqa: E402
 
 
-def median_cycle_ms(cycles: int, warmup: int, gap_s: float) -> float:
-    loop = LocomotionLoop(SimulationConfig(duration_s=cycles * 0.0025 + 1.0, command=VelocityCommand(0.5, 0.0, 0.0)))
-    times = []
+def _spin(duration_s: float) -> None:
+    end = time.perf_counter() + duration_s
+    while time.perf_counter() < end:
+        pass
+
+
+def median_cycles_ms(cycles: int, warmup: int, block: int, gap_s: float, wait: str) -> tuple[float, float]:
+    """Medians of the back-to-back and the spaced cycles [ms]: one loop, the two alternating in blocks of
+    ``block`` cycles, so that the machine's drift during the run falls on both alike."""
+    loop = LocomotionLoop(SimulationConfig(duration_s=(warmup + cycles) * 0.0025 + 1.0,
+                                           command=VelocityCommand(0.5, 0.0, 0.0)))
+    for _ in range(warmup):
+        loop.step()
+    times: dict[bool, list[float]] = {False: [], True: []}
     for k in range(cycles):
+        spaced = (k // block) % 2 == 1
         start = time.perf_counter()
         loop.step()
-        if k >= warmup:
-            times.append((time.perf_counter() - start) * 1e3)
-        if gap_s > 0:
-            time.sleep(gap_s)
-    return statistics.median(times)
+        times[spaced].append((time.perf_counter() - start) * 1e3)
+        if spaced:
+            time.sleep(gap_s) if wait == "sleep" else _spin(gap_s)
+    return statistics.median(times[False]), statistics.median(times[True])
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--cycles", type=int, default=800, help="control cycles per run")
-    parser.add_argument("--warmup", type=int, default=200, help="cycles not timed at the start of each run")
-    parser.add_argument("--gap-ms", type=float, default=2.0, help="sleep after each cycle in the spaced run [ms]")
+    parser.add_argument("--cycles", type=int, default=2400, help="timed control cycles, half of them spaced")
+    parser.add_argument("--warmup", type=int, default=200, help="cycles not timed at the start")
+    parser.add_argument("--block", type=int, default=100, help="cycles per block; the blocks alternate")
+    parser.add_argument("--gap-ms", type=float, default=2.0, help="wait after each cycle in the spaced run [ms]")
+    parser.add_argument("--wait", choices=["sleep", "spin"], default="sleep",
+                        help="how the spaced run waits: asleep, or busy without touching the cycle's data")
     args = parser.parse_args(argv)
-    if args.cycles <= args.warmup or args.warmup < 0 or not 0 < args.gap_ms <= 100:
-        parser.error("need cycles > warmup >= 0 and 0 < gap-ms <= 100")
-    back_to_back = median_cycle_ms(args.cycles, args.warmup, 0.0)
-    spaced = median_cycle_ms(args.cycles, args.warmup, args.gap_ms * 1e-3)
+    if args.warmup < 0 or not 0 < args.block <= args.cycles // 2 or not 0 < args.gap_ms <= 100:
+        parser.error("need warmup >= 0, 0 < block <= cycles / 2 and 0 < gap-ms <= 100")
+    back_to_back, spaced = median_cycles_ms(args.cycles, args.warmup, args.block, args.gap_ms * 1e-3, args.wait)
     print(json.dumps({"cycle_ms_median_back_to_back": round(back_to_back, 3),
-                      f"cycle_ms_median_with_{args.gap_ms:g}_ms_gaps": round(spaced, 3),
+                      f"cycle_ms_median_with_{args.gap_ms:g}_ms_gaps": round(spaced, 3), "wait": args.wait,
                       "ratio": round(spaced / back_to_back, 2), "control_period_ms": 2.5}, indent=2))
     return 0
 
