@@ -127,6 +127,34 @@ def test_a_foot_wrongly_marked_in_contact_is_gated_out() -> None:
     assert gated <= 2.0 * scheduled + 0.02, (gated, scheduled)
 
 
+def test_skipped_inputs_still_advance_the_position_by_the_time_that_passed() -> None:
+    """The realtime estimator node skips the states it falls behind on. Two estimators on one ground-truth trot's
+    emulated ANYmal sensors, one fed every cycle, one missing a third of them (seeded): against MuJoCo's base, the
+    second's forward position must drift no more than the first's, plus 1 cm (a skipped cycle's v dt was lost:
+    0.50 m in these 4 s)."""
+    seconds = 4.0
+    loop = LocomotionLoop(replace(_config(seconds), state_source="ground_truth"))
+    every, skipping = (StateEstimator(EstimatorConfig(), loop.robot, DT) for _ in range(2))
+    rng = np.random.default_rng(3)
+    stance = np.ones(4, dtype=bool)
+    errors: dict[StateEstimator, list[float]] = {every: [], skipping: []}
+    skipped = 0
+    for k in range(int(seconds / DT)):
+        t = loop.next_time_s()
+        m = loop.emulator.measure()
+        fed = [every] if k > 40 and rng.random() < 1.0 / 3.0 else [every, skipping]
+        skipped += len(fed) == 1
+        for est in fed:
+            out = est.update(EstimatorInput(t, m.imu, m.joints, stance))
+            errors[est].append(out.state.base_position_world[0] - loop.state.base_position_world[0])
+        result = loop.cycle_compute.run(t, loop.state, loop.command)
+        loop.apply(t, result)
+        stance = result.reference.phase.stance
+    drift = {est: abs(e[-1] - e[40]) for est, e in errors.items()}
+    assert skipped > 400
+    assert drift[skipping] <= drift[every] + 0.01, (drift[every], drift[skipping], skipped)
+
+
 @pytest.mark.parametrize("claimed", ["scheduled", "every foot"])
 def test_compiled_filter_cycle_equals_the_python_one(claimed: str) -> None:
     """numerics: compiled (anymal_lqr._native.KalmanCycle) against its oracle, the Python filter, fed the same

@@ -10,7 +10,8 @@ RSS 2012), in the world frame:
   positions, all in the world (odom) frame;
 * predict: p += v dt + a dt^2 / 2, v += a dt with a = R f_imu + g (R the IMU's orientation, f the
   accelerometer's specific force); a stance foot stays where it is (process noise
-  ``stance_foot_noise_mps_sqrthz``), a swing foot is free (``swing_foot_noise_mps_sqrthz``);
+  ``stance_foot_noise_mps_sqrthz``), a swing foot is free (``swing_foot_noise_mps_sqrthz``). A cycle that
+  brought no input (a realtime node that fell behind, a rejected input) is predicted too, at constant velocity;
 * update, every foot: p_foot_i - p = R r_i(q) (forward kinematics of the measured joints);
   stance feet in trusted contact also: v = -R (omega x r_i + J_i(q) qd) (the foot does not move) and
   p_foot_i,z = h_foot (flat ground at the odom frame's z = 0; h_foot is the FOOT frame's height above the
@@ -296,6 +297,22 @@ class StateEstimator:
                           np.full(12, cfg.initial_position_std_m**2)])
         self.filter = LinearKalmanFilter(x, p)
 
+    def _skipped_cycles(self, stamp_s: float) -> int:
+        """The control cycles since the last input used that brought none (0 when every cycle's input comes, as in
+        the in-process loop and in lockstep; the realtime node skips the states it falls behind on, and a rejected
+        input leaves its cycle without one)."""
+        if not math.isfinite(self._last_stamp):
+            return 0
+        return max(0, round((stamp_s - self._last_stamp) / self.dt) - 1)
+
+    def _predict_skipped(self, kf: LinearKalmanFilter, cycles: int, noise: FloatArray) -> None:
+        """The predict step of each cycle without an input, at constant velocity (no accelerometer reading of its
+        own): p += v dt, and that cycle's process noise. Without it each skipped cycle's v dt was missing from the
+        position: 0.28 m in a 6 s trot at 0.5 m/s with one input in ten skipped."""
+        no_acceleration = np.zeros(STATE_SIZE)
+        for _ in range(cycles):
+            kf.predict(self._f, no_acceleration, noise)
+
     def _filter_python(self, kf: LinearKalmanFilter, measurement: EstimatorInput, candidates: NDArray[np.bool_],
                        noise: FloatArray) -> NDArray[np.bool_]:
         """Predict and update ``kf`` (module docstring); the candidates that passed the gate."""
@@ -377,6 +394,9 @@ class StateEstimator:
         # Stance feet in trusted contact give base velocity and foot height rows, gated.
         candidates = stance & (t - self._stance_since >= self.config.contact_settle_s - 1e-12)
         noise, noise_diagonal = self._process_noise(stance)
+        skipped = self._skipped_cycles(t)
+        if skipped:
+            self._predict_skipped(kf, skipped, noise)
         if self._native is not None:
             trusted = self._filter_compiled(kf, measurement, candidates, noise_diagonal)
         else:
