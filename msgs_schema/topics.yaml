@@ -19,6 +19,12 @@
 #                  that 2 cores do not have (realtime, footstep_mpc at 400 Hz, 10 s runs: deadline misses
 #                  median 25.7 % of 5 runs reliable, 18.0 % of 7 best-effort; footstep_mpc CPU per cycle
 #                  0.74 -> 0.67 ms in alternating pairs; at 50 Hz no difference, 2-3 % either way).
+#                  depth 100 (0.25 s of 400 Hz messages at real-time factor 1) for the volatile topics: a reliable
+#                  writer repairs a reader's loss only while the sample is still in its history, and a reader
+#                  outside the lockstep chain (the launcher, the recorder, a user's echo) that is starved of CPU
+#                  falls behind by more than 10 cycles: on CI the floor's launcher stand-in lost 116 of 900
+#                  messages with depth 10. The chain itself never has more than a cycle in flight, and realtime
+#                  readers keep the newest message only (depth 1), so nothing else changes.
 
 frames:
   world: odom
@@ -27,11 +33,11 @@ leg_order: [LF, RF, LH, RH]
 joint_order: [LF_HAA, LF_HFE, LF_KFE, RF_HAA, RF_HFE, RF_KFE, LH_HAA, LH_HFE, LH_KFE, RH_HAA, RH_HFE, RH_KFE]
 
 qos_profiles:
-  sensor: {reliability: reliable, durability: volatile, depth: 10, realtime_reliability: best_effort}
-  state: {reliability: reliable, durability: volatile, depth: 10}
-  plan: {reliability: reliable, durability: volatile, depth: 10, realtime_reliability: best_effort}
+  sensor: {reliability: reliable, durability: volatile, depth: 100, realtime_reliability: best_effort}
+  state: {reliability: reliable, durability: volatile, depth: 100}
+  plan: {reliability: reliable, durability: volatile, depth: 100, realtime_reliability: best_effort}
   latched: {reliability: reliable, durability: transient_local, depth: 1}
-  command: {reliability: reliable, durability: volatile, depth: 10}
+  command: {reliability: reliable, durability: volatile, depth: 100}
 
 topics:
   - name: /clock
