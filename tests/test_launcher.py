@@ -416,10 +416,13 @@ def test_respawned_footstep_mpc_mid_trot_the_robot_stands_then_walks_on(tmp_path
         started = stderr.wait_for(r"started footstep_mpc pid (\d+)", 90.0)
         assert started, stderr.text(0.1)
         assert stderr.wait_for(r"graph running", 90.0), stderr.text(0.1)
-        # 1-3 s of simulated trot (lockstep runs at 0.2-0.5 of real time). The robot then stands in the safe
+        # The kill must come after the trot has begun: on CI the emulator's start gate once opened more than 6 s
+        # after "graph running", the kill came before the first state and no safe mode was needed.
+        assert stderr.wait_for(r"robot stepping", 90.0), stderr.text(0.1)
+        # 1-6 s of simulated trot (lockstep runs at 0.3-2 of real time here). The robot then stands in the safe
         # mode, where lockstep runs faster (no plans, no references to wait for); the respawned planner takes a
         # few seconds to start under load and must be back before the end (at 10 s it once was not, under pytest -n 2).
-        time.sleep(6.0)
+        time.sleep(3.0)
         os.kill(int(started.group(1)), signal.SIGKILL)
         assert stderr.wait_for(r"node footstep_mpc died \(exit code -9\); respawning \(1/3\)", 30.0), stderr.text(0.1)
         assert proc.wait(timeout=300) == 0, stderr.text()[-4000:]

@@ -278,8 +278,13 @@ class Launcher:
         cfg, rec = self.config, self.recorder
         self.console.open_bar(cfg.duration_s, f"{cfg.mode} {cfg.gait_resolved}")
         last_progress = 0.0
+        announced = False
         while not rec.finished:
             self._tick()
+            if not announced and rec.first_key is not None:  # the emulator's start gate has opened
+                announced = True
+                self.console.note(f"robot stepping: first state t={rec.first_key / 1e9:.4f} s "
+                                  f"({time.monotonic() - self._started_wall:.1f} s)")
             now = time.monotonic()
             if now - last_progress > PROGRESS_PERIOD_S:
                 last_progress = now
