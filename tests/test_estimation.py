@@ -5,6 +5,7 @@ first-order step response for the actuators, sample statistics for the sensor no
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,7 @@ from anymal_lqr.estimation.state_estimator import EstimatorConfig, EstimatorInpu
 from anymal_lqr.model import NUM_JOINTS, RobotModel
 from anymal_lqr.params import load_parameter_file, locomotion_parameters, with_hardware
 from anymal_lqr.planning.planner import VelocityCommand
-from anymal_lqr.sim.emulator import EmulatorConfig, MujocoEmulator
+from anymal_lqr.sim.emulator import EmulatorConfig, Measurement, MujocoEmulator
 from anymal_lqr.sim.hardware import ActuatorModel, HardwareConfig, SensorModel
 from anymal_lqr.sim.loop import LocomotionLoop, SimulationConfig, run_simulation
 
@@ -98,21 +99,31 @@ def test_estimator_on_emulated_anymal_hardware_tracks_the_ground_truth() -> None
     assert report.max_abs_torque_nm <= 40.0 + 1e-9
 
 
-def _side_estimator(stance_override: np.ndarray | None, gate_chi2: float, seconds: float) -> float:
-    """Velocity RMS error of a second estimator fed from a ground-truth trot, told ``stance_override``."""
-    loop = LocomotionLoop(replace(_config(seconds), state_source="ground_truth"))
-    robot = loop.robot
-    est = StateEstimator(EstimatorConfig(contact_gate_chi2=gate_chi2), robot, DT)
-    errors = []
+TrotCycle = tuple[LocomotionLoop, float, Measurement, np.ndarray]
+
+
+def _ground_truth_trot(seconds: float, robot: RobotModel) -> Iterator[TrotCycle]:
+    """Each cycle of a trot controlled on the exact state, with ANYmal's emulated sensors: the loop (its state the
+    cycle's ground truth), the cycle's time, the sensors' measurement and the previous cycle's stance set. The loop
+    steps once the consumer has taken them, so side estimators fed from it never act on the robot."""
+    loop = LocomotionLoop(replace(_config(seconds), state_source="ground_truth"), robot)
     stance = np.ones(4, dtype=bool)
     for _ in range(int(seconds / DT)):
         t = loop.next_time_s()
-        m = loop.emulator.measure()
-        out = est.update(EstimatorInput(t, m.imu, m.joints, stance if stance_override is None else stance_override))
-        errors.append(out.state.base_linear_velocity_world - loop.state.base_linear_velocity_world)
+        yield loop, t, loop.emulator.measure(), stance
         result = loop.cycle_compute.run(t, loop.state, loop.command)
         loop.apply(t, result)
         stance = result.reference.phase.stance
+
+
+def _side_estimator(stance_override: np.ndarray | None, gate_chi2: float, seconds: float) -> float:
+    """Velocity RMS error of a second estimator fed from a ground-truth trot, told ``stance_override``."""
+    robot = RobotModel()
+    est = StateEstimator(EstimatorConfig(contact_gate_chi2=gate_chi2), robot, DT)
+    errors = []
+    for loop, t, m, stance in _ground_truth_trot(seconds, robot):
+        out = est.update(EstimatorInput(t, m.imu, m.joints, stance if stance_override is None else stance_override))
+        errors.append(out.state.base_linear_velocity_world - loop.state.base_linear_velocity_world)
     return float(np.sqrt(np.mean(np.sum(np.array(errors) ** 2, axis=1))))
 
 
@@ -132,24 +143,17 @@ def test_skipped_inputs_still_advance_the_position_by_the_time_that_passed() -> 
     emulated ANYmal sensors, one fed every cycle, one missing a third of them (seeded): against MuJoCo's base, the
     second's forward position must drift no more than the first's, plus 1 cm (a skipped cycle's v dt was lost:
     0.50 m in these 4 s)."""
-    seconds = 4.0
-    loop = LocomotionLoop(replace(_config(seconds), state_source="ground_truth"))
-    every, skipping = (StateEstimator(EstimatorConfig(), loop.robot, DT) for _ in range(2))
+    robot = RobotModel()
+    every, skipping = (StateEstimator(EstimatorConfig(), robot, DT) for _ in range(2))
     rng = np.random.default_rng(3)
-    stance = np.ones(4, dtype=bool)
     errors: dict[StateEstimator, list[float]] = {every: [], skipping: []}
     skipped = 0
-    for k in range(int(seconds / DT)):
-        t = loop.next_time_s()
-        m = loop.emulator.measure()
+    for k, (loop, t, m, stance) in enumerate(_ground_truth_trot(4.0, robot)):
         fed = [every] if k > 40 and rng.random() < 1.0 / 3.0 else [every, skipping]
         skipped += len(fed) == 1
         for est in fed:
             out = est.update(EstimatorInput(t, m.imu, m.joints, stance))
             errors[est].append(out.state.base_position_world[0] - loop.state.base_position_world[0])
-        result = loop.cycle_compute.run(t, loop.state, loop.command)
-        loop.apply(t, result)
-        stance = result.reference.phase.stance
     drift = {est: abs(e[-1] - e[40]) for est, e in errors.items()}
     assert skipped > 400
     assert drift[skipping] <= drift[every] + 0.01, (drift[every], drift[skipping], skipped)
@@ -160,13 +164,10 @@ def test_compiled_filter_cycle_equals_the_python_one(claimed: str) -> None:
     """numerics: compiled (anymal_lqr._native.KalmanCycle) against its oracle, the Python filter, fed the same
     emulated ANYmal sensors of a ground-truth trot: every cycle's mean and covariance to 1e-9 relative, the
     same trusted feet and gate rejections. "every foot" claims the swing feet in contact, so the gate rejects."""
-    loop = LocomotionLoop(replace(_config(2.0), state_source="ground_truth"))
-    estimators = {n: StateEstimator(EstimatorConfig(numerics=n), loop.robot, DT) for n in ("compiled", "python")}
-    stance = np.ones(4, dtype=bool)
+    robot = RobotModel()
+    estimators = {n: StateEstimator(EstimatorConfig(numerics=n), robot, DT) for n in ("compiled", "python")}
     worst = 0.0
-    for _ in range(int(2.0 / DT)):
-        t = loop.next_time_s()
-        m = loop.emulator.measure()
+    for _loop, t, m, stance in _ground_truth_trot(2.0, robot):
         told = stance if claimed == "scheduled" else np.ones(4, dtype=bool)
         out = {n: e.update(EstimatorInput(t, m.imu, m.joints, told)) for n, e in estimators.items()}
         np.testing.assert_array_equal(out["compiled"].trusted_feet, out["python"].trusted_feet)
@@ -174,9 +175,6 @@ def test_compiled_filter_cycle_equals_the_python_one(claimed: str) -> None:
         assert fast is not None and oracle is not None
         for a, b in ((fast.x, oracle.x), (fast.p, oracle.p)):
             worst = max(worst, float(np.abs(a - b).max() / np.abs(b).max()))
-        result = loop.cycle_compute.run(t, loop.state, loop.command)
-        loop.apply(t, result)
-        stance = result.reference.phase.stance
     assert worst <= 1e-9, worst
     rejected = {n: e.rejected_contacts for n, e in estimators.items()}
     assert rejected["compiled"] == rejected["python"]
