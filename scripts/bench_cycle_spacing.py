@@ -34,6 +34,9 @@ def _spin(duration_s: float) -> None:
         pass
 
 
+WAITS = {"sleep": time.sleep, "spin": _spin}
+
+
 def median_cycles_ms(cycles: int, warmup: int, block: int, gap_s: float, wait: str) -> tuple[float, float]:
     """Medians of the back-to-back and the spaced cycles [ms]: one loop, the two alternating in blocks of
     ``block`` cycles, so that the machine's drift during the run falls on both alike."""
@@ -41,6 +44,7 @@ def median_cycles_ms(cycles: int, warmup: int, block: int, gap_s: float, wait: s
                                            command=VelocityCommand(0.5, 0.0, 0.0)))
     for _ in range(warmup):
         loop.step()
+    pause = WAITS[wait]
     times: dict[bool, list[float]] = {False: [], True: []}
     for k in range(cycles):
         spaced = (k // block) % 2 == 1
@@ -48,7 +52,7 @@ def median_cycles_ms(cycles: int, warmup: int, block: int, gap_s: float, wait: s
         loop.step()
         times[spaced].append((time.perf_counter() - start) * 1e3)
         if spaced:
-            time.sleep(gap_s) if wait == "sleep" else _spin(gap_s)
+            pause(gap_s)
     return statistics.median(times[False]), statistics.median(times[True])
 
 
@@ -59,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=200, help="cycles not timed at the start")
     parser.add_argument("--block", type=int, default=100, help="cycles per block; the blocks alternate")
     parser.add_argument("--gap-ms", type=float, default=2.0, help="wait after each cycle in the spaced run [ms]")
-    parser.add_argument("--wait", choices=["sleep", "spin"], default="sleep",
+    parser.add_argument("--wait", choices=sorted(WAITS), default="sleep",
                         help="how the spaced run waits: asleep, or busy without touching the cycle's data")
     args = parser.parse_args(argv)
     if args.warmup < 0 or not 0 < args.block <= args.cycles // 2 or not 0 < args.gap_ms <= 100:

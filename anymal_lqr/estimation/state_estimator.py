@@ -307,8 +307,7 @@ class StateEstimator:
 
     def _predict_skipped(self, kf: LinearKalmanFilter, cycles: int, noise: FloatArray) -> None:
         """The predict step of each cycle without an input, at constant velocity (no accelerometer reading of its
-        own): p += v dt, and that cycle's process noise. Without it each skipped cycle's v dt was missing from the
-        position: 0.28 m in a 6 s trot at 0.5 m/s with one input in ten skipped."""
+        own): p += v dt, and that cycle's process noise, so that the position keeps up with the time that passed."""
         no_acceleration = np.zeros(STATE_SIZE)
         for _ in range(cycles):
             kf.predict(self._f, no_acceleration, noise)
